@@ -1,0 +1,234 @@
+"""The ``drake-stableinv`` command line (contract: DESIGN.md section 3, README).
+
+::
+
+    drake-stableinv run ROBOT [--set NAME=VALUE ...] [--reference JSON] [--gains JSON]
+                              [--start-time T] [--json PATH|-] [--plot PATH.png] [--quiet]
+    drake-stableinv demo [--json PATH|-] [--plot PATH.png] [--quiet]
+
+``ROBOT`` is one of :data:`ROBOTS`.  Each robot's experiment module provides ``PARAMETERS`` (its
+frozen parameter dataclass), ``Run(params, reference_spec, gains, start_time, progress,
+plot_path, extra)`` returning the report dict, and ``ExtraArguments(parser)`` for its own flags.
+Errors are one line on stderr and a non-zero exit status, never a traceback.
+"""
+
+import argparse
+import dataclasses
+import importlib
+import json
+import os
+import platform
+import sys
+
+import numpy as np
+
+from drake_stableinv.exceptions import StableInversionError
+
+__all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument", "Versions", "WriteReport"]
+
+#: Robot name -> experiment module.
+ROBOTS = {
+    "flexible-joint": "drake_stableinv.experiments.flexible_joint",
+    "two-link": "drake_stableinv.experiments.two_link",
+    "space-robot": "drake_stableinv.experiments.space_robot",
+}
+
+
+class CliError(Exception):
+    """A user error reported as one line on stderr."""
+
+
+def ApplySettings(params, settings):
+    """Return ``params`` (a frozen dataclass) with ``NAME=VALUE`` overrides applied.
+
+    Raises
+    ------
+    CliError
+        Unknown name (the message lists the valid ones) or a value that is not a number.
+    """
+    if not settings:
+        return params
+    fields = {f.name: f for f in dataclasses.fields(params)}
+    changes = {}
+    for item in settings:
+        if "=" not in item:
+            raise CliError(f"--set expects NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        name = name.strip()
+        if name not in fields:
+            raise CliError(f"unknown parameter {name!r}; valid names: {' '.join(fields)}")
+        current = getattr(params, name)
+        try:
+            if isinstance(current, bool):
+                parsed = value.strip().lower() in ("1", "true", "yes", "on")
+            elif isinstance(current, int | float) and not isinstance(current, bool):
+                parsed = type(current)(float(value)) if isinstance(current, float) else int(value)
+            elif isinstance(current, str):
+                parsed = value
+            else:
+                parsed = type(current)(json.loads(value))
+        except (ValueError, TypeError, json.JSONDecodeError) as err:
+            raise CliError(f"--set {name}: cannot parse {value!r} ({err})") from err
+        if isinstance(parsed, float) and not np.isfinite(parsed):
+            raise CliError(f"--set {name}: value must be finite, got {value!r}")
+        changes[name] = parsed
+    try:
+        return dataclasses.replace(params, **changes)
+    except (ValueError, TypeError) as err:
+        raise CliError(f"--set: {err}") from err
+
+
+def ParseJsonArgument(text, flag):
+    """Parse a JSON object given inline or as a path to a JSON file."""
+    if text is None:
+        return None
+    source = text
+    if not text.lstrip().startswith("{") and os.path.exists(text):
+        with open(text, encoding="utf-8") as f:
+            source = f.read()
+    try:
+        value = json.loads(source)
+    except json.JSONDecodeError as err:
+        raise CliError(f"{flag}: not a JSON object or a path to one ({err.msg})") from err
+    if not isinstance(value, dict):
+        raise CliError(f"{flag}: expected a JSON object, got {type(value).__name__}")
+    return value
+
+
+def Versions():
+    """Versions of the package, drake and python (report key ``versions``)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    return {"package": v("drake-stableinv"), "drake": v("drake"), "python": platform.python_version()}
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, complex):
+        return [obj.real, obj.imag]
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    return obj
+
+
+def WriteReport(report, path):
+    """Write ``report`` as JSON to ``path`` (``"-"``: stdout)."""
+    text = json.dumps(_jsonable(report), indent=2, allow_nan=False)
+    if path == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        directory = os.path.dirname(os.path.abspath(path))
+        os.makedirs(directory, exist_ok=True)
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+
+
+def _Progress(quiet):
+    def progress(message):
+        if not quiet:
+            print(f"[drake-stableinv] {message}", file=sys.stderr, flush=True)
+
+    return progress
+
+
+def _MakeParser(robot_modules):
+    parser = argparse.ArgumentParser(
+        prog="drake-stableinv",
+        description="Stable inversion of non-minimum-phase systems on Drake (thesis reproductions).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="invert, simulate and report one robot of the thesis")
+    run.add_argument("robot", choices=sorted(ROBOTS), help="which robot")
+    run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                     help="override one parameter (thesis symbol); repeatable")
+    run.add_argument("--reference", metavar="JSON",
+                     help='reference output: {"profile", "t0", "tf", "y0", "yf"} or a JSON file')
+    run.add_argument("--gains", metavar="JSON", help="feedback gains (robot specific) as JSON")
+    run.add_argument("--start-time", type=float, default=None,
+                     help="simulation start time [s] (plant at rest)")
+    run.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    run.add_argument("--plot", metavar="PATH.png", help="write the figure")
+    run.add_argument("--quiet", action="store_true", help="no progress messages")
+    for mod in robot_modules.values():
+        if mod is not None and hasattr(mod, "ExtraArguments"):
+            mod.ExtraArguments(run)
+    demo = sub.add_parser("demo", help="linear stable inverse of a non-minimum-phase LTI system")
+    demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
+    demo.add_argument("--quiet", action="store_true", help="no progress messages")
+    return parser
+
+
+def _LoadRobotModules():
+    mods = {}
+    for name, path in ROBOTS.items():
+        try:
+            mods[name] = importlib.import_module(path)
+        except ModuleNotFoundError as err:
+            if err.name is not None and err.name.startswith("drake_stableinv"):
+                mods[name] = None
+            else:
+                raise
+    return mods
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``drake-stableinv`` console script; returns the exit status."""
+    mods = _LoadRobotModules()
+    parser = _MakeParser(mods)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            from drake_stableinv import demo
+
+            report = demo.Run(progress=_Progress(args.quiet), plot_path=args.plot)
+        else:
+            mod = mods[args.robot]
+            if mod is None:
+                raise CliError(f"robot {args.robot!r} is not available in this version")
+            params = ApplySettings(mod.PARAMETERS(), args.set)
+            report = mod.Run(
+                params=params,
+                reference_spec=ParseJsonArgument(args.reference, "--reference"),
+                gains=ParseJsonArgument(args.gains, "--gains"),
+                start_time=args.start_time,
+                progress=_Progress(args.quiet),
+                plot_path=args.plot,
+                extra=args,
+            )
+        report.setdefault("versions", Versions())
+        if args.json:
+            WriteReport(report, args.json)
+        elif not args.quiet:
+            WriteReport(_Summary(report), "-")
+        return 0
+    except (CliError, StableInversionError, ValueError) as err:
+        print(f"drake-stableinv: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("drake-stableinv: interrupted", file=sys.stderr)
+        return 130
+
+
+def _Summary(report):
+    keys = ("robot", "zero_dynamics_eigenvalues", "inverse", "tracking", "baseline")
+    return {k: report[k] for k in keys if k in report}
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""Builders of Drake diagrams around a stable inverse, and the tracking metrics.
+
+The convention for every tracking metric (DESIGN.md section 1): the plant starts at
+``start_time`` from a given state (by default at rest at the initial equilibrium), the feedforward
+is truncated before it (thesis Sec. 4.2.2), and errors are evaluated on a uniform grid.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_stableinv.inversion.analysis import SelectPorts
+
+__all__ = ["MakeFeedforwardDiagram", "SimulateDiagram", "SimulationLog", "MaxTrackingError"]
+
+
+def MakeFeedforwardDiagram(plant, result, *, input_port=None, output_port=None, log_period=1e-3):
+    """``TrajectorySource(u_d) -> plant`` with loggers of the output and the state.
+
+    Parameters
+    ----------
+    plant : System
+        The plant; its ``input_port`` is driven by ``u_d``.
+    result : StableInverseResult
+    input_port, output_port : int, str or None
+        Plant ports (index or name; default as :func:`SelectPorts`).
+    log_period : float
+        Logger period [s] (the uniform grid of the metrics).
+
+    Returns
+    -------
+    (diagram, loggers) : (Diagram, dict)
+        ``loggers`` maps ``"y"`` and ``"x"`` to ``VectorLogSink``s.
+    """
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", plant)
+    source = builder.AddNamedSystem("u_d", result.MakeFeedforwardSource())
+    u, y = SelectPorts(plant, input_port, output_port)
+    builder.Connect(source.get_output_port(), u)
+    builder.ExportOutput(y, "y")
+    loggers = {"y": LogVectorOutput(y, builder, log_period)}
+    diagram = builder.Build()
+    diagram.set_name("feedforward")
+    return diagram, loggers
+
+
+@dataclass
+class SimulationLog:
+    """Logged signals on a uniform grid: ``times (N,)``, ``data`` mapping names to ``(d, N)``."""
+
+    times: np.ndarray
+    data: dict
+    runtime_s: float
+
+
+def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=None, plant_name="plant",
+                    accuracy=1e-10, max_step=None):
+    """Run a Drake ``Simulator`` from ``start_time`` to ``end_time``.
+
+    Parameters
+    ----------
+    diagram : Diagram
+    loggers : dict of VectorLogSink
+    start_time, end_time : float
+        [s].
+    initial_state : (n,) ndarray, optional
+        Continuous state of the subsystem ``plant_name`` at ``start_time`` (default: its default
+        context state).
+    accuracy : float
+        Integrator accuracy (error-controlled integrator).
+    max_step : float, optional
+        Maximum integrator step [s].
+
+    Returns
+    -------
+    SimulationLog
+    """
+    import time as _time
+
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    ctx.SetTime(start_time)
+    if initial_state is not None:
+        plant = diagram.GetSubsystemByName(plant_name)
+        plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.asarray(initial_state, float))
+    integ = sim.get_mutable_integrator()
+    integ.set_target_accuracy(accuracy)
+    if max_step is not None:
+        integ.set_maximum_step_size(max_step)
+    sim.Initialize()
+    t = _time.perf_counter()
+    sim.AdvanceTo(end_time)
+    runtime = _time.perf_counter() - t
+    data = {}
+    times = None
+    for name, logger in loggers.items():
+        log = logger.FindLog(ctx)
+        times = log.sample_times()
+        data[name] = log.data()
+    return SimulationLog(times=np.asarray(times), data=data, runtime_s=runtime)
+
+
+def MaxTrackingError(times, y, reference, start_time=None):
+    """Per-output ``max |y - y_d|`` over the logged grid from ``start_time`` on.
+
+    Parameters
+    ----------
+    times : (N,) ndarray
+    y : (m, N) ndarray
+    reference : Reference
+    start_time : float, optional
+
+    Returns
+    -------
+    list of float
+    """
+    times = np.asarray(times)
+    mask = times >= (times[0] if start_time is None else start_time) - 1e-12
+    yd = reference.value(times[mask])
+    return [float(v) for v in np.max(np.abs(y[:, mask] - yd), axis=1)]

@@ -1,0 +1,84 @@
+"""Exceptions raised by drake-stableinv.
+
+Every failure of the inversion itself is a :class:`StableInversionError`; bad arguments (ports,
+sizes, non-finite values) are :class:`ValueError` with a message naming the argument.
+"""
+
+__all__ = [
+    "StableInversionError",
+    "NotHyperbolicError",
+    "RelativeDegreeError",
+    "PreviewWindowError",
+    "ConvergenceError",
+    "SolverUnavailableError",
+]
+
+
+class StableInversionError(RuntimeError):
+    """Base class of all errors of the stable-inversion algorithms."""
+
+
+class NotHyperbolicError(StableInversionError):
+    """The zero dynamics has eigenvalues on (or numerically at) the imaginary axis.
+
+    Attributes
+    ----------
+    eigenvalues : (k,) complex ndarray
+        The offending eigenvalues.
+    """
+
+    def __init__(self, message, eigenvalues=()):
+        super().__init__(message)
+        self.eigenvalues = eigenvalues
+
+
+class RelativeDegreeError(StableInversionError):
+    """The vector relative degree is not defined (decoupling matrix singular, an output that no
+    input reaches, a direct feedthrough), at the start or somewhere along the iterate.
+
+    Attributes
+    ----------
+    time : float or None
+        Time [s] at which the relative degree was lost, if along a trajectory.
+    state : ndarray or None
+        State at that time.
+    """
+
+    def __init__(self, message, time=None, state=None):
+        super().__init__(message)
+        self.time = time
+        self.state = state
+
+
+class PreviewWindowError(StableInversionError):
+    """The inverse has not decayed to the tolerance at a window end.
+
+    Attributes
+    ----------
+    needed_window : tuple of float
+        A window ``(t_a, t_b)`` [s] that is long enough.
+    """
+
+    def __init__(self, message, needed_window=None):
+        super().__init__(message)
+        self.needed_window = needed_window
+
+
+class ConvergenceError(StableInversionError):
+    """An iteration did not converge (or diverged).
+
+    Attributes
+    ----------
+    history : list of float
+        The convergence measure of each iteration.
+    """
+
+    def __init__(self, message, history=(), time=None, state=None):
+        super().__init__(message)
+        self.history = list(history)
+        self.time = time
+        self.state = state
+
+
+class SolverUnavailableError(StableInversionError):
+    """A requested optimization solver (SNOPT, IPOPT) is not available in this Drake build."""

@@ -1,0 +1,163 @@
+"""The result of a stable inversion: ``(x_d, u_d)`` as Drake trajectories, plus diagnostics."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+__all__ = ["StableInverseResult", "InverseMetrics", "HermiteFromSamples"]
+
+
+def HermiteFromSamples(segments) -> PiecewisePolynomial:
+    """Concatenate cubic-Hermite pieces.
+
+    Parameters
+    ----------
+    segments : list of (times (K,), values (d, K), left_derivs (d, K), right_derivs (d, K))
+        One entry per smooth segment; ``right_derivs[:, i]`` is the derivative at ``times[i]``
+        seen from the right (start of the sub-interval ``[t_i, t_{i+1}]``), ``left_derivs`` from
+        the left.  Within a smooth segment they agree except at its two ends.
+    """
+    pp = None
+    for times, values, left, right in segments:
+        # Cubic Hermite needs one derivative per knot: use the right derivative at the first knot,
+        # the left one at the last, and (the two agree there) either in between.
+        d = right.copy()
+        d[:, -1] = left[:, -1]
+        piece = PiecewisePolynomial.CubicHermite(times, values, d)
+        if pp is None:
+            pp = piece
+        else:
+            pp.ConcatenateInTime(piece)
+    return pp
+
+
+@dataclass
+class InverseMetrics:
+    """Scalar summaries of ``u_d`` (the report's ``inverse`` keys).
+
+    Attributes
+    ----------
+    u_d_peak : list of float
+        Per input, ``max |u_d|`` over the window [N m, N].
+    u_d_l2 : float
+        ``sqrt(integral |u_d|^2 dt)`` over the window (not squared).
+    preactuation_s : list of float
+        Per input, ``t0`` minus the first time ``|u_d - u_d(t_a)|`` reaches ``threshold`` times
+        its peak.
+    postactuation_s : list of float
+        Per input, the last time ``|u_d - u_d(t_b)|`` is at least ``threshold`` times its peak,
+        minus ``tf``.
+    """
+
+    u_d_peak: list
+    u_d_l2: float
+    preactuation_s: list
+    postactuation_s: list
+
+
+@dataclass
+class StableInverseResult:
+    """A stable inverse ``(x_d, u_d)`` of a reference output ``y_d``.
+
+    Attributes
+    ----------
+    u_d : PiecewisePolynomial
+        Nominal (feedforward) input, full input (not a deviation), on ``window``.
+    x_d : PiecewisePolynomial
+        Desired state trajectory on ``window``.
+    window : (float, float)
+        ``(t_a, t_b)`` [s]: the time span on which the inverse is computed; outside it the
+        sources hold the end values.
+    method : str
+        Method used (``"linear"``, ``"min_energy"``, ``"sweep"``).
+    iterations : int
+        Iterations of the nonlinear method (1 for the exact linear inverse).
+    history : list of float
+        Convergence measure of each iteration.
+    residual : float
+        Final max residual of the dynamics / output equations.
+    times : (N,) ndarray
+        Sample times [s].
+    x_samples : (n, N) ndarray
+    u_samples : (m, N) ndarray
+    reference : Reference
+    zero_dynamics : ZeroDynamicsReport
+        Of the linearization at the start equilibrium.
+    runtime_s : float
+        Wall time of the computation [s].
+    info : dict
+        Method-specific extras (e.g. ``{"requested_method": "auto"}``).
+    """
+
+    u_d: PiecewisePolynomial
+    x_d: PiecewisePolynomial
+    window: tuple
+    method: str
+    iterations: int
+    history: list
+    residual: float
+    times: np.ndarray
+    x_samples: np.ndarray
+    u_samples: np.ndarray
+    reference: object
+    zero_dynamics: object
+    runtime_s: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def convergence_history(self):
+        """Alias of :attr:`history`."""
+        return self.history
+
+    def MakeFeedforwardSource(self) -> TrajectorySource:
+        """A ``TrajectorySource`` of ``u_d`` (holds the end values outside the window)."""
+        src = TrajectorySource(self.u_d)
+        src.set_name("u_d")
+        return src
+
+    def MakeDesiredStateSource(self) -> TrajectorySource:
+        """A ``TrajectorySource`` of ``x_d`` (holds the end values outside the window)."""
+        src = TrajectorySource(self.x_d)
+        src.set_name("x_d")
+        return src
+
+    def Metrics(self, threshold: float = 0.01, num_samples: int = 20001) -> InverseMetrics:
+        """Peak, L2 norm, pre- and post-actuation of ``u_d`` (see :class:`InverseMetrics`),
+        evaluated on a uniform grid of ``num_samples`` points over the window."""
+        t_a, t_b = self.window
+        t = np.linspace(t_a, t_b, num_samples)
+        u = self.u_d.vector_values(t)
+        peak = np.max(np.abs(u), axis=1)
+        dt = t[1] - t[0]
+        sq = np.sum(u**2, axis=0)
+        l2 = float(np.sqrt(dt * (np.sum(sq) - 0.5 * (sq[0] + sq[-1]))))
+        t0, tf = self.reference.t0, self.reference.tf
+        pre, post = [], []
+        for i in range(u.shape[0]):
+            dev_a = np.abs(u[i] - u[i, 0])
+            dev_b = np.abs(u[i] - u[i, -1])
+            pk_a, pk_b = dev_a.max(), dev_b.max()
+            first = t[np.argmax(dev_a >= threshold * pk_a)] if pk_a > 0 else t0
+            last_idx = np.nonzero(dev_b >= threshold * pk_b)[0]
+            last = t[last_idx[-1]] if pk_b > 0 and last_idx.size else tf
+            # a duration: zero when the input settles inside the move
+            pre.append(max(0.0, float(t0 - first)))
+            post.append(max(0.0, float(last - tf)))
+        return InverseMetrics([float(p) for p in peak], l2, pre, post)
+
+    def ReportDict(self) -> dict:
+        """The report's ``inverse`` object (DESIGN.md section 3)."""
+        m = self.Metrics()
+        return {
+            "method": self.method,
+            "iterations": int(self.iterations),
+            "window": [float(self.window[0]), float(self.window[1])],
+            "u_d_peak": m.u_d_peak,
+            "u_d_l2": m.u_d_l2,
+            "preactuation_s": m.preactuation_s,
+            "postactuation_s": m.postactuation_s,
+            "runtime_s": float(self.runtime_s),
+            "residual": float(self.residual),
+        }

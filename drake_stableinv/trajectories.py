@@ -1,0 +1,332 @@
+"""Reference outputs with derivatives of any order.
+
+A reference is a rest-to-rest move ``y_d(t)`` whose first derivative has compact support
+``[t0, tf]``: ``y_d = y0`` before ``t0`` and ``y_d = yf`` after ``tf``.  Stable inversion needs
+``y_d`` and its derivatives up to the relative degree, and (for the exact discretization of the
+linear inverse) a few more; every reference here provides them in closed form, vectorized.
+
+Profiles (``tau = (t - t0) / (tf - t0)``):
+
+- :class:`Cycloidal`: ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.  The thesis's reference
+  (5.34) of Chapter 5 is the cycloid from 0 to 2 rad on [1, 2] s (:func:`ThesisFlexibleJointReference`).
+  It is only C^2 at ``t0`` and ``tf`` (the jerk jumps).
+- :class:`Quintic`: ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)``.
+- :class:`TrajectoryReference`: any pydrake ``Trajectory`` (e.g. a ``PiecewisePolynomial``), held
+  constant outside its time range.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial, Trajectory
+
+__all__ = [
+    "Reference",
+    "Cycloidal",
+    "Quintic",
+    "TrajectoryReference",
+    "ThesisFlexibleJointReference",
+    "AsReference",
+    "ReferenceFromSpec",
+    "PROFILES",
+]
+
+
+class Reference:
+    """Base class of rest-to-rest references ``y_d : R -> R^m``.
+
+    Subclasses set ``t0``, ``tf``, ``y0``, ``yf`` and implement :meth:`_inner_derivatives`.
+
+    Attributes
+    ----------
+    t0, tf : float
+        Start and end [s] of the move (the support of ``y_d'``).
+    y0, yf : (m,) ndarray
+        Values before ``t0`` and after ``tf`` (SI units: rad, m).
+    polynomial_degree : int or None
+        Degree of the polynomial pieces (None when not piecewise polynomial).
+    """
+
+    t0: float
+    tf: float
+    y0: np.ndarray
+    yf: np.ndarray
+    polynomial_degree = None
+
+    @property
+    def num_outputs(self) -> int:
+        """Number of outputs ``m``."""
+        return len(self.y0)
+
+    def breaks(self) -> np.ndarray:
+        """Times [s] where the reference may lose smoothness (at least ``t0`` and ``tf``)."""
+        return np.array([self.t0, self.tf])
+
+    def Derivatives(self, t, order: int) -> np.ndarray:
+        """Values and derivatives ``y_d^(k)(t)`` for ``k = 0..order``.
+
+        Right-continuous at the breaks: at ``t = tf`` the tail (rest at ``yf``) is returned.
+
+        Parameters
+        ----------
+        t : float or (N,) array_like
+            Times [s].
+        order : int
+            Highest derivative order.
+
+        Returns
+        -------
+        (order + 1, m, N) ndarray
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if order < 0:
+            raise ValueError(f"order must be >= 0, got {order}")
+        out = np.zeros((order + 1, self.num_outputs, t.size))
+        before = t < self.t0
+        after = t >= self.tf
+        inner = ~(before | after)
+        out[0][:, before] = self.y0[:, None]
+        out[0][:, after] = self.yf[:, None]
+        if np.any(inner):
+            out[:, :, inner] = self._inner_derivatives(t[inner], order)
+        return out
+
+    def value(self, t) -> np.ndarray:
+        """``y_d(t)``, ``(m,)`` for a scalar ``t`` or ``(m, N)`` for an array."""
+        v = self.Derivatives(t, 0)[0]
+        return v[:, 0] if np.ndim(t) == 0 else v
+
+    def _inner_derivatives(self, t, order):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def ToPiecewisePolynomial(self, num_segments: int = 200) -> PiecewisePolynomial:
+        """A cubic-Hermite ``PiecewisePolynomial`` of the move on ``[t0, tf]`` (for plotting and
+        for feeding Drake systems)."""
+        t = np.linspace(self.t0, self.tf, num_segments + 1)
+        d = self.Derivatives(t[:-1], 1)
+        end = self._inner_derivatives(np.array([self.tf]), 1)
+        y = np.concatenate([d[0], end[0]], axis=1)
+        yd = np.concatenate([d[1], end[1]], axis=1)
+        return PiecewisePolynomial.CubicHermite(t, y, yd)
+
+    def to_dict(self) -> dict:
+        """The reference as the CLI / report object ``{"profile", "t0", "tf", "y0", "yf"}``."""
+        return {
+            "profile": getattr(self, "profile", type(self).__name__.lower()),
+            "t0": float(self.t0),
+            "tf": float(self.tf),
+            "y0": [float(v) for v in self.y0],
+            "yf": [float(v) for v in self.yf],
+        }
+
+
+def _check_move(t0, tf, y0, yf):
+    y0 = np.atleast_1d(np.asarray(y0, dtype=float)).copy()
+    yf = np.atleast_1d(np.asarray(yf, dtype=float)).copy()
+    if y0.shape != yf.shape or y0.ndim != 1:
+        raise ValueError(f"y0 and yf must be vectors of the same size, got {y0.shape} and {yf.shape}")
+    if not (np.all(np.isfinite(y0)) and np.all(np.isfinite(yf))):
+        raise ValueError("y0 and yf must be finite")
+    if not (np.isfinite(t0) and np.isfinite(tf)) or not tf > t0:
+        raise ValueError(f"the move needs finite t0 < tf, got t0={t0}, tf={tf}")
+    y0.setflags(write=False)
+    yf.setflags(write=False)
+    return float(t0), float(tf), y0, yf
+
+
+@dataclass(frozen=True)
+class Cycloidal(Reference):
+    """Cycloidal rest-to-rest move ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.
+
+    Parameters
+    ----------
+    t0, tf : float
+        Start and end [s].
+    y0, yf : (m,) array_like
+        Start and end values.
+    """
+
+    t0: float
+    tf: float
+    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
+    profile = "cycloidal"
+
+    def __post_init__(self):
+        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
+        object.__setattr__(self, "t0", t0)
+        object.__setattr__(self, "tf", tf)
+        object.__setattr__(self, "y0", y0)
+        object.__setattr__(self, "yf", yf)
+
+    def _inner_derivatives(self, t, order):
+        T = self.tf - self.t0
+        tau = (t - self.t0) / T
+        w = 2.0 * np.pi
+        s = np.empty((order + 1, tau.size))
+        s[0] = tau - np.sin(w * tau) / w
+        if order >= 1:
+            s[1] = (1.0 - np.cos(w * tau)) / T
+        for k in range(2, order + 1):
+            # d^k/dtau^k (tau - sin(w tau)/w) = -w^(k-1) sin(w tau + k pi / 2)
+            s[k] = -(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
+        dy = self.yf - self.y0
+        out = s[:, None, :] * dy[None, :, None]
+        out[0] += self.y0[:, None]
+        return out
+
+
+@dataclass(frozen=True)
+class Quintic(Reference):
+    """Quintic rest-to-rest move ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)`` (C^2, zero
+    velocity and acceleration at both ends).
+
+    Parameters
+    ----------
+    t0, tf : float
+        Start and end [s].
+    y0, yf : (m,) array_like
+        Start and end values.
+    """
+
+    t0: float
+    tf: float
+    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
+    profile = "quintic"
+    polynomial_degree = 5
+
+    def __post_init__(self):
+        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
+        object.__setattr__(self, "t0", t0)
+        object.__setattr__(self, "tf", tf)
+        object.__setattr__(self, "y0", y0)
+        object.__setattr__(self, "yf", yf)
+
+    def _inner_derivatives(self, t, order):
+        T = self.tf - self.t0
+        tau = (t - self.t0) / T
+        p = np.polynomial.Polynomial([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
+        s = np.empty((order + 1, tau.size))
+        for k in range(order + 1):
+            s[k] = p.deriv(k)(tau) / T**k if k <= 5 else 0.0
+        dy = self.yf - self.y0
+        out = s[:, None, :] * dy[None, :, None]
+        out[0] += self.y0[:, None]
+        return out
+
+
+class TrajectoryReference(Reference):
+    """A pydrake ``Trajectory`` (column vector valued) as a rest-to-rest reference.
+
+    The trajectory's time range is the move ``[t0, tf]``; before and after it the reference is
+    held at its end values.  Its derivatives up to the order needed must vanish at both ends
+    (checked by :func:`drake_stableinv.ComputeStableInverse`).
+
+    Parameters
+    ----------
+    trajectory : pydrake.trajectories.Trajectory
+        E.g. a ``PiecewisePolynomial`` with ``cols() == 1``.
+    """
+
+    profile = "trajectory"
+
+    def __init__(self, trajectory: Trajectory):
+        if trajectory.cols() != 1:
+            raise ValueError(f"y_d must be a column-vector trajectory, got cols() = {trajectory.cols()}")
+        self.trajectory = trajectory
+        self.t0 = float(trajectory.start_time())
+        self.tf = float(trajectory.end_time())
+        if not self.tf > self.t0:
+            raise ValueError(f"y_d must span a positive time range, got [{self.t0}, {self.tf}]")
+        self.y0 = np.asarray(trajectory.value(self.t0), dtype=float).reshape(-1)
+        self.yf = np.asarray(trajectory.value(self.tf), dtype=float).reshape(-1)
+        self._derivs = [trajectory]
+        if isinstance(trajectory, PiecewisePolynomial):
+            self.polynomial_degree = max(
+                trajectory.getSegmentPolynomialDegree(i)
+                for i in range(trajectory.get_number_of_segments())
+            )
+            self._breaks = np.asarray(trajectory.get_segment_times())
+        else:
+            self._breaks = np.array([self.t0, self.tf])
+
+    def breaks(self):
+        return self._breaks
+
+    def _derivative(self, k):
+        while len(self._derivs) <= k:
+            self._derivs.append(self.trajectory.MakeDerivative(len(self._derivs)))
+        return self._derivs[k]
+
+    def _inner_derivatives(self, t, order):
+        out = np.empty((order + 1, self.num_outputs, t.size))
+        for k in range(order + 1):
+            traj = self._derivative(k)
+            if hasattr(traj, "vector_values"):
+                out[k] = traj.vector_values(t)
+            else:
+                out[k] = np.column_stack([traj.value(ti).reshape(-1) for ti in t])
+        return out
+
+
+def ThesisFlexibleJointReference() -> Cycloidal:
+    """The thesis's reference (5.34): ``y_d = 2 (t - t0) - sin(2 pi (t - t0)) / pi`` on
+    ``[t0, tf] = [1, 2]`` s, from 0 to 2 rad (a cycloid)."""
+    ref = Cycloidal(1.0, 2.0, [0.0], [2.0])
+    return ref
+
+
+PROFILES = {"cycloidal": Cycloidal, "quintic": Quintic}
+
+
+def AsReference(y_d) -> Reference:
+    """Wrap ``y_d`` (a :class:`Reference` or a pydrake ``Trajectory``) as a :class:`Reference`."""
+    if isinstance(y_d, Reference):
+        return y_d
+    if isinstance(y_d, Trajectory):
+        return TrajectoryReference(y_d)
+    raise ValueError(
+        "y_d must be a pydrake Trajectory (e.g. PiecewisePolynomial) or a "
+        f"drake_stableinv.trajectories.Reference, got {type(y_d).__name__}"
+    )
+
+
+def ReferenceFromSpec(spec: dict, default: Reference, thesis: Reference | None = None) -> Reference:
+    """Build a reference from the CLI object ``{"profile", "t0", "tf", "y0", "yf"}``.
+
+    Missing keys are taken from ``default``; ``profile == "thesis"`` gives ``thesis`` (or
+    ``default``) with any given keys overriding its times and values.
+
+    Raises
+    ------
+    ValueError
+        Unknown keys or profile, or values of the wrong size.
+    """
+    allowed = {"profile", "t0", "tf", "y0", "yf"}
+    unknown = set(spec) - allowed
+    if unknown:
+        raise ValueError(f"unknown reference keys {sorted(unknown)}; valid keys: {sorted(allowed)}")
+    base = thesis if thesis is not None else default
+    profile = spec.get("profile", getattr(base, "profile", "cycloidal"))
+    t0 = float(spec.get("t0", base.t0))
+    tf = float(spec.get("tf", base.tf))
+    y0 = np.asarray(spec.get("y0", base.y0), dtype=float).reshape(-1)
+    yf = np.asarray(spec.get("yf", base.yf), dtype=float).reshape(-1)
+    m = base.num_outputs
+    if y0.size != m or yf.size != m:
+        raise ValueError(f"reference y0 and yf must have {m} entries, got {y0.size} and {yf.size}")
+    if profile == "thesis":
+        cls = type(base) if type(base) in PROFILES.values() else Cycloidal
+    elif profile in PROFILES:
+        cls = PROFILES[profile]
+    else:
+        raise ValueError(
+            f"unknown reference profile {profile!r}; valid: {['thesis', *sorted(PROFILES)]}"
+        )
+    return cls(t0, tf, y0, yf)
+
+
+def _factorial(k):
+    return math.factorial(k)

@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# The main job: sets up .venv if needed, then reproduces the thesis result and writes
+# out/report.json and out/figure.png (pass other CLI arguments to override).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+# shellcheck source=bootstrap.sh
+source "$ROOT/scripts/bootstrap.sh"
+cd "$ROOT"
+mkdir -p out
+export MPLBACKEND=Agg
+exec drake-stableinv demo --json out/report.json --plot out/figure.png "$@"
