@@ -15,7 +15,6 @@ Profiles (``tau = (t - t0) / (tf - t0)``):
   constant outside its time range.
 """
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +24,7 @@ __all__ = [
     "Reference",
     "Cycloidal",
     "Quintic",
+    "SmoothPolynomial",
     "TrajectoryReference",
     "ThesisFlexibleJointReference",
     "AsReference",
@@ -217,6 +217,63 @@ class Quintic(Reference):
         return out
 
 
+@dataclass(frozen=True)
+class SmoothPolynomial(Reference):
+    """Rest-to-rest polynomial of degree ``2 k + 1`` whose first ``k`` derivatives vanish at both
+    ends (``k = 2``: :class:`Quintic`; larger ``k`` for systems of higher relative degree, so that
+    ``u_d`` stays smooth).
+
+    Parameters
+    ----------
+    t0, tf : float
+        Start and end [s].
+    y0, yf : (m,) array_like
+        Start and end values.
+    smoothness : int
+        ``k >= 1``.
+    """
+
+    t0: float
+    tf: float
+    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
+    smoothness: int = 3
+    profile = "polynomial"
+
+    def __post_init__(self):
+        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
+        if int(self.smoothness) < 1:
+            raise ValueError(f"smoothness must be >= 1, got {self.smoothness}")
+        object.__setattr__(self, "t0", t0)
+        object.__setattr__(self, "tf", tf)
+        object.__setattr__(self, "y0", y0)
+        object.__setattr__(self, "yf", yf)
+        object.__setattr__(self, "smoothness", int(self.smoothness))
+
+    @property
+    def polynomial_degree(self):
+        return 2 * self.smoothness + 1
+
+    def _shape(self):
+        # s(tau) = int_0^tau c x^k (1 - x)^k dx, normalized so that s(1) = 1
+        k = self.smoothness
+        base = np.polynomial.Polynomial([0.0, 1.0]) ** k * np.polynomial.Polynomial([1.0, -1.0]) ** k
+        s = base.integ()
+        return s / s(1.0)
+
+    def _inner_derivatives(self, t, order):
+        T = self.tf - self.t0
+        tau = (t - self.t0) / T
+        p = self._shape()
+        s = np.empty((order + 1, tau.size))
+        for k in range(order + 1):
+            s[k] = p.deriv(k)(tau) / T**k if k <= p.degree() else 0.0
+        dy = self.yf - self.y0
+        out = s[:, None, :] * dy[None, :, None]
+        out[0] += self.y0[:, None]
+        return out
+
+
 class TrajectoryReference(Reference):
     """A pydrake ``Trajectory`` (column vector valued) as a rest-to-rest reference.
 
@@ -327,6 +384,3 @@ def ReferenceFromSpec(spec: dict, default: Reference, thesis: Reference | None =
         )
     return cls(t0, tf, y0, yf)
 
-
-def _factorial(k):
-    return math.factorial(k)

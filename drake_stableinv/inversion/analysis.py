@@ -280,7 +280,13 @@ def MakeLinearNormalForm(A, B, C, D=None, *, rtol=1e-9) -> LinearNormalForm:
         for k in range(1, n + 1):
             chain.append(row.copy())
             markov = row @ B
-            if np.linalg.norm(markov) > rtol * scale_c * scale_a ** (k - 1) * scale_b:
+            # nonzero beyond both cancellation in row @ B and the round-off accumulated in
+            # row = C_i A^(k-1) (companion forms are badly scaled)
+            noise = max(
+                rtol * 0.1 * np.linalg.norm(row) * scale_b,
+                1e3 * np.finfo(float).eps * scale_c * scale_a ** (k - 1) * scale_b,
+            )
+            if np.linalg.norm(markov) > noise:
                 found = k
                 break
             row = row @ A

@@ -206,7 +206,7 @@ def ComputeLinearStableInverse(
     if k:
         speeds.append(float(np.max(np.abs(report.eigenvalues))))
     if time_step is None:
-        time_step = min(0.05 / max(speeds), (ref.tf - ref.t0) / 100.0)
+        time_step = min(0.02 / max(speeds), (ref.tf - ref.t0) / 200.0)
     if not (np.isfinite(time_step) and time_step > 0):
         raise ValueError(f"time_step must be positive, got {time_step}")
     p = taylor_degree

@@ -89,7 +89,8 @@ class LinkModes:
     -----
     All arrays are float (the modes are evaluated at constant points); the integrals are cached.
     ``mass_matrix``, ``stiffness_matrix``, ``first_moment`` and ``mass_integral`` exclude any tip
-    mass; a model adds ``m_e phi(l) phi(l)^T`` etc. itself (thesis ``rho* = rho + m_e delta(z - l)``).
+    mass; a model adds ``m_e phi(l) phi(l)^T`` etc. itself (thesis
+    ``rho* = rho + m_e delta(z - l)``).
     """
 
     kind: str = "polynomial"

@@ -8,9 +8,10 @@ modes each:
   inertia) at its tip, moving in a horizontal plane (no gravity);
 - its deflection is ``w_i(z, t) = sum_j phi_ij(z) q_ij(t)`` (6.7) with the admissible functions of
   :mod:`drake_stableinv.robots.assumed_modes` (default: the polynomials (6.8));
-- ``theta_1`` is the angle of link 1's hub tangent from the world x axis; ``theta_i`` (``i >= 2``) is
-  the joint rotation measured from the tangent at the tip of link ``i - 1``, so the hub tangent of
-  link ``i`` has the absolute angle ``phi_i = phi_{i-1} + w_{i-1}'(l_{i-1}) + theta_i``;
+- ``theta_1`` is the angle of link 1's hub tangent from the world x axis; ``theta_i``
+  (``i >= 2``) is the joint rotation measured from the tangent at the tip of link ``i - 1``, so
+  the hub tangent of link ``i`` has the absolute angle
+  ``phi_i = phi_{i-1} + w_{i-1}'(l_{i-1}) + theta_i``;
 - a point of link ``i`` is at ``r_i(z) = r_b_i + z e_z_i + w_i(z) e_w_i`` (6.9)-(6.10) with
   ``e_z_i = (cos phi_i, sin phi_i)``, ``e_w_i = (-sin phi_i, cos phi_i)``, ``r_b_{i+1} = r_i(l_i)``;
 - kinetic energy (6.3), (6.17)-(6.18): ``KE = sum_i 1/2 i_b_i phidot_i^2
@@ -121,8 +122,9 @@ class FlexibleArmParams:
     mode_kind : {"polynomial", "clamped_free"}
         Admissible functions: (6.8) or (7.2)-(7.3).
     mode_scale : float or {"tip", "mean_square"}
-        Scale of the admissible functions, see :class:`~drake_stableinv.robots.assumed_modes.LinkModes`
-        (1.0: ``(z/l)^(j+1)`` exactly as (6.8)).
+        Scale of the admissible functions, see
+        :class:`~drake_stableinv.robots.assumed_modes.LinkModes` (1.0: ``(z/l)^(j+1)`` exactly
+        as (6.8)).
     kinematics : {"thesis", "exact"}
         Velocities (6.11)-(6.14) (default) or the exact derivative of (6.9)-(6.10).
     output : {"linear", "arctan"}
@@ -162,7 +164,8 @@ class FlexibleArmParams:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "alpha_d", tuple(float(a) for a in self.alpha_d))
         if any(int(m) != m or m < 0 for m in self.num_modes):
-            raise ValueError(f"FlexibleArmParams: num_modes must be integers >= 0: {self.num_modes}")
+            raise ValueError(
+                f"FlexibleArmParams: num_modes must be integers >= 0: {self.num_modes}")
         object.__setattr__(self, "num_modes", tuple(int(m) for m in self.num_modes))
         if any(x <= 0 for x in self.l):
             raise ValueError(f"FlexibleArmParams: l must be > 0: {self.l}")

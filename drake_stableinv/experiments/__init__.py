@@ -1,0 +1,1 @@
+"""Thesis reproductions behind ``drake-stableinv run ROBOT`` (one module per robot)."""
