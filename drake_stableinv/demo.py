@@ -6,7 +6,6 @@ like ``exp(0.5 t)``.  The stable inverse of a cycloidal move of the output from 
 ``[0, 2]`` s starts acting before ``t0`` (pre-actuation) and replays the output exactly.
 """
 
-import time as _time
 
 import numpy as np
 import scipy.signal
@@ -93,13 +92,13 @@ def _Plot(path, result, log, ref, t_causal, u_causal):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = np.linspace(*result.window, 4000)
+    t = np.linspace(ref.t0 - 6.0, ref.tf + 4.0, 4000)
     fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     ax[0].plot(log.times, log.data["y"][0], label="y (replay of u_d)")
     ax[0].plot(t, ref.value(t)[0], "--", label="y_d")
     ax[0].set_ylabel("output")
     ax[0].legend()
-    ax[1].plot(t, result.u_d.vector_values(t)[0], label="stable inverse u_d")
+    ax[1].plot(t, result.u_d.vector_values(np.clip(t, *result.window))[0], label="stable inverse u_d")
     ax[1].plot(t_causal, np.clip(u_causal, -50, 50), ":", label="causal inverse (clipped)")
     ax[1].axvline(ref.t0, color="k", lw=0.5)
     ax[1].axvline(ref.tf, color="k", lw=0.5)

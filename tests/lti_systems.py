@@ -83,6 +83,7 @@ def InvariantZeros(A, B, C):
     E = np.block([[np.eye(n), np.zeros((n, m))], [np.zeros((p, n)), np.zeros((p, m))]])
     import scipy.linalg
 
-    alpha, beta = scipy.linalg.eig(S, E, homogeneous_eigvals=True)
+    w = scipy.linalg.eig(S, E, right=False, homogeneous_eigvals=True)
+    alpha, beta = w[0], w[1]
     finite = np.abs(beta) > 1e-9 * np.abs(alpha)
     return alpha[finite] / beta[finite]

@@ -63,10 +63,7 @@ def test_replay_reproduces_output_and_inverse_decays(case):
                           initial_state=result.x_d.value(t_a).ravel(), accuracy=1e-12)
     amplitude = float(np.max(np.abs(ref.yf - ref.y0)))
     err = np.max(MaxTrackingError(log.times, log.data["y"], ref))
-    assert err <= 1e-6 * amplitude, (
-        f"replay error {err:.3g} (seed {seed}) window {result.window} {result.info} "
-        f"{zd.eigenvalues} {np.linalg.eigvals(A)} t={log.times[np.argmax(np.abs(log.data['y'] - ref.value(log.times)).max(axis=0))]}"
-    )
+    assert err <= 1e-6 * amplitude, f"replay error {err:.3g} (seed {seed}), zeros {zd.eigenvalues}"
     # Decay to the tolerance at both window ends (relative to the move's scale).
     u = result.u_samples
     x = result.x_samples

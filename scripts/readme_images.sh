@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Regenerates the images shown in README.md (the only generated files that are committed).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+# shellcheck source=bootstrap.sh
+source "$ROOT/scripts/bootstrap.sh"
+cd "$ROOT"
+mkdir -p docs/images
+export MPLBACKEND=Agg
+drake-stableinv demo --quiet --plot docs/images/demo.png --json /dev/null
