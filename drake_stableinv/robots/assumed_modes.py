@@ -38,6 +38,12 @@ _SCALE_NAMES = ("tip", "mean_square")
 _NUM_GAUSS = 96
 
 
+def _ReadOnly(*arrays):
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
 def ClampedFreeRoots(num_modes: int) -> np.ndarray:
     """The first ``num_modes`` positive roots ``x = b l`` of ``1 + cos(x) cosh(x) = 0`` (7.3).
 
@@ -211,7 +217,7 @@ class LinkModes:
             stiff = np.zeros((0, 0))
         first = self.rho * l**2 / (j + 3) * k
         zeroth = self.rho * l / (j + 2) * k
-        return mass, stiff, first, zeroth
+        return _ReadOnly(mass, stiff, first, zeroth)
 
     @cached_property
     def _quadrature_moments(self):
@@ -221,7 +227,7 @@ class LinkModes:
         stiff = self.EI * (pdd * wg) @ pdd.T
         first = self.rho * p @ (wg * zg)
         zeroth = self.rho * p @ wg
-        return 0.5 * (mass + mass.T), 0.5 * (stiff + stiff.T), first, zeroth
+        return _ReadOnly(0.5 * (mass + mass.T), 0.5 * (stiff + stiff.T), first, zeroth)
 
     def _Moments(self):
         if self.kind == "polynomial":
@@ -251,12 +257,12 @@ class LinkModes:
     @cached_property
     def tip_value(self) -> np.ndarray:
         """``(M,)`` ``phi_j(l)`` (dimensionless)."""
-        return self.phi(self.l)
+        return _ReadOnly(self.phi(self.l))[0]
 
     @cached_property
     def tip_slope(self) -> np.ndarray:
         """``(M,)`` ``phi_j'(l)`` [1/m]."""
-        return self.dphi(self.l)
+        return _ReadOnly(self.dphi(self.l))[0]
 
     @property
     def mass(self) -> float:

@@ -46,8 +46,8 @@ Also: the linearized zero-dynamics matrices ``A1 = M_22 - M_21 D_2``, ``A2 = M_2
 ``A3 = M_3 = K_q`` of (6.54)-(6.56) at a configuration, from (6.38)-(6.40).
 """
 
+import functools
 from dataclasses import dataclass, fields
-from functools import lru_cache
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem_
@@ -178,6 +178,12 @@ class FlexibleArmParams:
             raise ValueError(f"FlexibleArmParams: kinematics must be one of {KINEMATICS}")
         if self.output not in OUTPUTS:
             raise ValueError(f"FlexibleArmParams: output must be one of {OUTPUTS}")
+        if not isinstance(self.mode_scale, str):
+            try:
+                object.__setattr__(self, "mode_scale", float(self.mode_scale))
+            except TypeError as err:
+                raise ValueError("FlexibleArmParams: mode_scale must be a number or a name of "
+                                 "LinkModes' scales") from err
         # Build the modes once (validates mode_scale); the result is cached.
         _Chain(self, False)
 
@@ -274,7 +280,7 @@ class FloatingBase:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _LinkData:
     modes: LinkModes
     theta: int          # index of theta_i in q
@@ -285,9 +291,11 @@ class _LinkData:
     slope: np.ndarray   # (M,) phi'(l)
     i_b: float
     alpha_d: float
+    rows: np.ndarray    # (M,) basis rows 2..M+1 of the modes
+    cols: np.ndarray    # (M,) their columns in q
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _ChainData:
     links: tuple
     n: int
@@ -301,7 +309,7 @@ def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:
     return tuple(link.modes for link in _Chain(params, False).links)
 
 
-@lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=256)
 def _Chain(params: FlexibleArmParams, floating: bool) -> _ChainData:
     N = len(params.l)
     nb = 3 if floating else 0
@@ -326,13 +334,34 @@ def _Chain(params: FlexibleArmParams, floating: bool) -> _ChainData:
         slope = modes.tip_slope.copy()
         slope.setflags(write=False)
         links.append(_LinkData(modes=modes, theta=nb + i, q0=q0, M=Mi, Q=Q, b_tip=b_tip,
-                               slope=slope, i_b=params.i_b[i], alpha_d=params.alpha_d[i]))
+                               slope=slope, i_b=params.i_b[i], alpha_d=params.alpha_d[i],
+                               rows=np.arange(2, Mi + 2), cols=np.arange(q0, q0 + Mi)))
         q0 += Mi
     return _ChainData(links=tuple(links), n=q0, nb=nb, N=N, exact=params.kinematics == "exact")
 
 
 def _IsGeneric(*arrays) -> bool:
     return any(np.asarray(a).dtype == object for a in arrays)
+
+
+def _ObjectMath(fn):
+    """Run ``fn`` under ``np.errstate(all="ignore")`` when an argument is an object array.
+
+    numpy reports the floating-point status after object-dtype loops; pydrake's symbolic
+    arithmetic can leave the IEEE "invalid" flag set (observed under pytest), which numpy turns
+    into a spurious RuntimeWarning.  Object arithmetic does no IEEE math of numpy's own, so the
+    check is meaningless there; the float path is unaffected.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if any(isinstance(x, np.ndarray | list | tuple) and _IsGeneric(x)
+               for x in (*args, *kwargs.values())):
+            with np.errstate(all="ignore"):
+                return fn(*args, **kwargs)
+        return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _AsVector(x, n, name):
@@ -374,55 +403,60 @@ def _Inertial(chain: _ChainData, q, v, base: FloatingBase | None, want_bias: boo
     exact = chain.exact
     for link in chain.links:
         a[link.theta] += 1.0
-        Mi, q0 = link.M, link.q0
-        K = Mi + 2
+        Mi, q0, K = link.M, link.q0, link.M + 2
         sl = slice(q0, q0 + Mi)
+        rows, cols = link.rows, link.cols
         phi = phi0 + a @ q
         phid = a @ v
         c, s = np.cos(phi), np.sin(phi)
         ez = np.array([c, s])
         ew = np.array([-s, c])
         qi, vi = q[sl], v[sl]
+        # Basis coefficients of the point velocity Jacobian, J(z) = sum_k b_k(z) Jc[k].
         Jc = np.zeros((K, 2, n), dtype=dt)
         Jc[0] = J_b
-        Jc[1] = np.outer(ew, a)
-        rows = np.arange(2, K)
-        cols = np.arange(q0, q0 + Mi)
+        Jc[1] = ew[:, None] * a[None, :]
         Jc[rows, 0, cols] = ew[0]
         Jc[rows, 1, cols] = ew[1]
-        ez_a = np.outer(ez, a)
+        ez_a = ez[:, None] * a[None, :]
         if exact and Mi:
             Jc[2:] -= qi[:, None, None] * ez_a[None]
-        QJ = np.tensordot(link.Q, Jc, axes=1)
-        M += np.tensordot(Jc, QJ, axes=([0, 1], [0, 1]))
+        Jf = Jc.reshape(K, 2 * n)
+        QJ = (link.Q @ Jf).reshape(2 * K, n)
+        M += Jc.reshape(2 * K, n).T @ QJ
         if link.i_b:
-            M += link.i_b * np.outer(a, a)
+            M += link.i_b * (a[:, None] * a[None, :])
         if want_bias:
+            # Velocity-product accelerations Jdot v, in the same basis.
             Ac = np.zeros((K, 2), dtype=dt)
             Ac[0] = A_b
             Ac[1] = -(phid * phid) * ez
             if Mi:
                 if exact:
-                    Ac[2:] = -(phid * phid) * np.outer(qi, ew) - (2.0 * phid) * np.outer(vi, ez)
+                    Ac[2:] = (-(phid * phid) * qi[:, None] * ew[None, :]
+                              - (2.0 * phid) * vi[:, None] * ez[None, :])
                 else:
-                    Ac[2:] = -phid * np.outer(vi, ez)
-            h += np.tensordot(QJ, Ac, axes=([0, 1], [0, 1]))
+                    Ac[2:] = -phid * vi[:, None] * ez[None, :]
+            h += QJ.T @ Ac.reshape(2 * K)
             if not exact:
+                # Thesis velocities are not exact derivatives: add (Jdot - dV/dq)^T V.
                 Dc = np.zeros((K, 2, n), dtype=dt)
                 Dc[0] = D_b
                 if Mi:
                     Dc[2:] = vi[:, None, None] * ez_a[None]
                     Dc[rows, 0, cols] -= phid * ez[0]
                     Dc[rows, 1, cols] -= phid * ez[1]
-                Vc = Jc @ v  # (K, 2)
-                h += np.tensordot(Dc, link.Q @ Vc, axes=([0, 1], [0, 1]))
-                D_b = np.tensordot(link.b_tip, Dc, axes=1)
+                Df = Dc.reshape(K, 2 * n)
+                Vc = (Jf.reshape(2 * K, n) @ v).reshape(K, 2)
+                h += Df.reshape(2 * K, n).T @ (link.Q @ Vc).reshape(2 * K)
+                D_b = (link.b_tip @ Df).reshape(2, n)
             A_b = link.b_tip @ Ac
-        J_b = np.tensordot(link.b_tip, Jc, axes=1)
+        J_b = (link.b_tip @ Jf).reshape(2, n)
         a[sl] += link.slope
     return M, h
 
 
+@_ObjectMath
 def ArmInertialTerms(params: FlexibleArmParams, q, v, base: FloatingBase | None = None):
     """Mass matrix and Coriolis/centrifugal terms of the arm, optionally on a moving base.
 
@@ -457,6 +491,7 @@ def ArmInertialTerms(params: FlexibleArmParams, q, v, base: FloatingBase | None 
 # --------------------------------------------------------------------------------------------
 
 
+@_ObjectMath
 def MassMatrix(params: FlexibleArmParams, q) -> np.ndarray:
     """Mass matrix ``M(q)``, ``(n, n)``, symmetric positive definite (6.21)."""
     chain = _Chain(params, False)
@@ -464,7 +499,7 @@ def MassMatrix(params: FlexibleArmParams, q) -> np.ndarray:
     return _Inertial(chain, q, np.zeros(chain.n), None, False)[0]
 
 
-@lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=256)
 def _StiffnessDamping(params: FlexibleArmParams):
     chain = _Chain(params, False)
     K = np.zeros((chain.n, chain.n))
@@ -488,6 +523,7 @@ def DampingMatrix(params: FlexibleArmParams) -> np.ndarray:
     return _StiffnessDamping(params)[1]
 
 
+@_ObjectMath
 def BiasTerm(params: FlexibleArmParams, q, v) -> np.ndarray:
     """``c(q, v) = H(q, v) + K q + C v``, ``(n,)``, so that ``M(q) vdot + c(q, v) = B u`` (6.29)."""
     chain = _Chain(params, False)
@@ -497,7 +533,7 @@ def BiasTerm(params: FlexibleArmParams, q, v) -> np.ndarray:
     return _Inertial(chain, q, v, None, True)[1] + K @ q + C @ v
 
 
-@lru_cache(maxsize=256)
+@functools.lru_cache(maxsize=256)
 def _InputOutputMatrices(params: FlexibleArmParams):
     chain = _Chain(params, False)
     B = np.zeros((chain.n, chain.N))
@@ -521,6 +557,7 @@ def OutputMatrix(params: FlexibleArmParams) -> np.ndarray:
     return _InputOutputMatrices(params)[1]
 
 
+@_ObjectMath
 def TipAngles(params: FlexibleArmParams, q) -> np.ndarray:
     """Output ``y`` [rad], ``(N,)``: (6.32) for ``output="linear"``, (6.30) for ``"arctan"``."""
     chain = _Chain(params, False)
@@ -547,6 +584,7 @@ def _SolveGeneric(A, b):
     return x
 
 
+@_ObjectMath
 def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
     """Accelerations ``vdot = M(q)^-1 (B u - c(q, v))``, ``(n,)``."""
     chain = _Chain(params, False)
@@ -561,12 +599,14 @@ def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
     return np.linalg.solve(M, rhs)
 
 
+@_ObjectMath
 def KineticEnergy(params: FlexibleArmParams, q, v):
     """Kinetic energy ``1/2 v^T M(q) v`` [J] (6.21)."""
     v = _AsVector(v, _Chain(params, False).n, "v")
     return 0.5 * (v @ (MassMatrix(params, q) @ v))
 
 
+@_ObjectMath
 def PotentialEnergy(params: FlexibleArmParams, q):
     """Elastic energy ``1/2 q^T K q`` [J] (6.20); there is no gravity."""
     q = _AsVector(q, _Chain(params, False).n, "q")
@@ -597,6 +637,7 @@ def _Frames(params, q, base_pose):
     return out, rb
 
 
+@_ObjectMath
 def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.ndarray:
     """World positions of the link tips ``r_i(l_i)``, ``(N, 2)`` [m].
 
@@ -608,6 +649,7 @@ def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.
     return np.array(tips)
 
 
+@_ObjectMath
 def LinkPolylines(params: FlexibleArmParams, q, num_points: int = 21,
                   base_pose=(0.0, 0.0, 0.0)) -> list[np.ndarray]:
     """Deformed shape of each link (6.9)-(6.10): ``N`` arrays of ``(num_points, 2)`` world points
