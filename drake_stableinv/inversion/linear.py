@@ -19,6 +19,7 @@ import time as _time
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 
 from drake_stableinv.exceptions import NotHyperbolicError, PreviewWindowError
 from drake_stableinv.inversion.analysis import ZeroDynamicsReport
@@ -82,6 +83,51 @@ def _StepMaps(A, E, h, p):
         M[n + j * q : n + (j + 1) * q, n + (j + 1) * q : n + (j + 2) * q] = np.eye(q)
     F = scipy.linalg.expm(M * h)
     return F[:n, :n], F[:n, n:]
+
+
+def _Recurrence(A, steps, inv, f, z0, max_condition=1e4):
+    """``z_0 = z0``, ``z_{i+1} = Phi_{inv[i]} z_i + f_i`` with ``Phi_g = exp(A h_g)``.
+
+    Vectorized in the eigenbasis of ``A`` (one first-order IIR filter per mode and run of equal
+    steps, ``scipy.signal.lfilter``) when its eigenvectors are well conditioned; otherwise a
+    plain loop over the steps.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    steps : list of (h_g, Phi_g)
+    inv : (K-1,) int ndarray
+        Group of each step.
+    f : (n, K-1) ndarray
+    z0 : (n,) ndarray
+
+    Returns
+    -------
+    (n, K) ndarray
+    """
+    n, K1 = f.shape
+    Z = np.empty((n, K1 + 1))
+    Z[:, 0] = z0
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) > max_condition:
+        zc = np.asarray(z0, dtype=float).copy()
+        for i in range(K1):
+            zc = steps[inv[i]][1] @ zc + f[:, i]
+            Z[:, i + 1] = zc
+        return Z
+    g = np.linalg.solve(V, f.astype(complex))
+    w = np.empty((n, K1 + 1), dtype=complex)
+    w[:, 0] = np.linalg.solve(V, np.asarray(z0, dtype=complex))
+    bounds = np.concatenate([[0], np.nonzero(np.diff(inv))[0] + 1, [K1]])
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        h = steps[inv[a]][0]
+        mu = np.exp(lam * h)
+        for j in range(n):
+            w[j, a + 1 : b + 1] = scipy.signal.lfilter(
+                [1.0], [1.0, -mu[j]], g[j, a:b], zi=[mu[j] * w[j, a]]
+            )[0]
+    Z[:, 1:] = np.real(V @ w[:, 1:])
+    return Z
 
 
 def _Taylor(wd, h_steps):
@@ -233,32 +279,26 @@ def ComputeLinearStableInverse(
         z = np.zeros((k, K))
         if ns:
             fs = np.zeros((ns, K - 1))
-            Phis = []
+            steps = []
             for g, _ in enumerate(uniq):
                 idx = np.nonzero(inv == g)[0]
                 Phi, Gam = _StepMaps(A_s, E_s, hs[idx[0]], p)
-                Phis.append(Phi)
+                steps.append((hs[idx[0]], Phi))
                 Wg = W[:, :, idx].transpose(2, 0, 1).reshape(idx.size, -1)
                 fs[:, idx] = Gam @ Wg.T
-            z[:ns, 0] = zs_start
-            zc = zs_start.copy()
-            for i in range(K - 1):
-                zc = Phis[inv[i]] @ zc + fs[:, i]
-                z[:ns, i + 1] = zc
+            z[:ns, :] = _Recurrence(A_s, steps, inv, fs, zs_start)
         if k - ns:
             fu = np.zeros((k - ns, K - 1))
-            Ginv = []
+            steps = []
             for g, _ in enumerate(uniq):
                 idx = np.nonzero(inv == g)[0]
                 Phi, Gam = _StepMaps(A_u, E_u, hs[idx[0]], p)
-                Ginv.append(np.linalg.inv(Phi))
+                Ginv = np.linalg.inv(Phi)
+                steps.append((hs[idx[0]], Ginv))
                 Wg = W[:, :, idx].transpose(2, 0, 1).reshape(idx.size, -1)
-                fu[:, idx] = Gam @ Wg.T
-            z[ns:, -1] = zu_end
-            zc = zu_end.copy()
-            for i in range(K - 2, -1, -1):
-                zc = Ginv[inv[i]] @ (zc - fu[:, i])
-                z[ns:, i] = zc
+                fu[:, idx] = -(Ginv @ (Gam @ Wg.T))
+            # backward in time: z_i = Ginv z_{i+1} - Ginv f_i, a forward recursion in reversed order
+            z[ns:, ::-1] = _Recurrence(-A_u, steps, inv[::-1], fu[:, ::-1], zu_end)
         return times, seg, W, hs, z
 
     def assemble(times, W, z):
