@@ -18,3 +18,6 @@ __all__ = [
     "StableInverseResult",
     "ZeroDynamicsReport",
 ]
+
+# Registers the nonlinear methods "min_energy" and "sweep" of ComputeStableInverse.
+from drake_stableinv.inversion import nonlinear  # noqa: E402, F401

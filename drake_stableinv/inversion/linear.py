@@ -273,9 +273,18 @@ def ComputeLinearStableInverse(
         K = times.size
         W = _WData(ref, times, r, p, lin.y0)  # (p+1, q, K)
         hs = np.diff(times)
-        # group steps by length (a few distinct lengths: one per grid segment)
-        keys = np.round(hs / time_step, 12)
-        uniq, inv = np.unique(keys, return_inverse=True)
+        # Group the steps by grid segment (all steps of a segment have the same length); segments
+        # with the same step share one group, so few matrix exponentials are needed.
+        inv = np.empty(K - 1, dtype=int)
+        uniq = []
+        for a, b in zip(seg[:-1], seg[1:], strict=True):
+            h = (times[b] - times[a]) / (b - a)
+            same = [i for i, hg in enumerate(uniq) if abs(h - hg) <= 1e-12 * hg]
+            g = same[0] if same else len(uniq)
+            if not same:
+                uniq.append(h)
+            inv[a:b] = g
+            hs[a:b] = uniq[g]
         z = np.zeros((k, K))
         if ns:
             fs = np.zeros((ns, K - 1))

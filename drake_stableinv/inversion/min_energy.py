@@ -1,0 +1,98 @@
+"""The equality-constrained least-squares problem of each iteration of Sec. 3.2 (OCD), solved in
+``O(N)`` by a banded factorization.
+
+The thesis minimizes ``sum |u_k|^2`` subject to the linearized, discretized dynamics and
+``y_k = y_d(t_k)`` (3.41)-(3.42) by the pseudo-inverse ``U* = M_alpha^+ (Y_d - M_beta)`` (3.45) of a
+dense ``(n_1 m) x (n_0 m)`` matrix, i.e. ``O(N^3)`` work.  In the coordinates of
+:mod:`drake_stableinv.inversion.reference_dynamics` (where ``y == y_d`` holds by construction and the
+input is a function ``u_k = U(Y_k, z_k)`` of the internal state) one Gauss-Newton (SQP) iteration
+solves the same problem,
+
+    min  1/2 sum_k w_k |J_k dz_k + e_k|^2     s.t.   Dm_k dz_k + Dp_k dz_(k+1) = -D_k,
+
+with ``e_k = nu_k - nu_ref,k`` the current input deviation and ``J_k`` its Jacobian.  It is solved
+exactly by the null-space method, with the null space parameterized by the exponential dichotomy
+of the zero dynamics: with the boundary rows ``C_s`` (kernel: the unstable subspace at the start,
+(A.7)) and ``C_u`` (kernel: the stable subspace at the end, (A.9)) the square banded matrix
+``S = [C_s; dD/dz; C_u]`` of the sweep (:mod:`drake_stableinv.inversion.sweep`) is factorized once,
+and every solution of the constraints is
+
+    dz = dz_p + Z zeta,     S dz_p = [0; -D; 0],     S Z = [I; 0; 0] (first n_s columns), [0; 0; I],
+
+i.e. a particular solution plus the ``d`` boundary layers: stable modes excited at ``t_a``, decaying
+forward, and unstable modes excited at ``t_b``, decaying backward (a well-conditioned basis).  The
+cost then is a ``d``-dimensional weighted least-squares problem in ``zeta``, with a tiny
+Levenberg-Marquardt term ``eps |dz|^2`` for boundary layers that barely change the input (nearly
+equal zero-dynamics modes, as the flexible joint's two slow pairs).  The multipliers of
+the defects (for the merit function) follow from one solve with ``S^T``.  Work: one banded LU
+(``O(N d^3)``) and ``d + 2`` banded solves, linear in the number of samples.
+"""
+
+import numpy as np
+
+from drake_stableinv.inversion.sweep import SolveSweepStep
+
+__all__ = ["SolveMinEnergyStep"]
+
+
+def SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
+    """Gauss-Newton step of the discretized minimum-energy problem (null-space method).
+
+    Parameters
+    ----------
+    J : (N, m, d) ndarray
+        Jacobians of the input deviations ``e_k`` with respect to ``z_k``.
+    w : (N,) ndarray
+        Positive quadrature weights.
+    e : (m, N) ndarray
+        Current input deviations ``nu_k - nu_ref,k``.
+    Dm, Dp : (N-1, d, d) ndarray
+        Jacobians of the collocation defects.
+    D : (d, N-1) ndarray
+        Defects.
+    C_s, C_u : (n_s, d), (n_u, d) ndarray
+        Boundary rows of the dichotomy (:func:`~drake_stableinv.inversion.sweep.SplitBoundaryRows`
+        at the start and at the end equilibrium), ``n_s + n_u = d``.
+    regularization : float
+        Relative weight of the Levenberg-Marquardt term ``|dz|^2`` (changes the step, not the
+        fixed point).
+
+    Returns
+    -------
+    dz : (d, N) ndarray or None
+        None if the problem is singular.
+    lam : (d, N-1) ndarray or None
+        Multipliers of the defects (``sum_k w_k J_k^T (J_k dz_k + e_k) + dD^T lam = 0``).
+    """
+    N, m, d = J.shape
+    ns, nu = C_s.shape[0], C_u.shape[0]
+    dz_p, S = SolveSweepStep(Dm, Dp, D, C_s, np.zeros(ns), C_u, np.zeros(nu))
+    if dz_p is None:
+        return None, None
+    size = N * d
+    Z = np.empty((d, N, d))
+    for i in range(d):
+        rhs = np.zeros(size)
+        if i < ns:
+            rhs[i] = 1.0
+        else:
+            rhs[size - nu + (i - ns)] = 1.0
+        Z[:, :, i] = S.Solve(rhs).reshape(N, d).T
+    sw = np.sqrt(w)
+    # weighted residual r(zeta) = sqrt(w_k) (J_k (dz_p,k + Z_k zeta) + e_k), stacked over k
+    JZ = np.einsum("kaj,jki->kai", J, Z) * sw[:, None, None]  # (N, m, d)
+    r0 = (np.einsum("kaj,jk->ak", J, dz_p) + e) * sw[None, :]  # (m, N)
+    # Levenberg-Marquardt term eps |dz|^2 (relative 1e-12): it fixes the step along boundary
+    # layers that barely change u (nearly equal zero-dynamics modes) and not the fixed point.
+    H_scale = float(np.max(w[:, None, None] * np.abs(np.swapaxes(J, 1, 2) @ J)))
+    root_eps = np.sqrt(regularization * max(H_scale, 1e-300))
+    A = np.vstack([JZ.reshape(N * m, d), root_eps * Z.transpose(1, 0, 2).reshape(N * d, d)])
+    b = np.concatenate([-r0.T.reshape(N * m), -root_eps * dz_p.T.reshape(N * d)])
+    zeta = np.linalg.lstsq(A, b, rcond=None)[0]
+    dz = dz_p + np.einsum("jki,i->jk", Z, zeta)
+    # multipliers: S^T [alpha; lam; beta] = -(grad of the cost at the new point); alpha = beta = 0
+    grad = (np.einsum("kaj,ak->jk", J, (np.einsum("kaj,jk->ak", J, dz) + e) * w[None, :])
+            + root_eps**2 * dz)
+    y = S.Solve(-grad.T.ravel(), transpose=True)
+    lam = y[ns : ns + (N - 1) * d].reshape(N - 1, d).T
+    return dz, lam

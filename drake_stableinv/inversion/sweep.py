@@ -1,0 +1,150 @@
+"""The linear two-point boundary-value problem of each iteration of Appendix A, and its solve.
+
+Each Newton iteration of the ``"sweep"`` method (:mod:`drake_stableinv.inversion.nonlinear`)
+linearizes the collocated reference dynamics (2.29) along the current iterate, which gives the
+discrete form of the linear time-varying problem (A.1)
+
+    Dm_k dz_k + Dp_k dz_(k+1) = -D_k,        k = 0 .. N-2,
+
+with the split boundary conditions (A.2) written as the equalities (A.6)-(A.9),
+
+    C_s (z_0 - z_eq,a) = 0,        C_u (z_(N-1) - z_eq,b) = 0,
+
+relative to the equilibria of the zero dynamics at the start and at the end of the move (which
+differ when ``y0 != yf``).  ``ker C_s`` is the unstable invariant subspace of the zero dynamics
+linearized at the start equilibrium and ``ker C_u`` the stable one at the end equilibrium; both come
+from an ordered real Schur decomposition (:func:`SplitBoundaryRows`), so complex and repeated
+eigenvalues need no (generalized) eigenvectors.  (A.7) and (A.9) use left eigenvectors ``Y_s A``;
+any matrix with the same kernel gives the same condition, and the orthonormal complement of the
+Schur basis is the best conditioned one.
+
+The thesis solves the linear problem by the Riccati sweep (A.10)-(A.18).  Here the discretized
+problem is solved directly: ordered as ``[C_s rows; D_0; ...; D_(N-2); C_u rows]`` against the
+unknowns ``[dz_0, ..., dz_(N-1)]`` the matrix is banded (lower bandwidth ``n_s + d - 1``, upper
+``2 d - 1 - n_s``), and its LU factorization with partial pivoting (LAPACK ``gbtrf``) costs
+``O(N d^3)``.  This is "an equally stable method": the exponential dichotomy that makes the sweep
+work (stable modes fixed at ``t_a``, unstable ones at ``t_b``) is exactly what makes this
+almost-block-diagonal system well conditioned, and it cannot suffer the finite escape of the
+Riccati solution ``S(t)`` of (A.16).
+"""
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg.lapack import dgbtrf, dgbtrs
+
+__all__ = ["SplitBoundaryRows", "BandedMatrix", "SolveSweepStep"]
+
+
+def SplitBoundaryRows(A_zd: np.ndarray, subspace: str) -> np.ndarray:
+    """Rows ``C`` whose kernel is an invariant subspace of ``A_zd`` ((A.6)-(A.9)).
+
+    Parameters
+    ----------
+    A_zd : (d, d) ndarray
+        Linearized zero dynamics at an equilibrium (hyperbolic).
+    subspace : {"unstable", "stable"}
+        ``"unstable"``: ``ker C = E^u`` (``C = C_s`` of (A.7), the condition at ``t_a``);
+        ``"stable"``: ``ker C = E^s`` (``C = C_u`` of (A.9), at ``t_b``).
+
+    Returns
+    -------
+    (d - dim E, d) ndarray
+        Orthonormal rows.
+    """
+    d = A_zd.shape[0]
+    if d == 0:
+        return np.zeros((0, 0))
+    sort = {"unstable": "rhp", "stable": "lhp"}[subspace]
+    _, Q, k = scipy.linalg.schur(A_zd, output="real", sort=sort)
+    return Q[:, k:].T.copy()
+
+
+class BandedMatrix:
+    """A square banded matrix assembled from ``(row, col, value)`` triplets, LU-factorized once
+    (LAPACK ``gbtrf``, partial pivoting) and solved many times (``gbtrs``).
+
+    Parameters
+    ----------
+    size : int
+    rows, cols : int ndarrays
+    values : float ndarray
+        Triplets; the positions must be distinct.
+    """
+
+    def __init__(self, size, rows, cols, values):
+        rows = np.asarray(rows).ravel()
+        cols = np.asarray(cols).ravel()
+        values = np.asarray(values, dtype=float).ravel()
+        self.size = int(size)
+        self.kl = int(max(0, np.max(rows - cols))) if rows.size else 0
+        self.ku = int(max(0, np.max(cols - rows))) if rows.size else 0
+        ab = np.zeros((2 * self.kl + self.ku + 1, self.size), order="F")
+        ab[self.kl + self.ku + rows - cols, cols] = values
+        lu, ipiv, info = dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
+        if info < 0:  # pragma: no cover - argument error
+            raise ValueError(f"dgbtrf: illegal argument {-info}")
+        self.singular = info > 0
+        self._lu, self._ipiv = lu, ipiv
+
+    def Solve(self, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
+        """``A^-1 rhs`` (or ``A^-T rhs``) for ``rhs (size,)``."""
+        x, info = dgbtrs(self._lu, self.kl, self.ku, np.asarray(rhs, dtype=float), self._ipiv,
+                         trans=1 if transpose else 0)
+        if info != 0:  # pragma: no cover
+            raise ValueError(f"dgbtrs failed ({info})")
+        return x
+
+
+def BlockTriplets(row_start, col_start, blocks):
+    """Triplets of a stack of dense blocks ``blocks (K, a, b)`` placed at ``(row_start[k],
+    col_start[k])``."""
+    K, a, b = blocks.shape
+    i = np.asarray(row_start)[:, None, None] + np.arange(a)[None, :, None]
+    j = np.asarray(col_start)[:, None, None] + np.arange(b)[None, None, :]
+    i, j = np.broadcast_arrays(i, j)
+    return i.ravel(), j.ravel(), blocks.ravel()
+
+
+def SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
+    """Newton step of the collocated two-point problem with split boundary conditions.
+
+    Parameters
+    ----------
+    Dm, Dp : (N-1, d, d) ndarray
+        ``dD_k/dz_k`` and ``dD_k/dz_(k+1)``.
+    D : (d, N-1) ndarray
+        Collocation defects.
+    C_s : (n_s, d) ndarray
+        Start condition rows; ``r_s = C_s (z_0 - z_eq,a)`` ``(n_s,)``.
+    C_u : (n_u, d) ndarray
+        End condition rows; ``r_u = C_u (z_(N-1) - z_eq,b)`` ``(n_u,)``.
+
+    Returns
+    -------
+    dz : (d, N) ndarray or None
+        None if the banded matrix is exactly singular.
+    matrix : BandedMatrix
+        The factorization (for further right-hand sides ``[r_s; vec(D^T); r_u]``).
+    """
+    K, d, _ = Dm.shape
+    N = K + 1
+    ns, nu = C_s.shape[0], C_u.shape[0]
+    if ns + nu != d:
+        raise ValueError(f"boundary conditions: {ns} + {nu} rows for d = {d}")
+    k = np.arange(K)
+    rs = ns + k * d
+    parts = [
+        BlockTriplets([0], [0], C_s[None]),
+        BlockTriplets(rs, k * d, Dm),
+        BlockTriplets(rs, (k + 1) * d, Dp),
+        BlockTriplets([ns + K * d], [K * d], C_u[None]),
+    ]
+    rows = np.concatenate([p[0] for p in parts])
+    cols = np.concatenate([p[1] for p in parts])
+    vals = np.concatenate([p[2] for p in parts])
+    mat = BandedMatrix(N * d, rows, cols, vals)
+    rhs = -np.concatenate([r_s, D.T.ravel(), r_u])
+    if mat.singular:
+        return None, mat
+    dz = mat.Solve(rhs)
+    return dz.reshape(N, d).T, mat
