@@ -8,3 +8,4 @@ cd "$ROOT"
 mkdir -p docs/images
 export MPLBACKEND=Agg
 drake-stableinv demo --quiet --plot docs/images/demo.png --json /dev/null
+drake-stableinv run flexible-joint --quiet --plot docs/images/flexible_joint.png --json /dev/null
