@@ -135,6 +135,20 @@ def _check_move(t0, tf, y0, yf):
     return float(t0), float(tf), y0, yf
 
 
+def _FreezeMove(ref):
+    """Validate and freeze the move fields of a frozen dataclass reference."""
+    t0, tf, y0, yf = _check_move(ref.t0, ref.tf, ref.y0, ref.yf)
+    for name, value in (("t0", t0), ("tf", tf), ("y0", y0), ("yf", yf)):
+        object.__setattr__(ref, name, value)
+
+
+def _ScaleShape(ref, s):
+    """``y0 + (yf - y0) s`` for a normalized shape and its derivatives ``s (order+1, N)``."""
+    out = s[:, None, :] * (ref.yf - ref.y0)[None, :, None]
+    out[0] += ref.y0[:, None]
+    return out
+
+
 @dataclass(frozen=True)
 class Cycloidal(Reference):
     """Cycloidal rest-to-rest move ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.
@@ -154,11 +168,7 @@ class Cycloidal(Reference):
     profile = "cycloidal"
 
     def __post_init__(self):
-        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
-        object.__setattr__(self, "t0", t0)
-        object.__setattr__(self, "tf", tf)
-        object.__setattr__(self, "y0", y0)
-        object.__setattr__(self, "yf", yf)
+        _FreezeMove(self)
 
     def _inner_derivatives(self, t, order):
         T = self.tf - self.t0
@@ -171,10 +181,7 @@ class Cycloidal(Reference):
         for k in range(2, order + 1):
             # d^k/dtau^k (tau - sin(w tau)/w) = -w^(k-1) sin(w tau + k pi / 2)
             s[k] = -(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
-        dy = self.yf - self.y0
-        out = s[:, None, :] * dy[None, :, None]
-        out[0] += self.y0[:, None]
-        return out
+        return _ScaleShape(self, s)
 
 
 @dataclass(frozen=True)
@@ -198,11 +205,7 @@ class Quintic(Reference):
     polynomial_degree = 5
 
     def __post_init__(self):
-        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
-        object.__setattr__(self, "t0", t0)
-        object.__setattr__(self, "tf", tf)
-        object.__setattr__(self, "y0", y0)
-        object.__setattr__(self, "yf", yf)
+        _FreezeMove(self)
 
     def _inner_derivatives(self, t, order):
         T = self.tf - self.t0
@@ -211,10 +214,7 @@ class Quintic(Reference):
         s = np.empty((order + 1, tau.size))
         for k in range(order + 1):
             s[k] = p.deriv(k)(tau) / T**k if k <= 5 else 0.0
-        dy = self.yf - self.y0
-        out = s[:, None, :] * dy[None, :, None]
-        out[0] += self.y0[:, None]
-        return out
+        return _ScaleShape(self, s)
 
 
 @dataclass(frozen=True)
@@ -241,13 +241,9 @@ class SmoothPolynomial(Reference):
     profile = "polynomial"
 
     def __post_init__(self):
-        t0, tf, y0, yf = _check_move(self.t0, self.tf, self.y0, self.yf)
         if int(self.smoothness) < 1:
             raise ValueError(f"smoothness must be >= 1, got {self.smoothness}")
-        object.__setattr__(self, "t0", t0)
-        object.__setattr__(self, "tf", tf)
-        object.__setattr__(self, "y0", y0)
-        object.__setattr__(self, "yf", yf)
+        _FreezeMove(self)
         object.__setattr__(self, "smoothness", int(self.smoothness))
 
     @property
@@ -268,10 +264,7 @@ class SmoothPolynomial(Reference):
         s = np.empty((order + 1, tau.size))
         for k in range(order + 1):
             s[k] = p.deriv(k)(tau) / T**k if k <= p.degree() else 0.0
-        dy = self.yf - self.y0
-        out = s[:, None, :] * dy[None, :, None]
-        out[0] += self.y0[:, None]
-        return out
+        return _ScaleShape(self, s)
 
 
 class TrajectoryReference(Reference):
