@@ -1,0 +1,1 @@
+"""Optimal trajectory planning (thesis Chapter 7) on ``MathematicalProgram``."""
