@@ -6,6 +6,8 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 # shellcheck source=bootstrap.sh
 source "$ROOT/scripts/bootstrap.sh"
 cd "$ROOT"
+# headless Chromium for the Meshcat rendering test (skipped with a reason when it cannot be had)
+bash "$ROOT/scripts/install_chromium.sh" >&2 || true
 export DRAKE_DEPRECATION_RUNTIME_SEVERITY=error
 export STABLEINV_SHORT=1 MPLBACKEND=Agg
 set +e

@@ -75,6 +75,11 @@ from drake_stableinv.robots.space_robot import (
     TipCoordinatePlant,
 )
 from drake_stableinv.trajectories import PROFILES
+from drake_stableinv.visualization import (
+    AddMeshcatArguments,
+    MaybeAnimate,
+    SpaceRobotTipPathFromOutput,
+)
 
 __all__ = [
     "PARAMETERS",
@@ -798,6 +803,7 @@ def ExtraArguments(parser: argparse.ArgumentParser):
     for flag, kwargs in _FLAGS:
         if flag not in existing:
             parser.add_argument(flag, **kwargs)
+    AddMeshcatArguments(parser)
 
 
 def Run(params, reference_spec, gains, start_time, progress, plot_path, extra) -> dict:
@@ -829,6 +835,11 @@ def Run(params, reference_spec, gains, start_time, progress, plot_path, extra) -
                         reference_spec=reference_spec, gains=SpaceRobotGains.FromDict(gains),
                         start_time=start_time, progress=progress)
     report = MakeReport(exp)
+    if exp.sim is not None:
+        MaybeAnimate(extra, exp.sim["times"], exp.sim["x"], params.Robot(), progress=progress,
+                     desired_tip_path=SpaceRobotTipPathFromOutput(
+                         params.Robot(), exp.inverse_reference.value(exp.sim["planned_times"]),
+                         exp.sim["planned_spacecraft"]))
     if plot_path:
         PlotExperiment(exp, plot_path)
         progress(f"figure written to {plot_path}")
