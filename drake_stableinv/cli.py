@@ -171,6 +171,9 @@ def _MakeParser(robot_modules):
     demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
     demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
     demo.add_argument("--quiet", action="store_true", help="no progress messages")
+    from drake_stableinv.studies import AddStudyParser
+
+    AddStudyParser(sub)
     return parser
 
 
@@ -192,6 +195,8 @@ def main(argv=None) -> int:
     mods = _LoadRobotModules()
     parser = _MakeParser(mods)
     args = parser.parse_args(argv)
+    if args.command == "study":
+        return args.handler(args)
     try:
         if args.command == "demo":
             from drake_stableinv import demo
