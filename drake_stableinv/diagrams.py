@@ -56,19 +56,45 @@ class SimulationLog:
     runtime_s: float
 
 
+def _LogPeriod(logger):
+    """The publish period [s] of a periodic ``VectorLogSink`` (None if it logs per step).
+
+    pydrake does not bind the logger's periodic-event attributes, so the period is read off a tiny
+    simulation of the logger alone (a system without state: the simulator jumps event to event).
+    """
+    context = logger.CreateDefaultContext()
+    logger.get_input_port().FixValue(context, np.zeros(logger.get_input_port().size()))
+    sim = Simulator(logger, context)
+    sim.Initialize()
+    for horizon in (1.0, 100.0):
+        sim.AdvanceTo(horizon)
+        times = logger.GetLog(context).sample_times()
+        if len(times) >= 2:
+            return float(times[1] - times[0])
+    return None
+
+
 def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=None, plant_name="plant",
                     accuracy=1e-10, max_step=None):
     """Run a Drake ``Simulator`` from ``start_time`` to ``end_time``.
 
+    Drake's periodic events never fire at negative times, so a periodic logger records nothing
+    before ``t = 0``.  When ``start_time < 0`` this function samples the loggers' inputs itself on
+    the same grid (``k * period`` for ``k < 0``), so the returned log covers the whole run.
+
     Parameters
     ----------
     diagram : Diagram
+        The closed loop (or open-loop) diagram containing ``loggers``.
     loggers : dict of VectorLogSink
+        Name -> logger; each appears as a row block of :attr:`SimulationLog.data`.
     start_time, end_time : float
-        [s].
+        Simulated interval [s].
     initial_state : (n,) ndarray, optional
         Continuous state of the subsystem ``plant_name`` at ``start_time`` (default: its default
         context state).
+    plant_name : str
+        Name of the subsystem whose state ``initial_state`` sets.
     accuracy : float
         Integrator accuracy (error-controlled integrator).
     max_step : float, optional
@@ -77,9 +103,13 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     Returns
     -------
     SimulationLog
+        Samples on the loggers' uniform grid over ``[start_time, end_time]``.
     """
     import time as _time
 
+    if not (np.isfinite(start_time) and np.isfinite(end_time) and end_time > start_time):
+        raise ValueError(f"SimulateDiagram needs finite start_time < end_time; got "
+                         f"[{start_time}, {end_time}]")
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     ctx.SetTime(start_time)
@@ -90,16 +120,38 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     integ.set_target_accuracy(accuracy)
     if max_step is not None:
         integ.set_maximum_step_size(max_step)
-    sim.Initialize()
+    pre_times, pre_data = [], {name: [] for name in loggers}
+    periods = {name: _LogPeriod(logger) for name, logger in loggers.items()} if start_time < 0 else {}
+    periodic = [p for p in periods.values() if p is not None]
     t = _time.perf_counter()
+    sim.Initialize()
+    if periodic:
+        if any(abs(p - periodic[0]) > 1e-12 * periodic[0] for p in periodic):
+            raise ValueError(f"SimulateDiagram: loggers with different periods {periods} cannot be "
+                             "merged before t = 0; give them one period")
+        period = periodic[0]
+        k0 = int(np.ceil(start_time / period - 1e-9))
+        for k in range(k0, 0):
+            tk = k * period
+            if tk > ctx.get_time():
+                sim.AdvanceTo(tk)
+            pre_times.append(ctx.get_time())
+            for name, logger in loggers.items():
+                if periods[name] is not None:
+                    pre_data[name].append(
+                        np.array(logger.get_input_port().Eval(logger.GetMyContextFromRoot(ctx))))
     sim.AdvanceTo(end_time)
     runtime = _time.perf_counter() - t
     data = {}
     times = None
     for name, logger in loggers.items():
         log = logger.FindLog(ctx)
-        times = log.sample_times()
-        data[name] = log.data()
+        log_times, values = log.sample_times(), log.data()
+        if pre_data[name]:
+            log_times = np.concatenate([pre_times, log_times])
+            values = np.hstack([np.array(pre_data[name]).T, values])
+        times = log_times
+        data[name] = values
     return SimulationLog(times=np.asarray(times), data=data, runtime_s=runtime)
 
 

@@ -142,3 +142,28 @@ def test_cli_errors_are_one_line(capsys):
     assert cli.main(["run", "flexible-joint", "--set", "nonsense=1"]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "valid names" in err[0]
+
+
+def test_simulation_log_covers_negative_start_times():
+    """Drake's periodic loggers skip t < 0; SimulateDiagram samples that part itself, on the same
+    grid, so metrics over a non-causal window see the pre-actuation interval."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, Integrator, LogVectorOutput
+
+    from drake_stableinv.diagrams import SimulateDiagram
+
+    builder = DiagramBuilder()
+    rate = builder.AddSystem(ConstantVectorSource([1.5, -2.0]))
+    plant = builder.AddNamedSystem("plant", Integrator(2))
+    builder.Connect(rate.get_output_port(), plant.get_input_port())
+    loggers = {"x": LogVectorOutput(plant.get_output_port(), builder, 0.05),
+               "rate": LogVectorOutput(rate.get_output_port(), builder, 0.05)}
+    log = SimulateDiagram(builder.Build(), loggers, start_time=-0.42, end_time=0.31,
+                          initial_state=[1.0, 0.0])
+    expected_times = 0.05 * np.arange(-8, 7)  # -0.40 ... 0.30; -0.42 is off the grid
+    np.testing.assert_allclose(log.times, expected_times, atol=1e-12)
+    exact = np.array([1.0, 0.0])[:, None] + np.outer([1.5, -2.0], expected_times + 0.42)
+    np.testing.assert_allclose(log.data["x"], exact, atol=1e-9)
+    assert log.data["rate"].shape == (2, len(expected_times))
+    with pytest.raises(ValueError, match="start_time < end_time"):
+        SimulateDiagram(None, {}, start_time=1.0, end_time=0.0)
