@@ -41,6 +41,18 @@ class CliError(Exception):
 def ApplySettings(params, settings):
     """Return ``params`` (a frozen dataclass) with ``NAME=VALUE`` overrides applied.
 
+    Parameters
+    ----------
+    params : dataclass instance
+        The robot's parameters (its ``PARAMETERS()``).
+    settings : list of str or None
+        The ``--set`` items, ``"NAME=VALUE"`` with ``NAME`` a field of ``params``.
+
+    Returns
+    -------
+    dataclass instance
+        A copy with the overrides (``params`` itself when there are none).
+
     Raises
     ------
     CliError
@@ -79,7 +91,25 @@ def ApplySettings(params, settings):
 
 
 def ParseJsonArgument(text, flag):
-    """Parse a JSON object given inline or as a path to a JSON file."""
+    """Parse a JSON object given inline or as a path to a JSON file.
+
+    Parameters
+    ----------
+    text : str or None
+        The flag's value: inline JSON (starting with ``{``) or a path to a JSON file.
+    flag : str
+        The flag's name, for the error message (e.g. ``"--gains"``).
+
+    Returns
+    -------
+    dict or None
+        None when ``text`` is None.
+
+    Raises
+    ------
+    CliError
+        Not JSON, or not a JSON object.
+    """
     if text is None:
         return None
     source = text
@@ -127,7 +157,14 @@ def _jsonable(obj):
 
 
 def WriteReport(report, path):
-    """Write ``report`` as JSON to ``path`` (``"-"``: stdout)."""
+    """Write ``report`` as JSON (indented, numpy values converted, no NaN) to ``path``.
+
+    Parameters
+    ----------
+    report : dict
+    path : str
+        File to write (its folder is created), or ``"-"`` for stdout.
+    """
     text = json.dumps(_jsonable(report), indent=2, allow_nan=False)
     if path == "-":
         sys.stdout.write(text + "\n")
@@ -191,7 +228,19 @@ def _LoadRobotModules():
 
 
 def main(argv=None) -> int:
-    """Entry point of the ``drake-stableinv`` console script; returns the exit status."""
+    """Entry point of the ``drake-stableinv`` console script.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 on success, 2 for bad input or a failed inversion (one line on stderr),
+        130 when interrupted; ``study`` returns the study's own status.
+    """
     mods = _LoadRobotModules()
     parser = _MakeParser(mods)
     args = parser.parse_args(argv)

@@ -29,7 +29,24 @@ def MakeDemoPlant() -> LinearSystem:
 
 
 def Run(progress=print, plot_path=None) -> dict:
-    """Analyse, invert, simulate; return the report (and write the figure)."""
+    """Analyse, invert, simulate the linear demo plant; return the report (``drake-stableinv demo``).
+
+    The plant ``10 (s^2 - s + 4) / ((s^2 + 0.4 s + 9)(s^2 + 0.6 s + 25))`` (non-minimum phase),
+    a cycloidal move ``0 -> 1`` on ``[0, 2]`` s, the open-loop replay of ``u_d`` from ``x_d(t_a)``
+    and the diverging causal inverse (forward Euler from rest).
+
+    Parameters
+    ----------
+    progress : callable(str)
+        Receives progress messages.
+    plot_path : str, optional
+        Where to write the figure (PNG); none when None.
+
+    Returns
+    -------
+    dict
+        The report (DESIGN.md section 3 keys).
+    """
     plant = MakeDemoPlant()
     ref = Cycloidal(0.0, 2.0, [0.0], [1.0])
     zd = AnalyzeZeroDynamics(plant, plant.CreateDefaultContext())

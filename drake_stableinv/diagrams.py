@@ -49,7 +49,17 @@ def MakeFeedforwardDiagram(plant, result, *, input_port=None, output_port=None, 
 
 @dataclass
 class SimulationLog:
-    """Logged signals on a uniform grid: ``times (N,)``, ``data`` mapping names to ``(d, N)``."""
+    """Logged signals on a uniform grid.
+
+    Attributes
+    ----------
+    times : (N,) ndarray
+        Sample times [s].
+    data : dict of str to (d, N) ndarray
+        Logger name -> samples, one column per time.
+    runtime_s : float
+        Wall time of the simulation [s].
+    """
 
     times: np.ndarray
     data: dict

@@ -21,6 +21,13 @@ class StableInversionError(RuntimeError):
 class NotHyperbolicError(StableInversionError):
     """The zero dynamics has eigenvalues on (or numerically at) the imaginary axis.
 
+    Parameters
+    ----------
+    message : str
+        What failed and what to do (shown to the user).
+    eigenvalues : (k,) array_like of complex
+        The offending eigenvalues [1/s].
+
     Attributes
     ----------
     eigenvalues : (k,) complex ndarray
@@ -35,6 +42,15 @@ class NotHyperbolicError(StableInversionError):
 class RelativeDegreeError(StableInversionError):
     """The vector relative degree is not defined (decoupling matrix singular, an output that no
     input reaches, a direct feedthrough), at the start or somewhere along the iterate.
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    time : float, optional
+        Time [s] at which the relative degree was lost, if along a trajectory.
+    state : ndarray, optional
+        State at that time.
 
     Attributes
     ----------
@@ -53,6 +69,13 @@ class RelativeDegreeError(StableInversionError):
 class PreviewWindowError(StableInversionError):
     """The inverse has not decayed to the tolerance at a window end.
 
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    needed_window : (float, float), optional
+        A window ``(t_a, t_b)`` [s] that is long enough.
+
     Attributes
     ----------
     needed_window : tuple of float
@@ -67,10 +90,23 @@ class PreviewWindowError(StableInversionError):
 class ConvergenceError(StableInversionError):
     """An iteration did not converge (or diverged).
 
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    history : sequence of float
+        The convergence measure of each iteration.
+    time : float, optional
+        Time [s] where a divergence was detected, if along a trajectory.
+    state : ndarray, optional
+        State at that time.
+
     Attributes
     ----------
     history : list of float
         The convergence measure of each iteration.
+    time : float or None
+    state : ndarray or None
     """
 
     def __init__(self, message, history=(), time=None, state=None):

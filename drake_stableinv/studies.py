@@ -107,6 +107,8 @@ def SimulateTracking(diagram, loggers, *, start_time: float, end_time: float, in
         before ``t = 0``: from a negative start the grid ``start_time + k * grid_step`` up to
         ``t = 0`` is logged by forced publishes (``VectorLogSink``'s default triggers include
         ``kForced``), and the periodic events take over from ``t = 0``.
+    plant_name : str
+        Name of the subsystem whose state ``initial_state`` sets.
 
     Returns
     -------
@@ -273,6 +275,12 @@ class TwoLinkStudy:
         Inversion method of the nominal inverse.
     num_modes : int
         Assumed modes per link.
+    name : str
+        Robot name (as on the command line, the report's ``robot``).
+    num_outputs : int
+        Outputs of the robot (entries of each ``max_error``).
+    baseline_name : str
+        The comparator, for the report.
     """
 
     nominal: object = None
@@ -309,7 +317,14 @@ class TwoLinkStudy:
         return ch6, ref, start, end, acc, period
 
     def Prepare(self) -> dict:
-        """The nominal inverse and the nominal computed-torque feedforward."""
+        """The nominal inverse and the nominal computed-torque feedforward (computed once,
+        shared by all samples).
+
+        Returns
+        -------
+        dict
+            ``{"inverse", "feedforward", "method"}``.
+        """
         from drake_stableinv.control.computed_torque import MakeFeedforwardTrajectory
         from drake_stableinv.inversion import ComputeStableInverse
         from drake_stableinv.robots.flexible_arm import FlexibleArm
@@ -324,7 +339,20 @@ class TwoLinkStudy:
         return {"inverse": _Lightweight(inverse), "feedforward": ff, "method": inverse.method}
 
     def Simulate(self, prepared, params) -> dict:
-        """Both closed loops on the arm ``params`` (a ``TwoLinkParams``)."""
+        """Both closed loops on one sampled arm.
+
+        Parameters
+        ----------
+        prepared : dict
+            From :meth:`Prepare`.
+        params : TwoLinkParams
+            The sampled arm.
+
+        Returns
+        -------
+        dict
+            ``{"max_error", "baseline_max_error"}``, per output [rad].
+        """
         from drake_stableinv.control.computed_torque import MakeComputedTorqueDiagram
         from drake_stableinv.robots.flexible_arm import FlexibleArm
 
@@ -375,6 +403,13 @@ class FlexibleJointStudy:
     log_period : float
         Grid step [s] (run report: 1e-3).
     method : str
+        Inversion method of the nominal inverse.
+    name : str
+        Robot name (as on the command line, the report's ``robot``).
+    num_outputs : int
+        Outputs of the robot (entries of each ``max_error``).
+    baseline_name : str
+        The comparator, for the report.
     """
 
     nominal: object = None
@@ -410,6 +445,13 @@ class FlexibleJointStudy:
         return ch5, ref, start, end
 
     def Prepare(self) -> dict:
+        """The nominal inverse (computed once, shared by all samples).
+
+        Returns
+        -------
+        dict
+            ``{"inverse", "method"}``.
+        """
         from drake_stableinv.inversion import ComputeStableInverse
         from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
 
@@ -420,6 +462,20 @@ class FlexibleJointStudy:
         return {"inverse": _Lightweight(inverse), "method": inverse.method}
 
     def Simulate(self, prepared, params) -> dict:
+        """Both closed loops on one sampled robot.
+
+        Parameters
+        ----------
+        prepared : dict
+            From :meth:`Prepare`.
+        params : FlexibleJointParams
+            The sampled robot.
+
+        Returns
+        -------
+        dict
+            ``{"max_error", "baseline_max_error"}``, per output [rad].
+        """
         from drake_stableinv.control.io_linearization import MakeIoLinearizationDiagram
         from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
 
@@ -442,6 +498,7 @@ class FlexibleJointStudy:
                 "baseline_max_error": MaxTrackingError(log_c.times, log_c.data["y"], ref, start)}
 
     def Settings(self) -> dict:
+        """The resolved simulation settings (for the report)."""
         _, ref, start, end = self._Settings()
         return {"reference": ref.to_dict(), "start_time": start, "end_time": end,
                 "accuracy": self.accuracy, "grid_step": self.log_period, "method": self.method,
@@ -499,6 +556,19 @@ def SampleParameters(nominal, names, samples: int, spread: float, seed: int) -> 
 
     The draws come from ``numpy.random.default_rng(seed)`` as one ``(samples, len(names))`` array,
     so sample ``i`` is the same for every ``samples > i``.
+
+    Parameters
+    ----------
+    nominal : dataclass instance
+        The nominal parameters.
+    names : sequence of str
+        Fields of ``nominal`` to sample.
+    samples : int
+        Number of parameter sets, ``>= 1``.
+    spread : float
+        Relative half-width, ``0 <= spread < 1``.
+    seed : int
+        Seed of the generator, ``>= 0``.
 
     Returns
     -------
@@ -560,7 +630,17 @@ def _RunDaskTask(case, shipped, index, params):
 class ProgressPrinter:
     """A progress callback ``(done, total)`` that prints one line to ``stream`` at most every
     ``interval`` seconds (and at the end, if it printed before), with an estimate of the time
-    left.  Short runs print nothing."""
+    left.  Short runs print nothing.
+
+    Parameters
+    ----------
+    label : str
+        Prefix of the lines.
+    interval : float
+        Least time between lines [s].
+    stream : file-like, optional
+        Default: ``sys.stderr`` (at the time of printing).
+    """
 
     def __init__(self, label: str = "study", interval: float = 2.0, stream=None):
         self._label = label
@@ -700,6 +780,14 @@ def _Stats(values):
 def Summarize(rows, nominal=None) -> dict:
     """Per-output statistics over the successful rows.
 
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of the study (``max_error``, ``baseline_max_error`` per output, ``error`` None on
+        success).
+    nominal : dict, optional
+        The nominal plant's row, copied into the summary.
+
     Returns
     -------
     dict
@@ -837,6 +925,15 @@ def AddStudyParser(subparsers):
                               [--json PATH|-] [--quiet]
 
     The parser's ``handler`` default is :func:`RunStudyCli`.
+
+    Parameters
+    ----------
+    subparsers : argparse action of ``add_subparsers()``
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The ``study`` parser.
     """
     p = subparsers.add_parser(
         "study", help="closed-loop robustness to sampled parameter uncertainty",
@@ -869,8 +966,18 @@ def AddStudyParser(subparsers):
 
 
 def RunStudyCli(args) -> int:
-    """Run ``drake-stableinv study`` for parsed ``args``; returns the exit status (errors: one line
-    on stderr, status 2)."""
+    """Run ``drake-stableinv study`` for parsed ``args`` (errors: one line on stderr, status 2).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed by the parser of :func:`AddStudyParser`.
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     try:
         if args.samples < 1:
             raise ValueError(f"--samples must be >= 1, got {args.samples}")
@@ -966,7 +1073,20 @@ class ErrorScan:
 
 
 def FitExponentialRate(T, error) -> float:
-    """``beta`` of the least-squares fit ``ln error = a - beta T``."""
+    """``beta`` of the least-squares fit ``ln error = a - beta T``.
+
+    Parameters
+    ----------
+    T : (k,) array_like
+        Truncation times [s], ``k >= 2``.
+    error : (k,) array_like
+        Positive errors.
+
+    Returns
+    -------
+    float
+        [1/s].
+    """
     T = np.asarray(T, dtype=float)
     e = np.asarray(error, dtype=float)
     if T.size < 2 or np.any(e <= 0):
@@ -975,7 +1095,19 @@ def FitExponentialRate(T, error) -> float:
 
 
 def FitPowerLaw(delta, error) -> float:
-    """``k`` of the least-squares fit ``ln error = a + k ln delta``."""
+    """``k`` of the least-squares fit ``ln error = a + k ln delta``.
+
+    Parameters
+    ----------
+    delta : (k,) array_like
+        Positive amplitudes, ``k >= 2``.
+    error : (k,) array_like
+        Positive errors.
+
+    Returns
+    -------
+    float
+    """
     d = np.asarray(delta, dtype=float)
     e = np.asarray(error, dtype=float)
     if d.size < 2 or np.any(e <= 0) or np.any(d <= 0):
@@ -1007,6 +1139,17 @@ def TruncationErrorScan(plant, feedback, inverse, truncation_times, *, rest_stat
         The start equilibrium.
     end_time : float, optional
         Default ``tf + 1 s``.
+    integrator : str
+        Error-controlled scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``.
+    accuracy : float
+        Integrator accuracy.
+    log_period : float
+        Logger period [s] (the error grid).
+    output_port : int, str or None
+        The plant's output (default as
+        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
+    state_port : str
+        The plant's full-state output port read by ``gamma``.
 
     Returns
     -------
@@ -1057,6 +1200,17 @@ def FeedforwardPerturbationScan(plant, feedback, inverse, amplitudes, perturbati
         E.g. ``x_d(start_time)`` (then the unperturbed error is only the inverse's accuracy).
     end_time : float, optional
         Default ``tf + 1 s``.
+    integrator : str
+        Error-controlled scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``.
+    accuracy : float
+        Integrator accuracy.
+    log_period : float
+        Logger period [s] (the error grid).
+    output_port : int, str or None
+        The plant's output (default as
+        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
+    state_port : str
+        The plant's full-state output port read by ``gamma``.
 
     Returns
     -------

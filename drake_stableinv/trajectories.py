@@ -93,7 +93,18 @@ class Reference:
         return out
 
     def value(self, t) -> np.ndarray:
-        """``y_d(t)``, ``(m,)`` for a scalar ``t`` or ``(m, N)`` for an array."""
+        """The reference ``y_d(t)``.
+
+        Parameters
+        ----------
+        t : float or (N,) array_like
+            Times [s] (any, also outside ``[t0, tf]``).
+
+        Returns
+        -------
+        ndarray
+            ``(m,)`` for a scalar ``t``, ``(m, N)`` for an array (rad, m).
+        """
         v = self.Derivatives(t, 0)[0]
         return v[:, 0] if np.ndim(t) == 0 else v
 
@@ -101,8 +112,21 @@ class Reference:
         raise NotImplementedError
 
     def ToPiecewisePolynomial(self, num_segments: int = 200) -> PiecewisePolynomial:
-        """A cubic-Hermite ``PiecewisePolynomial`` of the move on ``[t0, tf]`` (for plotting and
-        for feeding Drake systems)."""
+        """A cubic-Hermite ``PiecewisePolynomial`` of the move on ``[t0, tf]``.
+
+        For plotting and for feeding Drake systems; values and first derivatives are exact at
+        the knots.
+
+        Parameters
+        ----------
+        num_segments : int
+            Uniform segments on ``[t0, tf]``.
+
+        Returns
+        -------
+        PiecewisePolynomial
+            ``(m, 1)`` valued.
+        """
         t = np.linspace(self.t0, self.tf, num_segments + 1)
         d = self.Derivatives(t[:-1], 1)
         end = self._inner_derivatives(np.array([self.tf]), 1)
@@ -248,6 +272,7 @@ class SmoothPolynomial(Reference):
 
     @property
     def polynomial_degree(self):
+        """Degree ``2 k + 1`` of the move's polynomial, ``k = smoothness``."""
         return 2 * self.smoothness + 1
 
     def _shape(self):
@@ -303,6 +328,8 @@ class TrajectoryReference(Reference):
             self._breaks = np.array([self.t0, self.tf])
 
     def breaks(self):
+        """Times [s] where the reference may lose smoothness (the segment times of a
+        ``PiecewisePolynomial``, else ``t0`` and ``tf``)."""
         return self._breaks
 
     def _derivative(self, k):
@@ -332,7 +359,23 @@ PROFILES = {"cycloidal": Cycloidal, "quintic": Quintic}
 
 
 def AsReference(y_d) -> Reference:
-    """Wrap ``y_d`` (a :class:`Reference` or a pydrake ``Trajectory``) as a :class:`Reference`."""
+    """Wrap ``y_d`` as a :class:`Reference`.
+
+    Parameters
+    ----------
+    y_d : Reference or pydrake.trajectories.Trajectory
+        A reference (returned as is) or a column-vector trajectory (wrapped in a
+        :class:`TrajectoryReference`).
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    ValueError
+        Any other type.
+    """
     if isinstance(y_d, Reference):
         return y_d
     if isinstance(y_d, Trajectory):
@@ -348,6 +391,20 @@ def ReferenceFromSpec(spec: dict, default: Reference, thesis: Reference | None =
 
     Missing keys are taken from ``default``; ``profile == "thesis"`` gives ``thesis`` (or
     ``default``) with any given keys overriding its times and values.
+
+    Parameters
+    ----------
+    spec : dict
+        ``{"profile": "thesis" | "cycloidal" | "quintic", "t0": s, "tf": s, "y0": [..],
+        "yf": [..]}``, every key optional (SI units).
+    default : Reference
+        Source of the missing keys.
+    thesis : Reference, optional
+        The chapter's own reference, for ``profile="thesis"`` (default: ``default``).
+
+    Returns
+    -------
+    Reference
 
     Raises
     ------

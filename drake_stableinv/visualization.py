@@ -216,10 +216,21 @@ def _Samples(times, states, params, base_poses):
 
 
 def TipPath(params, states, *, base_poses=None) -> np.ndarray:
-    """World position of the last link's tip for each column of ``states``, ``(2, K)`` [m].
+    """World position of the last link's tip for each column of ``states``.
 
-    ``states`` is ``(d, K)`` as in :func:`ArmGeometry` (for example a desired state ``x_d``
-    sampled on a grid); ``base_poses`` ``(3, K)`` likewise.
+    Parameters
+    ----------
+    params : FlexibleArmParams or SpaceRobotParams
+    states : (d, K) array_like
+        One state per column, as ``state`` of :func:`ArmGeometry` (for example a desired state
+        ``x_d`` sampled on a grid); a ``(d,)`` vector is one sample.
+    base_poses : (3, K) array_like, optional
+        Per sample, as ``base_pose`` of :func:`ArmGeometry`.
+
+    Returns
+    -------
+    (2, K) ndarray
+        [m].
     """
     _CheckParams(params)
     states = np.asarray(states, dtype=float)
@@ -238,9 +249,24 @@ def TipPath(params, states, *, base_poses=None) -> np.ndarray:
 
 
 def SpaceRobotTipPathFromOutput(params, y, spacecraft_poses) -> np.ndarray:
-    """World tip positions ``(2, K)`` [m] of space-robot outputs ``y (2, K)`` (7.16)-(7.17) with
-    the spacecraft at ``spacecraft_poses (3, K)`` (for example the planned motion).
+    """World tip positions of space-robot outputs ``y`` (7.16)-(7.17) with the spacecraft at
+    ``spacecraft_poses`` (for example the planned motion).
 
+    Parameters
+    ----------
+    params : SpaceRobotParams
+    y : (2, K) array_like
+        Outputs [m] (a ``(2,)`` vector is one sample).
+    spacecraft_poses : (3, K) array_like
+        ``(x0, y0, theta0)`` [m, m, rad] per sample.
+
+    Returns
+    -------
+    (2, K) ndarray
+        [m].
+
+    Notes
+    -----
     ``y`` is the tip relative to the hub of link 1 in the body frame, ``y2`` along the body
     vertical axis and ``y1`` along the body ``-x`` axis (:mod:`drake_stableinv.robots.space_robot`):
     ``tip = (x0, y0) + R(theta0) ((d, h) + (-y1, y2))`` (exact for ``output="exact"``).
@@ -536,7 +562,20 @@ def _FitCamera(meshcat: Meshcat, bounds, margin: float, aspect: float = 4.0 / 3.
 
 def WriteStaticHtml(meshcat: Meshcat, path) -> str:
     """Write ``meshcat.StaticHtml()`` (the scene and its animation, self-contained, viewable
-    offline) to ``path``, creating its folder; returns the absolute path."""
+    offline) to ``path``, creating its folder.
+
+    Parameters
+    ----------
+    meshcat : pydrake.geometry.Meshcat
+        Holds the scene and the animation (e.g. after :func:`AnimateArm`).
+    path : str or path-like
+        The HTML file to write.
+
+    Returns
+    -------
+    str
+        The absolute path written.
+    """
     path = os.path.abspath(os.fspath(path))
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "w", encoding="utf-8") as f:
@@ -550,9 +589,15 @@ def WriteStaticHtml(meshcat: Meshcat, path) -> str:
 
 
 def AddMeshcatArguments(parser):
-    """Add ``--meshcat`` and ``--meshcat-html PATH`` to an argparse parser (once: a second call
-    on the same parser does nothing, so every experiment module may call it on the shared
-    ``run`` parser)."""
+    """Add ``--meshcat`` and ``--meshcat-html PATH`` to an argparse parser.
+
+    Once: a second call on the same parser does nothing, so every experiment module may call it on
+    the shared ``run`` parser.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser or argument group
+    """
     existing = set(parser._option_string_actions)  # noqa: SLF001 - argparse has no public query
     if "--meshcat" not in existing:
         parser.add_argument("--meshcat", action="store_true",

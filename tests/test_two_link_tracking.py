@@ -4,12 +4,14 @@ the stable inverse of the default cycloidal tip moves, Approach II tracking with
 ``diagrams/two_link_tip_tracking.py`` (drake_stableinv.experiments.two_link,
 drake_stableinv.control.computed_torque)."""
 
+import base64
 import dataclasses
 import fcntl
 import importlib.util
 import json
 import os
 import pathlib
+import re
 import types
 
 import numpy as np
@@ -387,6 +389,26 @@ def test_report_has_every_key(thesis_run):
     assert "<html" in text.lower() and len(text) > 100_000
 
 
+def test_meshcat_html_records_the_tracking_run(thesis_run):
+    """``--meshcat-html``: the static recording holds the two deformed links of every frame of
+    the closed-loop run (0 to tf + 6 s = 9 s at 30 frames/s: frames 0..270), hubs, tips, the
+    actual and the desired tip path, under ``/two_link``."""
+    html = thesis_run[3].read_text(encoding="utf-8")
+    chunks = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    assert chunks, "no embedded Meshcat commands in the HTML"
+    payload = b"".join(base64.b64decode(c) for c in chunks)
+    last = round((tl.DefaultReference().tf + tl.SIMULATION_TAIL_S) * 30.0)
+    assert last == 270
+    for path in ("/two_link/link1/frame_00000/centerline", "/two_link/link2/frame_00000/ribbon",
+                 f"/two_link/link1/frame_{last:05d}/ribbon",
+                 f"/two_link/link2/frame_{last:05d}/centerline", "/two_link/hub1", "/two_link/hub2",
+                 "/two_link/tip1", "/two_link/tip2", "/two_link/tip_path",
+                 "/two_link/desired_tip_path"):
+        assert path.encode() in payload, path
+    assert f"/two_link/link1/frame_{last + 1:05d}".encode() not in payload
+    assert b".visible" in payload  # the per-frame visibility tracks
+
+
 def test_report_eigenvalues(thesis_run):
     r = thesis_run[1]
     zd = _complex(r["zero_dynamics_eigenvalues"])
@@ -459,8 +481,10 @@ def _load_script():
 
 def test_diagram_script_short(tmp_path, capsys):
     mod = _load_script()
-    path = tmp_path / "r.json"
-    assert mod.main(["--short", "--json", str(path)]) == 0
+    path, png = tmp_path / "r.json", tmp_path / "fig.png"
+    assert mod.main(["--short", "--json", str(path), "--plot", str(png)]) == 0
+    # the figure of Figs. 6.4, 6.6 and 6.7 (PlotExperiment)
+    assert png.stat().st_size > 20_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = json.loads(path.read_text())
     assert r["robot"] == "two-link" and "tuned" not in r["baseline"]
     assert "replay_max_error" not in r["inverse"]

@@ -93,7 +93,22 @@ def PdFeedback(gains) -> MatrixGain:
 
 
 def FeedbackGain(feedback) -> np.ndarray | None:
-    """The state gain ``K`` of ``gamma(x) = -K x`` for ``PdGains`` or a matrix, else ``None``."""
+    """The state gain ``K`` of ``gamma(x) = -K x`` for ``PdGains`` or a matrix, else ``None``.
+
+    Parameters
+    ----------
+    feedback : PdGains, (m, n) array_like, System or callable
+        The feedback ``gamma``; a system or a factory has no gain matrix (``None``).
+
+    Returns
+    -------
+    (m, n) ndarray or None
+
+    Raises
+    ------
+    ValueError
+        A matrix that is not finite and 2-D.
+    """
     if isinstance(feedback, PdGains):
         return feedback.StateGain()
     if isinstance(feedback, System) or callable(feedback):
@@ -175,6 +190,16 @@ def CloneSystem(system, what: str = "system") -> System:
     By scalar conversion to AutoDiffXd and back (Python ``TemplateSystem`` s keep their port names
     and parameters this way; pydrake's ``Clone()`` of a Python system returns a wrapper whose
     ports are renamed ``wrapped_*``), else ``Clone()``.
+
+    Parameters
+    ----------
+    system : System
+    what : str
+        What the system is, for the error message.
+
+    Returns
+    -------
+    System
 
     Raises
     ------
@@ -599,6 +624,14 @@ def MakeLinearPlant(A, B, C, D=None) -> Diagram:
 
     Drake's ``LinearSystem`` has ports ``u0`` / ``y0`` only; this diagram wraps one whose output is
     ``[C x + D u; x]`` and splits it.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    C : (p, n) array_like
+    D : (p, m) array_like, optional
+        Default zero.
 
     Returns
     -------

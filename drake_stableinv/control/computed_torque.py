@@ -124,6 +124,30 @@ def ComputedTorqueController_(T):
     """
 
     class Impl(LeafSystem_[T]):
+        """The computed-torque law (6.71) on the rigid model, with joint PD feedback.
+
+        ``u = M11(theta_d) theta_d'' + H1(theta_d, theta_d') - Kd (theta' - theta_d')
+        - Kp (theta - theta_d)``, no state, direct feedthrough.  Ports: inputs ``state``, the
+        plant's ``x = [q, v]`` ``(2 n,)`` (only ``theta = q[:N]`` and ``theta' = v[:N]`` are
+        used), and ``reference``, ``[theta_d; theta_d'; theta_d'']`` ``(3 N,)`` [rad, rad/s,
+        rad/s^2]; output ``u``, joint torques ``(N,)`` [N m].
+
+        Parameters
+        ----------
+        params : FlexibleArmParams, optional
+            The arm (the controller uses its rigid model); default Table 6.1.
+        Kp, Kd : float, (N,) or (N, N) array_like
+            Proportional [N m/rad] and derivative [N m s/rad] gains (a scalar or a diagonal is
+            expanded).
+
+        Raises
+        ------
+        TypeError
+            ``params`` is not a :class:`FlexibleArmParams`.
+        ValueError
+            Gains of the wrong shape or not finite.
+        """
+
         def _construct(self, params: FlexibleArmParams | None = None, Kp=0.0, Kd=0.0,
                        converter=None):
             LeafSystem_[T].__init__(self, converter)
@@ -144,12 +168,15 @@ def ComputedTorqueController_(T):
             Impl._construct(self, other._params, other._Kp, other._Kd, converter=converter)
 
         def get_state_input_port(self):
+            """The input port ``state``, the plant's ``x = [q, v]`` ``(2 n,)``."""
             return self._state_port
 
         def get_reference_input_port(self):
+            """The input port ``reference``, ``[theta_d; theta_d'; theta_d'']`` ``(3 N,)``."""
             return self._ref_port
 
         def get_u_output_port(self):
+            """The output port ``u``, joint torques ``(N,)`` [N m]."""
             return self._u_port
 
         def params(self) -> FlexibleArmParams:
@@ -184,6 +211,17 @@ def MakeFeedforwardTrajectory(params: FlexibleArmParams, reference, t_start: flo
     Cubic Hermite on ``[t_start, t_end]`` with knots at most ``step`` apart and at the
     reference's breaks (where its derivative may jump), the knot derivatives by central
     differences (one-sided at a break) of :func:`RigidInverseDynamics` along the reference.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+        The arm (its rigid model).
+    reference : Reference
+        ``theta_d = y_d``, ``(N,)`` [rad].
+    t_start, t_end : float
+        Span [s], ``t_start < t_end``.
+    step : float
+        Largest knot spacing [s].
 
     Returns
     -------

@@ -192,6 +192,11 @@ def ReducedModelState(x):
     """The reduced model's state read from the full state ``x = [q, v]`` (10,):
     ``q_r = [x_p, y_p, theta_l, theta_r]`` and their rates (the platform's rotation dropped).
 
+    Parameters
+    ----------
+    x : (10,) array_like
+        ``[x_p, y_p, theta_l, theta_r, theta_p]`` and their rates [m, rad, m/s, rad/s].
+
     Returns
     -------
     q_r, v_r : (4,) ndarrays

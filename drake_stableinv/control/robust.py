@@ -92,6 +92,11 @@ def LinearizedErrorDynamics(plant, feedback, context, *, input_port=None, output
         ``gamma`` (see :func:`drake_stableinv.control.approaches.FeedbackFactory`).
     context : Context of ``plant``
         State ``x_eq`` and input ``u_eq`` of the expansion point.
+    input_port, output_port : int, str or None
+        The plant's input / output port (index or name; default as
+        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
+    state_port : str
+        The plant's full-state output port read by ``gamma``.
 
     Returns
     -------
@@ -117,10 +122,20 @@ def MechanicalInputMatrix(plant):
     """``g(x) = [0; M(q)^-1 B]`` of a mechanical plant (the MechanicalModel protocol:
     ``num_positions()``, ``MassMatrix(q)``, ``InputMatrix()``).
 
+    Parameters
+    ----------
+    plant : MechanicalModel
+        A plant with ``num_positions()``, ``MassMatrix(q)`` and ``InputMatrix()``.
+
     Returns
     -------
     callable
         ``g(x) -> (2 n_q, m) ndarray`` for a state ``x = [q, v]``.
+
+    Raises
+    ------
+    ValueError
+        A protocol method is missing, or ``InputMatrix()`` has the wrong number of rows.
     """
     for name in ("num_positions", "MassMatrix", "InputMatrix"):
         if not hasattr(plant, name):
@@ -146,7 +161,9 @@ def InputMatrixFromSystem(plant, *, input_port=None, step: float = 1.0):
     Parameters
     ----------
     plant : System
-        Continuous-time, with the input ``input_port`` (default: the only one or ``"u"``).
+        Continuous-time, with the input ``input_port``.
+    input_port : int, str or None
+        The input (index or name; default: the only one or ``"u"``).
     step : float
         Input perturbation [input units].
 
@@ -246,12 +263,15 @@ class RobustTerm(LeafSystem):
         self._out = self.DeclareVectorOutputPort("nu0", BasicVector(m), self._Calc)
 
     def get_x_input_port(self):
+        """The input port ``x``, the plant's state ``(n,)``."""
         return self._x
 
     def get_x_d_input_port(self):
+        """The input port ``x_d``, the desired state ``(n,)``."""
         return self._x_d
 
     def get_nu0_output_port(self):
+        """The output port ``nu0``, the robust term ``(m,)`` [input units]."""
         return self._out
 
     @property
@@ -260,13 +280,41 @@ class RobustTerm(LeafSystem):
         return self._P.copy()
 
     def Epsilon(self, t: float) -> float:
-        """``eps0 exp(-beta0 (t - t_ref))`` of (4.38), or ``eps0`` for (4.47)."""
+        """``eps0 exp(-beta0 (t - t_ref))`` of (4.38), or ``eps0`` for (4.47).
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+
+        Returns
+        -------
+        float
+        """
         if self._beta0 == 0.0:
             return self._eps0
         return self._eps0 * float(np.exp(-self._beta0 * (t - self._t_ref)))
 
     def Evaluate(self, x, x_d, t: float) -> np.ndarray:
-        """``nu_0(x_e, t)`` for the states ``x``, ``x_d`` ``(n,)`` at time ``t`` [s]."""
+        """``nu_0(x_e, t) = -rho mu / (||mu|| + eps(t))``, ``mu = rho g(x)^T 2 P x_e``.
+
+        Parameters
+        ----------
+        x, x_d : (n,) array_like
+            Plant and desired state; ``x_e = x - x_d``.
+        t : float
+            Time [s].
+
+        Returns
+        -------
+        (m,) ndarray
+            [input units]; zero when ``mu = 0``.
+
+        Raises
+        ------
+        ValueError
+            ``rho(x_e, t)`` negative or not finite, or ``g(x)`` of the wrong shape.
+        """
         x = np.asarray(x, dtype=float)
         x_e = x - np.asarray(x_d, dtype=float)
         rho = float(self._rho(x_e, t))
@@ -309,6 +357,11 @@ def MakeRobustTerm(plant, feedback, context, rho, *, eps0: float = 1e-3, beta0: 
         Of the Lyapunov equation (default identity).
     input_matrix : callable, optional
         ``g(x)`` (overrides the default).
+    input_port, output_port : int, str or None
+        The plant's input / output port (index or name; default as
+        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
+    state_port : str
+        The plant's full-state output port read by ``gamma``.
 
     Returns
     -------
@@ -367,8 +420,19 @@ class MatchedUncertainty(LeafSystem):
 
     @classmethod
     def InputDisturbance(cls, num_states: int, disturbance) -> "MatchedUncertainty":
-        """``Delta = d(t)``: ``disturbance`` is a callable ``d(t) -> (m,)`` or a constant
-        vector."""
+        """``Delta = d(t)``, an input disturbance.
+
+        Parameters
+        ----------
+        num_states : int
+            Size of the plant's state.
+        disturbance : callable or array_like
+            ``d(t) -> (m,)`` or a constant ``(m,)`` vector [input units].
+
+        Returns
+        -------
+        MatchedUncertainty
+        """
         if callable(disturbance):
             m = np.atleast_1d(np.asarray(disturbance(0.0))).size
             return cls(num_states, m, lambda t, x, u: disturbance(t))
@@ -377,14 +441,45 @@ class MatchedUncertainty(LeafSystem):
 
     @classmethod
     def ActuatorGainError(cls, num_states: int, gain) -> "MatchedUncertainty":
-        """``Delta = (k - 1) u``: the actuators deliver ``k u`` (``gain = k``, per input)."""
+        """``Delta = (k - 1) u``: the actuators deliver ``k u``.
+
+        Parameters
+        ----------
+        num_states : int
+            Size of the plant's state.
+        gain : float or (m,) array_like
+            ``k`` per input (1: exact actuators).
+
+        Returns
+        -------
+        MatchedUncertainty
+        """
         k = np.atleast_1d(np.asarray(gain, dtype=float)).copy()
         return cls(num_states, k.size, lambda t, x, u: (k - 1.0) * u)
 
     @classmethod
     def ViscousFriction(cls, num_states: int, coefficients, velocity_indices) -> "MatchedUncertainty":
-        """``Delta_i = -b_i x[velocity_indices[i]]``: unmodelled viscous joint friction [N m s/rad]
-        on the actuated joints' rates."""
+        """``Delta_i = -b_i x[velocity_indices[i]]``: unmodelled viscous friction on the actuated
+        joints' rates.
+
+        Parameters
+        ----------
+        num_states : int
+            Size of the plant's state.
+        coefficients : (m,) array_like
+            ``b_i`` [N m s/rad] (per input).
+        velocity_indices : (m,) array_like of int
+            Index in ``x`` of the rate each input acts on.
+
+        Returns
+        -------
+        MatchedUncertainty
+
+        Raises
+        ------
+        ValueError
+            Different numbers of coefficients and indices.
+        """
         b = np.atleast_1d(np.asarray(coefficients, dtype=float)).copy()
         idx = np.atleast_1d(np.asarray(velocity_indices, dtype=int)).copy()
         if b.size != idx.size:

@@ -138,8 +138,23 @@ class FlexibleJointGains:
 
     @classmethod
     def FromDict(cls, d):
-        """From the CLI's ``--gains`` object ``{"a_p": .., "a_d": .., "io_poles": [..]}`` (every
-        key optional; unknown keys are an error listing the valid ones)."""
+        """The gains of the CLI's ``--gains`` object.
+
+        Parameters
+        ----------
+        d : dict or None
+            ``{"a_p": .., "a_d": .., "io_poles": [..]}``, every key optional (missing keys keep
+            the defaults; None gives all defaults).
+
+        Returns
+        -------
+        FlexibleJointGains
+
+        Raises
+        ------
+        ValueError
+            Not a dict, unknown keys (the message lists the valid ones), or bad values.
+        """
         if d is None:
             return cls()
         if not isinstance(d, dict):
@@ -169,15 +184,37 @@ class FlexibleJointGains:
 
 
 def RestState(y0: float) -> np.ndarray:
-    """The equilibrium at rest with output ``y0`` [rad]: ``q = [0, 0, y0, y0, 0]``, ``v = 0``
-    (springs relaxed, zero torque), shape ``(10,)``."""
+    """The equilibrium at rest with output ``y0``: ``q = [0, 0, y0, y0, 0]``, ``v = 0``
+    (springs relaxed, zero torque).
+
+    Parameters
+    ----------
+    y0 : float
+        Output ``theta_l - theta_p`` [rad].
+
+    Returns
+    -------
+    (10,) ndarray
+        The state ``x = [q, v]``.
+    """
     x = np.zeros(10)
     x[2] = x[3] = float(y0)
     return x
 
 
 def MakeStartContext(plant, y0: float):
-    """A context of ``plant`` at :func:`RestState` ``(y0)`` with ``u = 0``."""
+    """A context of ``plant`` at rest (:func:`RestState`) with the input fixed to zero.
+
+    Parameters
+    ----------
+    plant : FlexibleJointPlant
+    y0 : float
+        Output of the rest state [rad].
+
+    Returns
+    -------
+    pydrake.systems.framework.Context
+    """
     context = plant.CreateDefaultContext()
     context.SetContinuousState(RestState(y0))
     plant.GetInputPort("u").FixValue(context, np.zeros(1))
@@ -186,7 +223,18 @@ def MakeStartContext(plant, y0: float):
 
 def MakeDesiredRelativeRotorTrajectory(result) -> PiecewisePolynomial:
     """``z_d = [th_r - th_p, th_r' - th_p']_d`` from the inverse's ``x_d``, exactly (the same
-    polynomial pieces, combined)."""
+    polynomial pieces, combined).
+
+    Parameters
+    ----------
+    result : StableInverseResult
+        Of the flexible-joint plant (state ``[q, v]``, ``q = [x_p, y_p, th_l, th_r, th_p]``).
+
+    Returns
+    -------
+    PiecewisePolynomial
+        ``(2,)`` [rad, rad/s] on the inverse's window.
+    """
     x_d = result.x_d
     mats = []
     for i in range(x_d.get_number_of_segments()):
@@ -257,6 +305,8 @@ def ClosedLoopEigenvalues(diagram, state, time: float, plant_name: str = "plant"
         Plant state of the expansion point.
     time : float
         Time of the expansion point [s] (choose one where the sources are at rest).
+    plant_name : str
+        Name of the plant subsystem.
 
     Returns
     -------
@@ -292,6 +342,8 @@ def SimulateClosedLoop(diagram, loggers, *, start_time: float, end_time: float, 
         A scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``.
     accuracy : float
         Target accuracy of the error-controlled integrator.
+    plant_name : str
+        Name of the subsystem whose state ``initial_state`` sets.
 
     Returns
     -------
@@ -350,6 +402,18 @@ def CausalInverse(params: FlexibleJointParams, reference, *, t_start: float, t_e
     ``exp(Re(lambda_u) t)``.  Integration (DOP853, rtol 1e-10) stops when ``|th_p|`` reaches
     ``max_platform_angle`` [rad].
 
+    Parameters
+    ----------
+    params : FlexibleJointParams
+    reference : Reference
+        Scalar output reference [rad].
+    t_start, t_end : float
+        Integration span [s], ``t_start < t_end``.
+    max_platform_angle : float
+        Stop when ``|th_p|`` reaches it [rad].
+    num_samples : int
+        Points of the returned uniform grid on ``[t_start, t_stop]``.
+
     Returns
     -------
     CausalInverseResult
@@ -394,9 +458,30 @@ def CausalInverse(params: FlexibleJointParams, reference, *, t_start: float, t_e
 
 
 def GrowthRate(times, signal, t_from: float, t_to: float) -> float:
-    """Exponential growth rate [1/s] of an oscillating signal: the least-squares slope of
-    ``log |s|`` at the local maxima of ``|s|`` in ``[t_from, t_to]`` (exact, ``sigma``, for
-    ``e^(sigma t) sin(omega t + phi)``)."""
+    """Exponential growth rate [1/s] of an oscillating signal.
+
+    The least-squares slope of ``log |s|`` at the local maxima of ``|s|`` in ``[t_from, t_to]``
+    (exact, ``sigma``, for ``e^(sigma t) sin(omega t + phi)``).
+
+    Parameters
+    ----------
+    times : (N,) array_like
+        Sample times [s].
+    signal : (N,) array_like
+        Samples ``s``.
+    t_from, t_to : float
+        Span of the peaks used [s].
+
+    Returns
+    -------
+    float
+        [1/s].
+
+    Raises
+    ------
+    ValueError
+        Fewer than 3 peaks in the span.
+    """
     times = np.asarray(times)
     s = np.abs(np.asarray(signal))
     i = np.arange(1, s.size - 1)
@@ -617,6 +702,16 @@ def MakeReport(exp: FlexibleJointExperiment) -> dict:
     (pre- and post-actuation refined to 1e-4 s), ``tracking.end_time``,
     ``tracking.max_error_from_desired_state``, ``tracking.integrator``, ``baseline.u_peak``,
     ``baseline.closed_loop_eigenvalues`` and, with the causal inverse, ``causal_inverse``.
+
+    Parameters
+    ----------
+    exp : FlexibleJointExperiment
+        From :func:`RunExperiment`.
+
+    Returns
+    -------
+    dict
+        JSON-ready.
     """
     ref = exp.reference
     inv = exp.inverse.ReportDict()
@@ -675,8 +770,20 @@ def _FineSamples(window):
 
 
 def PlotExperiment(exp: FlexibleJointExperiment, path: str):
-    """What Fig. 5.2 shows (y, y_d; u_d with pre- and post-actuation marked), the Fig. 5.3
-    comparator, and the causal inverse; written to ``path`` (PNG)."""
+    """Figures 5.2 and 5.3 and the causal inverse, written to a PNG file.
+
+    Panels: ``y`` and ``y_d`` [rad] with the Fig. 5.3 comparator (I/O linearization); the
+    tracking errors [rad]; Fig. 5.2's ``u_d`` [N m] with the pre- and post-actuation intervals
+    marked; ``|u|`` [N m] on a log scale for the stable inverse, the causal inverse and the
+    comparator.
+
+    Parameters
+    ----------
+    exp : FlexibleJointExperiment
+        From :func:`RunExperiment`.
+    path : str or path-like
+        Output PNG file.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

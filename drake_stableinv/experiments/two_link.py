@@ -212,8 +212,25 @@ class TwoLinkGains:
 
     @classmethod
     def FromDict(cls, d):
-        """From the CLI's ``--gains`` object ``{"Kp": .., "Kd": .., "ct_Kp": .., "ct_Kd": ..}``
-        (every key optional; unknown keys are an error listing the valid ones)."""
+        """The gains of the CLI's ``--gains`` object.
+
+        Parameters
+        ----------
+        d : dict or None
+            ``{"Kp": .., "Kd": .., "ct_Kp": .., "ct_Kd": ..}``, every key optional (missing keys
+            keep the defaults; ``None`` gives all defaults); each value a number, a diagonal of
+            2 or a 2x2 nested list.
+
+        Returns
+        -------
+        TwoLinkGains
+
+        Raises
+        ------
+        ValueError
+            Not a dict, unknown keys (the message lists the valid ones), bad shapes or
+            non-finite values.
+        """
         if d is None:
             return cls()
         if not isinstance(d, dict):
@@ -228,18 +245,49 @@ class TwoLinkGains:
             raise ValueError(f"--gains: {err}") from err
 
     def PdGains(self, num_positions: int = 6) -> PdGains:
-        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.tracking.PdGains`
-        (``S`` selects the joint angles of ``q``)."""
+        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.tracking.PdGains`.
+
+        Parameters
+        ----------
+        num_positions : int
+            ``n``, the plant's generalized coordinates (6 for two modes per link).
+
+        Returns
+        -------
+        PdGains
+            ``S`` ``(2, n)`` selects the joint angles ``theta`` of ``q``; ``Kp``, ``Kd`` ``(2, 2)``.
+        """
         S = np.zeros((2, num_positions))
         S[0, 0] = S[1, 1] = 1.0
         return PdGains(S=S, Kp=np.array(self.Kp), Kd=np.array(self.Kd))
 
     def StateGain(self, num_positions: int = 6) -> np.ndarray:
-        """``K`` with ``gamma(x) = -K x``, ``(2, 2 n)``."""
+        """The PD law (6.68) as a state gain ``K``, ``gamma(x) = -K x``.
+
+        Parameters
+        ----------
+        num_positions : int
+            ``n``, the plant's generalized coordinates.
+
+        Returns
+        -------
+        (2, 2 n) ndarray
+            ``Kp`` on the joint angles, ``Kd`` on the joint rates, zero on the deflections.
+        """
         return self.PdGains(num_positions).StateGain()
 
     def ComputedTorqueStateGain(self, num_positions: int = 6) -> np.ndarray:
-        """``K`` of the tuned computed-torque PD part, ``(2, 2 n)``."""
+        """The state gain ``K`` of the tuned computed-torque PD part (``ct_Kp``, ``ct_Kd``).
+
+        Parameters
+        ----------
+        num_positions : int
+            ``n``, the plant's generalized coordinates.
+
+        Returns
+        -------
+        (2, 2 n) ndarray
+        """
         return PdGains(S=self.PdGains(num_positions).S, Kp=np.array(self.ct_Kp),
                        Kd=np.array(self.ct_Kd)).StateGain()
 
@@ -249,8 +297,19 @@ class TwoLinkGains:
 
 
 def RestState(params: FlexibleArmParams, y) -> np.ndarray:
-    """The equilibrium at rest with tip angles ``y`` [rad]: ``theta = y``, undeflected, ``v = 0``;
-    shape ``(2 n,)``."""
+    """The equilibrium at rest with tip angles ``y``: ``theta = y``, undeflected, ``v = 0``.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    y : (N,) array_like
+        Tip angles [rad].
+
+    Returns
+    -------
+    (2 n,) ndarray
+        The state ``x = [q, v]``.
+    """
     n = params.num_positions
     x = np.zeros(2 * n)
     x[:params.num_links] = np.asarray(y, dtype=float)
@@ -258,7 +317,18 @@ def RestState(params: FlexibleArmParams, y) -> np.ndarray:
 
 
 def MakeStartContext(plant, y0):
-    """A context of ``plant`` at :func:`RestState` ``(y0)`` with ``u = 0``."""
+    """A context of ``plant`` at rest at the tip angles ``y0`` with the input fixed to zero.
+
+    Parameters
+    ----------
+    plant : FlexibleArm
+    y0 : (N,) array_like
+        Tip angles [rad] (:func:`RestState`).
+
+    Returns
+    -------
+    pydrake.systems.framework.Context
+    """
     context = plant.CreateDefaultContext()
     context.SetContinuousState(RestState(plant.params(), y0))
     plant.GetInputPort("u").FixValue(context, np.zeros(plant.params().num_links))
@@ -271,16 +341,42 @@ def _Sorted(ev):
 
 
 def OpenLoopEigenvalues(params: FlexibleArmParams, y) -> np.ndarray:
-    """Eigenvalues of the forward dynamics (6.29) linearized at rest at ``theta = y``, ``q = 0``
-    (Table 6.2), sorted by real part [1/s]."""
+    """Eigenvalues of the forward dynamics (6.29) linearized at rest (Table 6.2).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    y : (N,) array_like
+        The equilibrium, ``theta = y``, ``q = 0`` [rad].
+
+    Returns
+    -------
+    (2 n,) complex ndarray
+        Sorted by real part, then imaginary part [1/s].
+    """
     A, _, _ = LinearizeAtRest(params, RestState(params, y)[:params.num_positions])
     return _Sorted(np.linalg.eigvals(A))
 
 
 def ClosedLoopEigenvalues(params: FlexibleArmParams, y, K) -> np.ndarray:
-    """Eigenvalues of ``A - B K`` at rest at ``theta = y`` (Table 6.3 for the PD law (6.69)):
-    the linearization of both the Approach II loop and the computed-torque loop (6.71), whose
-    feedforward does not depend on the state."""
+    """Eigenvalues of ``A - B K`` linearized at rest (Table 6.3 for the PD law (6.69)).
+
+    The linearization of both the Approach II loop and the computed-torque loop (6.71), whose
+    feedforward does not depend on the state.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    y : (N,) array_like
+        The equilibrium, ``theta = y``, ``q = 0`` [rad].
+    K : (N, 2 n) array_like
+        State gain, ``u = -K x`` (e.g. :meth:`TwoLinkGains.StateGain`).
+
+    Returns
+    -------
+    (2 n,) complex ndarray
+        Sorted by real part, then imaginary part [1/s].
+    """
     A, B, _ = LinearizeAtRest(params, RestState(params, y)[:params.num_positions])
     return _Sorted(np.linalg.eigvals(A - B @ np.asarray(K, dtype=float)))
 
@@ -302,6 +398,13 @@ def _Match(ours, theirs):
 def ThesisTables(params: FlexibleArmParams, gains: TwoLinkGains) -> dict:
     """Ours beside the thesis's Tables 6.2 (open loop) and 6.3 (closed loop, PD (6.69)), at
     ``theta = [0, 90 deg]``, ``q = 0``.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+        The arm (e.g. ``TwoLinkParams().ToArmParams()``).
+    gains : TwoLinkGains
+        Its ``Kp``, ``Kd`` close the loop of Table 6.3.
 
     Returns
     -------
@@ -333,6 +436,21 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
     Subsystems ``plant``, ``u_d``, ``x_d`` (``TrajectorySource`` s), ``gamma_x_d`` /
     ``gamma_x`` (``MatrixGain`` s ``K`` / ``-K`` that read only ``theta``, ``theta'``),
     ``feedback`` (``Adder``); exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``.
+
+    Parameters
+    ----------
+    plant : FlexibleArm
+        The plant (added to the diagram: pass a fresh one).
+    result : StableInverseResult
+        The stable inverse ``(x_d, u_d)``.
+    gains : TwoLinkGains
+        Its ``Kp``, ``Kd`` [N m/rad], [N m s/rad].
+    log_period : float
+        Period of the loggers [s] (the uniform error grid).
+
+    Returns
+    -------
+    TrackingDiagram
     """
     return MakeApproachIIDiagram(plant, result, gains.PdGains(plant.params().num_positions),
                                  output_port="y", log_period=log_period)
@@ -340,7 +458,27 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
 
 def SimulateFromRest(diagram, loggers, params: FlexibleArmParams, y0, *, start_time: float,
                      end_time: float, accuracy: float = ACCURACY) -> SimulationLog:
-    """Simulate a closed-loop diagram from rest at ``y0`` at ``start_time`` (RK3)."""
+    """Simulate a closed-loop diagram from rest at the tip angles ``y0`` at ``start_time``.
+
+    Parameters
+    ----------
+    diagram : Diagram
+        Contains the arm as the subsystem ``"plant"``.
+    loggers : dict of VectorLogSink
+        The diagram's loggers by name.
+    params : FlexibleArmParams
+        The plant's parameters (for :func:`RestState`).
+    y0 : (N,) array_like
+        Tip angles of the initial rest state [rad].
+    start_time, end_time : float
+        Simulated interval [s].
+    accuracy : float
+        Target accuracy of Drake's error-controlled integrator.
+
+    Returns
+    -------
+    SimulationLog
+    """
     return SimulateDiagram(diagram, loggers, start_time=start_time, end_time=end_time,
                            initial_state=RestState(params, y0), accuracy=accuracy)
 
@@ -348,6 +486,19 @@ def SimulateFromRest(diagram, loggers, params: FlexibleArmParams, y0, *, start_t
 def ReplayOpenLoop(params: FlexibleArmParams, result, end_time: float, *,
                    accuracy: float = 1e-9, log_period: float = LOG_PERIOD):
     """Drive the plant with ``u_d`` alone from ``x_d(t_a)`` at ``t_a`` to ``end_time``.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    result : StableInverseResult
+        The inverse whose ``u_d`` is replayed (window ``(t_a, t_b)``).
+    end_time : float
+        End of the replay [s], ``> t_a``.
+    accuracy : float
+        Integrator accuracy (open loop the rigid modes are double integrators: the integration
+        error grows without bound, hence the tight default).
+    log_period : float
+        Logger period [s].
 
     Returns
     -------
@@ -370,9 +521,27 @@ def SimulateComputedTorque(params: FlexibleArmParams, reference, Kp, Kd, *, star
                            log_period: float = LOG_PERIOD, feedforward_trajectory=None):
     """The computed-torque loop (6.71) from rest at ``reference.y0`` at ``start_time``.
 
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    reference : Reference
+        Tip-angle reference ``y_d`` (``theta_d = y_d``) [rad].
+    Kp, Kd : number, (2,) or (2, 2) array_like
+        PD gains [N m/rad], [N m s/rad].
+    start_time, end_time : float
+        Simulated interval [s].
+    accuracy : float
+        Integrator accuracy.
+    log_period : float
+        Logger period [s].
+    feedforward_trajectory : PiecewisePolynomial, optional
+        Precomputed rigid inverse dynamics (:func:`MakeFeedforwardTrajectory`; computed when
+        None).
+
     Returns
     -------
     (max_error, log) : (list of float, SimulationLog)
+        Per output ``max |y - y_d|`` [rad] on the grid from ``start_time``.
     """
     t_lo = min(start_time, reference.t0)
     diagram = MakeComputedTorqueDiagram(
@@ -433,6 +602,10 @@ def TuneComputedTorqueGains(params: FlexibleArmParams, reference, *, start_time:
         Range of every gain.
     max_evaluations : int
         Budget of closed-loop simulations.
+    accuracy : float
+        Integrator accuracy of each simulation.
+    log_period : float
+        Logger period [s] (the error grid).
     progress : callable(str), optional
 
     Returns
@@ -500,7 +673,52 @@ def _Simplex(z0, step, lo, hi):
 
 @dataclass
 class TwoLinkExperiment:
-    """Everything :func:`RunExperiment` computed (see :func:`MakeReport` for the report)."""
+    """Everything :func:`RunExperiment` computed (see :func:`MakeReport` for the report).
+
+    Attributes
+    ----------
+    params : TwoLinkParams
+    arm : FlexibleArmParams
+        The model simulated and inverted (``params.ToArmParams(**model_options)``).
+    reference : Reference
+        Tip-angle reference ``y_d`` ``(2,)`` [rad].
+    reference_spec : dict
+        How the reference was given (the report's ``reference``).
+    gains : TwoLinkGains
+        The gains used (with the retuned computed-torque gains after ``retune``).
+    start_time, end_time : float
+        Simulated interval of the closed loops [s].
+    zero_dynamics, zero_dynamics_end : ZeroDynamicsReport
+        At the start and end equilibria.
+    open_loop_eigenvalues : (2 n,) complex ndarray
+        At the start equilibrium [1/s].
+    closed_loop_eigenvalues, closed_loop_eigenvalues_end : (2 n,) complex ndarray
+        With the PD law (6.69) at the start / end equilibrium [1/s].
+    inverse : StableInverseResult
+    other_inverse : StableInverseResult or None
+        The other nonlinear method's inverse (``compare_methods``).
+    log : SimulationLog
+        Approach II tracking: ``"y"`` ``(2, K)``, ``"x"`` ``(2 n, K)``, ``"u"`` ``(2, K)``.
+    replay_error : list of float or None
+        Per output max error of the open-loop replay [rad].
+    replay_end_time : float or None
+        End of the replay [s].
+    replay_log : SimulationLog or None
+    ct_log : SimulationLog
+        Computed torque with ``gains.Kp``, ``gains.Kd``.
+    ct_tuned_log : SimulationLog or None
+        Computed torque with ``gains.ct_Kp``, ``gains.ct_Kd``.
+    ct_tuned_gains : (ndarray, ndarray) or None
+        Those gains, ``(Kp, Kd)`` ``(2, 2)``.
+    ct_tuning : ComputedTorqueTuning or None
+        The tuning run (``retune``).
+    thesis_tables : dict
+        :func:`ThesisTables`.
+    accuracy : float
+        Integrator accuracy of the closed loops.
+    log_period : float
+        Logger period [s].
+    """
 
     params: TwoLinkParams
     arm: FlexibleArmParams
@@ -737,6 +955,19 @@ def _Ratios(num, den):
 def MakeReport(exp: TwoLinkExperiment) -> dict:
     """The report object of DESIGN.md section 3 (``versions`` is added by the caller).
 
+    Parameters
+    ----------
+    exp : TwoLinkExperiment
+        From :func:`RunExperiment`.
+
+    Returns
+    -------
+    dict
+        JSON-ready.
+
+    Notes
+    -----
+
     Beyond the contract's keys: ``model`` (modes, kinematics, output), ``gains``,
     ``relative_degree``, ``zero_dynamics`` (split, hyperbolicity, the end equilibrium's
     eigenvalues), ``closed_loop_eigenvalues_end``, ``inverse.postactuation_s``,
@@ -840,8 +1071,19 @@ def MakeReport(exp: TwoLinkExperiment) -> dict:
 
 
 def PlotExperiment(exp: TwoLinkExperiment, path: str):
-    """Figures 6.4 (``u_d``), 6.6 (tips by stable inversion) and 6.7 (tips by computed torque),
-    and the tip errors on a log scale; written to ``path`` (PNG)."""
+    """Figures 6.4, 6.6 and 6.7 and the tip errors, written to a PNG file.
+
+    Row 1: Fig. 6.4, ``u_d`` [N m] of both joints (with the same-gains computed-torque input);
+    row 2: Fig. 6.6, tips [deg] by stable inversion + PD against ``y_d``; row 3: Fig. 6.7, tips by
+    computed torque (same and, if simulated, tuned gains); row 4: ``|y - y_d|`` [rad], log scale.
+
+    Parameters
+    ----------
+    exp : TwoLinkExperiment
+        From :func:`RunExperiment`.
+    path : str or path-like
+        Output PNG file.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -904,7 +1146,16 @@ def PlotExperiment(exp: TwoLinkExperiment, path: str):
 
 
 def ExtraArguments(parser):
-    """The robot's own flags of ``drake-stableinv run`` (prefixed, the parser is shared)."""
+    """Add the robot's own flags of ``drake-stableinv run`` (prefixed: the parser is shared).
+
+    ``--two-link-method``, ``--two-link-compare-methods``, ``--two-link-retune``,
+    ``--two-link-time-step``, ``--two-link-no-replay``, and ``--meshcat`` / ``--meshcat-html``
+    (:func:`drake_stableinv.visualization.AddMeshcatArguments`).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+    """
     group = parser.add_argument_group("two-link")
     group.add_argument("--two-link-method", default="auto",
                        choices=["auto", "sweep", "min_energy", "linear"],
@@ -929,6 +1180,7 @@ def Run(params, reference_spec, gains, start_time, progress, plot_path, extra) -
     Parameters
     ----------
     params : TwoLinkParams
+        With the ``--set`` overrides applied.
     reference_spec : dict or None
         ``{"profile": "thesis" | "cycloidal" | "quintic", "t0", "tf", "y0", "yf"}`` [s, rad];
         missing keys from :func:`DefaultReference`.

@@ -236,13 +236,39 @@ class LinearNormalForm:
     E: np.ndarray
 
     def Input(self, x, v):
-        """Inverse input (2.24) ``u = beta^-1 (v - L x)`` for states ``x (n, K)`` and
-        ``v = y^(r)`` ``(m, K)``; returns ``(m, K)``."""
+        """Inverse input (2.24) ``u = beta^-1 (v - L x)``.
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            States, one per column.
+        v : (m, K) ndarray
+            ``y^(r)``, the outputs' derivatives of the relative-degree orders.
+
+        Returns
+        -------
+        (m, K) ndarray
+        """
         return np.linalg.solve(self.beta, v - self.L @ x)
 
 
 def MakeLinearNormalForm(A, B, C, D=None, *, rtol=1e-9) -> LinearNormalForm:
     """Normal form of ``(A, B, C)``; see :class:`LinearNormalForm`.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    C : (m, n) array_like
+    D : (m, m) array_like, optional
+        Must be zero (or None): stable inversion needs no direct feedthrough.
+    rtol : float
+        Relative tolerance of the decisions: direct feedthrough, relative degree (a Markov
+        parameter counts as zero), singular decoupling matrix.
+
+    Returns
+    -------
+    LinearNormalForm
 
     Raises
     ------

@@ -30,8 +30,23 @@ __all__ = ["ComputeLinearStableInverse", "MakeTimeGrid", "CheckRestToRest"]
 
 def CheckRestToRest(ref, max_order: int):
     """Raise ``ValueError`` unless ``y_d^(k)`` vanishes at ``t0`` and ``tf`` for ``1 <= k <
-    max_order`` (the relative degree): the move's first derivative must have compact support and
-    ``xi_d`` must be continuous.  ``y_d^(max_order)`` may jump (then ``u_d`` jumps)."""
+    max_order``.
+
+    The move's first derivative must have compact support and ``xi_d`` must be continuous.
+    ``y_d^(max_order)`` may jump (then ``u_d`` jumps).
+
+    Parameters
+    ----------
+    ref : Reference
+    max_order : int
+        The (largest) relative degree.
+
+    Raises
+    ------
+    ValueError
+        A derivative of order ``1 .. max_order - 1`` is not zero (relative to the move's
+        amplitude) at ``t0`` or ``tf``, or the reference is not finite.
+    """
     T = ref.tf - ref.t0
     amp = max(float(np.max(np.abs(ref.yf - ref.y0))), float(np.max(np.abs(ref.y0))), 1.0)
     ends = ref._inner_derivatives(np.array([ref.t0, ref.tf]), max_order)
@@ -52,6 +67,15 @@ def CheckRestToRest(ref, max_order: int):
 
 def MakeTimeGrid(window, breaks, time_step):
     """Nodes on ``window`` that include every break, with steps of at most ``time_step``.
+
+    Parameters
+    ----------
+    window : (float, float)
+        ``(t_a, t_b)`` [s].
+    breaks : array_like
+        Times [s] that must be nodes (those outside the open window are ignored).
+    time_step : float
+        Largest step [s]; each segment between breaks is divided uniformly.
 
     Returns
     -------

@@ -30,12 +30,24 @@ class MechanicalModel(Protocol):
         ...
 
     def MassMatrix(self, q: np.ndarray) -> np.ndarray:
-        """Mass matrix ``M(q)``, ``(n_q, n_q)``, symmetric positive definite."""
+        """Mass matrix ``M(q)``, ``(n_q, n_q)``, symmetric positive definite.
+
+        Parameters
+        ----------
+        q : (n_q,) ndarray
+            Generalized coordinates.
+        """
         ...
 
     def BiasTerm(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``c(q, v)``, ``(n_q,)``: Coriolis/centrifugal, stiffness, damping (and gravity) terms,
-        on the left-hand side, so that ``M(q) vdot + c(q, v) = B u``."""
+        on the left-hand side, so that ``M(q) vdot + c(q, v) = B u``.
+
+        Parameters
+        ----------
+        q, v : (n_q,) ndarray
+            Generalized coordinates and velocities.
+        """
         ...
 
     def InputMatrix(self) -> np.ndarray:
@@ -48,7 +60,17 @@ class MechanicalModel(Protocol):
 
 
 def IsMechanicalModel(obj) -> bool:
-    """Whether ``obj`` provides the :class:`MechanicalModel` methods."""
+    """Whether ``obj`` provides the :class:`MechanicalModel` methods (all five callable).
+
+    Parameters
+    ----------
+    obj : object
+        E.g. a plant.
+
+    Returns
+    -------
+    bool
+    """
     return all(
         callable(getattr(obj, name, None))
         for name in ("num_positions", "MassMatrix", "BiasTerm", "InputMatrix", "OutputMatrix")

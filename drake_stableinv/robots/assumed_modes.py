@@ -178,19 +178,52 @@ class LinkModes:
         return b**2 * (hyp_c + A * c - B * s)
 
     def phi(self, z) -> np.ndarray:
-        """Shape functions ``phi_j(z)``; ``z`` [m] scalar or array; shape ``(M,) + shape(z)``."""
+        """Shape functions ``phi_j(z)`` at the points ``z``.
+
+        Parameters
+        ----------
+        z : float or array_like
+            Positions along the link [m], ``0 <= z <= l``.
+
+        Returns
+        -------
+        ndarray
+            Shape ``(M,) + shape(z)``, dimensionless for a dimensionless scale.
+        """
         z = np.asarray(z, dtype=float)
         out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 0)
         return out.reshape((self.num_modes,) + z.shape)
 
     def dphi(self, z) -> np.ndarray:
-        """First derivatives ``phi_j'(z)`` [1/m]; shape ``(M,) + shape(z)``."""
+        """First derivatives ``phi_j'(z)`` at the points ``z``.
+
+        Parameters
+        ----------
+        z : float or array_like
+            Positions along the link [m], ``0 <= z <= l``.
+
+        Returns
+        -------
+        ndarray
+            Shape ``(M,) + shape(z)``, [1/m].
+        """
         z = np.asarray(z, dtype=float)
         out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 1)
         return out.reshape((self.num_modes,) + z.shape)
 
     def ddphi(self, z) -> np.ndarray:
-        """Second derivatives ``phi_j''(z)`` [1/m^2]; shape ``(M,) + shape(z)``."""
+        """Second derivatives ``phi_j''(z)`` at the points ``z``.
+
+        Parameters
+        ----------
+        z : float or array_like
+            Positions along the link [m], ``0 <= z <= l``.
+
+        Returns
+        -------
+        ndarray
+            Shape ``(M,) + shape(z)``, [1/m^2].
+        """
         z = np.asarray(z, dtype=float)
         out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 2)
         return out.reshape((self.num_modes,) + z.shape)

@@ -206,6 +206,21 @@ class TwoLinkParams:
     options (number and kind of modes, kinematics, output) are arguments of
     :meth:`ToArmParams`.  Units as in :class:`FlexibleArmParams`: ``l`` [m], ``rho`` [kg/m],
     ``EI`` [N m^2], ``m_e`` [kg], ``i_b`` [kg m^2], ``alpha_d`` [s].
+
+    Attributes
+    ----------
+    l1, l2 : float
+        Link lengths [m].  Table 6.1: 1.0, 1.0.
+    rho1, rho2 : float
+        Mass per unit length [kg/m].  0.3, 0.1.
+    EI1, EI2 : float
+        Bending stiffness [N m^2].  3.9375, 0.4375.
+    m_e1, m_e2 : float
+        Tip point masses [kg].  0.15, 0.10.
+    i_b1, i_b2 : float
+        Hub inertias [kg m^2].  0.200, 0.067.
+    alpha_d : float
+        Structural damping ratio of both links, ``C = alpha_d K`` [s].  0.01.
     """
 
     l1: float = 1.0
@@ -228,7 +243,25 @@ class TwoLinkParams:
     def ToArmParams(self, *, num_modes: int | tuple[int, int] = 2,
                     mode_kind: str = "polynomial", mode_scale: float | str = 1.0,
                     kinematics: str = "thesis", output: str = "linear") -> FlexibleArmParams:
-        """The general :class:`FlexibleArmParams` of this two-link arm."""
+        """The general :class:`FlexibleArmParams` of this two-link arm.
+
+        Parameters
+        ----------
+        num_modes : int or (int, int)
+            Assumed modes per link (2: the thesis's).
+        mode_kind : {"polynomial", "clamped_free"}
+            Admissible functions (6.8) or (7.2)-(7.3).
+        mode_scale : float or {"tip", "mean_square"}
+            Scale of the admissible functions (:class:`FlexibleArmParams`).
+        kinematics : {"thesis", "exact"}
+            Velocities (6.11)-(6.14) or the exact ones.
+        output : {"linear", "arctan"}
+            Output (6.32) or (6.30).
+
+        Returns
+        -------
+        FlexibleArmParams
+        """
         return FlexibleArmParams(
             l=(self.l1, self.l2), rho=(self.rho1, self.rho2), EI=(self.EI1, self.EI2),
             m_e=(self.m_e1, self.m_e2), i_b=(self.i_b1, self.i_b2), alpha_d=self.alpha_d,
@@ -237,7 +270,22 @@ class TwoLinkParams:
 
     @classmethod
     def FromArmParams(cls, params: FlexibleArmParams) -> "TwoLinkParams":
-        """The flat parameters of a two-link :class:`FlexibleArmParams` (one ``alpha_d``)."""
+        """The flat parameters of a two-link :class:`FlexibleArmParams` (one ``alpha_d``).
+
+        Parameters
+        ----------
+        params : FlexibleArmParams
+            Two links with a common ``alpha_d`` (the model options are dropped).
+
+        Returns
+        -------
+        TwoLinkParams
+
+        Raises
+        ------
+        ValueError
+            Not two links, or different ``alpha_d`` per link.
+        """
         if params.num_links != 2 or params.alpha_d[0] != params.alpha_d[1]:
             raise ValueError("TwoLinkParams: needs two links with a common alpha_d")
         return cls(l1=params.l[0], l2=params.l[1], rho1=params.rho[0], rho2=params.rho[1],
@@ -305,7 +353,17 @@ class _ChainData:
 
 
 def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:
-    """The :class:`LinkModes` of each link (cached)."""
+    """The :class:`~drake_stableinv.robots.assumed_modes.LinkModes` of each link (cached).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+
+    Returns
+    -------
+    tuple of LinkModes
+        Link 1 first; ``LinkModes(mode_kind, num_modes[i], l[i], rho[i], EI[i], mode_scale)``.
+    """
     return tuple(link.modes for link in _Chain(params, False).links)
 
 
@@ -493,7 +551,19 @@ def ArmInertialTerms(params: FlexibleArmParams, q, v, base: FloatingBase | None 
 
 @_ObjectMath
 def MassMatrix(params: FlexibleArmParams, q) -> np.ndarray:
-    """Mass matrix ``M(q)``, ``(n, n)``, symmetric positive definite (6.21)."""
+    """Mass matrix ``M(q)`` (6.21), symmetric positive definite.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q : (n,) array_like of float, AutoDiffXd or Expression
+        Generalized coordinates ``[theta, q_flex]`` [rad, m].
+
+    Returns
+    -------
+    (n, n) ndarray
+        [kg m^2 on the angles, kg on the modal coordinates, kg m mixed].
+    """
     chain = _Chain(params, False)
     q = _AsVector(q, chain.n, "q")
     return _Inertial(chain, q, np.zeros(chain.n), None, False)[0]
@@ -514,18 +584,50 @@ def _StiffnessDamping(params: FlexibleArmParams):
 
 
 def StiffnessMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Stiffness matrix ``K`` (6.22)-(6.23), ``(n, n)`` [N/m on modal coordinates]."""
+    """Stiffness matrix ``K`` (6.22)-(6.23): zero on the joint angles, ``K_q`` (6.15)-(6.16) blocks.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+
+    Returns
+    -------
+    (n, n) ndarray
+        Read-only [N/m on the modal coordinates].
+    """
     return _StiffnessDamping(params)[0]
 
 
 def DampingMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Damping matrix ``C = alpha_d K`` (6.26)-(6.27), ``(n, n)`` [N s/m]."""
+    """Rayleigh damping matrix ``C = alpha_d K`` (6.26)-(6.27).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+
+    Returns
+    -------
+    (n, n) ndarray
+        Read-only [N s/m on the modal coordinates].
+    """
     return _StiffnessDamping(params)[1]
 
 
 @_ObjectMath
 def BiasTerm(params: FlexibleArmParams, q, v) -> np.ndarray:
-    """``c(q, v) = H(q, v) + K q + C v``, ``(n,)``, so that ``M(q) vdot + c(q, v) = B u`` (6.29)."""
+    """``c(q, v) = H(q, v) + K q + C v`` so that ``M(q) vdot + c(q, v) = B u`` (6.29).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q, v : (n,) array_like of float, AutoDiffXd or Expression
+        Coordinates [rad, m] and their rates [rad/s, m/s].
+
+    Returns
+    -------
+    (n,) ndarray
+        [N m on the joint angles, N on the modal coordinates].
+    """
     chain = _Chain(params, False)
     q = _AsVector(q, chain.n, "q")
     v = _AsVector(v, chain.n, "v")
@@ -548,18 +650,52 @@ def _InputOutputMatrices(params: FlexibleArmParams):
 
 
 def InputMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Torque distribution matrix ``B_u = [I_N; 0]`` (6.24), ``(n, N)``."""
+    """Torque distribution matrix ``B_u = [I_N; 0]`` (6.24).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+
+    Returns
+    -------
+    (n, N) ndarray
+        Read-only.
+    """
     return _InputOutputMatrices(params)[0]
 
 
 def OutputMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Output matrix ``D = [I_N, D_2]`` of the small-deflection output (6.32)-(6.33), ``(N, n)``."""
+    """Output matrix ``D = [I_N, D_2]`` of the small-deflection output (6.32)-(6.33).
+
+    ``D_2`` holds ``phi_ij(l_i) / l_i`` (the tip deflection over the link length).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+
+    Returns
+    -------
+    (N, n) ndarray
+        Read-only [1/m on the modal coordinates].
+    """
     return _InputOutputMatrices(params)[1]
 
 
 @_ObjectMath
 def TipAngles(params: FlexibleArmParams, q) -> np.ndarray:
-    """Output ``y`` [rad], ``(N,)``: (6.32) for ``output="linear"``, (6.30) for ``"arctan"``."""
+    """The output ``y``: (6.32) ``theta + D_2 q`` for ``output="linear"``, (6.30) for ``"arctan"``.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q : (n,) array_like of float, AutoDiffXd or Expression
+        Generalized coordinates [rad, m].
+
+    Returns
+    -------
+    (N,) ndarray
+        Tip angles [rad].
+    """
     chain = _Chain(params, False)
     q = _AsVector(q, chain.n, "q")
     Cy = OutputMatrix(params)
@@ -586,7 +722,21 @@ def _SolveGeneric(A, b):
 
 @_ObjectMath
 def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
-    """Accelerations ``vdot = M(q)^-1 (B u - c(q, v))``, ``(n,)``."""
+    """Accelerations ``vdot = M(q)^-1 (B u - c(q, v))`` (6.29).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q, v : (n,) array_like of float, AutoDiffXd or Expression
+        Coordinates [rad, m] and rates [rad/s, m/s].
+    u : (N,) array_like
+        Joint torques [N m].
+
+    Returns
+    -------
+    (n,) ndarray
+        [rad/s^2, m/s^2].
+    """
     chain = _Chain(params, False)
     q = _AsVector(q, chain.n, "q")
     v = _AsVector(v, chain.n, "v")
@@ -601,14 +751,38 @@ def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
 
 @_ObjectMath
 def KineticEnergy(params: FlexibleArmParams, q, v):
-    """Kinetic energy ``1/2 v^T M(q) v`` [J] (6.21)."""
+    """Kinetic energy ``1/2 v^T M(q) v`` (6.21).
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q, v : (n,) array_like
+        Coordinates [rad, m] and rates [rad/s, m/s].
+
+    Returns
+    -------
+    scalar
+        [J].
+    """
     v = _AsVector(v, _Chain(params, False).n, "v")
     return 0.5 * (v @ (MassMatrix(params, q) @ v))
 
 
 @_ObjectMath
 def PotentialEnergy(params: FlexibleArmParams, q):
-    """Elastic energy ``1/2 q^T K q`` [J] (6.20); there is no gravity."""
+    """Elastic energy ``1/2 q^T K q`` (6.20); there is no gravity.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q : (n,) array_like
+        Generalized coordinates [rad, m].
+
+    Returns
+    -------
+    scalar
+        [J].
+    """
     q = _AsVector(q, _Chain(params, False).n, "q")
     return 0.5 * (q @ (StiffnessMatrix(params) @ q))
 
@@ -639,10 +813,21 @@ def _Frames(params, q, base_pose):
 
 @_ObjectMath
 def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """World positions of the link tips ``r_i(l_i)``, ``(N, 2)`` [m].
+    """World positions of the link tips ``r_i(l_i)`` (6.9)-(6.10).
 
-    ``base_pose = (x, y, angle)`` is the pose of link 1's hub frame (``theta_1`` is measured from
-    ``angle``); the default is the fixed arm's.
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q : (n,) array_like
+        Generalized coordinates [rad, m].
+    base_pose : (3,) array_like
+        ``(x, y, angle)`` [m, m, rad] of link 1's hub frame (``theta_1`` is measured from
+        ``angle``); the default is the fixed arm's.
+
+    Returns
+    -------
+    (N, 2) ndarray
+        [m], link 1 first.
     """
     frames, last = _Frames(params, q, base_pose)
     tips = [f[0] for f in frames[1:]] + [last]
@@ -652,8 +837,23 @@ def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.
 @_ObjectMath
 def LinkPolylines(params: FlexibleArmParams, q, num_points: int = 21,
                   base_pose=(0.0, 0.0, 0.0)) -> list[np.ndarray]:
-    """Deformed shape of each link (6.9)-(6.10): ``N`` arrays of ``(num_points, 2)`` world points
-    ``r_i(z)`` [m] at ``z = linspace(0, l_i, num_points)`` (for drawing / Meshcat)."""
+    """Deformed shape of each link (6.9)-(6.10), for drawing and Meshcat.
+
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q : (n,) array_like
+        Generalized coordinates [rad, m].
+    num_points : int
+        Points per link, at ``z = linspace(0, l_i, num_points)``.
+    base_pose : (3,) array_like
+        ``(x, y, angle)`` [m, m, rad] of link 1's hub frame.
+
+    Returns
+    -------
+    list of (num_points, 2) ndarray
+        World points ``r_i(z)`` [m] of each link, hub first.
+    """
     frames, _ = _Frames(params, q, base_pose)
     out = []
     for rb, phi, qi, link in frames:
@@ -677,11 +877,22 @@ def LinearizeAtRest(params: FlexibleArmParams, q0) -> tuple[np.ndarray, np.ndarr
     velocity-product terms have zero derivative, so ``A = [[0, I], [-M^-1 K, -M^-1 C]]``,
     ``B = [0; M^-1 B_u]`` and ``C = [dy/dq, 0]``.
 
+    Parameters
+    ----------
+    params : FlexibleArmParams
+    q0 : (n,) array_like
+        Joint angles [rad] followed by zero deflections.
+
     Returns
     -------
     A : (2n, 2n) ndarray
     B : (2n, N) ndarray
     C : (N, 2n) ndarray
+
+    Raises
+    ------
+    ValueError
+        Non-zero deflection coordinates in ``q0``.
     """
     chain = _Chain(params, False)
     q0 = _AsVector(q0, chain.n, "q0")
@@ -706,6 +917,7 @@ def LinearizedZeroDynamicsMatrices(params: FlexibleArmParams, y):
 
     Parameters
     ----------
+    params : FlexibleArmParams
     y : (N,) array_like
         Output (tip-angle) equilibrium [rad], e.g. ``[0, pi/2]``.
 
@@ -747,6 +959,25 @@ def FlexibleArm_(T):
     """
 
     class Impl(LeafSystem_[T]):
+        """Planar flexible arm ``M(q) vdot + c(q, v) = B u`` (thesis (6.29), (6.32)).
+
+        Ports: input ``u``, joint torques ``(N,)`` [N m]; outputs ``state``, ``x = [q, v]``
+        ``(2 n,)``, and ``y``, tip angles ``(N,)`` [rad] (:func:`TipAngles`).  Continuous state
+        ``x = [q, v]``.  Implements the mechanical protocol of
+        :mod:`drake_stableinv.inversion.mechanical`.
+
+        Parameters
+        ----------
+        params : FlexibleArmParams
+            The arm (default: Table 6.1, two modes per link); kept by scalar conversion.
+
+        Raises
+        ------
+        TypeError
+            ``params`` is not a :class:`FlexibleArmParams` (e.g. a :class:`TwoLinkParams`:
+            use its ``ToArmParams()``).
+        """
+
         def _construct(self, params: FlexibleArmParams = FlexibleArmParams(), converter=None):
             LeafSystem_[T].__init__(self, converter)
             if not isinstance(params, FlexibleArmParams):
@@ -768,12 +999,15 @@ def FlexibleArm_(T):
 
         # ---- ports ----
         def get_u_input_port(self):
+            """The input port ``u``, joint torques ``(N,)`` [N m]."""
             return self._u_port
 
         def get_state_output_port(self):
+            """The output port ``state``, ``x = [q, v]`` ``(2 n,)``."""
             return self._state_port
 
         def get_y_output_port(self):
+            """The output port ``y``, tip angles ``(N,)`` [rad]."""
             return self._y_port
 
         # ---- calculations ----
@@ -797,18 +1031,44 @@ def FlexibleArm_(T):
             return self._params
 
         def num_positions(self) -> int:
+            """The number of generalized coordinates ``n = N + sum_i M_i``."""
             return self._n
 
         def MassMatrix(self, q):
+            """:func:`MassMatrix` of this arm.
+
+            Parameters
+            ----------
+            q : (n,) array_like
+                Generalized coordinates [rad, m].
+
+            Returns
+            -------
+            (n, n) ndarray
+            """
             return MassMatrix(self._params, q)
 
         def BiasTerm(self, q, v):
+            """:func:`BiasTerm` of this arm, ``c = H + K q + C v``.
+
+            Parameters
+            ----------
+            q, v : (n,) array_like
+                Coordinates [rad, m] and rates [rad/s, m/s].
+
+            Returns
+            -------
+            (n,) ndarray
+            """
             return BiasTerm(self._params, q, v)
 
         def InputMatrix(self):
+            """:func:`InputMatrix` ``B_u`` ``(n, N)`` of this arm."""
             return InputMatrix(self._params)
 
         def OutputMatrix(self):
+            """:func:`OutputMatrix` ``D`` ``(N, n)`` of this arm (the output's slope at
+            ``q_flex = 0`` for ``output="arctan"``)."""
             return OutputMatrix(self._params)
 
     return Impl

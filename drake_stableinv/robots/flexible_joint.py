@@ -514,11 +514,25 @@ def FlexibleJointPlant_(T):
             return _NQ
 
         def MassMatrix(self, q):
-            """:func:`MassMatrix` with this plant's parameters, ``(5, 5)``."""
+            """:func:`MassMatrix` with this plant's parameters, ``(5, 5)``.
+
+            Parameters
+            ----------
+            q : (5,) array_like
+                ``[x_p, y_p, theta_l, theta_r, theta_p]`` [m, m, rad, rad, rad].
+            """
             return MassMatrix(self._params, q)
 
         def BiasTerm(self, q, v):
-            """:func:`BiasTerm` with this plant's parameters, ``(5,)``."""
+            """:func:`BiasTerm` with this plant's parameters, ``(5,)``.
+
+            Parameters
+            ----------
+            q : (5,) array_like
+                ``[x_p, y_p, theta_l, theta_r, theta_p]`` [m, m, rad, rad, rad].
+            v : (5,) array_like
+                Their rates [m/s, rad/s].
+            """
             return BiasTerm(self._params, q, v)
 
         def InputMatrix(self):
