@@ -621,3 +621,72 @@ def test_no_zero_dynamics_is_computed_torque(method):
     Y = ref.Derivatives(t, 2)
     torque = Y[2, 0] + np.sin(Y[0, 0]) + 0.1 * Y[1, 0]
     assert np.abs(r.u_d.vector_values(t)[0] - torque).max() < 1e-6
+
+
+# ------------------------------------------------------------------------------------------
+# Performance-related paths (issue 3): banded assembly, default step, generic path on a robot
+# ------------------------------------------------------------------------------------------
+
+
+def test_sweep_matrix_band_storage_equals_dense_matrix():
+    """The block-by-block band storage of the sweep matrix is the matrix [C_s; dD/dz; C_u]."""
+    from drake_stableinv.inversion.sweep import SweepMatrix
+
+    rng = np.random.default_rng(11)
+    for d, ns, K in [(4, 1, 6), (3, 3, 5), (2, 0, 4)]:
+        Dm = rng.standard_normal((K, d, d))
+        Dp = rng.standard_normal((K, d, d))
+        C_s = rng.standard_normal((ns, d))
+        C_u = rng.standard_normal((d - ns, d))
+        N = K + 1
+        A = np.zeros((N * d, N * d))
+        A[:ns, :d] = C_s
+        for k in range(K):
+            r = ns + k * d
+            A[r : r + d, k * d : (k + 1) * d] = Dm[k]
+            A[r : r + d, (k + 1) * d : (k + 2) * d] = Dp[k]
+        A[ns + K * d :, K * d :] = C_u
+        mat = SweepMatrix(Dm, Dp, C_s, C_u)
+        b = rng.standard_normal((N * d, 3))
+        np.testing.assert_allclose(mat.Solve(b), np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(mat.Solve(b[:, 0], transpose=True),
+                                   np.linalg.solve(A.T, b[:, 0]), rtol=1e-9, atol=1e-9)
+
+
+def test_default_time_step_is_accurate():
+    """The default step h = 0.1 / max(2 pi / (tf - t0), |eig|) gives u_d to 1e-6 relative of
+    an inverse on a four times finer grid, and is recorded."""
+    plant = TwoMassPlant(TwoMassParams(), True)
+    r = dsi.ComputeStableInverse(plant, MASS_REF, method="sweep")
+    eig = np.abs(r.zero_dynamics.eigenvalues).max()
+    speed = max(2.0 * np.pi / (MASS_REF.tf - MASS_REF.t0), eig)
+    assert r.info["time_step"] == pytest.approx(0.1 / speed, rel=1e-12)
+    fine = dsi.ComputeStableInverse(plant, MASS_REF, method="sweep",
+                                    time_step=r.info["time_step"] / 4, window=r.window)
+    t = Grid(r, fine)
+    err = np.abs(r.u_d.vector_values(t) - fine.u_d.vector_values(t)).max()
+    assert 1e-9 < err < 1e-6 * np.abs(fine.u_samples).max()
+
+
+def test_system_path_of_a_mechanical_plant_solves_m_numerically():
+    """Without batch hooks, the generic 'system' construction of a MechanicalModel compiles only
+    M(q) and c(q, v) (not the symbolic inverse of M) and equals the mechanical construction; on the
+    12-state two-link arm it finishes in seconds."""
+    import time
+
+    from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
+
+    plain = TwoMassPlant(TwoMassParams(), False)
+    a = dsi.ComputeStableInverse(plain, MASS_REF, method="min_energy", time_step=2e-2)
+    assert (a.info["reference_dynamics"], a.info["fast_path"]) == ("system", "symbolic")
+    b = dsi.ComputeStableInverse(plain, MASS_REF, method="sweep", time_step=2e-2)
+    assert RelDiff(a, b, Grid(a, b)) < 1e-6
+    arm = FlexibleArm(TwoLinkParams().ToArmParams())
+    ref = Cycloidal(0.0, 1.0, [0.0, 0.0], [0.2, 0.2])
+    start = time.perf_counter()
+    gen = dsi.ComputeStableInverse(arm, ref, method="min_energy", time_step=1e-2)
+    elapsed = time.perf_counter() - start
+    assert (gen.info["reference_dynamics"], gen.info["fast_path"]) == ("system", "symbolic")
+    mech = dsi.ComputeStableInverse(arm, ref, method="sweep", time_step=1e-2)
+    assert RelDiff(gen, mech, Grid(gen, mech)) < 1e-6
+    assert elapsed < 30.0  # it did not finish before (symbolic M^-1, then its Jacobian)

@@ -17,13 +17,37 @@ from drake_stableinv.trajectories import AsReference
 
 __all__ = ["ComputeStableInverse", "METHODS", "RegisterMethod"]
 
-#: Registered inversion methods: name -> callable(system, ref, report, u_port, y_port, context,
-#: window, tolerance, options) returning a StableInverseResult.
+#: Registered inversion methods: name -> callable(system, ref, *, report, u_port, y_port, context,
+#: window, tolerance, time_step, **options) returning a StableInverseResult.
 METHODS = {}
 
 
 def RegisterMethod(name):
-    """Decorator registering a nonlinear inversion method under ``name``."""
+    """Decorator registering a nonlinear inversion method under ``name``.
+
+    The decorated function ``fn`` is stored as ``METHODS[name]`` (replacing a method registered
+    under that name before) and returned unchanged.  :func:`ComputeStableInverse` calls it for
+    ``method=name`` as ``fn(system, ref, report=..., u_port=..., y_port=..., context=...,
+    window=..., tolerance=..., time_step=..., **options)``, with ``ref`` the reference as a
+    :class:`~drake_stableinv.trajectories.Reference`, ``report`` the ``ZeroDynamicsReport`` of the
+    linearization at ``context``, the selected ports and the caller's remaining keyword
+    arguments as ``options``; ``fn`` must return a
+    :class:`~drake_stableinv.inversion.result.StableInverseResult` (whose
+    ``info["requested_method"]`` and ``runtime_s`` the caller then sets).
+
+    Parameters
+    ----------
+    name : str
+        The value of the ``method`` argument of :func:`ComputeStableInverse` that selects ``fn``
+        (:mod:`drake_stableinv.inversion.nonlinear` registers ``"min_energy"`` and ``"sweep"``).
+        ``"auto"`` and ``"linear"`` are resolved by :func:`ComputeStableInverse` itself, so a
+        method registered under either name is never called.
+
+    Returns
+    -------
+    callable
+        The decorator, ``fn -> fn``.
+    """
 
     def deco(fn):
         METHODS[name] = fn

@@ -25,12 +25,13 @@ cost then is a ``d``-dimensional weighted least-squares problem in ``zeta``, wit
 Levenberg-Marquardt term ``eps |dz|^2`` for boundary layers that barely change the input (nearly
 equal zero-dynamics modes, as the flexible joint's two slow pairs).  The multipliers of
 the defects (for the merit function) follow from one solve with ``S^T``.  Work: one banded LU
-(``O(N d^3)``) and ``d + 2`` banded solves, linear in the number of samples.
+(``O(N d^3)``), one banded solve with ``d + 1`` right-hand sides and one with ``S^T``, linear
+in the number of samples.
 """
 
 import numpy as np
 
-from drake_stableinv.inversion.sweep import SolveSweepStep
+from drake_stableinv.inversion.sweep import SweepMatrix
 
 __all__ = ["SolveMinEnergyStep"]
 
@@ -66,33 +67,34 @@ def SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
     """
     N, m, d = J.shape
     ns, nu = C_s.shape[0], C_u.shape[0]
-    dz_p, S = SolveSweepStep(Dm, Dp, D, C_s, np.zeros(ns), C_u, np.zeros(nu))
-    if dz_p is None:
+    S = SweepMatrix(Dm, Dp, C_s, C_u)
+    if S.singular:
         return None, None
     size = N * d
-    Z = np.empty((d, N, d))
-    for i in range(d):
-        rhs = np.zeros(size)
-        if i < ns:
-            rhs[i] = 1.0
-        else:
-            rhs[size - nu + (i - ns)] = 1.0
-        Z[:, :, i] = S.Solve(rhs).reshape(N, d).T
+    # the particular solution and the d boundary layers: one banded solve with d + 1 columns
+    R = np.zeros((size, d + 1), order="F")
+    R[ns : ns + (N - 1) * d, 0] = -D.T.ravel()
+    R[np.arange(ns), 1 + np.arange(ns)] = 1.0
+    R[size - nu + np.arange(nu), 1 + ns + np.arange(nu)] = 1.0
+    X = S.Solve(R).reshape(N, d, d + 1)  # X[k, j, c] = column c at dz_(j, k)
+    dz_p = X[:, :, 0].T  # (d, N)
+    Zk = X[:, :, 1:]  # (N, d, d): Z_k
     sw = np.sqrt(w)
     # weighted residual r(zeta) = sqrt(w_k) (J_k (dz_p,k + Z_k zeta) + e_k), stacked over k
-    JZ = np.einsum("kaj,jki->kai", J, Z) * sw[:, None, None]  # (N, m, d)
-    r0 = (np.einsum("kaj,jk->ak", J, dz_p) + e) * sw[None, :]  # (m, N)
+    JZ = (J @ Zk) * sw[:, None, None]  # (N, m, d)
+    Jdz = (J @ dz_p.T[:, :, None])[:, :, 0].T  # (m, N)
+    r0 = (Jdz + e) * sw[None, :]  # (m, N)
     # Levenberg-Marquardt term eps |dz|^2 (relative 1e-12): it fixes the step along boundary
     # layers that barely change u (nearly equal zero-dynamics modes) and not the fixed point.
     H_scale = float(np.max(w[:, None, None] * np.abs(np.swapaxes(J, 1, 2) @ J)))
     root_eps = np.sqrt(regularization * max(H_scale, 1e-300))
-    A = np.vstack([JZ.reshape(N * m, d), root_eps * Z.transpose(1, 0, 2).reshape(N * d, d)])
+    A = np.vstack([JZ.reshape(N * m, d), root_eps * Zk.reshape(N * d, d)])
     b = np.concatenate([-r0.T.reshape(N * m), -root_eps * dz_p.T.reshape(N * d)])
     zeta = np.linalg.lstsq(A, b, rcond=None)[0]
-    dz = dz_p + np.einsum("jki,i->jk", Z, zeta)
+    dz = dz_p + (Zk @ zeta).T
     # multipliers: S^T [alpha; lam; beta] = -(grad of the cost at the new point); alpha = beta = 0
-    grad = (np.einsum("kaj,ak->jk", J, (np.einsum("kaj,jk->ak", J, dz) + e) * w[None, :])
-            + root_eps**2 * dz)
+    res = ((J @ dz.T[:, :, None])[:, :, 0].T + e) * w[None, :]  # (m, N)
+    grad = (np.swapaxes(J, 1, 2) @ res.T[:, :, None])[:, :, 0].T + root_eps**2 * dz
     y = S.Solve(-grad.T.ravel(), transpose=True)
     lam = y[ns : ns + (N - 1) * d].reshape(N - 1, d).T
     return dz, lam

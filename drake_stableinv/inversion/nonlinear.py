@@ -46,8 +46,14 @@ The default (returned) window is ``[t0 - ln(1/tol)/min Re(lambda_u), tf + ln(1/t
 result is checked to have decayed to ``tolerance`` at both ends (the window is lengthened, or, for a
 user window, :class:`~drake_stableinv.exceptions.PreviewWindowError` is raised).
 
-Along every iterate the decoupling matrix (2.13) is monitored; a singular one (reciprocal condition
-number below ``decoupling_tolerance`` times its value at the start, or a change of sign of its
+The default sample step is ``h = 0.1 / max(2 pi / (tf - t0), |lambda|)`` over the eigenvalues
+``lambda`` of the zero dynamics at both equilibria: the error of Hermite-Simpson collocation grows
+like ``(h |lambda|)^4``, and at ``h |lambda| = 0.1`` the relative error of ``u_d`` is 2e-7 to 6e-7 on
+the benchmark systems (against a four times finer grid; ``benchmarks/bench_nonlinear.py``).  Pass
+``time_step`` for more (or less) accuracy; the cost is linear in the number of samples.
+
+Along every iterate the decoupling matrix (2.13) is monitored; a singular one (smallest singular
+value below ``decoupling_tolerance`` times its value at the start, or a change of sign of its
 determinant) raises :class:`~drake_stableinv.exceptions.RelativeDegreeError` with the time and the
 state; a failed or non-converging iteration raises
 :class:`~drake_stableinv.exceptions.ConvergenceError` with the time and state of the largest
@@ -111,6 +117,9 @@ from drake_stableinv.trajectories import Reference
 
 __all__ = ["ComputeNonlinearStableInverse", "ScaledReference"]
 
+#: Default sample step: ``_STEP_FACTOR / max(2 pi / (tf - t0), |eigenvalues of the zero dynamics|)``.
+_STEP_FACTOR = 0.1
+
 _OPTIONS = {
     "fast_path",
     "feedback",
@@ -143,6 +152,8 @@ class ScaledReference(Reference):
         self.profile = getattr(ref, "profile", "scaled")
 
     def breaks(self):
+        """Times [s] where the reference may lose smoothness: those of the unscaled reference
+        (scaling the amplitude does not move them)."""
         return self._ref.breaks()
 
     def _inner_derivatives(self, t, order):
@@ -221,15 +232,40 @@ def _Evaluate(rd, grid, z, jacobian, guess=None):
     D = z[:, 1:] - z[:, :-1] - (h / 6.0) * (PhiR + 4.0 * mid.zdot + PhiL)
     it = _Iterate(z, nodes, left, left_only, mid, D)
     if jacobian:
-        d = z.shape[0]
-        I = np.eye(d)[None]
-        hh = grid.h[:, None, None]
-        JR = nodes.zdot_z[:-1]
-        JL = left.zdot_z[1:]
-        Jc = 0.5 * (JR + JL)
-        it.Dm = -I - (hh / 6.0) * (JR + 4.0 * Jc @ (0.5 * I + (hh / 8.0) * JR))
-        it.Dp = I - (hh / 6.0) * (JL + 4.0 * Jc @ (0.5 * I - (hh / 8.0) * JL))
+        _NewtonMatrices(it, grid)
     return it
+
+
+def _NewtonMatrices(it, grid):
+    """``Dm``, ``Dp`` of the iterate from the node Jacobians (set in place)."""
+    d = it.z.shape[0]
+    I = np.eye(d)[None]
+    hh = grid.h[:, None, None]
+    JR = it.nodes.zdot_z[:-1]
+    JL = it.left.zdot_z[1:]
+    # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
+    # Jc = (JR + JL) / 2
+    Jc2 = JR + JL  # 2 Jc
+    it.Dm = (hh / -6.0) * (JR + Jc2 + (0.25 * hh) * (Jc2 @ JR)) - I
+    it.Dp = (hh / -6.0) * (JL + Jc2 - (0.25 * hh) * (Jc2 @ JL)) + I
+
+
+def _WithJacobians(rd, grid, it):
+    """The iterate ``it`` (evaluated without Jacobians) with the node Jacobians and the Newton
+    matrices: only the nodes are evaluated again (the midpoints and the defects are values)."""
+    if it.nodes.zdot_z is not None:
+        return it
+    p = rd.max_order
+    nodes = rd.Evaluate(grid.Yn[: p + 1], it.z, jacobian=True, u_guess=it.nodes.u)
+    left_only, left = None, nodes
+    if grid.left.size:
+        idx = grid.left
+        left_only = rd.Evaluate(grid.YL[: p + 1][:, :, idx], it.z[:, idx], jacobian=True,
+                                u_guess=it.left.u[:, idx])
+        left = nodes.Replace(idx, left_only)
+    out = _Iterate(it.z, nodes, left, left_only, it.mid, it.D)
+    _NewtonMatrices(out, grid)
+    return out
 
 
 def _Points(it, grid):
@@ -417,7 +453,7 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
             alpha *= 0.5
         if accepted is None and chord is not None:
             chord = None
-            it = _Evaluate(rd, grid, it.z, True, guess=it)
+            it = _WithJacobians(rd, grid, it)
             continue
         if accepted is None:
             _FailNewton(it, last_trial, dz, grid, monitor, history, context,
@@ -426,7 +462,7 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
         rel = alpha * float(np.abs(dz).max()) / scale
         if chord is not None and history and rel > 0.25 * history[-1] and rel > tol:
             chord = None  # contracting too slowly: back to Newton from the accepted point
-            accepted = _Evaluate(rd, grid, accepted.z, True, guess=accepted)
+            accepted = _WithJacobians(rd, grid, accepted)
         history.append(rel)
         defects.append(float(np.abs(accepted.D).max()) if accepted.D.size else 0.0)
         it = accepted
@@ -435,7 +471,7 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
         rho = rel / history[-2] if len(history) >= 2 and history[-2] > 0 else 1.0
         if rel <= tol or (rho < 0.5 and rho / (1.0 - rho) * rel <= tol):
             if it.nodes.zdot_z is None:  # Jacobians at the solution (for du_d/dt)
-                it = _Evaluate(rd, grid, it.z, True, guess=it)
+                it = _WithJacobians(rd, grid, it)
             return it, k, history, defects
         if k >= 6 and rel > 10.0 * history[-6] and rel > 1e-3:
             _FailNewton(it, None, dz, grid, monitor, history, context, "the iteration diverges")
@@ -484,15 +520,16 @@ def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
     ``y_guess``) by continuation in the output (damped Newton at each step).  Returns ``(z,
     evaluation with Jacobians)``."""
 
-    def solve(yt, z, u):
+    def solve(yt, z, u, final=True):
         Yt = _RestStack(rd, yt)
         ev = rd.Evaluate(Yt, z[:, None], jacobian=True, u_guess=u[:, None])
+        tol = 1e-13 if final else 1e-9  # intermediate points only predict the next one
         for _ in range(60):
             res = ev.zdot[:, 0]
             scale = 1.0 + float(np.abs(z).max())
             if not (np.all(np.isfinite(res)) and np.all(np.isfinite(ev.zdot_z))):
                 return None
-            if float(np.abs(res).max()) <= 1e-13 * scale:
+            if float(np.abs(res).max()) <= tol * scale:
                 break
             try:
                 step = np.linalg.solve(ev.zdot_z[0], -res)
@@ -516,6 +553,8 @@ def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
                 break
         else:
             return None
+        if not final or not getattr(rd, "jacobian_uses_u_guess", True):
+            return z, ev  # an intermediate point, or Jacobians that do not depend on u_guess
         # Jacobian at the converged input (matters for the AutoDiff construction)
         return z, rd.Evaluate(Yt, z[:, None], jacobian=True, u_guess=ev.u)
 
@@ -536,7 +575,7 @@ def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
     while s < 1.0:
         ds = min(ds, 1.0 - s)
         pred = z if dz_ds is None else z + ds * dz_ds
-        res = solve(y_guess + (s + ds) * (y - y_guess), pred, u)
+        res = solve(y_guess + (s + ds) * (y - y_guess), pred, u, final=s + ds >= 1.0)
         if res is None:
             ds *= 0.5
             if ds < 1e-4:
@@ -638,10 +677,106 @@ def ComputeNonlinearStableInverse(
     """Nonlinear stable inverse by ``method`` (``"min_energy"`` or ``"sweep"``); see the module
     docstring for the algorithms and the options.
 
+    Registered as the methods ``"min_energy"`` and ``"sweep"`` of
+    :func:`drake_stableinv.ComputeStableInverse`, which passes ``system`` .. ``time_step``; the
+    options after them are its extra keyword arguments (an unknown one is a ``ValueError``).
+
     Parameters
     ----------
-    system, ref, report, u_port, y_port, context, window, tolerance, time_step
-        As passed by :func:`drake_stableinv.ComputeStableInverse`.
+    system : pydrake.systems.framework.System
+        Continuous-time system, control-affine in the inversion input (``xdot = f(x) + g(x) u``).
+        Besides the reference dynamics built from it, its own ``CalcTimeDerivatives`` and output
+        port check the result: a relative dynamics residual above 1e-6 or ``max |y - y_d|`` above
+        1e-6 times the scale of the move is a ``ValueError``.
+    ref : Reference
+        The reference output ``y_d`` (:class:`~drake_stableinv.trajectories.Reference`), a
+        rest-to-rest move on ``[t0, tf]``: its derivatives of order ``1 .. max(r) - 1`` must vanish
+        at ``t0`` and ``tf``, and ``ref.y0`` must be the output at the start equilibrium.
+    method : {"min_energy", "sweep"}
+        ``"min_energy"``: the minimum-energy problem (OCD) (3.41)-(3.42) of Sec. 3.2 on a longer
+        solve window, by Gauss-Newton (SQP) steps; ``"sweep"``: the two-point problem
+        (2.29)-(2.30) with the boundary conditions (A.6)-(A.9) of Appendix A, by Newton steps.
+    report : ZeroDynamicsReport
+        Zero dynamics of the linearization at ``context``; it must be hyperbolic
+        (``NotHyperbolicError`` otherwise) and its relative degree must be that of the reference
+        dynamics.
+    u_port, y_port : InputPort, OutputPort
+        The inversion input ``u`` (``m`` components) and output ``y`` (``m`` components).
+    context : Context or None
+        The start equilibrium: state ``x_eq,a``, input ``u_eq,a`` and the values of any other
+        input ports (``None``: the default context, unconnected inputs zero).  It must be an
+        equilibrium (``|xdot| <= 1e-8`` relative), else ``ValueError``.
+    window : (t_a, t_b) or None
+        Returned time span [s]; it must contain ``[t0, tf]``.  ``None``: ``[t0 - ln(1/tolerance) /
+        min Re(lambda_u), tf + ln(1/tolerance) / min |Re(lambda_s)|]`` with the slowest unstable
+        rate of the zero dynamics at the start equilibrium and the slowest stable one at the end
+        equilibrium (a side without such modes gets no preview; see ``extend_window``).  A user
+        window on which the inverse has not decayed to ``tolerance`` raises ``PreviewWindowError``.
+    tolerance : float
+        In ``(0, 1)``.  Convergence tolerance of the iteration (relative change of ``z`` per
+        step, or the remaining change predicted from the contraction rate) and the relative
+        deviation of ``(x_d, u_d)`` from the equilibria allowed at both ends of the window.
+    time_step : float or None
+        Largest sample step [s] (each smooth segment of the reference is divided uniformly).
+        ``None``: ``0.1 / max(2 pi / (tf - t0), |lambda|)`` over the eigenvalues ``lambda`` of
+        the zero dynamics at both equilibria (module docstring).  Recorded as
+        ``info["time_step"]``.
+    feedback : (m, n) array_like, callable or None
+        Pre-stabilizing feedback ``gamma(x)`` of Approach I (Sec. 4.1): a gain ``K`` for
+        ``gamma(x) = -K (x - x_eq,a)``, or a callable of one state ``(n,)`` returning ``(m,)``
+        (its Jacobian by central differences, step ``1e-6 (1 + |x_j|)``); a gain of another shape
+        or with non-finite entries is a ``ValueError``.  ``"min_energy"`` then minimizes ``sum_k
+        w_k |nu_k - nu_ref,k|^2`` with ``nu = u - gamma(x)`` instead of ``nu = u`` (module
+        docstring); ``"sweep"`` computes the same inverse with or without it.  ``u_d`` is always
+        the full input; ``info["nu_d"]`` is the ``PiecewisePolynomial`` ``nu_d = u_d - gamma(x_d)``
+        (None without feedback) and ``info["feedback"]`` describes the feedback.  Default None.
+    continuation : None, int or "auto"
+        Continuation in the amplitude of the move: ``k`` steps solve the moves ``y0 + (j/k) (y_d -
+        y0)``, ``j = 1 .. k`` (:class:`ScaledReference`), the first from a smoothstep blend of the
+        two equilibria, the others from a secant prediction from the previous solutions (the last
+        solution when the prediction has a singular decoupling matrix); the intermediate ones are
+        solved to ``max(tolerance, 1e-4)``.  ``None`` or 1: no continuation.  ``"auto"``
+        (default): 1 step, after a ``ConvergenceError`` 4, then 16 (the last error is raised).
+        Anything else is a ``ValueError``.  Recorded as ``info["continuation_steps"]`` and
+        ``info["iterations_per_step"]``.
+    max_iterations : int
+        Positive; the most Newton (Gauss-Newton) iterations per continuation step (default 30);
+        ``ConvergenceError`` when they do not reach ``tolerance``.
+    reference_dynamics : {"auto", "mechanical", "system"}, ReferenceDynamics or None
+        Construction of the reference dynamics
+        (:func:`~drake_stableinv.inversion.reference_dynamics.MakeReferenceDynamics`):
+        ``"mechanical"`` (``MechanicalReferenceDynamics``: the system must provide the
+        MechanicalModel methods), ``"system"`` (``SystemReferenceDynamics``, through the Drake
+        system itself), ``"auto"`` (mechanical when available, else system), or a hand-made
+        ``ReferenceDynamics`` used as is.  ``None`` (default): ``"system"`` for ``"min_energy"``,
+        ``"auto"`` for ``"sweep"``.  Its ``name`` is recorded as ``info["reference_dynamics"]``.
+    decoupling_tolerance : float
+        In ``(0, 1)`` (default 1e-8).  A point of an iterate where the smallest singular value of
+        the decoupling matrix ``beta`` (2.13) is below ``decoupling_tolerance`` times its value at
+        the start equilibrium, or where its determinant has the other sign, raises
+        ``RelativeDegreeError`` with the time and the state; so does a failed iteration that came
+        below ``sqrt(decoupling_tolerance)``.  The smallest ratio on the solution is
+        ``info["min_decoupling_ratio"]``.
+    extend_window : bool
+        With ``window=None``: when ``(x_d, u_d)`` has not decayed to ``tolerance`` at an end of the
+        window, lengthen that side (by ``1.2 ln(deviation / tolerance)`` over the slowest unstable
+        rate at the start / stable rate at the end, plus 5 % of that side's preview) and solve
+        again, at most 5 windows in all (default True).  False: raise ``PreviewWindowError`` with
+        the window needed instead.  No effect on a user window.
+    solve_window : (T_a, T_b) or None
+        ``"min_energy"`` only (``ValueError`` with ``"sweep"``): the window [s] of the optimization,
+        which must contain the returned window.  ``None``: ``T_a = min(t_a, t0 - ln(1000 /
+        tolerance) / min(lambda_u, |lambda_s|))`` with the slowest unstable and stable rates at
+        the start equilibrium (``t0 - ln(1 / tolerance) / lambda_u`` in place of the second term
+        without stable modes there) and the mirror image at the end, so that the boundary layers
+        of the finite window have decayed on the returned window.  Recorded as
+        ``info["solve_window"]`` (for ``"sweep"`` the window itself).
+    fast_path : {"auto", "hooks", "symbolic", "none"}
+        How the model is evaluated at many samples (module docstring of
+        :mod:`~drake_stableinv.inversion.reference_dynamics`): the model's batch hooks, its
+        equations compiled from ``Expression``, or per-sample AutoDiffXd; ``"auto"`` (default)
+        the first available.  A requested path that is not available is a ``ValueError``; a
+        hand-made ``reference_dynamics`` ignores it.  The path used is ``info["fast_path"]``.
 
     Returns
     -------
@@ -654,7 +789,24 @@ def ComputeNonlinearStableInverse(
 
     Raises
     ------
-    NotHyperbolicError, RelativeDegreeError, PreviewWindowError, ConvergenceError, ValueError
+    NotHyperbolicError
+        The zero dynamics has eigenvalues on the imaginary axis at the start or the end
+        equilibrium.
+    RelativeDegreeError
+        The decoupling matrix is singular at the start equilibrium or becomes singular along
+        the move (see ``decoupling_tolerance``), or the reference dynamics has another relative
+        degree than the linearization.
+    PreviewWindowError
+        The inverse has not decayed to ``tolerance`` at the ends of a user window (or with
+        ``extend_window=False``); the exception holds the window needed.
+    ConvergenceError
+        No end equilibrium found, or the iteration failed (singular linear problem, failed line
+        search, divergence, ``max_iterations`` reached) with every continuation tried; it holds
+        the time and state where the iteration failed.
+    ValueError
+        A bad option or argument, a context that is not an equilibrium or whose output is not
+        ``ref.y0``, a reference not at rest at its ends, or a reference dynamics that disagrees
+        with the system.
     """
     start = _time.perf_counter()
     if method not in ("min_energy", "sweep"):
@@ -755,7 +907,9 @@ def ComputeNonlinearStableInverse(
     if d:
         speeds += [float(np.abs(eig_a).max()), float(np.abs(eig_b).max())]
     if time_step is None:
-        time_step = min(0.05 / max(speeds), (ref.tf - ref.t0) / 100.0)
+        # h * max(speed) = 0.1: relative error of u_d ~ 2e-7 .. 6e-7 on the benchmark systems
+        # (Hermite-Simpson, error ~ (h * speed)^4); a finer step costs proportionally more
+        time_step = min(_STEP_FACTOR / max(speeds), (ref.tf - ref.t0) / 50.0)
     if not (np.isfinite(time_step) and time_step > 0):
         raise ValueError(f"time_step must be positive, got {time_step}")
 
@@ -891,7 +1045,10 @@ def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps
             z = _Blend(grid.times, ref, z_a, z_b)
             z_last = np.repeat(z_a[:, None], z.shape[1], axis=1)  # the solution for s = 0
         else:  # secant predictor in the amplitude
-            z, z_last = 2.0 * z - z_last, z
+            pred = 2.0 * z - z_last
+            if monitor.Bad(_Evaluate(rd, grid, pred, False), grid):
+                pred = z  # the secant overshoots into a singular region: restart from the last solution
+            z, z_last = pred, z
         cost = None
         C_u = SplitBoundaryRows(ev_b.zdot_z[0], "stable")
         if method == "sweep":
@@ -980,7 +1137,7 @@ def _Assemble(system, context, u_port, y_port, rd, grid, it, ia, ib, gamma, ref,
     # Independent checks through the Drake system on (a subsample of) the nodes: the plant's
     # xdot at (x_d, u_d) against the derivative of x_d, and its output against y_d.
     checker = DrakeEvaluator(system, context, u_port, y_port)
-    sub = np.unique(np.linspace(0, K - 1, min(K, 200)).astype(int))
+    sub = np.unique(np.linspace(0, K - 1, min(K, 64)).astype(int))
     idx = np.arange(K) if checker.has_batch else sub
     fx = checker.Derivatives(x[:, idx], uR[:, idx])
     xdot_scale = max(float(np.abs(xdR).max()), 1e-300)

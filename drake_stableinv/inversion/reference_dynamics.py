@@ -60,7 +60,14 @@ Jacobians), per-sample AutoDiff of a large model's ``M(q)`` milliseconds.  In th
    differentiated symbolically, and compiled by :func:`CompileExpressions` into one vectorized
    numpy function with shared subexpressions.  Every plant of this project converts to
    ``Expression``, so the robots need no hooks; a model that does not (or uses if-then-else) falls
-   back to the next path.  The compiled functions are cached per model object.
+   back to the next path.  The compiled functions are cached per model object.  For
+   :class:`SystemReferenceDynamics` of a system that provides the MechanicalModel methods, only
+   ``M(q)`` and ``c(q, v)`` are compiled and ``xdot = [v; M^-1 (B u - c)]`` and its Jacobians
+   come from one batched numeric solve with ``M`` per sample (the symbolic ``xdot`` of such a
+   model holds the symbolic inverse of ``M``: for the 12-state two-link arm millions of nodes,
+   which Drake cannot differentiate in reasonable time).  The generated code stores each output
+   as soon as it is computed and deletes every temporary after its last use, which keeps the
+   working set small.
 3. ``"none"``: per sample, AutoDiffXd through ``MassMatrix``/``BiasTerm`` or through one
    AutoDiffXd context of ``system.ToAutoDiffXd()``.
 
@@ -72,6 +79,7 @@ All arrays follow one layout: samples on the last axis (``(n, K)``), stacks of m
 y_i^(k)``, ``p = max(r)``; Jacobians with respect to ``Y`` use the flat index ``k m + i``.
 """
 
+import re
 import weakref
 from dataclasses import dataclass
 
@@ -138,7 +146,20 @@ class ReferenceEvaluation:
     consistency: np.ndarray | None = None
 
     def Take(self, idx) -> "ReferenceEvaluation":
-        """The evaluation at the points ``idx`` (an index array)."""
+        """The evaluation at the points ``idx`` (an index array).
+
+        Parameters
+        ----------
+        idx : int ndarray
+            Indices of the points to keep, along the sample axis (the last axis of ``zdot``,
+            ``u``, ``x``, the first of ``sigma``, ``det_sign``, ``consistency`` and of the
+            Jacobian stacks).
+
+        Returns
+        -------
+        ReferenceEvaluation
+            The ``len(idx)`` points in the order of ``idx``; fields that are None stay None.
+        """
 
         def cols(a):
             return None if a is None else a[..., idx]
@@ -160,7 +181,21 @@ class ReferenceEvaluation:
         )
 
     def Replace(self, idx, other: "ReferenceEvaluation") -> "ReferenceEvaluation":
-        """A copy with the points ``idx`` replaced by ``other`` (same fields present)."""
+        """A copy with the points ``idx`` replaced by ``other`` (same fields present).
+
+        Parameters
+        ----------
+        idx : int ndarray
+            Indices of the points to replace, along the sample axis.
+        other : ReferenceEvaluation
+            The evaluation at ``len(idx)`` points, in the order of ``idx``; it must have every
+            Jacobian (and ``consistency``) that this evaluation has.
+
+        Returns
+        -------
+        ReferenceEvaluation
+            A new evaluation (every array copied; this one is unchanged).
+        """
         out = ReferenceEvaluation(**{k: None if v is None else v.copy()
                                      for k, v in self.__dict__.items()})
         for name in ("zdot", "u", "x"):
@@ -204,6 +239,10 @@ def _SafeSolve(S, rhs, bad=None):
     if bad is not None and np.any(bad):
         S = S.copy()
         S[bad] = np.eye(S.shape[1])
+    if S.shape[1] == 1:  # scalar: no LAPACK call per sample
+        s = S[:, 0, 0]
+        ok = np.isfinite(s) & (np.abs(s) > 1e-300)
+        return rhs / np.where(ok, s, 1.0)[:, None, None]
     try:
         return np.linalg.solve(S, rhs)
     except np.linalg.LinAlgError:
@@ -213,10 +252,137 @@ def _SafeSolve(S, rhs, bad=None):
         return np.linalg.solve(S, rhs)
 
 
+def _Lin(C, X):
+    """``C X`` summed over the small first axis of ``X``: ``C (a, b)`` constant, ``X (b, ...)``
+    (samples last), without BLAS; zero columns of ``C`` are skipped."""
+    out = None
+    shape = (-1,) + (1,) * (X.ndim - 1)
+    for j in np.flatnonzero(np.any(C, axis=0)):
+        term = C[:, j].reshape(shape) * X[j][None]
+        if out is None:
+            out = term
+        else:
+            out += term
+    return np.zeros((C.shape[0],) + X.shape[1:]) if out is None else out
+
+
+def _KFirst(A):
+    """The view ``(K, a, b)`` of a stack ``A (a, b, K)``."""
+    return A.transpose(2, 0, 1)
+
+
+def _MatConst(A, C):
+    """``A C`` per sample: ``A (a, b, K)``, constant ``C (b, c)``; returns ``(a, c, K)``."""
+    out = None
+    for j in np.flatnonzero(np.any(C, axis=1)):
+        term = A[:, j, None, :] * C[j][None, :, None]
+        if out is None:
+            out = term
+        else:
+            out += term
+    return np.zeros((A.shape[0], C.shape[1], A.shape[2])) if out is None else out
+
+
+def _MatMat(A, B):
+    """``A B`` per sample: ``A (a, b, K)``, ``B (b, c, K)``; returns ``(a, c, K)``."""
+    if A.shape[1] == 0:
+        return np.zeros((A.shape[0], B.shape[1], B.shape[2]))
+    out = A[:, 0, None, :] * B[None, 0]
+    for j in range(1, A.shape[1]):
+        out += A[:, j, None, :] * B[None, j]
+    return out
+
+
+def _MatVec(A, x):
+    """``A x`` per sample: ``A (a, b, K)``, ``x (b, K)``; returns ``(a, K)``."""
+    if A.shape[1] == 0:
+        return np.zeros((A.shape[0], x.shape[1]))
+    out = A[:, 0] * x[0]
+    for j in range(1, A.shape[1]):
+        out += A[:, j] * x[j]
+    return out
+
+
+def _BatchSigmaOfInverse(G):
+    """Smallest singular values and determinant signs of the inverses of a stack of square
+    matrices ``G (K, k, k)`` (``1 / sigma_max(G)``; closed forms for ``k <= 2``)."""
+    K, k, _ = G.shape
+    if k == 0:
+        return np.ones(K), np.ones(K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if k == 1:
+            a = G[:, 0, 0]
+            return 1.0 / np.abs(a), np.sign(a)
+        if k == 2:
+            det = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+            fro = np.sum(G * G, axis=(1, 2))
+            disc = np.sqrt(np.maximum(fro * fro - 4.0 * det * det, 0.0))
+            return 1.0 / np.sqrt(0.5 * (fro + disc)), np.sign(det)
+        finite = np.all(np.isfinite(G), axis=(1, 2))
+        Gf = np.where(finite[:, None, None], G, 0.0)
+        sv = np.linalg.svd(Gf, compute_uv=False)[:, 0]
+        sign, _ = np.linalg.slogdet(Gf)
+        sigma = np.where(finite, 1.0 / sv, np.nan)
+        return sigma, np.where(finite, sign, np.nan)
+
+
+def _SafeInverse(S):
+    """Inverses of a stack ``S (K, k, k)`` and the mask of the exactly singular (or non-finite)
+    ones, which are replaced by the identity so that no NaN is produced (the caller monitors the
+    decoupling matrix and raises)."""
+    K, k, _ = S.shape
+    if k == 0:
+        return np.zeros((K, 0, 0)), np.zeros(K, dtype=bool)
+    try:
+        return np.linalg.inv(S), np.zeros(K, dtype=bool)
+    except np.linalg.LinAlgError:
+        S = S.copy()
+        bad = ~np.all(np.isfinite(S), axis=(1, 2))
+        S[bad] = np.eye(k)
+        bad |= np.abs(np.linalg.det(S)) <= 1e-300
+        S[bad] = np.eye(k)
+        try:
+            return np.linalg.inv(S), bad
+        except np.linalg.LinAlgError:  # singular to working precision: element by element
+            out = np.empty_like(S)
+            for j in range(K):
+                try:
+                    out[j] = np.linalg.inv(S[j])
+                except np.linalg.LinAlgError:
+                    out[j] = np.eye(k)
+                    bad[j] = True
+            return out, bad
+
+
 def _Singular(sigma, M):
     """Mask of the matrices of a stack whose smallest singular value is negligible."""
     scale = np.abs(M).max(axis=(1, 2)) if M.size else np.zeros(M.shape[0])
     return ~(sigma > 1e-14 * scale)
+
+
+#: Samples per block of an evaluation: blocks keep the working set of the per-sample arrays in
+#: the cache, so that the cost stays linear in the number of samples.
+_BLOCK = 4096
+
+
+def _InBlocks(fn, Y, z, jacobian, u_guess):
+    """``fn(Y, z, jacobian, u_guess)`` on blocks of at most :data:`_BLOCK` samples, joined."""
+    K = z.shape[1]
+    if K <= 1.5 * _BLOCK:
+        return fn(Y, z, jacobian, u_guess)
+    parts = []
+    for a in range(0, K, _BLOCK):
+        b = min(K, a + _BLOCK)
+        parts.append(fn(Y[..., a:b], z[:, a:b], jacobian,
+                        None if u_guess is None else u_guess[:, a:b]))
+    out = {}
+    for name, value in parts[0].__dict__.items():
+        if value is None:
+            out[name] = None
+        else:  # samples last for (., K) arrays and (K,), first for stacks (K, a, b)
+            axis = 0 if value.ndim != 2 else 1
+            out[name] = np.concatenate([getattr(p, name) for p in parts], axis=axis)
+    return ReferenceEvaluation(**out)
 
 
 class ReferenceDynamics:
@@ -226,6 +392,17 @@ class ReferenceDynamics:
     :func:`drake_stableinv.ComputeStableInverse`); :class:`MechanicalReferenceDynamics` and
     :class:`SystemReferenceDynamics` are the generic constructions.  ``X`` must be affine in
     ``(Y, z)`` with a constant ``z`` part: ``x = X(Y, 0) + X_z z``.
+
+    Parameters
+    ----------
+    num_states : int
+        ``d``, the size of ``z`` (``n - sum(r)``).
+    num_inputs : int
+        ``m``, the number of inputs (and of outputs).
+    state_size : int
+        ``n``, the size of ``x``.
+    relative_degree : sequence of int
+        Vector relative degree ``r``, ``m`` entries.
 
     Attributes
     ----------
@@ -241,10 +418,16 @@ class ReferenceDynamics:
         Short name recorded in the result (``"mechanical"``, ``"system"``).
     fast_path : str
         How many samples are evaluated: ``"hooks"``, ``"symbolic"`` or ``"none"`` (per sample).
+    jacobian_uses_u_guess : bool
+        Whether the Jacobians of :meth:`Evaluate` depend on ``u_guess`` (default True: the
+        caller then evaluates them again at the converged input).
     """
 
     name = "custom"
     fast_path = "none"
+    #: Whether the Jacobians of :meth:`Evaluate` depend on ``u_guess`` (then the caller
+    #: re-evaluates them at the converged input).
+    jacobian_uses_u_guess = True
 
     def __init__(self, num_states, num_inputs, state_size, relative_degree):
         self.num_states = int(num_states)
@@ -258,16 +441,51 @@ class ReferenceDynamics:
         return max(self.relative_degree)
 
     def State(self, Y, z) -> np.ndarray:
-        """``x = X(Y, z)``, ``(n, K)``."""
+        """``x = X(Y, z)``, ``(n, K)``.
+
+        Parameters
+        ----------
+        Y : (p+1, m, K) ndarray
+            Reference-derivative stack, ``Y[k, i] = y_i^(k)`` [unit of ``y_i`` / s^k].
+        z : (d, K) ndarray
+            Internal states.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
         raise NotImplementedError
 
     def StateRate(self, Ydot, zdot) -> np.ndarray:
         """``xdot = dX/dY Ydot + X_z zdot`` for the derivative stack ``Ydot`` (orders ``1..p+1``
-        in slots ``0..p``) and ``zdot``; ``(n, K)``."""
+        in slots ``0..p``) and ``zdot``; ``(n, K)``.
+
+        Parameters
+        ----------
+        Ydot : (p+1, m, K) ndarray
+            Time derivative of the stack ``Y``: ``Ydot[k, i] = y_i^(k+1)``.
+        zdot : (d, K) ndarray
+            Time derivative of ``z``.
+
+        Returns
+        -------
+        (n, K) ndarray
+            ``xdot`` along ``x = X(Y, z)``.
+        """
         raise NotImplementedError
 
     def Coordinates(self, x) -> np.ndarray:
-        """``z`` of states ``x (n, K)`` (exact on states of the form ``X(Y, z)``)."""
+        """``z`` of states ``x (n, K)`` (exact on states of the form ``X(Y, z)``).
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            States.
+
+        Returns
+        -------
+        (d, K) ndarray
+        """
         raise NotImplementedError
 
     def StateJacobian(self) -> np.ndarray:
@@ -277,9 +495,22 @@ class ReferenceDynamics:
     def Evaluate(self, Y, z, *, jacobian=False, u_guess=None) -> ReferenceEvaluation:
         """``Phi``, ``U`` (with Jacobians if ``jacobian``) at ``Y (p+1, m, K)``, ``z (d, K)``.
 
-        ``u_guess (m, K)`` is an estimate of ``U(Y, z)`` (e.g. from the previous iterate) that a
-        construction may use to save evaluations of the Jacobians (only the Jacobians, never the
-        values, may depend on it).
+        Parameters
+        ----------
+        Y : (p+1, m, K) ndarray
+            Reference-derivative stack at the ``K`` points, ``Y[k, i] = y_i^(k)``.
+        z : (d, K) ndarray
+            Internal states at the ``K`` points.
+        jacobian : bool
+            Also compute ``zdot_z``, ``u_z``, ``zdot_Y`` and ``u_Y``.
+        u_guess : (m, K) ndarray or None
+            An estimate of ``U(Y, z)`` (e.g. from the previous iterate) that a construction may
+            use to save evaluations of the Jacobians (only the Jacobians, never the values, may
+            depend on it; see :attr:`jacobian_uses_u_guess`).
+
+        Returns
+        -------
+        ReferenceEvaluation
         """
         raise NotImplementedError
 
@@ -346,9 +577,20 @@ def CompileExpressions(expressions, variables):
             raise ValueError("symbolic expression too deep to compile")
         _, args = e.Unapply()
         if kind == ExpressionKind.Add:
-            code = "(" + " + ".join(emit(a, depth + 1) for a in args) + ")"
+            terms = [emit(a, depth + 1) for a in args]
+            terms = [t for t in terms if t != "0.0"] or ["0.0"]  # Drake's constant term
+            if len(terms) == 1:
+                return terms[0]
+            code = "(" + " + ".join(terms) + ")"
         elif kind == ExpressionKind.Mul:
-            code = "(" + " * ".join(emit(a, depth + 1) for a in args) + ")"
+            factors = [emit(a, depth + 1) for a in args]
+            sign = ""
+            if len(factors) > 1 and factors[0] in ("1.0", "-1.0"):
+                sign = "-" if factors[0] == "-1.0" else ""
+                factors = factors[1:]
+            if len(factors) == 1 and not sign:
+                return factors[0]
+            code = sign + "(" + " * ".join(factors) + ")"
         elif kind == ExpressionKind.Div:
             code = f"({emit(args[0], depth + 1)} / {emit(args[1], depth + 1)})"
         elif kind == ExpressionKind.Pow:
@@ -370,17 +612,37 @@ def CompileExpressions(expressions, variables):
         if len(lines) > _MAX_LINES:
             raise ValueError("symbolic expressions too large to compile")
         name = f"t{len(lines)}"
-        lines.append(f"    {name} = {code}")
+        lines.append((name, code))
         memo[code] = name
         return name
 
     outs = [emit(e, 0) for e in expressions]
-    src = (
-        "def _f(X):\n" + "\n".join(lines) + "\n    K = X.shape[1]\n"
-        + "    out = np.empty((" + str(len(outs)) + ", K))\n"
-        + "".join(f"    out[{i}] = {o}\n" for i, o in enumerate(outs))
-        + "    return out\n"
-    )
+    # Each output is stored as soon as it is computed and every temporary is deleted after its
+    # last use: the working set stays small (the arrays are reused by numpy's allocator) instead
+    # of keeping every intermediate array of length K alive until the end.
+    token = re.compile(r"\bt\d+\b")
+    last = {}
+    for j, (_, code) in enumerate(lines):
+        for ref in token.findall(code):
+            last[ref] = j
+    stores = {}
+    late = []
+    for i, o in enumerate(outs):
+        if o.startswith("t") and o[1:].isdigit():
+            stores.setdefault(o, []).append(i)
+        else:
+            late.append((i, o))
+    body = ["    K = X.shape[1]", f"    out = np.empty(({len(outs)}, K))"]
+    for j, (name, code) in enumerate(lines):
+        body.append(f"    {name} = {code}")
+        body.extend(f"    out[{i}] = {name}" for i in stores.get(name, ()))
+        dead = [ref for ref in sorted(set(token.findall(code))) if last[ref] == j]
+        if name not in last:
+            dead.append(name)
+        if dead:
+            body.append("    del " + ", ".join(dead))
+    body.extend(f"    out[{i}] = {o}" for i, o in late)
+    src = "def _f(X):\n" + "\n".join(body) + "\n    return out\n"
     namespace = {"np": np}
     exec(compile(src, "<drake_stableinv symbolic>", "exec"), namespace)  # noqa: S102
     return namespace["_f"]
@@ -449,6 +711,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
     """
 
     name = "mechanical"
+    jacobian_uses_u_guess = False
 
     def __init__(self, model, fast_path="auto"):
         if not IsMechanicalModel(model):
@@ -478,6 +741,8 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         self._Bplus = np.linalg.pinv(B)
         Z = np.zeros_like(self._N)
         self._Xz = np.block([[self._N, Z], [Z, self._N]])
+        self._E = np.hstack([self._N, self._Cp])  # (nq, nq): q = E [eta; y]
+        self._EE = scipy.linalg.block_diag(self._E, self._E)
         self.fast_path = "none"
         self._SetupFastPath(fast_path)
 
@@ -537,148 +802,229 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
             if err > 1e-9 * scale:
                 raise ValueError(f"{what} disagree with MassMatrix/BiasTerm by {err:.3g}")
 
-    def _MassBias(self, q, v):
-        """``M (K, nq, nq)``, ``c (nq, K)`` (float)."""
+    def _Terms(self, q, v, derivs):
+        """``M (nq, nq, K)``, ``c (nq, K)`` and, if ``derivs``, ``dM (nq, nq, nq, K)`` (``dM[a,
+        b, j] = dM_ab / dq_j``), ``c_q``, ``c_v`` ``(nq, nq, K)``: float, samples last."""
         nq = self._nq
         K = q.shape[1]
-        if self.fast_path == "hooks":
-            M = np.moveaxis(np.asarray(self.model.MassMatrixBatch(q), dtype=float), 2, 0)
-            c = np.asarray(self.model.BiasTermBatch(q, v), dtype=float)
-            return M, c
+        n2 = nq * nq
         if self.fast_path == "symbolic":
-            out = self._values(np.concatenate([q, v]))
-            return out[: nq * nq].T.reshape(K, nq, nq), out[nq * nq :]
-        M = np.empty((K, nq, nq))
-        c = np.empty((nq, K))
-        for k in range(K):
-            M[k] = self.model.MassMatrix(q[:, k])
-            c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
-        return M, c
-
-    def _MassBiasDerivatives(self, q, v):
-        """``M``, ``c``, ``dM (K, nq, nq, nq)`` (``dM[k, a, b, j] = dM_ab / dq_j``),
-        ``c_q``, ``c_v`` ``(K, nq, nq)``."""
-        nq = self._nq
-        K = q.shape[1]
-        if self.fast_path == "symbolic":
-            out = self._derivs(np.concatenate([q, v]))
-            n2 = nq * nq
-            M = out[:n2].T.reshape(K, nq, nq)
+            out = (self._derivs if derivs else self._values)(np.concatenate([q, v]))
+            M = out[:n2].reshape(nq, nq, K)
             c = out[n2 : n2 + nq]
-            dM = out[n2 + nq : n2 + nq + n2 * nq].T.reshape(K, nq, nq, nq)
-            dc = out[n2 + nq + n2 * nq :].T.reshape(K, nq, 2 * nq)
-            return M, c, dM, dc[:, :, :nq], dc[:, :, nq:]
+            if not derivs:
+                return M, c
+            dM = out[n2 + nq : n2 + nq + n2 * nq].reshape(nq, nq, nq, K)
+            dc = out[n2 + nq + n2 * nq :].reshape(nq, 2 * nq, K)
+            return M, c, dM, dc[:, :nq], dc[:, nq:]
         if self.fast_path == "hooks":
-            M, c = self._MassBias(q, v)
-            dM = np.empty((K, nq, nq, nq))
-            cq = np.empty((K, nq, nq))
-            cv = np.empty((K, nq, nq))
+            M = np.asarray(self.model.MassMatrixBatch(q), dtype=float)
+            c = np.asarray(self.model.BiasTermBatch(q, v), dtype=float)
+            if not derivs:
+                return M, c
+            dM = np.empty((nq, nq, nq, K))
+            cq = np.empty((nq, nq, K))
+            cv = np.empty((nq, nq, K))
             hq = _FD_STEP * (1.0 + np.abs(q))
             hv = _FD_STEP * (1.0 + np.abs(v))
             for j in range(nq):
                 dq = np.zeros_like(q)
                 dq[j] = hq[j]
-                Mp, cp = self._MassBias(q + dq, v)
-                Mm, cm = self._MassBias(q - dq, v)
-                dM[:, :, :, j] = (Mp - Mm) / (2.0 * hq[j])[:, None, None]
-                cq[:, :, j] = ((cp - cm) / (2.0 * hq[j])).T
+                Mp, cp = self._Terms(q + dq, v, False)
+                Mm, cm = self._Terms(q - dq, v, False)
+                dM[:, :, j] = (Mp - Mm) / (2.0 * hq[j])
+                cq[:, j] = (cp - cm) / (2.0 * hq[j])
                 dv = np.zeros_like(v)
                 dv[j] = hv[j]
                 cvp = np.asarray(self.model.BiasTermBatch(q, v + dv), dtype=float)
                 cvm = np.asarray(self.model.BiasTermBatch(q, v - dv), dtype=float)
-                cv[:, :, j] = ((cvp - cvm) / (2.0 * hv[j])).T
+                cv[:, j] = (cvp - cvm) / (2.0 * hv[j])
             return M, c, dM, cq, cv
-        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives.
-        M = np.empty((K, nq, nq))
+        M = np.empty((nq, nq, K))
         c = np.empty((nq, K))
-        dM = np.empty((K, nq, nq, nq))
-        cq = np.empty((K, nq, nq))
-        cv = np.empty((K, nq, nq))
+        if not derivs:
+            for k in range(K):
+                M[:, :, k] = self.model.MassMatrix(q[:, k])
+                c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
+            return M, c
+        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives.
+        dM = np.empty((nq, nq, nq, K))
+        cq = np.empty((nq, nq, K))
+        cv = np.empty((nq, nq, K))
         for k in range(K):
             qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
             va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
             Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
             ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
-            M[k] = ExtractValue(Ma).reshape(nq, nq)
-            gM = ExtractGradient(Ma)
-            dM[k] = gM[:, :nq].reshape(nq, nq, nq)
+            M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
+            dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
             c[:, k] = ExtractValue(ca).reshape(nq)
             gc = ExtractGradient(ca)
-            cq[k] = gc[:, :nq]
-            cv[k] = gc[:, nq:]
+            cq[:, :, k] = gc[:, :nq]
+            cv[:, :, k] = gc[:, nq:]
         return M, c, dM, cq, cv
+
+    def _MassBias(self, q, v):
+        """``M (K, nq, nq)``, ``c (nq, K)`` (float)."""
+        M, c = self._Terms(q, v, False)
+        return _KFirst(M), c
+
+    def _MassBiasDerivatives(self, q, v):
+        """``M``, ``c``, ``dM (K, nq, nq, nq)`` (``dM[k, a, b, j] = dM_ab / dq_j``),
+        ``c_q``, ``c_v`` ``(K, nq, nq)``."""
+        M, c, dM, cq, cv = self._Terms(q, v, True)
+        return (_KFirst(M), c, dM.transpose(3, 0, 1, 2), _KFirst(cq),
+                _KFirst(cv))
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):
+        """``X_z = blockdiag(N, N)``, ``(2 n_q, d)``, with ``N (n_q, n_q - m)`` the orthonormal basis
+        of ``ker C`` (constant)."""
         return self._Xz
 
     def State(self, Y, z):
+        """``x = [q; v]`` with ``q = C^+ y_d + N eta``, ``v = C^+ y_d' + N eta'``, ``z = [eta;
+        eta']``.
+
+        Parameters
+        ----------
+        Y : (p+1, m, K) ndarray
+            Reference-derivative stack (``p = 2``); only ``Y[0] = y_d`` [rad, m] and ``Y[1] =
+            y_d'`` [rad/s, m/s] are used.
+        z : (2 (n_q - m), K) ndarray
+            ``[eta; eta']``.
+
+        Returns
+        -------
+        (2 n_q, K) ndarray
+        """
         ne = self._ne
-        q = self._Cp @ Y[0] + self._N @ z[:ne]
-        v = self._Cp @ Y[1] + self._N @ z[ne:]
+        q = _Lin(self._Cp, Y[0]) + _Lin(self._N, z[:ne])
+        v = _Lin(self._Cp, Y[1]) + _Lin(self._N, z[ne:])
         return np.concatenate([q, v])
 
     def StateRate(self, Ydot, zdot):
+        """``xdot = [C^+ y_d' + N eta'; C^+ y_d'' + N eta'']``: ``X`` is linear, so this is
+        :meth:`State` applied to the derivatives.
+
+        Parameters
+        ----------
+        Ydot : (p+1, m, K) ndarray
+            Time derivative of the stack ``Y`` (``Ydot[k] = y_d^(k+1)``; slots 0 and 1 are used).
+        zdot : (2 (n_q - m), K) ndarray
+            ``[eta'; eta'']``.
+
+        Returns
+        -------
+        (2 n_q, K) ndarray
+        """
         return self.State(Ydot, zdot)
 
     def Coordinates(self, x):
+        """``z = [N^T q; N^T v]`` of states ``x = [q; v]`` (exact on states of the form ``X(Y,
+        z)``, since ``N^T C^+ = 0``).
+
+        Parameters
+        ----------
+        x : (2 n_q, K) array_like
+            States.
+
+        Returns
+        -------
+        (2 (n_q - m), K) ndarray
+        """
         nq = self._nq
         x = np.asarray(x, dtype=float)
-        return np.concatenate([self._N.T @ x[:nq], self._N.T @ x[nq:]])
+        return np.concatenate([_Lin(self._N.T, x[:nq]), _Lin(self._N.T, x[nq:])])
 
     def Evaluate(self, Y, z, *, jacobian=False, u_guess=None):
+        """``eta''`` and ``u`` of the module docstring (``zdot = [eta'; eta'']``) at ``K`` points
+        (more than 6144 points in blocks of 4096).
+
+        The Jacobians follow from ``M``, ``c`` and ``dM/dq``, ``dc/dq``, ``dc/dv`` as evaluated by
+        the fast path (compiled symbolic derivatives, central differences of the batch hooks or
+        per-sample AutoDiffXd).  ``sigma`` is the smallest singular value of ``C M^-1 B`` (2.13),
+        0 where ``B_perp^T M N`` is exactly singular (the values there are finite but
+        meaningless); ``consistency`` is zero.
+
+        Parameters
+        ----------
+        Y : (3, m, K) ndarray
+            ``[y_d; y_d'; y_d'']`` [rad, m and their time derivatives].
+        z : (2 (n_q - m), K) ndarray
+            ``[eta; eta']``.
+        jacobian : bool
+            Also compute ``zdot_z``, ``u_z`` and the Jacobians ``zdot_Y``, ``u_Y`` with respect to
+            the ``3 m`` entries of ``Y``.
+        u_guess : (m, K) ndarray or None
+            Not used (the Jacobians do not depend on it).
+
+        Returns
+        -------
+        ReferenceEvaluation
+            ``u`` in the units of the model's input [N m, N].
+        """
+        return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
+
+    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
         del u_guess
         nq, ne, m = self._nq, self._ne, self.num_inputs
-        N, Cp, Bp, Bplus = self._N, self._Cp, self._Bperp, self._Bplus
+        N, Cp, Bp, Bplus, E = self._N, self._Cp, self._Bperp, self._Bplus, self._E
         K = z.shape[1]
-        q = Cp @ Y[0] + N @ z[:ne]
-        v = Cp @ Y[1] + N @ z[ne:]
+        # Samples on the last axis and explicit sums over the small dimensions: no BLAS call
+        # (whose threads only add overhead for matrices this small), no transposes.
+        q = _Lin(Cp, Y[0]) + _Lin(N, z[:ne])
+        v = _Lin(Cp, Y[1]) + _Lin(N, z[ne:])
         if jacobian:
-            M, c, dM, cq, cv = self._MassBiasDerivatives(q, v)
+            M, c, dM, cq, cv = self._Terms(q, v, True)
         else:
-            M, c = self._MassBias(q, v)
-        ay = Cp @ Y[2]  # (nq, K)
-        S = np.einsum("ia,kij,jb->kab", Bp, M, N)  # B_perp^T M N, singular iff beta is
-        beta = self._C @ _SafeSolve(M, np.broadcast_to(self._B, (K, nq, m)))  # C M^-1 B
-        sigma, sign = _BatchSigma(beta)
-        bad = _Singular(sigma, beta)
-        Ma = np.einsum("kij,jk->ik", M, ay)
-        rhs = Bp.T @ (Ma + c)
-        etadd = -_SafeSolve(S, rhs.T[:, :, None], bad)[:, :, 0].T if ne else np.zeros((0, K))
-        qdd = ay + N @ etadd
-        force = np.einsum("kij,jk->ik", M, qdd) + c
-        u = Bplus @ force
+            M, c = self._Terms(q, v, False)
+        ay = _Lin(Cp, Y[2])  # (nq, K)
+        # One batched inverse of S = B_perp^T M N (ne x ne) serves the internal dynamics, the
+        # Jacobians and the decoupling matrix: with x = M^-1 B = N a + C^+ b the rows B_perp^T
+        # and B^+ of M x = B give a = H b, H = -S^-1 B_perp^T M C^+, and beta^-1 = B^+ M (C^+ +
+        # N H), so beta = C M^-1 B = b needs no solve with the full M.
+        ME = _MatConst(M, E)  # M [N, C^+], (nq, nq, K)
+        MN, MCp = ME[:, :ne], ME[:, ne:]
+        Sinv, singular = _SafeInverse(_KFirst(_Lin(Bp.T, MN)))
+        Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
+        H = -_MatMat(Sinv, _Lin(Bp.T, MCp))  # (ne, m, K)
+        beta_inv = _Lin(Bplus, MCp + _MatMat(MN, H))  # (m, m, K)
+        sigma, sign = _BatchSigmaOfInverse(_KFirst(beta_inv))
+        sigma[singular] = 0.0
+        etadd = -_MatVec(Sinv, _Lin(Bp.T, _MatVec(M, ay) + c))  # (ne, K)
+        qdd = ay + _Lin(N, etadd)
+        u = _Lin(Bplus, _MatVec(M, qdd) + c)
         zdot = np.concatenate([z[ne:], etadd])
         x = np.concatenate([q, v])
         ev = ReferenceEvaluation(zdot=zdot, u=u, x=x, sigma=sigma, det_sign=sign,
                                  consistency=np.zeros(K))
         if not jacobian:
             return ev
-        # d(M qdd + c) = Tq dq + c_v dv + M dqdd, with Tq = dM/dq . qdd + c_q.
-        Tq = np.einsum("kabj,bk->kaj", dM, qdd) + cq
-        W = -_SafeSolve(S, np.broadcast_to(Bp.T, (K, ne, nq)), bad)  # (K, ne, nq)
-        MCp = M @ Cp  # (K, nq, m)
-        MN = M @ N  # (K, nq, ne)
-        d_eta = W @ Tq @ N
-        d_etad = W @ cv @ N
-        d_y = W @ Tq @ Cp
-        d_yd = W @ cv @ Cp
-        d_ydd = W @ MCp
+        # d(M qdd + c) = Tq dq + c_v dv + M dqdd, with Tq = dM/dq . qdd + c_q; in the
+        # coordinates dq = N deta + C^+ dy, dv = N detad + C^+ dyd: X = [Tq E, c_v E].
+        Tq = cq.copy()
+        for b in range(nq):
+            Tq += dM[:, b] * qdd[b]
+        X = np.concatenate([_MatConst(Tq, E), _MatConst(cv, E)], axis=1)  # (nq, 2 nq, K)
+        WX = -_MatMat(Sinv, _Lin(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
+        UX = _Lin(Bplus, X + _MatMat(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
         d = 2 * ne
         zdot_z = np.zeros((K, d, d))
         zdot_z[:, :ne, ne:] = np.eye(ne)
-        zdot_z[:, ne:, :ne] = d_eta
-        zdot_z[:, ne:, ne:] = d_etad
+        zdot_z[:, ne:, :ne] = _KFirst(WX[:, :ne])
+        zdot_z[:, ne:, ne:] = _KFirst(WX[:, nq : nq + ne])
         zdot_Y = np.zeros((K, d, 3 * m))
-        zdot_Y[:, ne:, 0:m] = d_y
-        zdot_Y[:, ne:, m : 2 * m] = d_yd
-        zdot_Y[:, ne:, 2 * m : 3 * m] = d_ydd
-        u_z = np.concatenate([Bplus @ (Tq @ N + MN @ d_eta), Bplus @ (cv @ N + MN @ d_etad)], axis=2)
-        u_Y = np.concatenate(
-            [Bplus @ (Tq @ Cp + MN @ d_y), Bplus @ (cv @ Cp + MN @ d_yd),
-             Bplus @ (MCp + MN @ d_ydd)],
-            axis=2,
-        )
+        zdot_Y[:, ne:, 0:m] = _KFirst(WX[:, ne:nq])
+        zdot_Y[:, ne:, m : 2 * m] = _KFirst(WX[:, nq + ne :])
+        zdot_Y[:, ne:, 2 * m : 3 * m] = _KFirst(H)
+        u_z = np.empty((K, m, d))
+        u_z[:, :, :ne] = _KFirst(UX[:, :ne])
+        u_z[:, :, ne:] = _KFirst(UX[:, nq : nq + ne])
+        u_Y = np.empty((K, m, 3 * m))
+        u_Y[:, :, :m] = _KFirst(UX[:, ne:nq])
+        u_Y[:, :, m : 2 * m] = _KFirst(UX[:, nq + ne :])
+        u_Y[:, :, 2 * m :] = _KFirst(beta_inv)
         ev.zdot_z, ev.u_z, ev.zdot_Y, ev.u_Y = zdot_z, u_z, zdot_Y, u_Y
         return ev
 
@@ -724,7 +1070,22 @@ class DrakeEvaluator:
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
 
     def PerSampleDerivatives(self, x, u):
-        """``xdot (n, K)`` through the context."""
+        """``xdot (n, K)`` through the context.
+
+        One ``CalcTimeDerivatives`` per sample on the evaluator's own copy of the context (time,
+        parameters and other input ports as given), ignoring the batch hook.
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
         ctx = self.context
         out = np.empty_like(np.asarray(x, dtype=float))
         for k in range(x.shape[1]):
@@ -735,13 +1096,40 @@ class DrakeEvaluator:
         return out
 
     def Derivatives(self, x, u):
-        """``xdot (n, K)`` (batch hook if present)."""
+        """``xdot (n, K)`` (batch hook if present).
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port.
+
+        Returns
+        -------
+        (n, K) ndarray
+            ``CalcTimeDerivativesBatch(x, u)`` if the system has it, else
+            :meth:`PerSampleDerivatives`.
+        """
         if self.has_batch:
             return np.asarray(self.system.CalcTimeDerivativesBatch(x, u), dtype=float)
         return self.PerSampleDerivatives(x, u)
 
     def Output(self, x, u):
-        """``y (m, K)`` of the inversion output (``CalcOutputBatch`` if present)."""
+        """``y (m, K)`` of the inversion output (``CalcOutputBatch`` if present).
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port (not passed to ``CalcOutputBatch``, which takes
+            the states only).
+
+        Returns
+        -------
+        (size of the output port, K) ndarray
+        """
         if self.has_output_batch:
             return np.asarray(self.system.CalcOutputBatch(x), dtype=float)
         ctx = self.context
@@ -780,6 +1168,11 @@ class SystemReferenceDynamics(ReferenceDynamics):
 
     name = "system"
 
+    @property
+    def jacobian_uses_u_guess(self):
+        """Per-sample AutoDiff linearizes at ``u_guess``; the fast paths at the computed input."""
+        return self.fast_path == "none"
+
     def __init__(self, system, context, u_port, y_port, report, fast_path="auto"):
         nf = report.normal_form
         lin = report.linearization
@@ -803,6 +1196,7 @@ class SystemReferenceDynamics(ReferenceDynamics):
         self._u_index = u_port.get_index()
         self._eval = DrakeEvaluator(system, context, u_port, y_port)
         self._ad = None
+        self._mech = None
         self.fast_path = "none"
         has_hooks = self._eval.has_batch
         if fast_path == "hooks" and not has_hooks:
@@ -811,12 +1205,19 @@ class SystemReferenceDynamics(ReferenceDynamics):
             self.fast_path = "hooks"
         elif fast_path in ("auto", "symbolic"):
             try:
-                key = ("system", self._u_index, _ContextKey(system, self._eval.context))
-                self._fg, self._fag = _Cached(system, key, self._Compile)
+                if IsMechanicalModel(system):
+                    # M(q) and c(q, v) compiled (cached per model), M^-1 applied numerically per
+                    # sample: the symbolic xdot of a large model contains the symbolic inverse
+                    # of M, far too large to differentiate and compile
+                    self._mech = MechanicalReferenceDynamics(system, "symbolic")
+                else:
+                    key = ("system", self._u_index, _ContextKey(system, self._eval.context))
+                    self._fg, self._fag = _Cached(system, key, self._Compile)
                 self.fast_path = "symbolic"
                 self._CheckFastPath()
             except (ValueError, RuntimeError, TypeError, RecursionError) as err:
                 self.fast_path = "none"
+                self._mech = None
                 if fast_path == "symbolic":
                     raise ValueError(f"fast_path='symbolic' is not available: {err}") from err
         if self.fast_path == "none":
@@ -862,6 +1263,8 @@ class SystemReferenceDynamics(ReferenceDynamics):
         ``u`` for the fast paths; see ``Evaluate`` for the per-sample path)."""
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
+        if self.fast_path == "symbolic" and self._mech is not None:
+            return self._MechanicalLinearize(x, u, with_x)
         if self.fast_path == "symbolic":
             out = (self._fag if with_x else self._fg)(np.concatenate([x, u]))
             F = out[:n]
@@ -888,6 +1291,35 @@ class SystemReferenceDynamics(ReferenceDynamics):
                                    - self._eval.Derivatives(x - dx, u)) / (2.0 * hx[j])).T
             return F, A, G
         return self._ADLinearize(x, u, with_x)
+
+    def _MechanicalLinearize(self, x, u, with_x):
+        """``F``, ``A``, ``G`` of ``x = [q, v]``, ``M(q) vdot + c(q, v) = B u`` from the compiled
+        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]``, ``A = [[0, I], [-M^-1 (dM/dq .
+        a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per sample."""
+        mech = self._mech
+        nq, m = mech._nq, self.num_inputs
+        n = 2 * nq
+        K = x.shape[1]
+        q, v = x[:nq], x[nq:]
+        if with_x:
+            M, c, dM, cq, cv = mech._MassBiasDerivatives(q, v)
+        else:
+            M, c = mech._MassBias(q, v)
+        B = mech._B
+        rhs = np.concatenate([(_Lin(B, u) - c).T[:, :, None], np.broadcast_to(B, (K, nq, m))], axis=2)
+        sol = np.linalg.solve(M, rhs)  # (K, nq, 1 + m): [a, M^-1 B]
+        a = sol[:, :, 0].T
+        F = np.concatenate([v, a])
+        G = np.zeros((K, n, m))
+        G[:, nq:, :] = sol[:, :, 1:]
+        A = None
+        if with_x:
+            Tq = np.matmul(a.T[:, None, None, :], dM)[:, :, 0, :] + cq  # d(M a + c)/dq at a
+            da = -np.linalg.solve(M, np.concatenate([Tq, cv], axis=2))  # (K, nq, 2 nq)
+            A = np.zeros((K, n, n))
+            A[:, :nq, nq:] = np.eye(nq)
+            A[:, nq:, :] = da
+        return F, A, G
 
     def _ADLinearize(self, x, u, with_x):
         """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``."""
@@ -955,23 +1387,93 @@ class SystemReferenceDynamics(ReferenceDynamics):
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):
+        """``X_z = N``, ``(n, d)``: the orthonormal basis of ``ker Xi`` of the linear normal form
+        at the start equilibrium (constant)."""
         return self._N
 
     def _XiFromY(self, Y, shift=0):
         return np.stack([Y[k + shift, i] for i, k in self._rows])
 
     def State(self, Y, z):
+        """``x = x0 + P (xi_d - xi0) + N z``, with ``xi_d`` the entries ``y_i^(k)``, ``k < r_i``,
+        of ``Y`` ordered as (2.14) and ``xi0`` its value at the start equilibrium.
+
+        Parameters
+        ----------
+        Y : (p+1, m, K) ndarray
+            Reference-derivative stack (the orders ``k < r_i`` of output ``i`` are used).
+        z : (d, K) ndarray
+            Internal states.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
         xi = self._XiFromY(Y)
-        return self._x0[:, None] + self._P @ (xi - self._xi0[:, None]) + self._N @ z
+        return self._x0[:, None] + _Lin(self._P, xi - self._xi0[:, None]) + _Lin(self._N, z)
 
     def StateRate(self, Ydot, zdot):
-        return self._P @ self._XiFromY(Ydot) + self._N @ zdot
+        """``xdot = P xi_d' + N zdot``.
+
+        Parameters
+        ----------
+        Ydot : (p+1, m, K) ndarray
+            Time derivative of the stack ``Y`` (``Ydot[k] = y_d^(k+1)``).
+        zdot : (d, K) ndarray
+            Time derivative of ``z``.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
+        return _Lin(self._P, self._XiFromY(Ydot)) + _Lin(self._N, zdot)
 
     def Coordinates(self, x):
+        """``z = N^T (x - x0)`` (exact on states of the form ``X(Y, z)``, since ``N^T P = 0``).
+
+        Parameters
+        ----------
+        x : (n, K) array_like
+            States.
+
+        Returns
+        -------
+        (d, K) ndarray
+        """
         x = np.asarray(x, dtype=float)
-        return self._N.T @ (x - self._x0.reshape((-1,) + (1,) * (x.ndim - 1)))
+        return _Lin(self._N.T, x - self._x0.reshape((-1,) + (1,) * (x.ndim - 1)))
 
     def Evaluate(self, Y, z, *, jacobian=False, u_guess=None):
+        """``u = (R g(x))^-1 (y_d^(r) - R f(x))`` and ``zdot = N^T (f(x) + g(x) u)`` at ``x =
+        X(Y, z)`` (module docstring), at ``K`` points (more than 6144 points in blocks of 4096).
+
+        ``f`` and ``g`` come from one evaluation of ``F(x, u_guess)`` and ``G = dF/du`` (exact
+        for a control-affine system).  ``sigma`` and ``det_sign`` are those of ``beta = R g(x)``
+        (2.13); where ``beta`` is singular (``sigma <= 1e-14 max |beta|``) it is replaced by the
+        identity, so the values stay finite.  ``consistency`` is ``max |Xi_k (f + g u) -
+        xi_d^(k+1)|`` over the rows of ``Xi`` other than ``R`` (the orders ``k < r_i - 1``).
+
+        Parameters
+        ----------
+        Y : (p+1, m, K) ndarray
+            Reference-derivative stack, ``Y[k, i] = y_i^(k)``.
+        z : (d, K) ndarray
+            Internal states.
+        jacobian : bool
+            Also compute ``zdot_z``, ``u_z``, ``zdot_Y`` and ``u_Y`` (from ``A = dF/dx``).
+        u_guess : (m, K) ndarray or None
+            The input at which ``F`` and ``G`` are evaluated (None: the start equilibrium's
+            input).  With ``fast_path="none"`` ``A`` comes from the same AutoDiffXd pass, i.e.
+            at ``u_guess``; the fast paths evaluate ``A`` at the computed ``u``.  The values do
+            not depend on it.
+
+        Returns
+        -------
+        ReferenceEvaluation
+        """
+        return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
+
+    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
         m = self.num_inputs
         r = self.relative_degree
         K = z.shape[1]
@@ -983,16 +1485,16 @@ class SystemReferenceDynamics(ReferenceDynamics):
         # A at the input u found below.
         per_sample = self.fast_path == "none"
         Fg, A, G = self._Linearize(x, u_guess, jacobian and per_sample)
-        f = Fg - np.einsum("kij,jk->ik", G, u_guess)
-        beta = np.einsum("ai,kij->kaj", self._R, G)  # (K, m, m)
+        f = Fg - (G @ u_guess.T[:, :, None])[:, :, 0].T
+        beta = self._R @ G  # (K, m, m)
         sigma, sign = _BatchSigma(beta)
         bad = _Singular(sigma, beta)
-        u = _SafeSolve(beta, (vr - self._R @ f).T[:, :, None], bad)[:, :, 0].T
-        F = f + np.einsum("kij,jk->ik", G, u)
-        zdot = self._N.T @ F
+        u = _SafeSolve(beta, (vr - _Lin(self._R, f)).T[:, :, None], bad)[:, :, 0].T
+        F = f + (G @ u.T[:, :, None])[:, :, 0].T
+        zdot = _Lin(self._N.T, F)
         if self._low.size:
             xidot = self._XiFromY(Y, shift=1)[self._low]
-            cons = np.abs(self._Xi[self._low] @ F - xidot).max(axis=0)
+            cons = np.abs(_Lin(self._Xi[self._low], F) - xidot).max(axis=0)
         else:
             cons = np.zeros(K)
         ev = ReferenceEvaluation(zdot=zdot, u=u, x=x, sigma=sigma, det_sign=sign,
@@ -1002,7 +1504,7 @@ class SystemReferenceDynamics(ReferenceDynamics):
         if not per_sample:
             A = self._Linearize(x, u, True)[1]
         Binv = _SafeSolve(beta, np.broadcast_to(np.eye(m), (K, m, m)), bad)
-        RA = np.einsum("ai,kij->kaj", self._R, A)  # (K, m, n)
+        RA = self._R @ A  # (K, m, n)
         u_x = -Binv @ RA
         dF = A + G @ u_x  # (I - G beta^-1 R) A
         N, P = self._N, self._P

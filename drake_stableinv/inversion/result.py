@@ -125,7 +125,25 @@ class StableInverseResult:
 
     def Metrics(self, threshold: float = 0.01, num_samples: int = 20001) -> InverseMetrics:
         """Peak, L2 norm, pre- and post-actuation of ``u_d`` (see :class:`InverseMetrics`),
-        evaluated on a uniform grid of ``num_samples`` points over the window."""
+        evaluated on a uniform grid of ``num_samples`` points over the window.
+
+        Parameters
+        ----------
+        threshold : float
+            Relative level that counts as actuation, per input: the pre-actuation starts at the
+            first grid time where ``|u_d - u_d(t_a)|`` reaches ``threshold`` times its maximum over
+            the window, the post-actuation ends at the last one where ``|u_d - u_d(t_b)|`` is at
+            least ``threshold`` times its maximum.
+        num_samples : int
+            Points of the uniform grid on ``window`` (both ends included); the L2 norm is the
+            trapezoidal rule on this grid.
+
+        Returns
+        -------
+        InverseMetrics
+            Peaks in the units of ``u_d`` (N m, N); ``preactuation_s`` and ``postactuation_s``
+            in [s], clipped at 0 (an input that settles inside ``[t0, tf]`` gives 0).
+        """
         t_a, t_b = self.window
         t = np.linspace(t_a, t_b, num_samples)
         u = self.u_d.vector_values(t)

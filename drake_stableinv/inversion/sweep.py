@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
-__all__ = ["SplitBoundaryRows", "BandedMatrix", "SolveSweepStep"]
+__all__ = ["SplitBoundaryRows", "BandedMatrix", "SweepMatrix", "SolveSweepStep"]
 
 
 def SplitBoundaryRows(A_zd: np.ndarray, subspace: str) -> np.ndarray:
@@ -75,19 +75,64 @@ class BandedMatrix:
         rows = np.asarray(rows).ravel()
         cols = np.asarray(cols).ravel()
         values = np.asarray(values, dtype=float).ravel()
-        self.size = int(size)
-        self.kl = int(max(0, np.max(rows - cols))) if rows.size else 0
-        self.ku = int(max(0, np.max(cols - rows))) if rows.size else 0
-        ab = np.zeros((2 * self.kl + self.ku + 1, self.size), order="F")
-        ab[self.kl + self.ku + rows - cols, cols] = values
-        lu, ipiv, info = dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
+        kl = int(max(0, np.max(rows - cols))) if rows.size else 0
+        ku = int(max(0, np.max(cols - rows))) if rows.size else 0
+        ab = np.zeros((2 * kl + ku + 1, int(size)), order="F")
+        ab[kl + ku + rows - cols, cols] = values
+        self._Factor(ab, kl, ku)
+
+    @classmethod
+    def FromBandStorage(cls, ab, kl, ku):
+        """Factorize a matrix given in LAPACK band storage with ``kl`` extra rows for the fill-in:
+        ``ab[kl + ku + i - j, j] = A[i, j]``, shape ``(2 kl + ku + 1, size)``, Fortran order
+        (overwritten).
+
+        Parameters
+        ----------
+        ab : (2 kl + ku + 1, size) ndarray
+            The band of the square matrix ``A`` (``size x size``) in rows ``kl .. 2 kl + ku``
+            (``ab[kl + ku + i - j, j] = A[i, j]``); the first ``kl`` rows are workspace for the
+            fill-in of the row interchanges.  A Fortran-ordered float64 array is overwritten by
+            the LU factors; any other array is copied by LAPACK and left unchanged.
+        kl, ku : int
+            Lower and upper bandwidths of ``A``.
+
+        Returns
+        -------
+        BandedMatrix
+            The factorization; its ``singular`` is True when ``gbtrf`` finds an exactly zero
+            pivot (then :meth:`Solve` must not be used).
+        """
+        self = cls.__new__(cls)
+        self._Factor(ab, int(kl), int(ku))
+        return self
+
+    def _Factor(self, ab, kl, ku):
+        self.size = ab.shape[1]
+        self.kl, self.ku = kl, ku
+        lu, ipiv, info = dgbtrf(ab, kl, ku, overwrite_ab=1)
         if info < 0:  # pragma: no cover - argument error
             raise ValueError(f"dgbtrf: illegal argument {-info}")
         self.singular = info > 0
         self._lu, self._ipiv = lu, ipiv
 
     def Solve(self, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
-        """``A^-1 rhs`` (or ``A^-T rhs``) for ``rhs (size,)``."""
+        """``A^-1 rhs`` (or ``A^-T rhs``) for ``rhs (size,)`` or ``(size, k)`` (all columns in
+        one LAPACK call).
+
+        Parameters
+        ----------
+        rhs : (size,) or (size, k) array_like
+            Right-hand side(s), converted to float.
+        transpose : bool
+            Solve ``A^T x = rhs`` instead of ``A x = rhs`` (``gbtrs`` with ``trans=1``), with the
+            same factorization.
+
+        Returns
+        -------
+        ndarray
+            ``x``, the shape of ``rhs``.
+        """
         x, info = dgbtrs(self._lu, self.kl, self.ku, np.asarray(rhs, dtype=float), self._ipiv,
                          trans=1 if transpose else 0)
         if info != 0:  # pragma: no cover
@@ -105,8 +150,49 @@ def BlockTriplets(row_start, col_start, blocks):
     return i.ravel(), j.ravel(), blocks.ravel()
 
 
+def SweepMatrix(Dm, Dp, C_s, C_u) -> "BandedMatrix":
+    """The factorized banded matrix ``[C_s; dD/dz; C_u]`` of :func:`SolveSweepStep` (rows
+    ``[C_s; D_0 .. D_(N-2); C_u]``, columns ``[z_0 .. z_(N-1)]``).
+
+    Parameters
+    ----------
+    Dm, Dp : (N-1, d, d) ndarray
+    C_s, C_u : (n_s, d), (n_u, d) ndarray
+        ``n_s + n_u = d``.
+
+    Returns
+    -------
+    BandedMatrix
+    """
+    K, d, _ = Dm.shape
+    N = K + 1
+    ns, nu = C_s.shape[0], C_u.shape[0]
+    if ns + nu != d:
+        raise ValueError(f"boundary conditions: {ns} + {nu} rows for d = {d}")
+    # LAPACK band storage, filled block by block: ab[kl + ku + i - j, j] = A[i, j], with the
+    # rows [C_s; D_0 .. D_(K-1); C_u] and the columns [z_0 .. z_K]
+    kl, ku = ns + d - 1, max(2 * d - 1 - ns, d - 1)
+    rows = 2 * kl + ku + 1
+    # abT[k, j, r] = ab[r, k d + j]: C-ordered (N, d, rows) is the Fortran-ordered (rows, N d)
+    abT = np.zeros((N, d, rows))
+    off = kl + ku
+    for j in range(d):
+        # entry (i, j) of a block at rows R0 + i, columns k d + j is at r = off + R0 - k d + i - j
+        abT[:K, j, off + ns - j : off + ns - j + d] = Dm[:, :, j]  # rows ns + k d + i
+        abT[1:, j, off + ns - d - j : off + ns - j] = Dp[:, :, j]  # columns (k + 1) d + j
+        abT[0, j, off - j : off - j + ns] = C_s[:, j]  # rows 0 .. ns - 1
+        abT[K, j, off + ns - j : off + ns - j + nu] = C_u[:, j]  # rows ns + K d + i
+    ab = abT.reshape(N * d, rows).T
+    mat = BandedMatrix.FromBandStorage(ab, kl, ku)
+    return mat
+
+
 def SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
     """Newton step of the collocated two-point problem with split boundary conditions.
+
+    Solves the discretized linear problem (A.1), (A.6)-(A.9) of the module docstring,
+    ``[C_s; dD/dz; C_u] dz = -[r_s; vec(D^T); r_u]`` (:func:`SweepMatrix`), by one banded LU
+    factorization.
 
     Parameters
     ----------
@@ -115,9 +201,15 @@ def SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
     D : (d, N-1) ndarray
         Collocation defects.
     C_s : (n_s, d) ndarray
-        Start condition rows; ``r_s = C_s (z_0 - z_eq,a)`` ``(n_s,)``.
+        Start condition rows (A.6)-(A.7): ``ker C_s`` is the unstable subspace of the zero
+        dynamics at the start equilibrium (:func:`SplitBoundaryRows`).
+    r_s : (n_s,) ndarray
+        Start residual ``C_s (z_0 - z_eq,a)`` of the current iterate.
     C_u : (n_u, d) ndarray
-        End condition rows; ``r_u = C_u (z_(N-1) - z_eq,b)`` ``(n_u,)``.
+        End condition rows (A.8)-(A.9): ``ker C_u`` is the stable subspace at the end
+        equilibrium; ``n_s + n_u = d``.
+    r_u : (n_u,) ndarray
+        End residual ``C_u (z_(N-1) - z_eq,b)`` of the current iterate.
 
     Returns
     -------
@@ -128,21 +220,7 @@ def SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
     """
     K, d, _ = Dm.shape
     N = K + 1
-    ns, nu = C_s.shape[0], C_u.shape[0]
-    if ns + nu != d:
-        raise ValueError(f"boundary conditions: {ns} + {nu} rows for d = {d}")
-    k = np.arange(K)
-    rs = ns + k * d
-    parts = [
-        BlockTriplets([0], [0], C_s[None]),
-        BlockTriplets(rs, k * d, Dm),
-        BlockTriplets(rs, (k + 1) * d, Dp),
-        BlockTriplets([ns + K * d], [K * d], C_u[None]),
-    ]
-    rows = np.concatenate([p[0] for p in parts])
-    cols = np.concatenate([p[1] for p in parts])
-    vals = np.concatenate([p[2] for p in parts])
-    mat = BandedMatrix(N * d, rows, cols, vals)
+    mat = SweepMatrix(Dm, Dp, C_s, C_u)
     rhs = -np.concatenate([r_s, D.T.ravel(), r_u])
     if mat.singular:
         return None, mat
