@@ -6,9 +6,10 @@ simulates the free-floating robot with joint PD feedback around it, and writes t
 Table 7.1 analog (ours beside the thesis's).
 
     python diagrams/space_robot_motion.py [--solver snopt|ipopt] [--terms 3] [--plan-only]
-                                          [--out space_robot_motion.png]
+                                          [--plot space_robot_motion.png]
 
-``--plan-only`` (the short mode used by the tests) stops after planning.
+``--plan-only`` (the short mode used by the tests) stops after planning (Figures 7.2 and 7.3 and
+the planning's linear ``u_d``).  ``--out`` is an alias of ``--plot``.
 """
 
 import argparse
@@ -41,8 +42,9 @@ def Table71(report) -> str:
         lines.append(f"{name:32s} {T:8.3f} {u:8.3f} {q:8.3f} {J:8.3f}  {f}")
     ch = pl["choices"]
     lines.append(f"choices: k = {ch['mode_constants_k']}, (h, d) = {ch['hub_offset_h_d_m']} m, "
-                 f"linearization theta = {ch['linearization_theta_deg']} deg, theta0 = "
-                 f"{ch['linearization_theta0_deg']} deg, kinematics {ch['kinematics']}")
+                 f"linearization theta = {[round(v, 6) for v in ch['linearization_theta_deg']]} "
+                 f"deg, theta0 = {ch['linearization_theta0_deg']:.6g} deg, kinematics "
+                 f"{ch['kinematics']}, output {ch['output']}")
     return "\n".join(lines)
 
 
@@ -51,7 +53,8 @@ def main(argv=None) -> int:
     parser.add_argument("--solver", choices=["snopt", "ipopt"], default="snopt")
     parser.add_argument("--terms", type=int, default=3)
     parser.add_argument("--plan-only", action="store_true")
-    parser.add_argument("--out", default="space_robot_motion.png")
+    parser.add_argument("--plot", "--out", dest="out", default="space_robot_motion.png",
+                        help="PNG of Figures 7.2-7.5 (default space_robot_motion.png)")
     args = parser.parse_args(argv)
     exp = RunExperiment(SpaceRobotExperimentParams(), solver=args.solver, num_terms=args.terms,
                         plan_only=args.plan_only,
@@ -61,12 +64,32 @@ def main(argv=None) -> int:
     if "inverse" in report:
         inv = report["inverse"]
         if "error" in inv:
-            print(f"planned move: no inverse ({inv['error'][:160]}...); shortest feasible "
-                  f"tf - t0 = {inv['min_feasible_tf_minus_t0']}")
+            print(f"planned move (tf - t0 = {inv['planned_tf_minus_t0']:.4g} s): no inverse, "
+                  f"{inv['error_kind']}")
+            lost = inv.get("relative_degree_lost")
+            if lost is not None:
+                print(f"  relative degree lost at t = {lost['time']:.4g} s, theta = "
+                      f"{[round(v, 2) for v in lost['theta_deg']]} deg, q = "
+                      f"{[round(v, 4) for v in lost['q']]}")
+            print(f"  shortest feasible tf - t0 = {inv['min_feasible_tf_minus_t0']} s "
+                  f"(bracket {inv['min_feasible_bracket']})")
+        if "u_d_peak" in inv:
+            print(f"inverse ({inv['move']}, tf - t0 = {inv['tf_minus_t0']:.4g} s): peak |u_d| = "
+                  f"{[round(v, 4) for v in inv['u_d_peak']]} N m, ||u_d|| = {inv['u_d_l2']:.4g}, "
+                  f"planning constraints {inv['planning_constraints']}")
+            ver = inv.get("verification", {})
+            if ver:
+                print(f"  replay: reduced model {ver['reduced_model_residual']:.2e}, full plant "
+                      f"{ver['full_plant_residual']:.2e}, output {ver['output_residual_m']:.2e} m, "
+                      f"open loop on the zero-momentum model over "
+                      f"{ver['open_loop_replay']['horizon_s']:g} s windows "
+                      f"{ver['open_loop_replay']['max_error_m']:.2e} m")
         if "tracking" in report:
             tr = report["tracking"]
-            print(f"tracking ({tr['move']}): max |y - y_d| = {tr['max_error']} m, PD alone "
-                  f"{report['baseline']['max_error']} m, momentum drift {tr['momentum_drift']:.3g}")
+            print(f"tracking: max |y - y_d| = {tr['max_error']} m, PD alone "
+                  f"{report['baseline']['max_error']} m, momentum drift "
+                  f"{tr['momentum_drift']:.3g}, spacecraft final {tr['spacecraft_final']} vs "
+                  f"planned {tr['spacecraft_planned']}")
     PlotExperiment(exp, args.out)
     print(f"figure written to {args.out}", file=sys.stderr)
     return 0

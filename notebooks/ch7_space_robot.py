@@ -18,6 +18,11 @@
 # `MathematicalProgram` (SNOPT, and IPOPT for comparison) and puts a Table 7.1 analog beside the
 # thesis's. The choices the thesis leaves open (mode normalization, hub offset, linearization
 # point) are parameters of `SpaceRobotParams` / the experiment; see `DESIGN.md`.
+#
+# The second half computes the nonlinear stable inverse of the planned move on the exact
+# zero-momentum model, explains why the planned 9.9 s move has none, finds the shortest move with
+# the planned shape that has one, and tracks it on the free-floating plant (Figures 7.4-7.5). The
+# short mode of the tests (`STABLEINV_SHORT=1`) stops before the nonlinear inverse.
 
 # %%
 import os
@@ -87,3 +92,80 @@ ax[1].set_xlabel("y1 [m]")
 ax[1].set_ylabel("y2 [m]")
 fig.tight_layout()
 plt.close(fig) if SHORT else plt.show()
+
+# %% [markdown]
+# ## Planned motion (Fig. 7.2 analog): the rigid arm along the planned tip path
+
+# %%
+from drake_stableinv.robots.space_robot import (
+    ArmPolylines,
+    InverseKinematics,
+    SpacecraftOutline,
+    TipJacobian,
+)
+
+fig, ax = plt.subplots(figsize=(5, 5))
+for k, tau in enumerate(np.linspace(0.0, 1.0, 5)):
+    th = InverseKinematics(params, ref.value(ref.t0 + tau * (ref.tf - ref.t0)), np.zeros(4))
+    psi = np.concatenate([[0.0, 0.0, 0.0], th, np.zeros(4)])
+    for link in ArmPolylines(params, psi):
+        ax.plot(link[:, 0], link[:, 1], "-", color=plt.cm.viridis(k / 4), lw=2)
+    ax.annotate(str(k + 1), ArmPolylines(params, psi)[1][-1])
+box = SpacecraftOutline(params, np.zeros(9))
+ax.plot(box[:, 0], box[:, 1], "k-")
+ax.set_aspect("equal")
+ax.set_xlabel("x [m]")
+ax.set_ylabel("y [m]")
+ax.set_title("positions 1-5 along the planned move")
+plt.close(fig) if SHORT else plt.show()
+
+# %% [markdown]
+# ## Why the planned move is hard: the start is 5 deg from the elbow singularity
+# The planning linearizes at theta = (25, 45) deg. At the start (0, 5) deg the arm is almost
+# straight: the smallest singular value of dy/dtheta is 9 times smaller, and the linear stable
+# inverse of the *same* planned trajectory linearized there needs an order of magnitude more
+# torque and deflection than the constraints allow.
+
+# %%
+for name, th in (("start (0, 5) deg", problem.theta_initial),
+                 ("planning point (25, 45) deg", problem.theta_lin),
+                 ("end (50, 80) deg", problem.theta_final)):
+    J = TipJacobian(params, np.concatenate([th, np.zeros(4)]))
+    at = planning.PlanningProblem(theta_lin=th)
+    e = planning.EvaluateTrajectory(params, at, ev.tf_minus_t0, ev.p)
+    print(f"{name:28s} sigma_min(dy/dtheta) = {np.linalg.svd(J[:, :2], compute_uv=False)[-1]:.3f} m/rad, "
+          f"linear inverse: max|u| = {np.round(e.max_abs_u, 2)} N m, max|q| = {e.max_abs_q.max():.3f}")
+
+# %% [markdown]
+# ## Nonlinear inverse, shortest feasible move, tracking (Figs. 7.4-7.5)
+# `RunExperiment` tries the planned move on the exact reduced model (output (7.16)-(7.17)); where
+# the decoupling matrix becomes singular it reports the time and configuration, then continues in
+# the duration (same shape p) to the shortest move with an inverse, verifies it on the reduced model
+# and the full plant, and simulates the free-floating robot with joint PD (Kp = Kd = 50) from rest.
+
+# %%
+from drake_stableinv.experiments.space_robot import (
+    MakeReport,
+    PlotExperiment,
+    RunExperiment,
+    SpaceRobotExperimentParams,
+)
+
+if SHORT:
+    print("short mode: nonlinear inverse and tracking skipped (run without STABLEINV_SHORT)")
+else:
+    exp = RunExperiment(SpaceRobotExperimentParams(), progress=print)
+    report = MakeReport(exp)
+    inv = report["inverse"]
+    print("planned move:", inv.get("error_kind"), inv.get("relative_degree_lost"))
+    print("shortest feasible tf - t0:", inv["min_feasible_tf_minus_t0"], "bracket",
+          inv["min_feasible_bracket"])
+    print("peak |u_d| [N m]:", inv["u_d_peak"], "verification:", inv["verification"])
+    tr = report["tracking"]
+    print("tip error [m]:", tr["max_error"], "PD alone:", report["baseline"]["max_error"])
+    print("spacecraft final:", tr["spacecraft_final"], "planned:", tr["spacecraft_planned"],
+          "momentum drift:", tr["momentum_drift"])
+    PlotExperiment(exp, "ch7_space_robot.png")
+    from IPython.display import Image, display
+
+    display(Image("ch7_space_robot.png"))

@@ -382,6 +382,14 @@ def test_full_run_inverse_and_tracking(tmp_path):
             return
         assert inv["min_feasible_tf_minus_t0"] > report["planning"]["tf_minus_t0"]
         assert "shortest feasible" in inv["move"]
+        lo, hi = inv["min_feasible_bracket"]
+        assert lo < hi == inv["min_feasible_tf_minus_t0"]
+        assert inv["planned_tf_minus_t0"] == pytest.approx(report["planning"]["tf_minus_t0"])
+        if inv["error_kind"] == "RelativeDegreeError":
+            lost = inv["relative_degree_lost"]
+            t0 = report["reference"]["t0"]
+            assert t0 <= lost["time"] <= t0 + inv["planned_tf_minus_t0"]
+            assert lost["decoupling_ratio"] < 1e-2 and len(lost["theta_deg"]) == 2
     for key in ("method", "iterations", "window", "u_d_peak", "u_d_l2", "preactuation_s",
                 "runtime_s"):
         assert key in inv
@@ -390,6 +398,10 @@ def test_full_run_inverse_and_tracking(tmp_path):
                 "spacecraft_planned"):
         assert key in tr
     assert tr["momentum_drift"] < 1e-6
-    # feedforward + PD tracks better than PD alone
-    assert max(tr["max_error"]) < max(report["baseline"]["max_error"])
+    # the inverse replays through the reduced model and the full plant
+    ver = inv["verification"]
+    assert max(ver["reduced_model_residual"], ver["full_plant_residual"]) < 1e-9
+    # feedforward + PD tracks better than PD alone, and the spacecraft drifts as planned
+    assert max(tr["max_error"]) < 1e-3 * max(report["baseline"]["max_error"])
+    assert np.allclose(tr["spacecraft_final"], tr["spacecraft_planned"], atol=1e-4)
     assert (tmp_path / "fig.png").stat().st_size > 10_000

@@ -516,7 +516,7 @@ def test_sweep_and_min_energy_agree_and_the_time_step_is_fine_enough():
     diff = tl._MethodDifference(sweep, generic)
     assert diff["relative_u_d_difference"] < 1e-6
     assert diff["max_x_d_difference"] < 1e-6
-    # The engine's default step (0.77 ms) changes nothing that matters.
+    # The engine's default step (1.54 ms) changes nothing that matters.
     fine = ComputeStableInverse(plant, ref, context=context, output_port_index="y",
                                 method="sweep")
     assert fine.times.size > 3 * sweep.times.size

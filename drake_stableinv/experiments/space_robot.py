@@ -13,7 +13,10 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
    (relative degree).  When the planned move has no inverse (lost relative degree or no
    convergence), the duration is continued upward with the same shape ``p``; the shortest
    duration with an inverse is bracketed and bisected (``min_feasible_tf_minus_t0``), and the
-   inverse and tracking of that move are reported, labelled.
+   inverse and tracking of that move are reported, labelled.  The inverse is verified outside
+   the chart it was computed in (:func:`VerifyInverse`: the zero-momentum model and the full
+   plant at the nodes; :func:`ReplayOpenLoop`: ``u_d`` alone drives :class:`ZeroMomentumPlant`
+   over 1 s windows).
 3. Tracking: the full free-floating 18-state plant from rest with the joint PD law (6.69) / (7.69)
 
        u = u_d - K_p (theta - theta_d) - K_d (thetadot - thetadot_d),
@@ -25,10 +28,27 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
 
 Choices (parameters; DESIGN.md section 4): modes (7.2) with ``k = (1, 0.01)`` multiplying the
 bracket; hub offset ``(h, d) = (1.5, 0) m``; linearization point ``theta = (25, 45) deg``,
-``theta0 = 30 deg``; gains ``K_p = 50 N m/rad``, ``K_d = 50 N m s/rad`` per joint (collocated joint
-PD is passive, so any positive gains keep the loop stable; these give a closed-loop rigid-arm
-bandwidth of about 1 rad/s for the ~60 kg m^2 joint inertia); the spacecraft starts at rest at
-pose (0, 0, 0).
+``theta0 = 30 deg``; exact kinematics (velocities (6.9)-(6.10)) and the output (7.16)-(7.17)
+(``output="thesis"``, the issue's output; see below); gains ``K_p = 50 N m/rad``,
+``K_d = 50 N m s/rad`` per joint (collocated joint PD is passive, so any positive gains keep the loop
+stable; these give a closed-loop rigid-arm bandwidth of about 1 rad/s for the ~60 kg m^2 joint
+inertia); the spacecraft starts at rest at pose (0, 0, 0).
+
+Why the planned move has no inverse (measured, see the report's ``inverse``).  The move starts at
+``theta = (0, 5) deg``, 5 deg from the elbow singularity: the smallest singular value of
+``dy/dtheta`` there is 0.195 m/rad, against 1.705 m/rad at the planning's linearization point.  The
+linear inverse at the *start* configuration of the planned 9.93 s move needs ``|u_d| = 45 N m`` and
+``|q11| = 0.78`` (the planning model: 5 N m, 0.125), and along the move the decoupling matrix of the
+exact reduced model becomes singular: the sweep raises :class:`RelativeDegreeError` (time and
+configuration in the message).  With the true tip point of the assumed-modes field as the output
+(``output="exact"``: ``|l + i w|`` lengthens the chord by ``w^2 / 2l``) the quadratic coupling of
+the deflection into the weak radial direction makes the reference dynamics depend strongly on the
+tip velocity and acceleration (the unstable zero-dynamics eigenvalue moves from 0.684 to 0.977 1/s
+for a radial tip speed of 3 cm/s; with (7.16)-(7.17), which keeps the chord length, to 0.690), a
+stable pair crosses into the right half plane along the move, the Newton iteration stalls
+(``ConvergenceError`` with a regular decoupling matrix) and converged inverses carry torque spikes
+(47 N m at 20 s against 9.3 N m with (7.16)-(7.17); kN m at 12.4 s).  The chord of an inextensible
+beam shortens by ``~0.19 w^2 / l``, so (7.16)-(7.17) is also the closer model to second order.
 """
 
 import argparse
@@ -64,8 +84,12 @@ from drake_stableinv.planning.space_robot_planning import (
 )
 from drake_stableinv.robots.space_robot import (
     DecouplingMatrix,
+    ForwardDynamics,
+    FullStateFromReduced,
+    InertialTerms,
     InverseKinematics,
     Momentum,
+    ReducedForwardDynamics,
     ReducedFromTipCoordinates,
     ReducedLinearization,
     SpacecraftRates,
@@ -73,6 +97,10 @@ from drake_stableinv.robots.space_robot import (
     SpaceRobotPlant,
     ThesisLinearZeroDynamics,
     TipCoordinatePlant,
+    TipJacobian,
+    TipPosition,
+    TipVelocityProduct,
+    ZeroMomentumPlant,
 )
 from drake_stableinv.trajectories import PROFILES
 from drake_stableinv.visualization import (
@@ -92,6 +120,9 @@ __all__ = [
     "NonlinearInverse",
     "InverseWithDurationContinuation",
     "DesiredJointTrajectory",
+    "Configuration",
+    "VerifyInverse",
+    "ReplayOpenLoop",
     "DecouplingAlongInverse",
     "PlannedSpacecraftMotion",
     "MakeJointPdDiagram",
@@ -108,10 +139,12 @@ ROBOT = "space-robot"
 DEG = np.pi / 180.0
 
 #: Options of the nonlinear inverse in the experiment: window decay 1e-4, Hermite-Simpson step
-#: 0.05 s, the relative degree counted as lost when the smallest singular value of the decoupling
-#: matrix falls below 1e-3 of its value at the start (the torques needed grow like its inverse),
-#: and 4 steps of amplitude continuation per duration.
-INVERSE_OPTIONS = {"tolerance": 1e-4, "time_step": 0.05, "decoupling_tolerance": 1e-3,
+#: 0.1 s (against 0.05 s: peak ``u_d`` within 0.05 % at 25 s and 1.1 % at the spike of the 20 s
+#: move with the exact tip output; 2.5 times faster), the relative degree counted as lost when the
+#: smallest singular value of the decoupling matrix falls below 1e-3 of its value at the start
+#: (the torques needed grow like its inverse) and 4 steps of amplitude continuation per duration
+#: (30 Newton iterations per step: the 19 s move needs 22 in one step).
+INVERSE_OPTIONS = {"tolerance": 1e-4, "time_step": 0.1, "decoupling_tolerance": 1e-3,
                    "continuation": 4}
 
 
@@ -122,15 +155,37 @@ class SpaceRobotExperimentParams(SpaceRobotParams):
 
     Attributes
     ----------
+    m_x0, i_x0 : float
+        Spacecraft mass [kg] and moment of inertia about its mass centre [kg m^2] (100, 150).
+    l1, l2, rho1, rho2 : float
+        Link lengths [m] (5, 5) and masses per unit length [kg/m] (0.2, 0.2).
+    EI1, EI2 : float
+        Bending stiffnesses [N m^2] (40, 40).
+    m_e1, m_e2, i_b1, i_b2 : float
+        Tip masses [kg] (0.1, 0.1) and hub inertias [kg m^2] (20, 20).
+    alpha_d : float
+        Damping ratio, ``C_i = alpha_d K_i`` [s] (0.025).
+    k1, k2 : float
+        Constants of the admissible functions (7.2) (1, 0.01).
+    h, d : float
+        Hub of link 1 in the spacecraft body frame [m] (1.5, 0).
+    kinematics : {"exact", "thesis"}
+        Velocities (6.9)-(6.10) (default) or (6.11)-(6.14) (see :class:`SpaceRobotParams`).
     theta_lin1, theta_lin2 : float
         Joint angles of the linearization point [rad] (25 deg, 45 deg).
     theta0_lin : float
         Spacecraft attitude of the linearization point [rad] (30 deg).
+    output : {"thesis", "exact"}
+        The output of the experiment: (7.16)-(7.17) (default here, as the issue specifies) or the
+        true tip point of the assumed-modes field (the robot module's default).  Both agree to
+        first order, so the planning (linear) does not depend on it; the nonlinear inverse does
+        (module docstring).
     """
 
     theta_lin1: float = 25.0 * DEG
     theta_lin2: float = 45.0 * DEG
     theta0_lin: float = 30.0 * DEG
+    output: str = "thesis"
 
     def Robot(self) -> SpaceRobotParams:
         """The robot's parameters alone."""
@@ -138,7 +193,20 @@ class SpaceRobotExperimentParams(SpaceRobotParams):
         return SpaceRobotParams(**{k: getattr(self, k) for k in names})
 
     def Problem(self, num_terms: int = 3, t0: float = 10.0) -> PlanningProblem:
-        """The planning problem of Sec. 7.5 with this linearization point."""
+        """The planning problem of Sec. 7.5 with this linearization point.
+
+        Parameters
+        ----------
+        num_terms : int
+            Number ``n`` of terms of (7.35).
+        t0 : float
+            Start of the move [s] (thesis: 10).
+
+        Returns
+        -------
+        PlanningProblem
+            The thesis's weights and bounds (7.63) otherwise.
+        """
         return PlanningProblem(num_terms=num_terms, t0=t0,
                                theta_lin=(self.theta_lin1, self.theta_lin2),
                                theta0_lin=self.theta0_lin)
@@ -171,7 +239,23 @@ class SpaceRobotGains:
 
     @classmethod
     def FromDict(cls, d):
-        """From the CLI's ``--gains`` object ``{"Kp": .., "Kd": ..}`` (numbers or pairs)."""
+        """From the CLI's ``--gains`` object ``{"Kp": .., "Kd": ..}`` (numbers or pairs).
+
+        Parameters
+        ----------
+        d : dict or None
+            ``Kp`` [N m/rad], ``Kd`` [N m s/rad]: a number (both joints) or a pair; a missing key
+            keeps its default (50).  None: the defaults.
+
+        Returns
+        -------
+        SpaceRobotGains
+
+        Raises
+        ------
+        ValueError
+            An unknown key, or a gain that is not positive and finite.
+        """
         if d is None:
             return cls()
         unknown = set(d) - {"Kp", "Kd"}
@@ -219,11 +303,21 @@ def NonlinearInverse(robot: SpaceRobotParams, reference, *, method: str | None =
     time_step : float
         Collocation step [s] (Hermite-Simpson; 0.05 s resolves the fastest zero-dynamics mode,
         ``|lambda| ~ 13`` 1/s, to ~1e-5 relative).
+    **options
+        Further keyword options of :func:`drake_stableinv.ComputeStableInverse` (e.g.
+        ``decoupling_tolerance``, ``continuation``: see :data:`INVERSE_OPTIONS`).
 
     Returns
     -------
     StableInverseResult
         ``x_d`` in the tip coordinates ``[y, q, ydot, qdot]`` of :class:`TipCoordinatePlant`.
+
+    Raises
+    ------
+    StableInversionError
+        No nonlinear method is registered, or the inversion fails (its subclasses
+        :class:`ConvergenceError`, :class:`RelativeDegreeError`; the latter with the arm
+        configuration where the relative degree was lost in its message).
     """
     if method is None:
         method = _EnsureNonlinearMethods()
@@ -235,33 +329,124 @@ def NonlinearInverse(robot: SpaceRobotParams, reference, *, method: str | None =
     x0[:2] = reference.y0
     ctx.SetContinuousState(x0)
     plant.get_input_port(0).FixValue(ctx, np.zeros(2))
-    return ComputeStableInverse(plant, reference, context=ctx, method=method, tolerance=tolerance,
-                                time_step=time_step, reference_dynamics="system", **options)
+    try:
+        return ComputeStableInverse(plant, reference, context=ctx, method=method,
+                                    tolerance=tolerance, time_step=time_step,
+                                    reference_dynamics="system", **options)
+    except RelativeDegreeError as err:
+        config = Configuration(robot, err.state)
+        if config is None:
+            raise
+        raise RelativeDegreeError(
+            f"{err} -- arm configuration there: theta = {_Fmt(config['theta_deg'])} deg, q = "
+            f"{_Fmt(config['q'])}, decoupling ratio sigma_min(beta) / start = "
+            f"{config['decoupling_ratio']:.3g}", time=err.time, state=err.state) from err
+
+
+def _Fmt(v):
+    return "[" + ", ".join(f"{float(a):.4g}" for a in np.ravel(v)) + "]"
+
+
+def Configuration(robot: SpaceRobotParams, state) -> dict | None:
+    """The arm configuration of a tip-coordinate state.
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+    state : (12,) array_like or None
+        ``[y, q, ydot, qdot]`` of :class:`TipCoordinatePlant` [m, m, m/s, m/s].
+
+    Returns
+    -------
+    dict or None
+        ``theta_deg`` (2) joint angles [deg], ``q`` (4) modal coordinates, ``decoupling_ratio``
+        ``sigma_min(beta)`` relative to its value at the thesis's start configuration (0, 5) deg;
+        None if the state is missing, non-finite or out of reach.
+    """
+    if state is None or np.size(state) != 12 or not np.all(np.isfinite(state)):
+        return None
+    st = np.ravel(np.asarray(state, dtype=float))
+    try:
+        r, _ = ReducedFromTipCoordinates(robot, st[:6], st[6:])
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    start = np.concatenate([PlanningProblem().theta_initial, np.zeros(4)])
+    ratio = float(_SigmaMin(robot, r[:, None])[0] / _SigmaMin(robot, start[:, None])[0])
+    return {"theta_deg": [float(v) for v in np.degrees(r[:2])], "q": [float(v) for v in r[2:]],
+            "decoupling_ratio": ratio}
 
 
 @dataclass
 class InverseAttempt:
-    """One attempt of the nonlinear inverse at a duration ``T`` [s]."""
+    """One attempt of the nonlinear inverse at a duration ``T`` [s].
+
+    Attributes
+    ----------
+    tf_minus_t0 : float
+        The duration ``T`` of the move [s].
+    ok : bool
+        The inverse converged.
+    error : str or None
+        The failure's message.
+    kind : str or None
+        The failure's exception class name (``"RelativeDegreeError"``, ``"ConvergenceError"``...).
+    time : float or None
+        Where the relative degree was lost / the change was largest [s].
+    state : list of float or None
+        The tip-coordinate state ``[y, q, ydot, qdot]`` (12) there.
+    runtime_s : float
+        Wall time of the attempt [s].
+    decoupling_ratio : float or None
+        ``sigma_min(beta)`` at ``state`` relative to its value at the start configuration.
+    theta_deg : list of float or None
+        Joint angles at ``state`` [deg].
+    q : list of float or None
+        Modal coordinates at ``state`` [m].
+    """
 
     tf_minus_t0: float
     ok: bool
     error: str | None = None
     kind: str | None = None  # exception class name
     time: float | None = None  # where the relative degree was lost / the change was largest [s]
-    state: list | None = None
+    state: list | None = None  # tip-coordinate state [y, q, ydot, qdot] there
     runtime_s: float = 0.0
     decoupling_ratio: float | None = None  # sigma_min(beta) / its start value at ``state``
+    theta_deg: list | None = None  # joint angles at ``state`` [deg]
+    q: list | None = None  # modal coordinates at ``state``
 
 
 def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningProblem, p,
-                                    duration: float, *, growth: float = 1.25,
-                                    max_duration: float | None = None, bisections: int = 2,
+                                    duration: float, *, growth: float = 1.5,
+                                    max_duration: float | None = None, bisections: int = 3,
                                     progress=None, **options):
     """The nonlinear inverse of the move ``(duration, p)``, continued in the duration on failure.
 
     If the move has no inverse, the duration is multiplied by ``growth`` until one exists (up to
     ``max_duration``), then the bracket ``[last failure, first success]`` is bisected
-    ``bisections`` times: the shortest duration found with an inverse is used.
+    ``bisections`` times: the shortest duration found with an inverse is used.  (From the planned
+    9.93 s: 14.9 s fails, 22.4 s succeeds, then bisection of [14.9, 22.4]: six solves.)
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+        The robot.
+    problem : PlanningProblem
+        Gives the start time, end points and the default ``max_duration``.
+    p : (n, 2) array_like
+        The shape of the move, coefficients of (7.35) (``sum p = [1, 1]``).
+    duration : float
+        The first duration tried ``T = tf - t0`` [s].
+    growth : float
+        Factor between successive durations while no inverse is found.
+    max_duration : float, optional
+        Longest duration tried [s] (default ``problem.duration_bounds[1]``).
+    bisections : int
+        Bisection steps of ``[last failure, first success]``.
+    progress : callable(str), optional
+        Receives one line per attempt.
+    **options
+        Passed to :func:`NonlinearInverse`.
 
     Returns
     -------
@@ -273,7 +458,6 @@ def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningPr
     progress = progress or (lambda m: None)
     max_duration = max_duration or problem.duration_bounds[1]
     attempts = []
-    sigma0 = _SigmaMin(robot, np.concatenate([problem.theta_initial, np.zeros(4)])[:, None])[0]
 
     def attempt(T):
         ref = problem.Reference(robot, T, p)
@@ -281,23 +465,21 @@ def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningPr
         try:
             res = NonlinearInverse(robot, ref, **options)
             attempts.append(InverseAttempt(T, True, runtime_s=_time.perf_counter() - start))
-            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s: converged")
+            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s: converged "
+                     f"({attempts[-1].runtime_s:.1f} s)")
             return res
         except (RelativeDegreeError, ConvergenceError, StableInversionError) as err:
             st = getattr(err, "state", None)
-            ratio = None
-            if st is not None and np.size(st) == 12 and np.all(np.isfinite(st)):
-                try:
-                    r, _ = ReducedFromTipCoordinates(robot, np.ravel(st)[:6], np.ravel(st)[6:])
-                    ratio = float(_SigmaMin(robot, r[:, None])[0] / sigma0)
-                except (ValueError, np.linalg.LinAlgError):
-                    ratio = None
+            config = Configuration(robot, st) or {}
             attempts.append(InverseAttempt(
                 T, False, error=str(err), kind=type(err).__name__,
                 time=getattr(err, "time", None),
                 state=None if st is None else [float(v) for v in np.ravel(st)],
-                runtime_s=_time.perf_counter() - start, decoupling_ratio=ratio))
-            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s failed: {type(err).__name__}")
+                runtime_s=_time.perf_counter() - start,
+                decoupling_ratio=config.get("decoupling_ratio"),
+                theta_deg=config.get("theta_deg"), q=config.get("q")))
+            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s failed: {type(err).__name__} "
+                     f"({attempts[-1].runtime_s:.1f} s)")
             return None
 
     res = attempt(duration)
@@ -331,7 +513,23 @@ def _SigmaMin(robot, r):
 
 def DecouplingAlongInverse(robot: SpaceRobotParams, times, r):
     """``(min ratio, time)`` of ``sigma_min(beta(r(t))) / sigma_min(beta(r(t_a)))`` along an
-    inverse (the margin to the loss of relative degree)."""
+    inverse (the margin to the loss of relative degree).
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+        The robot.
+    times : (N,) array_like
+        Sample times [s]; ``t_a = times[0]``.
+    r : (6, N) array_like
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, m] at ``times``.
+
+    Returns
+    -------
+    ratio, time : float
+        The smallest ratio of smallest singular values of the decoupling matrix
+        (:func:`~drake_stableinv.robots.space_robot.DecouplingMatrix`) and its time [s].
+    """
     sig = _SigmaMin(robot, r)
     k = int(np.argmin(sig))
     return float(sig[k] / sig[0]), float(times[k])
@@ -340,6 +538,15 @@ def DecouplingAlongInverse(robot: SpaceRobotParams, times, r):
 def DesiredJointTrajectory(robot: SpaceRobotParams, result, num_samples: int | None = None):
     """``[theta_d; thetadot_d]`` (4) and ``[r_d; rdot_d]`` (12) from an inverse in tip
     coordinates, as cubic-Hermite ``PiecewisePolynomial`` on the inverse's window.
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+        The robot.
+    result : StableInverseResult
+        An inverse from :func:`NonlinearInverse` (state ``[y, q, ydot, qdot]``).
+    num_samples : int, optional
+        Samples on the window (default: a spacing of at most 0.01 s, at least 2001).
 
     Returns
     -------
@@ -360,7 +567,25 @@ def DesiredJointTrajectory(robot: SpaceRobotParams, result, num_samples: int | N
 
 def PlannedSpacecraftMotion(robot: SpaceRobotParams, times, r, rdot, pose0=(0.0, 0.0, 0.0)):
     """Spacecraft pose ``(x0, y0, theta0)`` (3, N) along ``(r, rdot)`` at zero momentum (the
-    integral of ``vdot = J_v(r) rdot``, trapezoid rule on ``times``)."""
+    integral of ``vdot = J_v(r) rdot``, trapezoid rule on ``times``).
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+        The robot.
+    times : (N,) array_like
+        Sample times [s].
+    r, rdot : (6, N) array_like
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, m] and rates
+        [rad/s, m/s] at ``times``.
+    pose0 : (3,) tuple
+        The pose at ``times[0]`` [m, m, rad].
+
+    Returns
+    -------
+    (3, N) ndarray
+        World-frame ``(x0, y0, theta0)`` [m, m, rad].
+    """
     times = np.asarray(times, dtype=float)
     thd = SpacecraftRates(robot, np.zeros(times.size), r, rdot)[2]
     theta0 = pose0[2] + np.concatenate([[0.0], np.cumsum(0.5 * (thd[1:] + thd[:-1]) * np.diff(times))])
@@ -371,6 +596,127 @@ def PlannedSpacecraftMotion(robot: SpaceRobotParams, times, r, rdot, pose0=(0.0,
         out[k] = pose0[k] + np.concatenate([[0.0], np.cumsum(0.5 * (v[k, 1:] + v[k, :-1])
                                                              * np.diff(times))])
     return out
+
+
+def VerifyInverse(robot: SpaceRobotParams, result, reference, max_samples: int = 300) -> dict:
+    """Replay the inverse through the reduced model and the full plant, independently of the
+    tip-coordinate chart it was computed in.
+
+    At the collocation nodes (breaks of the reference excluded), ``(r_d, rdot_d, rdd_d)`` are
+    recovered from the inverse's tip coordinates and its exact node rates, and checked against
+
+    - the zero-momentum model: ``rdd = ReducedForwardDynamics(r_d, rdot_d, u_d)``;
+    - the full 18-state plant at zero momentum (spacecraft on its planned path):
+      ``ForwardDynamics(psi_d, psidot_d, u_d)[3:]`` (and that it conserves the momentum);
+    - the output: ``TipPosition(r_d) = y_d``.
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+    result : StableInverseResult
+        An inverse from :func:`NonlinearInverse` (tip coordinates).
+    reference : Reference
+        Its tip trajectory [m].
+    max_samples : int
+        Nodes checked (evenly spread).
+
+    Returns
+    -------
+    dict
+        ``reduced_model_residual``, ``full_plant_residual`` (max ``|rdd - rdd_d|`` relative to
+        ``max |rdd_d|``), ``output_residual_m`` (max ``|y - y_d|`` [m]), ``momentum_rate``
+        (max ``|M[:3] psidd + H[:3]|`` [N, N m]: zero when the plant keeps zero momentum),
+        ``num_samples``.
+    """
+    times = np.asarray(result.times, dtype=float)
+    breaks = np.concatenate([[reference.t0, reference.tf], np.asarray(reference.breaks())])
+    keep = np.ones(times.size, bool)
+    keep[[0, -1]] = False
+    for b in breaks:
+        keep &= np.abs(times - b) > 1e-9 * max(1.0, abs(b))
+    idx = np.nonzero(keep)[0]
+    idx = idx[np.unique(np.linspace(0, idx.size - 1, min(idx.size, max_samples)).astype(int))]
+    t = times[idx]
+    X = result.x_samples[:, idx]
+    U = result.u_samples[:, idx]
+    Xd = np.column_stack([result.x_d.EvalDerivative(tk, 1).ravel() for tk in t])
+    r, rd = ReducedFromTipCoordinates(robot, X[:6], X[6:])
+    J = TipJacobian(robot, r)
+    qdd = Xd[8:]
+    a = Xd[6:8] - np.einsum("ijK,jK->iK", J[:, 2:], qdd) - TipVelocityProduct(robot, r, rd)
+    thdd = np.linalg.solve(np.moveaxis(J[:, :2], -1, 0), a.T[:, :, None])[:, :, 0].T
+    rdd = np.vstack([thdd, qdd])
+    scale = max(float(np.abs(rdd).max()), 1e-300)
+    # the spacecraft on its planned (zero-momentum) path through all nodes of the inverse
+    r_all, rd_all = ReducedFromTipCoordinates(robot, result.x_samples[:6], result.x_samples[6:])
+    pose = PlannedSpacecraftMotion(robot, times, r_all, rd_all)[:, idx]
+    red, full, mom = 0.0, 0.0, 0.0
+    for k in range(t.size):
+        rdd_red = ReducedForwardDynamics(robot, r[:, k], rd[:, k], U[:, k])
+        red = max(red, float(np.abs(rdd_red - rdd[:, k]).max()))
+        psi, psid = FullStateFromReduced(robot, r[:, k], rd[:, k], pose[:, k])
+        psidd = ForwardDynamics(robot, psi, psid, U[:, k])
+        full = max(full, float(np.abs(psidd[3:] - rdd[:, k]).max()))
+        M, H = InertialTerms(robot, psi, psid)
+        mom = max(mom, float(np.abs(M[:3] @ psidd + H[:3]).max()))
+    y_res = float(np.abs(TipPosition(robot, r) - reference.value(t)).max())
+    return {"reduced_model_residual": red / scale, "full_plant_residual": full / scale,
+            "output_residual_m": y_res, "momentum_rate": mom, "num_samples": int(t.size)}
+
+
+def ReplayOpenLoop(robot: SpaceRobotParams, result, reference, *, num_windows: int = 5,
+                   horizon: float = 1.0, accuracy: float = 1e-8) -> dict:
+    """Open-loop replay of the feedforward through the zero-momentum model (:class:`
+    ZeroMomentumPlant`, the reduced model in the joint coordinates, not the chart of the inverse).
+
+    From ``(r_d, rdot_d)`` at ``num_windows`` start times spread over ``[t0, tf]`` the model is
+    driven by ``u_d`` alone for ``horizon`` seconds; the tip must follow ``y_d``.  (Longer
+    horizons are not meaningful: the zero dynamics is unstable, and any error grows at its rate.)
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+    result : StableInverseResult
+        An inverse from :func:`NonlinearInverse`.
+    reference : Reference
+        Its tip trajectory [m].
+    num_windows : int
+        Number of replay windows.
+    horizon : float
+        Length of each window [s].
+    accuracy : float
+        Target accuracy of the integrator.
+
+    Returns
+    -------
+    dict
+        ``max_error_m`` (max over the windows of ``max |y - y_d|`` [m]), ``horizon_s``,
+        ``starts`` [s].
+    """
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", ZeroMomentumPlant(robot))
+    src = builder.AddNamedSystem("u_d", TrajectorySource(result.u_d))
+    builder.Connect(src.get_output_port(), plant.GetInputPort("u"))
+    log = LogVectorOutput(plant.GetOutputPort("y"), builder, 0.01)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.get_mutable_integrator().set_target_accuracy(accuracy)
+    ctx = sim.get_mutable_context()
+    pctx = plant.GetMyMutableContextFromRoot(ctx)
+    starts = np.linspace(reference.t0, reference.tf - horizon, num_windows)
+    worst = 0.0
+    for t_s in starts:
+        x = result.x_d.value(t_s).ravel()
+        r, rd = ReducedFromTipCoordinates(robot, x[:6], x[6:])
+        ctx.SetTime(float(t_s))
+        pctx.SetContinuousState(np.concatenate([r, rd]))
+        log.FindMutableLog(ctx).Clear()
+        sim.Initialize()
+        sim.AdvanceTo(float(t_s + horizon))
+        data = log.FindLog(ctx)
+        worst = max(worst, float(np.abs(data.data() - reference.value(data.sample_times())).max()))
+    return {"max_error_m": worst, "horizon_s": float(horizon),
+            "starts": [float(t) for t in starts]}
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,6 +735,8 @@ def MakeJointPdDiagram(plant, u_d, joint_d, gains: SpaceRobotGains, log_period: 
     joint_d : Trajectory (4 rows)
         ``[theta_d; thetadot_d]``.
     gains : SpaceRobotGains
+    log_period : float
+        Sampling period of the loggers [s].
 
     Returns
     -------
@@ -420,11 +768,48 @@ def MakeJointPdDiagram(plant, u_d, joint_d, gains: SpaceRobotGains, log_period: 
     return diagram, loggers
 
 
+#: Target accuracy of the tracking simulations (Drake's RK3 error control).  1e-5 gives the same
+#: tip errors as 1e-7 to 3 digits (1.5196e-5 vs 1.5199e-5 m for the 20 s move) 6 times faster.
+TRACKING_ACCURACY = 1e-5
+
+
 def SimulateTracking(robot: SpaceRobotParams, u_d, joint_d, gains: SpaceRobotGains, *,
-                     start_time: float, end_time: float, theta_start, accuracy: float = 1e-7,
-                     log_period: float = 0.01):
+                     start_time: float, end_time: float, theta_start,
+                     accuracy: float = TRACKING_ACCURACY, log_period: float = 0.01):
     """Simulate the full plant from rest (spacecraft at pose 0, undeformed arm at
-    ``theta_start``) under the joint PD law; returns ``(times, y, x, u, runtime_s)``."""
+    ``theta_start``) under the joint PD law; returns ``(times, y, x, u, runtime_s)``.
+
+    Parameters
+    ----------
+    robot : SpaceRobotParams
+        The robot.
+    u_d : Trajectory (2 rows) or None
+        Feedforward [N m] (None: PD alone).
+    joint_d : Trajectory (4 rows)
+        ``[theta_d; thetadot_d]`` [rad, rad/s].
+    gains : SpaceRobotGains
+    start_time, end_time : float
+        Simulated interval [s].
+    theta_start : (2,) array_like
+        Initial joint angles [rad].
+    accuracy : float
+        Target accuracy of the integrator.
+    log_period : float
+        Sampling period of the logs [s].
+
+    Returns
+    -------
+    times : (N,) ndarray
+        [s].
+    y : (2, N) ndarray
+        Tip in the body frame [m].
+    x : (18, N) ndarray
+        ``[psi, psidot]``.
+    u : (2, N) ndarray
+        Applied torques [N m].
+    runtime_s : float
+        Wall time of the simulation [s].
+    """
     diagram, loggers = MakeJointPdDiagram(SpaceRobotPlant(robot), u_d, joint_d, gains, log_period)
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
@@ -458,7 +843,46 @@ def _RigidJointTrajectory(robot, reference, t_a, t_b, n=4001):
 
 @dataclass
 class SpaceRobotExperiment:
-    """Everything one run computes (the report and the figures are made from it)."""
+    """Everything one run computes (the report and the figures are made from it).
+
+    Attributes
+    ----------
+    params : SpaceRobotExperimentParams
+    problem : PlanningProblem
+    plan : PlanningResult
+    thesis_eval, sinusoid_eval : TrajectoryEvaluation
+        The thesis's ``p*``, ``tf*`` (7.64) and the sinusoid (7.70) on the planning model.
+    model : LinearInverseModel
+        The closed-form linear inverse of the planning.
+    gains : SpaceRobotGains
+    reference : Reference or None
+        The move that was to be inverted (planned or given).
+    reference_spec : dict
+        Its report object.
+    plan_only : bool
+        The run stopped after planning.
+    inverse : StableInverseResult or None
+        The nonlinear inverse of the reported move.
+    inverse_reference : Reference or None
+        The reported move (the planned one, or the shortest feasible one of its shape).
+    inverse_error : str or None
+        Why the planned move has no inverse.
+    min_feasible : float or None
+        The shortest duration with an inverse found [s].
+    attempts : list of InverseAttempt
+    tracking, baseline : dict or None
+        Tracking results with feedforward + PD and with PD alone.
+    sim : dict or None
+        The simulated signals (times, tip, state, torques; planned spacecraft motion).
+    decoupling : dict or None
+        ``min_ratio`` and ``time`` of :func:`DecouplingAlongInverse`.
+    verification : dict or None
+        :func:`VerifyInverse` plus ``open_loop_replay`` (:func:`ReplayOpenLoop`).
+    inverse_options : dict
+        The options of the nonlinear inverse used.
+    min_feasible_bracket : list or None
+        ``[longest failed duration below min_feasible, min_feasible]`` [s].
+    """
 
     params: SpaceRobotExperimentParams
     problem: PlanningProblem
@@ -479,10 +903,24 @@ class SpaceRobotExperiment:
     baseline: dict | None = None
     sim: dict | None = None
     decoupling: dict | None = None
+    verification: dict | None = None
+    inverse_options: dict = field(default_factory=dict)
+    min_feasible_bracket: list | None = None
 
 
 def PlanningReport(exp: SpaceRobotExperiment) -> dict:
-    """The report's ``planning`` object."""
+    """The report's ``planning`` object.
+
+    Parameters
+    ----------
+    exp : SpaceRobotExperiment
+
+    Returns
+    -------
+    dict
+        Solver, status, the optimum's cost terms, norms, maxima and residuals, run time, the
+        thesis's ``p*`` and the sinusoid on the same model, Table 7.1 and the modelling choices.
+    """
     ev = exp.plan.evaluation
 
     def short(e):
@@ -527,7 +965,42 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
                   num_terms: int = 3, plan_only: bool = False, reference_spec=None,
                   gains: SpaceRobotGains | None = None, start_time: float | None = None,
                   progress=None, inverse_options: dict | None = None) -> SpaceRobotExperiment:
-    """Plan, invert and track (see the module docstring)."""
+    """Plan, invert and track (see the module docstring).
+
+    Parameters
+    ----------
+    params : SpaceRobotExperimentParams, optional
+        Robot and linearization point (default: the thesis's).
+    solver : {"snopt", "ipopt"}
+        Planning solver.
+    num_terms : int
+        Number ``n`` of terms of (7.35).
+    plan_only : bool
+        Stop after planning.
+    reference_spec : dict, optional
+        ``{"profile": "thesis"}`` (default; the planned move, only ``t0`` may be given) or a
+        profile of :data:`drake_stableinv.trajectories.PROFILES` with optional ``t0``, ``tf``,
+        ``y0``, ``yf`` (default: the planned duration and the thesis's end points).
+    gains : SpaceRobotGains, optional
+        Joint PD gains (default 50, 50).
+    start_time : float, optional
+        Start of the simulations [s] (default: the start of the inverse's window).
+    progress : callable(str), optional
+        Receives progress lines.
+    inverse_options : dict, optional
+        Options of the nonlinear inverse (default :data:`INVERSE_OPTIONS`).
+
+    Returns
+    -------
+    SpaceRobotExperiment
+
+    Raises
+    ------
+    ValueError
+        Unknown reference keys or profile, or keys other than ``t0`` with the thesis profile.
+    SolverUnavailableError
+        The planning solver is not available.
+    """
     progress = progress or (lambda m: None)
     params = params or SpaceRobotExperimentParams()
     gains = gains or SpaceRobotGains()
@@ -573,6 +1046,7 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
         return exp
     # ---- nonlinear inverse ----
     opts = dict(INVERSE_OPTIONS if inverse_options is None else inverse_options)
+    exp.inverse_options = dict(opts)
     if profile == "thesis":
         res, T_used, attempts = InverseWithDurationContinuation(
             robot, problem, plan.p, plan.tf_minus_t0, progress=progress,
@@ -581,6 +1055,9 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
         if not attempts[0].ok:
             exp.inverse_error = attempts[0].error
             exp.min_feasible = T_used
+            failed = [a.tf_minus_t0 for a in attempts if not a.ok
+                      and (T_used is None or a.tf_minus_t0 < T_used)]
+            exp.min_feasible_bracket = [max(failed), T_used]
         if res is not None:
             exp.inverse = res
             exp.inverse_reference = problem.Reference(robot, T_used, plan.p)
@@ -595,6 +1072,9 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
     # ---- tracking ----
     res = exp.inverse
     ref = exp.inverse_reference
+    progress("verifying the inverse on the reduced model and the full plant")
+    exp.verification = VerifyInverse(robot, res, ref)
+    exp.verification["open_loop_replay"] = ReplayOpenLoop(robot, res, ref)
     joint, times, r, rd = DesiredJointTrajectory(robot, res)
     planned = PlannedSpacecraftMotion(robot, times, r, rd)
     t_a, t_b = res.window
@@ -613,22 +1093,27 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
     exp.sim = {"times": ts, "y": y, "x": x, "u": u, "planned_spacecraft": planned,
                "planned_times": times, "baseline_y": yb, "baseline_x": xb, "baseline_u": ub}
     yd = ref.value(ts)
-    h0 = Momentum(robot, x[:9, 0], x[9:, 0])
-    drift = max(float(np.abs(Momentum(robot, x[:9, k], x[9:, k]) - h0).max())
-                for k in range(0, ts.size, max(1, ts.size // 2000)))
+    other = "exact" if robot.output == "thesis" else "thesis"
+    y_other = TipPosition(dataclasses.replace(robot, output=other), x[3:9])
+    y_other_d = TipPosition(dataclasses.replace(robot, output=other),
+                            np.vstack([np.interp(ts, times, r[k]) for k in range(6)]))
     exp.tracking = {
         "start_time": float(t_start),
         "max_error": np.abs(y - yd).max(axis=1).tolist(),
         "final_error": np.abs(y[:, -1] - yd[:, -1]).tolist(),
+        "output": robot.output,
+        f"max_error_{other}_output_vs_inverse": np.abs(y_other - y_other_d).max(axis=1).tolist(),
         "runtime_s": float(rt),
-        "momentum_drift": drift,
+        "momentum_drift": _MomentumDrift(robot, x),
         "spacecraft_final": x[:3, -1].tolist(),
         "spacecraft_planned": planned[:, -1].tolist(),
         "spacecraft_max_deviation": np.abs(
             np.vstack([np.interp(ts, times, planned[k]) for k in range(3)]) - x[:3]).max(axis=1)
         .tolist(),
         "max_abs_u": np.abs(u).max(axis=1).tolist(),
+        "max_abs_q": np.abs(x[5:9]).max(axis=1).tolist(),
         "gains": {"Kp": list(gains.Kp), "Kd": list(gains.Kd)},
+        "integrator_accuracy": TRACKING_ACCURACY,
     }
     exp.baseline = {
         "name": "joint PD alone (rigid inverse kinematics of y_d, no feedforward)",
@@ -636,9 +1121,30 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
         "final_error": np.abs(yb[:, -1] - yd[:, -1]).tolist(),
         "spacecraft_final": xb[:3, -1].tolist(),
         "max_abs_u": np.abs(ub).max(axis=1).tolist(),
+        "max_abs_q": np.abs(xb[5:9]).max(axis=1).tolist(),
+        "momentum_drift": _MomentumDrift(robot, xb),
         "runtime_s": float(rtb),
     }
     return exp
+
+
+def _MomentumDrift(robot, x):
+    """Max over the logged samples of the change of ``(P_x, P_y, L)`` [kg m/s, kg m^2/s]."""
+    h0 = Momentum(robot, x[:9, 0], x[9:, 0])
+    return max(float(np.abs(Momentum(robot, x[:9, k], x[9:, k]) - h0).max())
+               for k in range(0, x.shape[1], max(1, x.shape[1] // 2000)))
+
+
+def _ConstraintCheck(problem: PlanningProblem, res) -> dict:
+    """(7.33)-(7.34) on the nonlinear inverse: ``|u_d| <= eps_u``, ``|q_d| <= eps_q``."""
+    mu = np.abs(res.u_samples).max(axis=1)
+    mq = np.abs(res.x_samples[2:6]).max(axis=1)
+    viol = [f"max |u{i + 1}| = {v:.4g} > {e:g}" for i, (v, e) in enumerate(
+        zip(mu, problem.eps_u, strict=True)) if v > e]
+    names = ("q11", "q12", "q21", "q22")
+    viol += [f"max |{n}| = {v:.4g} > {e:g}" for n, v, e in zip(names, mq, problem.eps_q,
+                                                                 strict=True) if v > e]
+    return {"satisfied": not viol, "violations": viol}
 
 
 def _Pairs(ev):
@@ -647,7 +1153,20 @@ def _Pairs(ev):
 
 
 def MakeReport(exp: SpaceRobotExperiment) -> dict:
-    """The report of DESIGN.md section 3 plus ``planning``."""
+    """The report of DESIGN.md section 3 plus ``planning``.
+
+    Parameters
+    ----------
+    exp : SpaceRobotExperiment
+
+    Returns
+    -------
+    dict
+        ``robot``, ``parameters``, ``reference``, ``model``, the zero-dynamics, open- and
+        closed-loop eigenvalues of the linearization at the initial configuration, ``planning``
+        (:func:`PlanningReport`); unless ``plan_only``, ``inverse`` and, after a simulation,
+        ``tracking`` and ``baseline``.
+    """
     robot = exp.params.Robot()
     th0 = np.asarray(exp.problem.theta_initial)
     Z0 = ThesisLinearZeroDynamics(robot, th0, 0.0)
@@ -671,7 +1190,15 @@ def MakeReport(exp: SpaceRobotExperiment) -> dict:
     inv = {}
     if exp.inverse_error is not None:
         inv["error"] = exp.inverse_error
+        first = exp.attempts[0] if exp.attempts else None
+        inv["planned_tf_minus_t0"] = first.tf_minus_t0 if first else None
+        inv["error_kind"] = first.kind if first else None
+        if first is not None and first.kind == "RelativeDegreeError":
+            inv["relative_degree_lost"] = {"time": first.time, "theta_deg": first.theta_deg,
+                                           "q": first.q,
+                                           "decoupling_ratio": first.decoupling_ratio}
         inv["min_feasible_tf_minus_t0"] = exp.min_feasible
+        inv["min_feasible_bracket"] = exp.min_feasible_bracket
         inv["attempts"] = [dataclasses.asdict(a) for a in exp.attempts]
     if exp.inverse is not None:
         res = exp.inverse
@@ -689,9 +1216,14 @@ def MakeReport(exp: SpaceRobotExperiment) -> dict:
             "move": ("the planned move" if exp.inverse_error is None else
                      "the shortest feasible move with the planned shape p (the planned one has "
                      "no inverse)"),
-            "model": "exact zero-momentum reduction in tip coordinates",
-            "options": {k: v for k, v in INVERSE_OPTIONS.items()},
+            "model": f"exact zero-momentum reduction in tip coordinates, output "
+                     f"{'(7.16)-(7.17)' if robot.output == 'thesis' else 'exact tip point'}",
+            "options": dict(exp.inverse_options),
+            "max_abs_q": np.abs(res.x_samples[2:6]).max(axis=1).tolist(),
+            "planning_constraints": _ConstraintCheck(exp.problem, res),
         })
+        if exp.verification is not None:
+            inv["verification"] = dict(exp.verification)
         if exp.decoupling is not None:
             inv["decoupling_min_ratio"] = exp.decoupling["min_ratio"]
             inv["decoupling_min_time"] = exp.decoupling["time"]
@@ -709,7 +1241,15 @@ def MakeReport(exp: SpaceRobotExperiment) -> dict:
 
 def PlotExperiment(exp: SpaceRobotExperiment, path: str):
     """Figures 7.2-7.5 analogs in one PNG: planned motion (rigid) snapshots, the planned tip
-    trajectory, ``u_d`` of the inverse, planned vs simulated tip."""
+    trajectory, ``u_d`` of the inverse, planned vs simulated tip.
+
+    Parameters
+    ----------
+    exp : SpaceRobotExperiment
+        A run with a planned reference.
+    path : str
+        The PNG file to write.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -732,7 +1272,7 @@ def PlotExperiment(exp: SpaceRobotExperiment, path: str):
     box = SpacecraftOutline(robot, np.zeros(9))
     ax.plot(box[:, 0], box[:, 1], "k-")
     ax.set_aspect("equal")
-    ax.set_title("Fig. 7.2 analog: planned motion (rigid arm, spacecraft fixed)")
+    ax.set_title("Fig. 7.2: planned motion, positions 1-5\n(rigid arm, spacecraft fixed)", fontsize=10)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax = axes[0, 1]
@@ -740,9 +1280,9 @@ def PlotExperiment(exp: SpaceRobotExperiment, path: str):
     yv = ref.value(t)
     ax.plot(t, yv[0], label="y1 (planned)")
     ax.plot(t, yv[1], label="y2 (planned)")
-    ax.set_title(f"Fig. 7.3 analog: planned tip trajectory, tf - t0 = {T:.3f} s")
+    ax.set_title(f"Fig. 7.3: planned tip trajectory (7.35), tf - t0 = {T:.3f} s", fontsize=10)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("[m]")
+    ax.set_ylabel("tip position y (body frame) [m]")
     ax.legend()
     ax = axes[1, 0]
     if exp.inverse is not None:
@@ -750,13 +1290,15 @@ def PlotExperiment(exp: SpaceRobotExperiment, path: str):
         ud = np.column_stack([exp.inverse.u_d.value(x).ravel() for x in tt])
         ax.plot(tt, ud[0], label="u_d,1 (nonlinear)")
         ax.plot(tt, ud[1], label="u_d,2 (nonlinear)")
+    t = ref.t0 + np.linspace(exp.model.pre_offsets.min(), T + exp.model.post_offsets.max(), 1500)
     S = exp.model.Signals(t - exp.problem.t0, T)
     lin = np.einsum("iKk,k->iK", S, exp.plan.p.reshape(-1))
     ax.plot(t, lin[0], "--", label="u_d,1 (linear, planning)")
     ax.plot(t, lin[1], "--", label="u_d,2 (linear, planning)")
-    ax.set_title("Fig. 7.4 analog: u_d (nonlinear: inverted move; linear: planned move)")
+    ax.set_title("Fig. 7.4: u_d; nonlinear (exact model) of the inverted move,\n"
+                 f"linear (planning model) of the planned {T:.3f} s move", fontsize=10)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("[N m]")
+    ax.set_ylabel("joint torque u_d [N m]")
     ax.legend(fontsize=8)
     ax = axes[1, 1]
     if exp.sim is not None:
@@ -773,10 +1315,12 @@ def PlotExperiment(exp: SpaceRobotExperiment, path: str):
     if exp.inverse_reference is not None:
         Ti = exp.inverse_reference.tf - exp.inverse_reference.t0
         label = "planned move" if exp.inverse_error is None else "shortest feasible move"
-        ax.set_title(f"Fig. 7.5 analog: y_d and simulated tip ({label}, tf - t0 = {Ti:.3f} s)")
+        ax.set_title(f"Fig. 7.5: y_d and simulated tip (free-floating plant)\n{label}, "
+                     f"tf - t0 = {Ti:.3f} s", fontsize=10)
     else:
-        ax.set_title("Fig. 7.5 analog: planned and simulated tip")
+        ax.set_title("Fig. 7.5: planned and simulated tip", fontsize=10)
     ax.set_xlabel("t [s]")
+    ax.set_ylabel("tip position y (body frame) [m]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -798,7 +1342,15 @@ _FLAGS = (
 
 
 def ExtraArguments(parser: argparse.ArgumentParser):
-    """Add ``--solver``, ``--terms``, ``--plan-only`` to the ``run`` parser (once)."""
+    """Add ``--solver``, ``--terms``, ``--plan-only`` to the ``run`` parser (once).
+
+    Also the Meshcat options (:func:`~drake_stableinv.visualization.AddMeshcatArguments`).
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The ``run`` subcommand's parser; flags it already has are not added again.
+    """
     existing = set(parser._option_string_actions)  # noqa: SLF001 - argparse has no public query
     for flag, kwargs in _FLAGS:
         if flag not in existing:

@@ -83,14 +83,35 @@ THESIS_TABLE_7_1 = {
 
 
 def SinusoidCoefficients(num_terms: int = 1) -> np.ndarray:
-    """The sinusoidal-acceleration profile (7.70), ``p_1 = [1, 1]`` (other terms zero)."""
+    """The sinusoidal-acceleration profile (7.70), ``p_1 = [1, 1]`` (other terms zero).
+
+    Parameters
+    ----------
+    num_terms : int
+        Number ``n`` of terms of (7.35) (rows of the result).
+
+    Returns
+    -------
+    (num_terms, 2) ndarray
+    """
     p = np.zeros((num_terms, 2))
     p[0] = 1.0
     return p
 
 
 def NormalizedCoefficients(p) -> np.ndarray:
-    """``p`` with ``p_1`` adjusted so that ``sum_i p_i = [1, 1]`` exactly (rest to rest)."""
+    """``p`` with ``p_1`` adjusted so that ``sum_i p_i = [1, 1]`` exactly (rest to rest).
+
+    Parameters
+    ----------
+    p : array_like, reshapeable to (n, 2)
+        Coefficients of (7.35), one row ``p_i`` per term (e.g. :data:`THESIS_P_STAR`).
+
+    Returns
+    -------
+    (n, 2) ndarray
+        A new array; only its first row differs from ``p``.
+    """
     p = np.array(p, dtype=float).reshape(-1, 2)
     p[0] += 1.0 - p.sum(axis=0)
     return p
@@ -157,6 +178,7 @@ class SeriesReference(Reference):
         return out
 
     def to_dict(self) -> dict:
+        """The reference as the CLI / report object: the base keys plus ``p`` (list of rows)."""
         out = super().to_dict()
         out["p"] = self.p.tolist()
         return out
@@ -240,13 +262,44 @@ class PlanningProblem:
             raise ValueError("PlanningProblem: constraint bounds must be > 0")
 
     def Endpoints(self, params: SpaceRobotParams):
-        """Tip positions ``y_d(t0)``, ``y_d(tf)`` [m] of the rigid configurations (``q = 0``)."""
+        """Tip positions ``y_d(t0)``, ``y_d(tf)`` [m] of the rigid configurations (``q = 0``).
+
+        Parameters
+        ----------
+        params : SpaceRobotParams
+            The robot: its output (:func:`~drake_stableinv.robots.space_robot.TipPosition`) at
+            ``theta_initial`` and ``theta_final``.
+
+        Returns
+        -------
+        y0, yf : (2,) ndarrays
+            [m], body frame.
+        """
         y0 = TipPosition(params, np.concatenate([self.theta_initial, np.zeros(4)]))
         yf = TipPosition(params, np.concatenate([self.theta_final, np.zeros(4)]))
         return y0, yf
 
     def Reference(self, params: SpaceRobotParams, duration: float, p) -> SeriesReference:
-        """The trajectory (7.35) of duration ``T = tf - t0`` and coefficients ``p``."""
+        """The trajectory (7.35) of duration ``T = tf - t0`` and coefficients ``p``.
+
+        Parameters
+        ----------
+        params : SpaceRobotParams
+            The robot.  Gives the end points (:meth:`Endpoints`).
+        duration : float
+            ``T = tf - t0`` [s]; the move starts at ``self.t0``.
+        p : (n, 2) array_like
+            Coefficients ``p_i``, ``sum_i p_i = [1, 1]``.
+
+        Returns
+        -------
+        SeriesReference
+
+        Raises
+        ------
+        ValueError
+            ``duration <= 0`` or ``p`` of the wrong shape or not summing to ``[1, 1]``.
+        """
         y0, yf = self.Endpoints(params)
         return SeriesReference(self.t0, self.t0 + duration, y0, yf, p)
 
@@ -317,6 +370,7 @@ class LinearInverseModel:
 
     @property
     def num_coefficients(self) -> int:
+        """``2 n``: the flattened coefficients ``p_(i,c)``, ``k = 2 i + c``."""
         return 2 * self.problem.num_terms
 
     def _Modal(self, s, T):
@@ -361,7 +415,23 @@ class LinearInverseModel:
         return z, ydd, ydot
 
     def Signals(self, s, T):
-        """Responses of the 9 signals :attr:`SIGNALS` to each coefficient, ``(9, K, 2n)``."""
+        """Responses of the 9 signals :attr:`SIGNALS` to each coefficient, ``(9, K, 2n)``.
+
+        Parameters
+        ----------
+        s : (K,) array_like
+            Offsets ``t - t0`` [s] (negative: pre-actuation; beyond ``T``: post-actuation).
+        T : float
+            Duration ``tf - t0`` [s].
+
+        Returns
+        -------
+        (9, K, 2n) ndarray
+            ``S[:, :, k]`` for the flattened coefficient ``k = 2 i + c``: ``u1, u2`` [N m],
+            ``q11 .. q22`` [m], ``xdot0, ydot0`` [m/s] (world frame at ``theta0_lin``),
+            ``thetadot0`` [rad/s].  The signals of a move are ``S @ p.reshape(-1)`` when
+            ``sum_i p_i = [1, 1]`` (the ramp's velocity ``dy / T`` is shared among the terms).
+        """
         z, ydd, ydot = self._Modal(s, T)
         qbar = np.real(np.einsum("mj,jKk->mKk", self.V, z))
         u = np.einsum("ij,jKk->iKk", self.Gx, qbar) + np.einsum("ij,jKk->iKk", self.Gyy, ydd)
@@ -369,12 +439,38 @@ class LinearInverseModel:
         return np.concatenate([u, qbar[:4], vdot], axis=0)
 
     def SampleOffsets(self, T):
-        """Constraint sample offsets ``t - t0`` [s]: pre-tail, ``[0, T]``, post-tail."""
+        """Constraint sample offsets ``t - t0`` [s]: pre-tail, ``[0, T]``, post-tail.
+
+        Parameters
+        ----------
+        T : float
+            Duration ``tf - t0`` [s].
+
+        Returns
+        -------
+        (K,) ndarray
+            Increasing offsets: the pre-actuation tail (step ``tail_step``), ``num_samples``
+            uniform samples of ``[0, T]``, the post-actuation tail.
+        """
         inner = T * np.linspace(0.0, 1.0, self.problem.num_samples)
         return np.concatenate([self.pre_offsets[::-1], inner, T + self.post_offsets])
 
     def Grams(self, T):
-        """Gram matrices ``Q_u, Q_q`` ``(2n, 2n)``: ``||u_d||^2 = p^T Q_u p`` etc."""
+        """Gram matrices ``Q_u, Q_q`` ``(2n, 2n)``: ``||u_d||^2 = p^T Q_u p`` etc.
+
+        Squared L2 norms over the whole time axis: Gauss-Legendre quadrature on ``[t0, tf]``
+        plus the exact modal Gramians of the tails.
+
+        Parameters
+        ----------
+        T : float
+            Duration ``tf - t0`` [s].
+
+        Returns
+        -------
+        Q_u, Q_q : (2n, 2n) ndarrays
+            Symmetric; ``p^T Q_u p`` [N^2 m^2 s] and ``p^T Q_q p`` [m^2 s] for ``p`` flattened.
+        """
         xg, wg = self._gl
         s = T * xg
         z, ydd, _ = self._Modal(s, T)
@@ -397,7 +493,20 @@ class LinearInverseModel:
         return 0.5 * (Qu + Qu.T), 0.5 * (Qq + Qq.T)
 
     def Basis(self, T: float):
-        """``(S, Q_u, Q_q)`` at duration ``T``: ``S (9, K, 2n)`` the constraint samples (cached)."""
+        """``(S, Q_u, Q_q)`` at duration ``T``: ``S (9, K, 2n)`` the constraint samples (cached).
+
+        Parameters
+        ----------
+        T : float
+            Duration ``tf - t0`` [s].
+
+        Returns
+        -------
+        S : (9, K, 2n) ndarray
+            :meth:`Signals` at :meth:`SampleOffsets`.
+        Q_u, Q_q : (2n, 2n) ndarrays
+            :meth:`Grams`.
+        """
         T = float(T)
         cache = self.__dict__.setdefault("_basis_cache", {})
         if T not in cache:
@@ -427,8 +536,9 @@ class TrajectoryEvaluation:
         ``time``, ``control``, ``vibration``: the three weighted terms.
     u_l2, q_l2 : float
         ``||u_d||_L2`` [N m s^1/2], ``||q_d||_L2`` [m s^1/2] over the whole time axis.
-    max_abs_u (2,), max_abs_q (4,), max_abs_vdot (3,) : ndarray
-        Maxima over the samples (tails included).
+    max_abs_u, max_abs_q, max_abs_vdot : ndarrays
+        ``(2,)`` [N m], ``(4,)`` [m], ``(3,)`` [m/s, m/s, rad/s]: maxima of ``|u_d|``, ``|q_d|``,
+        ``|vdot_d|`` over the samples (tails included).
     residuals : dict
         Per constraint group, ``max(|g| / eps) - 1`` (<= 0 when satisfied).
     feasible : bool
@@ -449,6 +559,7 @@ class TrajectoryEvaluation:
     violations: list
 
     def to_dict(self) -> dict:
+        """The evaluation as plain floats and lists (JSON); ``residuals`` is not included."""
         return {
             "tf_minus_t0": float(self.tf_minus_t0),
             "p": self.p.tolist(),
@@ -500,6 +611,26 @@ def EvaluateTrajectory(params: SpaceRobotParams, problem: PlanningProblem, tf_mi
     """Cost and constraints of the trajectory ``(T, p)`` on the closed-form linear inverse.
 
     ``p`` with fewer rows than ``problem.num_terms`` is padded with zeros (e.g. the sinusoid).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    problem : PlanningProblem
+        Weights, bounds and linearization point; ``num_terms`` is raised to the rows of ``p``
+        if ``p`` has more.
+    tf_minus_t0 : float
+        Duration ``T`` [s].
+    p : array_like, reshapeable to (n, 2)
+        Coefficients of (7.35).
+    model : LinearInverseModel, optional
+        A precomputed closed form, used if it matches ``params`` and ``problem`` (else a new one
+        is built).
+
+    Returns
+    -------
+    TrajectoryEvaluation
+        Infeasible (with a violation message) if ``sum p != [1, 1]``.
     """
     p = np.asarray(p, dtype=float).reshape(-1, 2)
     if p.shape[0] > problem.num_terms:
@@ -518,7 +649,22 @@ def EvaluateTrajectory(params: SpaceRobotParams, problem: PlanningProblem, tf_mi
 
 
 def SolverAvailable(name: str) -> bool:
-    """Whether ``"snopt"`` or ``"ipopt"`` is available and enabled in this Drake build."""
+    """Whether ``"snopt"`` or ``"ipopt"`` is available and enabled in this Drake build.
+
+    Parameters
+    ----------
+    name : {"snopt", "ipopt"}
+        Case-insensitive.
+
+    Returns
+    -------
+    bool
+
+    Raises
+    ------
+    ValueError
+        Another name.
+    """
     solver = _MakeSolver(name, check=False)
     return bool(solver.available() and solver.enabled())
 
@@ -576,14 +722,17 @@ class PlanningResult:
 
     @property
     def tf_minus_t0(self) -> float:
+        """The planned duration ``T = tf - t0`` [s]."""
         return self.evaluation.tf_minus_t0
 
     @property
     def p(self) -> np.ndarray:
+        """The planned coefficients ``(n, 2)`` of (7.35)."""
         return self.evaluation.p
 
     @property
     def cost(self) -> float:
+        """The cost (7.32) at the optimum."""
         return self.evaluation.cost
 
 

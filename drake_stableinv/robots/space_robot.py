@@ -460,30 +460,97 @@ def InertialTerms(params: SpaceRobotParams, psi, v):
 
 @_ObjectMath
 def MassMatrix(params: SpaceRobotParams, psi) -> np.ndarray:
-    """``M(psi)``, ``(9, 9)`` (spacecraft included)."""
+    """``M(psi)``, ``(9, 9)`` (spacecraft included).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    (9, 9) ndarray
+        The symmetric positive definite inertia matrix (Appendix C; with ``params.kinematics``)
+        [kg, kg m, kg m^2], of the scalar type of ``psi``.
+
+    Raises
+    ------
+    ValueError
+        ``psi`` does not have shape ``(9,)``.
+    """
     psi = _AsVector(psi, 9, "psi")
     return _GenericInertial(params, psi, np.zeros(9))[0]
 
 
 def StiffnessMatrix(params: SpaceRobotParams) -> np.ndarray:
-    """``K`` (7.11)-(7.12), ``(9, 9)`` [N/m]."""
+    """``K`` (7.11)-(7.12), ``(9, 9)`` [N/m].
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+
+    Returns
+    -------
+    (9, 9) ndarray
+        Read-only; nonzero only in the modal block ``K_q = diag(K_1, K_2)`` (rows/columns 5-8).
+    """
     return _Data(params).K
 
 
 def DampingMatrix(params: SpaceRobotParams) -> np.ndarray:
-    """``C = alpha_d K`` (7.13)-(7.14), ``(9, 9)`` [N s/m]."""
+    """``C = alpha_d K`` (7.13)-(7.14), ``(9, 9)`` [N s/m].
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.  One damping ratio ``alpha_d`` for both links.
+
+    Returns
+    -------
+    (9, 9) ndarray
+        Read-only.
+    """
     return _Data(params).C
 
 
 def InputMatrix(params: SpaceRobotParams) -> np.ndarray:
-    """Joint-torque distribution ``B_u`` (7.10), ``(9, 2)``."""
+    """Joint-torque distribution ``B_u`` (7.10), ``(9, 2)``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+
+    Returns
+    -------
+    (9, 2) ndarray
+        Read-only ``[0_(2x3), I_2, 0_(2x4)]^T``: the torques ``u`` act on ``theta1, theta2``.
+    """
     return _Data(params).Bu
 
 
 @_ObjectMath
 def SpacecraftInputMatrix(params: SpaceRobotParams, psi) -> np.ndarray:
     """``[B_1(theta0); 0]`` (7.40), ``(9, 3)``: body-axis forces [N] and torque [N m] on the
-    spacecraft mass centre."""
+    spacecraft mass centre.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot (the matrix does not depend on it).
+    psi : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m].  Only ``theta0 = psi[2]`` is used.
+
+    Returns
+    -------
+    (9, 3) ndarray
+        ``B_1(theta0)`` (the rotation by ``theta0``) in rows 0-2, zeros below.
+    """
     psi = _AsVector(psi, 9, "psi")
     c, s = np.cos(psi[2]), np.sin(psi[2])
     B = np.zeros((9, 3), dtype=psi.dtype)
@@ -495,7 +562,21 @@ def SpacecraftInputMatrix(params: SpaceRobotParams, psi) -> np.ndarray:
 
 @_ObjectMath
 def BiasTerm(params: SpaceRobotParams, psi, v) -> np.ndarray:
-    """``c = H(psi, psidot) + C psidot + K psi`` (7.9), ``(9,)``."""
+    """``c = H(psi, psidot) + C psidot + K psi`` (7.9), ``(9,)``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi, v : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m] and their rates ``psidot`` [m/s, rad/s].
+
+    Returns
+    -------
+    (9,) ndarray
+        ``c`` [N, N m] with ``H`` of (7.15), so that ``M psidd + c = B_u u`` (7.9).
+    """
     data = _Data(params)
     _, H = InertialTerms(params, psi, v)
     return H + data.K @ _AsVector(psi, 9, "psi") + data.C @ _AsVector(v, 9, "v")
@@ -503,7 +584,33 @@ def BiasTerm(params: SpaceRobotParams, psi, v) -> np.ndarray:
 
 @_ObjectMath
 def ForwardDynamics(params: SpaceRobotParams, psi, v, u, u_bar=None) -> np.ndarray:
-    """``psidd = M^-1 (B_u u + B_1 u_bar - c)``, ``(9,)``; ``u`` (2,) [N m], ``u_bar`` (3,) or None."""
+    """``psidd = M^-1 (B_u u + B_1 u_bar - c)``, ``(9,)``; ``u`` (2,) [N m], ``u_bar`` (3,) or None.
+
+    The equations of motion (7.9), with the spacecraft forces of the augmented dynamics (7.36).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi, v : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m] and their rates ``psidot`` [m/s, rad/s].
+    u : (2,) array_like
+        Joint torques [N m].
+    u_bar : (3,) array_like, optional
+        Body-axis forces [N] and torque [N m] on the spacecraft (7.40); None (default): none, the
+        free-floating robot.
+
+    Returns
+    -------
+    (9,) ndarray
+        ``psidd`` [m/s^2, rad/s^2].
+
+    Raises
+    ------
+    ValueError
+        An argument of the wrong shape.
+    """
     data = _Data(params)
     psi = _AsVector(psi, 9, "psi")
     v = _AsVector(v, 9, "v")
@@ -522,6 +629,19 @@ def Momentum(params: SpaceRobotParams, psi, v) -> np.ndarray:
 
     ``[P; L_c] = M[:3] psidot`` are the momenta conjugate to ``(x0, y0, theta0)`` (``L_c`` about
     the spacecraft mass centre); ``L = L_c + x0 P_y - y0 P_x``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi, v : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m] and their rates ``psidot`` [m/s, rad/s].
+
+    Returns
+    -------
+    (3,) ndarray
+        ``[P_x, P_y, L]``; conserved without external forces.
     """
     psi = _AsVector(psi, 9, "psi")
     v = _AsVector(v, 9, "v")
@@ -531,14 +651,42 @@ def Momentum(params: SpaceRobotParams, psi, v) -> np.ndarray:
 
 @_ObjectMath
 def KineticEnergy(params: SpaceRobotParams, psi, v):
-    """``1/2 psidot^T M(psi) psidot`` [J]."""
+    """``1/2 psidot^T M(psi) psidot`` [J].
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi, v : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m] and their rates ``psidot`` [m/s, rad/s].
+
+    Returns
+    -------
+    scalar
+        The kinetic energy of spacecraft and arm [J].
+    """
     v = _AsVector(v, 9, "v")
     return 0.5 * (v @ (MassMatrix(params, psi) @ v))
 
 
 @_ObjectMath
 def PotentialEnergy(params: SpaceRobotParams, psi):
-    """Elastic energy ``1/2 psi^T K psi`` [J]."""
+    """Elastic energy ``1/2 psi^T K psi`` [J].
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi : (9,) array_like (float, AutoDiffXd or Expression)
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    scalar
+        The strain energy of the two links [J] (no gravity in orbit).
+    """
     psi = _AsVector(psi, 9, "psi")
     return 0.5 * (psi @ (_Data(params).K @ psi))
 
@@ -586,7 +734,21 @@ def _Reduced(x):
 @_ObjectMath
 def TipPosition(params: SpaceRobotParams, r) -> np.ndarray:
     """Output ``y = [y1, y2]`` [m] (7.16)-(7.17) of ``r`` (6) or ``psi`` (9); trailing sample axes
-    allowed (``(6, K)`` gives ``(2, K)``)."""
+    allowed (``(6, K)`` gives ``(2, K)``).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot; ``params.output`` selects the exact tip or (7.16)-(7.17).
+    r : (6,) or (6, K) array_like, or (9,) / (9, K)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m], or the
+        full ``psi`` (its spacecraft pose is not used: the output is in the body frame).
+
+    Returns
+    -------
+    (2,) or (2, K) ndarray
+        The tip relative to the hub of link 1 in the body frame [m].
+    """
     r = _Reduced(r)
     (_, Y1, _), (_, Y2, _) = _Arm(params, r)
     return np.array([Y1[1] + Y2[1], Y1[0] + Y2[0]])
@@ -594,7 +756,23 @@ def TipPosition(params: SpaceRobotParams, r) -> np.ndarray:
 
 @_ObjectMath
 def TipJacobian(params: SpaceRobotParams, r) -> np.ndarray:
-    """``dy/dr``, ``(2, 6)`` (or ``(2, 6, K)``)."""
+    """``dy/dr``, ``(2, 6)`` (or ``(2, 6, K)``).
+
+    The Jacobian of :func:`TipPosition` with respect to the arm coordinates ``r``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r : (6,) or (6, K) array_like, or (9,) / (9, K)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] (or
+        ``psi``, whose first three entries are ignored).
+
+    Returns
+    -------
+    (2, 6) or (2, 6, K) ndarray
+        [m/rad, m/m]; columns in the order of ``r``.
+    """
     data = _Data(params)
     r = _Reduced(r)
     (phi1, Y1, _), (phi2, Y2, _) = _Arm(params, r)
@@ -630,7 +808,23 @@ def TipJacobian(params: SpaceRobotParams, r) -> np.ndarray:
 @_ObjectMath
 def TipVelocityProduct(params: SpaceRobotParams, r, rdot) -> np.ndarray:
     """``d/dt(dy/dr) rdot`` so that ``ydd = (dy/dr) rdd + TipVelocityProduct``, ``(2,)`` (or
-    ``(2, K)``)."""
+    ``(2, K)``).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r : (6,) or (6, K) array_like, or (9,) / (9, K)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] (or
+        ``psi``, whose first three entries are ignored).
+    rdot : array_like, the shape of ``r``
+        Rates ``rdot`` [rad/s, m/s].
+
+    Returns
+    -------
+    (2,) or (2, K) ndarray
+        The velocity-product part of the tip acceleration [m/s^2].
+    """
     data = _Data(params)
     r = _Reduced(r)
     rdot = _Reduced(rdot)
@@ -668,6 +862,8 @@ def InverseKinematics(params: SpaceRobotParams, y, q, out_of_reach: str = "raise
 
     Parameters
     ----------
+    params : SpaceRobotParams
+        The robot; ``params.output`` selects the output that is inverted.
     y : (2,) array [m]
     q : (4,) array [m]
     out_of_reach : {"raise", "nan"}
@@ -730,6 +926,19 @@ def AppendixCMassMatrix(params: SpaceRobotParams, psi) -> np.ndarray:
     ``B3`` is transposed) and ``h`` is the hub offset along the body vertical axis (the formulas,
     not the prose).  Appendix C drops the deflection terms of the rotational Jacobians, so this is
     the model with ``kinematics="thesis"``; it equals the exact one at zero deflection.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot (``params.kinematics`` is not used: always the thesis's kinematics).
+    psi : (9,) array_like of float
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    (9, 9) ndarray
+        [kg, kg m, kg m^2].
     """
     data = _Data(params)
     psi = np.asarray(psi, dtype=float)
@@ -812,7 +1021,23 @@ def AppendixCMassMatrix(params: SpaceRobotParams, psi) -> np.ndarray:
 
 def FullStateFromReduced(params: SpaceRobotParams, r, rdot, pose=(0.0, 0.0, 0.0)):
     """``(psi, psidot)`` of the full robot with the spacecraft at ``pose = (x0, y0, theta0)`` and
-    zero momentum: ``vdot = R(theta0) J_v(r) rdot`` (float)."""
+    zero momentum: ``vdot = R(theta0) J_v(r) rdot`` (float).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r, rdot : (6,) array_like of float
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and
+        their rates [rad/s, m/s].
+    pose : (3,) array_like of float
+        Spacecraft pose ``(x0, y0, theta0)`` [m, m, rad] (default the origin).
+
+    Returns
+    -------
+    psi, psidot : (9,) ndarrays
+        Zero linear and angular momentum (:func:`Momentum`).
+    """
     r = np.asarray(r, dtype=float)
     rdot = np.asarray(rdot, dtype=float)
     psi = np.concatenate([np.asarray(pose, dtype=float), r])
@@ -864,27 +1089,93 @@ def _ReducedTermsBatch(params, r, rdot, want_bias=True):
 
 @_ObjectMath
 def ReducedMassMatrix(params: SpaceRobotParams, r) -> np.ndarray:
-    """``M_r(r) = M_rr - M_rv M_vv^-1 M_vr``, ``(6, 6)`` (zero-momentum reduction)."""
+    """``M_r(r) = M_rr - M_rv M_vv^-1 M_vr``, ``(6, 6)`` (zero-momentum reduction).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r : (6,) array_like (float, AutoDiffXd or Expression)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    (6, 6) ndarray
+        Symmetric positive definite [kg m^2, kg m, kg]; independent of the spacecraft pose.
+    """
     r = _AsVector(r, 6, "r")
     return _ReducedTermsGeneric(params, r, np.zeros(6))[0]
 
 
 @_ObjectMath
 def ReducedBiasTerm(params: SpaceRobotParams, r, rdot) -> np.ndarray:
-    """``c_r(r, rdot)``, ``(6,)``: ``M_r rdd + c_r = B u`` on the zero-momentum manifold."""
+    """``c_r(r, rdot)``, ``(6,)``: ``M_r rdd + c_r = B u`` on the zero-momentum manifold.
+
+    ``c_r = H_r - M_rv M_vv^-1 H_v + K q + C qdot`` with ``H`` at ``psidot = (J_v rdot, rdot)``
+    (module docstring).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r, rdot : (6,) array_like (float, AutoDiffXd or Expression)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and
+        their rates [rad/s, m/s].
+
+    Returns
+    -------
+    (6,) ndarray
+        [N m, N m, N, N, N, N].
+    """
     r = _AsVector(r, 6, "r")
     rdot = _AsVector(rdot, 6, "rdot")
     return _ReducedTermsGeneric(params, r, rdot)[1]
 
 
 def ReducedInputMatrix(params: SpaceRobotParams) -> np.ndarray:
-    """``B = [I_2; 0]``, ``(6, 2)``."""
+    """``B = [I_2; 0]``, ``(6, 2)``.
+
+    The joint-torque distribution of the zero-momentum reduction (the last six rows of ``B_u``).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+
+    Returns
+    -------
+    (6, 2) ndarray
+        Read-only.
+    """
     return _Data(params).Bu[3:]
 
 
 @_ObjectMath
 def ReducedForwardDynamics(params: SpaceRobotParams, r, rdot, u) -> np.ndarray:
-    """``rdd = M_r^-1 (B u - c_r)``, ``(6,)``."""
+    """``rdd = M_r^-1 (B u - c_r)``, ``(6,)``.
+
+    Exact for the free-floating robot at zero linear and angular momentum.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r, rdot : (6,) array_like (float, AutoDiffXd or Expression)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and
+        their rates [rad/s, m/s].
+    u : (2,) array_like
+        Joint torques [N m].
+
+    Returns
+    -------
+    (6,) ndarray
+        ``rdd`` [rad/s^2, m/s^2].
+
+    Raises
+    ------
+    ValueError
+        An argument of the wrong shape.
+    """
     r = _AsVector(r, 6, "r")
     rdot = _AsVector(rdot, 6, "rdot")
     u = _AsVector(u, 2, "u")
@@ -901,7 +1192,21 @@ def _ReducedForwardBatch(params, r, rdot, u):
 @_ObjectMath
 def SpacecraftVelocityJacobian(params: SpaceRobotParams, r) -> np.ndarray:
     """``J_v(r)``, ``(3, 6)``: ``[xdot0, ydot0]`` in the *body* frame and ``thetadot0`` from
-    ``rdot`` at zero momentum, ``J_v = -M_vv^-1 M_vr`` at ``theta0 = 0``."""
+    ``rdot`` at zero momentum, ``J_v = -M_vv^-1 M_vr`` at ``theta0 = 0``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r : (6,) array_like (float, AutoDiffXd or Expression)
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    (3, 6) ndarray
+        [m/rad, m/m; rad/rad, rad/m]; rotate the first two rows by ``theta0`` for world-frame
+        rates (:func:`SpacecraftRates`).
+    """
     r = _AsVector(r, 6, "r")
     return _ReducedTermsGeneric(params, r, np.zeros(6))[2]
 
@@ -909,7 +1214,20 @@ def SpacecraftVelocityJacobian(params: SpaceRobotParams, r) -> np.ndarray:
 def DecouplingMatrix(params: SpaceRobotParams, r) -> np.ndarray:
     """``beta(r) = (dy/dr) M_r(r)^-1 B`` (2.13) of the reduced model: ``ydd = beta u + ...``;
     ``(2, 2)``, or ``(K, 2, 2)`` for ``r (6, K)`` (float).  Singular where the vector relative
-    degree (2, 2) is lost."""
+    degree (2, 2) is lost.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r : (6,) or (6, K) array_like of float
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m].
+
+    Returns
+    -------
+    (2, 2) or (K, 2, 2) ndarray
+        ``beta`` [(m/s^2) / (N m)].
+    """
     r = np.asarray(r, dtype=float)
     single = r.ndim == 1
     R = r[:, None] if single else r
@@ -921,7 +1239,23 @@ def DecouplingMatrix(params: SpaceRobotParams, r) -> np.ndarray:
 
 def SpacecraftRates(params: SpaceRobotParams, theta0, r, rdot) -> np.ndarray:
     """World-frame spacecraft rates ``[xdot0, ydot0, thetadot0]`` at zero momentum; batched:
-    ``theta0 (K,)``, ``r, rdot (6, K)`` give ``(3, K)``."""
+    ``theta0 (K,)``, ``r, rdot (6, K)`` give ``(3, K)``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    theta0 : float or (K,) array_like
+        Spacecraft attitude [rad] (orients the body-frame velocity).
+    r, rdot : (6,) or (6, K) array_like of float
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and
+        their rates [rad/s, m/s].
+
+    Returns
+    -------
+    (3,) or (3, K) ndarray
+        ``[xdot0, ydot0, thetadot0]`` [m/s, m/s, rad/s], ``R(theta0) J_v(r) rdot``.
+    """
     r = np.asarray(r, dtype=float)
     rdot = np.asarray(rdot, dtype=float)
     single = r.ndim == 1
@@ -940,7 +1274,31 @@ def SpacecraftRates(params: SpaceRobotParams, theta0, r, rdot) -> np.ndarray:
 
 
 def ReducedFromTipCoordinates(params: SpaceRobotParams, s, sdot, out_of_reach: str = "raise"):
-    """``(r, rdot)`` from ``s = [y, q]``, ``sdot`` (float, trailing sample axes allowed)."""
+    """``(r, rdot)`` from ``s = [y, q]``, ``sdot`` (float, trailing sample axes allowed).
+
+    The inverse of :func:`TipCoordinatesFromReduced`, through :func:`InverseKinematics` (elbow
+    branch of (7.42)) and ``thetadot = (dy/dtheta)^-1 (ydot - (dy/dq) qdot)``.
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    s, sdot : (6,) or (6, K) array_like of float
+        Tip coordinates ``[y1, y2, q11, q12, q21, q22]`` [m] and their rates [m/s].
+    out_of_reach : {"raise", "nan"}
+        As in :func:`InverseKinematics`: raise, or return NaN joint angles and rates where ``y``
+        is out of reach.
+
+    Returns
+    -------
+    r, rdot : ndarrays, the shape of ``s``
+        ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and rates [rad/s, m/s].
+
+    Raises
+    ------
+    ValueError
+        ``y`` out of reach (``out_of_reach="raise"``).
+    """
     s = np.asarray(s, dtype=float)
     sdot = np.asarray(sdot, dtype=float)
     theta = InverseKinematics(params, s[:2], s[2:], out_of_reach)
@@ -956,7 +1314,21 @@ def ReducedFromTipCoordinates(params: SpaceRobotParams, s, sdot, out_of_reach: s
 
 
 def TipCoordinatesFromReduced(params: SpaceRobotParams, r, rdot):
-    """``(s, sdot)`` from ``(r, rdot)`` (float or generic, trailing sample axes allowed)."""
+    """``(s, sdot)`` from ``(r, rdot)`` (float or generic, trailing sample axes allowed).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    r, rdot : (6,) or (6, K) array_like
+        Arm coordinates ``[theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m] and
+        their rates [rad/s, m/s].
+
+    Returns
+    -------
+    s, sdot : ndarrays, the shape of ``r``
+        ``s = [y, q]`` (:func:`TipPosition`) [m] and ``sdot = [(dy/dr) rdot, qdot]`` [m/s].
+    """
     r = np.asarray(r)
     rdot = np.asarray(rdot)
     y = TipPosition(params, r)
@@ -992,6 +1364,13 @@ def ReducedLinearization(params: SpaceRobotParams, theta):
     """``xdot = A x + B u``, ``y - y(theta) = C x`` of the reduced model at rest at
     ``r = [theta, 0]`` (``x = [r, rdot]`` minus the rest point).
 
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    theta : (2,) array_like of float
+        Joint angles of the rest point [rad] (``q = 0``).
+
     Returns
     -------
     A : (12, 12), B : (12, 2), C : (2, 12) ndarrays
@@ -1019,9 +1398,11 @@ class LinearZeroDynamics:
     A_q : (8, 8) ndarray
         ``qbar = [q, qdot]``: ``qbar_dot = A_q qbar + B_q ydd_d`` (7.51).
     B_q : (8, 2) ndarray
-    G_q : (2, 4), G_y : (2, 2) ndarrays
-    M_theta : (2, 4), M_y : (2, 2) ndarrays
-        Linearized inverse kinematics ``theta = theta_lin + M_y (y - y_lin) + M_theta q`` (7.43).
+    G_q, G_y : ndarrays
+        ``(2, 4)`` and ``(2, 2)``.
+    M_theta, M_y : ndarrays
+        ``(2, 4)`` and ``(2, 2)``.  Linearized inverse kinematics
+        ``theta = theta_lin + M_y (y - y_lin) + M_theta q`` (7.43).
     J_v : (3, 6) ndarray
         Spacecraft rates ``vdot = J_v rdot`` at zero momentum (world frame at ``theta0_lin``).
     theta, theta0 : tuple of float
@@ -1054,6 +1435,19 @@ def ThesisLinearZeroDynamics(params: SpaceRobotParams, theta_lin, theta0_lin) ->
     Uses the full mass matrix ``M^0`` (9 x 9) at the linearization point and the linearized
     inverse kinematics (7.43).  (Equivalent to the linearization of the zero-momentum reduction,
     as the tests verify; the result does not depend on ``theta0_lin`` except ``J_v``.)
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    theta_lin : (2,) array_like of float
+        Joint angles of the linearization point [rad] (thesis: (25, 45) deg).
+    theta0_lin : float
+        Spacecraft attitude of the linearization point [rad] (thesis: 30 deg).
+
+    Returns
+    -------
+    LinearZeroDynamics
     """
     theta_lin = np.asarray(theta_lin, dtype=float)
     psi0 = np.concatenate([[0.0, 0.0, float(theta0_lin)], theta_lin, np.zeros(4)])
@@ -1099,7 +1493,23 @@ def _BodyToWorld(psi, pts):
 
 
 def ArmPolylines(params: SpaceRobotParams, psi, num_points: int = 21) -> list[np.ndarray]:
-    """World points ``(num_points, 2)`` [m] of each deformed link (6.9)-(6.10)."""
+    """World points ``(num_points, 2)`` [m] of each deformed link (6.9)-(6.10).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot.
+    psi : (9,) array_like of float
+        Coordinates (7.4) ``[x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+        [m, m, rad, rad, rad, m, m, m, m].
+    num_points : int
+        Points per link, uniform in ``z`` from hub to tip.
+
+    Returns
+    -------
+    list of two (num_points, 2) ndarrays
+        Links 1 and 2, world ``(x, y)`` [m] (for drawing).
+    """
     data = _Data(params)
     psi = np.asarray(psi, dtype=float)
     base = np.array([[params.d, params.h]])
@@ -1122,7 +1532,20 @@ def ArmPolylines(params: SpaceRobotParams, psi, num_points: int = 21) -> list[np
 
 def SpacecraftOutline(params: SpaceRobotParams, psi) -> np.ndarray:
     """World corners ``(5, 2)`` [m] of a square spacecraft of side ``sqrt(6 i_x0 / m_x0)`` (closed
-    polygon, for drawing)."""
+    polygon, for drawing).
+
+    Parameters
+    ----------
+    params : SpaceRobotParams
+        The robot (its ``m_x0``, ``i_x0``).
+    psi : (9,) array_like of float
+        Coordinates (7.4); only the pose ``(x0, y0, theta0)`` [m, m, rad] is used.
+
+    Returns
+    -------
+    (5, 2) ndarray
+        World ``(x, y)`` [m], the first corner repeated.
+    """
     a = 0.5 * np.sqrt(6.0 * params.i_x0 / params.m_x0)
     pts = np.array([[-a, -a], [a, -a], [a, a], [-a, a], [-a, -a]])
     return _BodyToWorld(np.asarray(psi, dtype=float), pts)
@@ -1162,6 +1585,30 @@ def SpaceRobotPlant_(T):
     """
 
     class Impl(LeafSystem_[T]):
+        """Free-floating flexible space robot ``M psidd + H + C psidot + K psi = B_u u (+ B_1 u_bar)``
+        (7.9), (7.36), output (7.16)-(7.17).
+
+        Ports: input ``u``, joint torques ``(2,)`` [N m]; optional input ``u_bar``
+        (``spacecraft_input=True``), body-axis forces [N] and torque [N m] on the spacecraft
+        ``(3,)``; outputs ``state``, ``x = [psi, psidot]`` ``(18,)``, and ``y``, the tip relative
+        to the hub of link 1 in the body frame ``(2,)`` [m].  Implements ``num_positions``,
+        ``MassMatrix``, ``BiasTerm`` and ``InputMatrix`` of the mechanical protocol (the output is
+        not linear, so no ``OutputMatrix``).
+
+        Parameters
+        ----------
+        params : SpaceRobotParams
+            The robot (default: Sec. 7.5.1); kept by scalar conversion.
+        spacecraft_input : bool
+            Declare the ``u_bar`` input port of the augmented dynamics (7.36) (default False:
+            no external forces).
+
+        Raises
+        ------
+        TypeError
+            ``params`` is not a :class:`SpaceRobotParams`.
+        """
+
         def _construct(self, params: SpaceRobotParams = SpaceRobotParams(),
                        spacecraft_input: bool = False, converter=None):
             LeafSystem_[T].__init__(self, converter)
@@ -1182,15 +1629,20 @@ def SpaceRobotPlant_(T):
             Impl._construct(self, other._params, other._spacecraft_input, converter=converter)
 
         def get_u_input_port(self):
+            """The input port ``u``, joint torques ``(2,)`` [N m]."""
             return self._u_port
 
         def get_u_bar_input_port(self):
+            """The input port ``u_bar`` ``(3,)`` [N, N, N m] (7.36), or None without
+            ``spacecraft_input``."""
             return self._ubar_port
 
         def get_state_output_port(self):
+            """The output port ``state``, ``x = [psi, psidot]`` ``(18,)``."""
             return self._state_port
 
         def get_y_output_port(self):
+            """The output port ``y``, the tip in the body frame ``(2,)`` [m] (7.16)-(7.17)."""
             return self._y_port
 
         def DoCalcTimeDerivatives(self, context, derivatives):
@@ -1212,15 +1664,40 @@ def SpaceRobotPlant_(T):
             return self._params
 
         def num_positions(self) -> int:
+            """The number of generalized coordinates, 9 (``psi``)."""
             return 9
 
         def MassMatrix(self, q):
+            """:func:`MassMatrix` of this robot.
+
+            Parameters
+            ----------
+            q : (9,) array_like
+                ``psi = [x0, y0, theta0, theta1, theta2, q11, q12, q21, q22]``
+                [m, m, rad, rad, rad, m, m, m, m].
+
+            Returns
+            -------
+            (9, 9) ndarray
+            """
             return MassMatrix(self._params, q)
 
         def BiasTerm(self, q, v):
+            """:func:`BiasTerm` of this robot, ``c = H + C psidot + K psi``.
+
+            Parameters
+            ----------
+            q, v : (9,) array_like
+                ``psi`` [m, rad] and ``psidot`` [m/s, rad/s].
+
+            Returns
+            -------
+            (9,) ndarray
+            """
             return BiasTerm(self._params, q, v)
 
         def InputMatrix(self):
+            """:func:`InputMatrix` ``B_u`` ``(9, 2)`` of this robot."""
             return InputMatrix(self._params)
 
     return Impl
@@ -1247,6 +1724,24 @@ def ZeroMomentumPlant_(T):
     """
 
     class Impl(LeafSystem_[T]):
+        """Zero-momentum reduction of the space robot, ``M_r(r) rdd + c_r(r, rdot) = B u``.
+
+        Ports: input ``u``, joint torques ``(2,)`` [N m]; outputs ``state``, ``x = [r, rdot]``
+        ``(12,)`` with ``r = [theta1, theta2, q11, q12, q21, q22]``, and ``y``, the tip in the
+        body frame ``(2,)`` [m] (7.16)-(7.17).  Implements the mechanical protocol's
+        ``num_positions``, ``MassMatrix``, ``BiasTerm`` and ``InputMatrix``.
+
+        Parameters
+        ----------
+        params : SpaceRobotParams
+            The robot (default: Sec. 7.5.1); kept by scalar conversion.
+
+        Raises
+        ------
+        TypeError
+            ``params`` is not a :class:`SpaceRobotParams`.
+        """
+
         def _construct(self, params: SpaceRobotParams = SpaceRobotParams(), converter=None):
             LeafSystem_[T].__init__(self, converter)
             _CheckParams(params)
@@ -1263,12 +1758,15 @@ def ZeroMomentumPlant_(T):
             Impl._construct(self, other._params, converter=converter)
 
         def get_u_input_port(self):
+            """The input port ``u``, joint torques ``(2,)`` [N m]."""
             return self._u_port
 
         def get_state_output_port(self):
+            """The output port ``state``, ``x = [r, rdot]`` ``(12,)``."""
             return self._state_port
 
         def get_y_output_port(self):
+            """The output port ``y``, the tip in the body frame ``(2,)`` [m] (7.16)-(7.17)."""
             return self._y_port
 
         def DoCalcTimeDerivatives(self, context, derivatives):
@@ -1285,18 +1783,43 @@ def ZeroMomentumPlant_(T):
             output.SetFromVector(TipPosition(self._params, x[:6]))
 
         def params(self) -> SpaceRobotParams:
+            """The parameters (kept by scalar conversion)."""
             return self._params
 
         def num_positions(self) -> int:
+            """The number of generalized coordinates, 6 (``r``)."""
             return 6
 
         def MassMatrix(self, q):
+            """:func:`ReducedMassMatrix` ``M_r`` of this robot.
+
+            Parameters
+            ----------
+            q : (6,) array_like
+                ``r = [theta1, theta2, q11, q12, q21, q22]`` [rad, rad, m, m, m, m].
+
+            Returns
+            -------
+            (6, 6) ndarray
+            """
             return ReducedMassMatrix(self._params, q)
 
         def BiasTerm(self, q, v):
+            """:func:`ReducedBiasTerm` ``c_r`` of this robot.
+
+            Parameters
+            ----------
+            q, v : (6,) array_like
+                ``r`` [rad, m] and ``rdot`` [rad/s, m/s].
+
+            Returns
+            -------
+            (6,) ndarray
+            """
             return ReducedBiasTerm(self._params, q, v)
 
         def InputMatrix(self):
+            """:func:`ReducedInputMatrix` ``B = [I_2; 0]`` ``(6, 2)``."""
             return ReducedInputMatrix(self._params)
 
     return Impl
@@ -1326,6 +1849,23 @@ def TipCoordinatePlant_(T):
     """
 
     class Impl(LeafSystem_[T]):
+        """The zero-momentum reduction in the tip coordinates ``s = [y, q]`` (7.41)-(7.43).
+
+        Ports: input ``u``, joint torques ``(2,)`` [N m]; outputs ``state``,
+        ``x = [y, q, ydot, qdot]`` ``(12,)``, and ``y = x[:2]`` ``(2,)`` [m].  Where ``y`` is out
+        of reach (float evaluation) the time derivatives of the rates are NaN.
+
+        Parameters
+        ----------
+        params : SpaceRobotParams
+            The robot (default: Sec. 7.5.1); kept by scalar conversion.
+
+        Raises
+        ------
+        TypeError
+            ``params`` is not a :class:`SpaceRobotParams`.
+        """
+
         def _construct(self, params: SpaceRobotParams = SpaceRobotParams(), converter=None):
             LeafSystem_[T].__init__(self, converter)
             _CheckParams(params)
@@ -1342,6 +1882,7 @@ def TipCoordinatePlant_(T):
             Impl._construct(self, other._params, converter=converter)
 
         def get_u_input_port(self):
+            """The input port ``u``, joint torques ``(2,)`` [N m]."""
             return self._u_port
 
         def DoCalcTimeDerivatives(self, context, derivatives):
@@ -1361,15 +1902,40 @@ def TipCoordinatePlant_(T):
             output.SetFromVector(x[:2])
 
         def CalcTimeDerivativesBatch(self, x, u):
-            """Vectorized ``xdot (12, K)`` of float ``x (12, K)``, ``u (2, K)``."""
+            """Vectorized ``xdot (12, K)`` of float ``x (12, K)``, ``u (2, K)``.
+
+            Parameters
+            ----------
+            x : (12, K) array_like of float
+                States ``[y, q, ydot, qdot]`` [m, m/s], one column per sample.
+            u : (2, K) array_like of float
+                Joint torques [N m].
+
+            Returns
+            -------
+            (12, K) ndarray
+                ``xdot``; the last six rows are NaN in the columns where ``y`` is out of reach.
+            """
             return _TipCoordinateDerivativesBatch(self._params, np.asarray(x, dtype=float),
                                                   np.asarray(u, dtype=float))
 
         def CalcOutputBatch(self, x):
-            """Vectorized ``y (2, K)``."""
+            """Vectorized ``y (2, K)``.
+
+            Parameters
+            ----------
+            x : (12, K) array_like
+                States ``[y, q, ydot, qdot]``, one column per sample.
+
+            Returns
+            -------
+            (2, K) ndarray
+                ``y = x[:2]`` [m] (a copy).
+            """
             return np.asarray(x, dtype=float)[:2].copy()
 
         def params(self) -> SpaceRobotParams:
+            """The parameters (kept by scalar conversion)."""
             return self._params
 
     return Impl

@@ -1,0 +1,221 @@
+"""Tests of the Chapter 7 nonlinear inverse and tracking (drake_stableinv.experiments.space_robot).
+
+1. why the planned move is hard: the start configuration is 5 deg from the elbow singularity, and
+   the exact tip output (``|l + i w|``) couples the deflection quadratically into the weak radial
+   direction (velocity-dependent reference dynamics), while (7.16)-(7.17) does not
+2. the planned move loses the relative degree: RelativeDegreeError with time and configuration
+3. the continuation in the duration brackets the shortest feasible move (logic, with a stand-in)
+4. an inverse of a feasible move replays through the reduced model and the full plant, and the
+   joint PD (6.69) around it tracks the tip on the free-floating plant from rest, far better than
+   PD alone, with conserved momentum and the planned spacecraft drift
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drake_stableinv.exceptions import ConvergenceError, RelativeDegreeError
+from drake_stableinv.experiments import space_robot as exp_mod
+from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization, SelectPorts
+from drake_stableinv.inversion.reference_dynamics import MakeReferenceDynamics
+from drake_stableinv.planning.space_robot_planning import (
+    EvaluateTrajectory,
+    LinearInverseModel,
+    PlanTrajectory,
+    SolverAvailable,
+)
+from drake_stableinv.robots.space_robot import (
+    SpaceRobotParams,
+    TipCoordinatePlant,
+    TipJacobian,
+)
+
+PARAMS = exp_mod.SpaceRobotExperimentParams()
+ROBOT = PARAMS.Robot()
+PROBLEM = PARAMS.Problem()
+
+
+def _methods():
+    if exp_mod._EnsureNonlinearMethods() is None:
+        pytest.skip("no nonlinear inversion method ('sweep' / 'min_energy') is registered")
+
+
+@pytest.fixture(scope="module")
+def plan():
+    for name in ("snopt", "ipopt"):
+        if SolverAvailable(name):
+            return PlanTrajectory(ROBOT, PROBLEM, solver=name)
+    pytest.skip("neither SNOPT nor IPOPT is available in this Drake build")
+
+
+def test_experiment_uses_the_thesis_output_and_exact_kinematics():
+    assert ROBOT.output == "thesis" and ROBOT.kinematics == "exact"
+    assert SpaceRobotParams().output == "exact"  # the robot module's own default is unchanged
+
+
+# ---- 1. the cause ----------------------------------------------------------------------------
+
+
+def test_start_is_near_the_elbow_singularity_and_the_planning_model_underestimates(plan):
+    def sigma_min(theta):
+        J = TipJacobian(ROBOT, np.concatenate([theta, np.zeros(4)]))
+        return np.linalg.svd(J[:, :2], compute_uv=False)[-1]
+
+    s_start, s_lin = sigma_min(PROBLEM.theta_initial), sigma_min(PROBLEM.theta_lin)
+    assert s_start < 0.2 and s_lin > 8 * s_start
+    # the planned trajectory on the linear inverse linearized at the start configuration
+    at_start = dataclasses.replace(PROBLEM, theta_lin=PROBLEM.theta_initial)
+    ev = EvaluateTrajectory(ROBOT, at_start, plan.tf_minus_t0, plan.p,
+                            model=LinearInverseModel(ROBOT, at_start))
+    assert plan.evaluation.feasible and not ev.feasible
+    assert ev.max_abs_u.max() > 5 * max(PROBLEM.eps_u)
+    assert ev.max_abs_q.max() > 4 * max(PROBLEM.eps_q)
+
+
+def _ReferenceDynamics(robot):
+    plant = TipCoordinatePlant(robot)
+    y0, _ = PROBLEM.Endpoints(robot)
+    ctx = plant.CreateDefaultContext()
+    x0 = np.zeros(12)
+    x0[:2] = y0
+    ctx.SetContinuousState(x0)
+    plant.get_input_port(0).FixValue(ctx, np.zeros(2))
+    u_port, y_port = SelectPorts(plant, None, None)
+    report = ReportFromLinearization(LinearizeAt(plant, ctx, u_port, y_port))
+    return MakeReferenceDynamics(plant, report, ctx, u_port, y_port, "system", "auto"), y0
+
+
+def test_exact_tip_output_makes_the_reference_dynamics_velocity_dependent():
+    """At the start, a radial tip speed of 3 cm/s moves the unstable zero-dynamics eigenvalue by
+    more than 0.2 1/s with the exact tip point, by less than 0.02 1/s with (7.16)-(7.17)."""
+    shift = {}
+    for output in ("exact", "thesis"):
+        rd, y0 = _ReferenceDynamics(dataclasses.replace(ROBOT, output=output))
+        Y = np.zeros((rd.max_order + 1, 2, 2))
+        Y[0] = y0[:, None]
+        Y[1, 1, 1] = 0.03  # radial (y2) tip speed [m/s] at the second sample
+        ev = rd.Evaluate(Y, np.zeros((rd.num_states, 2)), jacobian=True)
+        lam = [np.linalg.eigvals(A).real.max() for A in ev.zdot_z]
+        assert lam[0] == pytest.approx(0.684, abs=5e-3)  # same zero dynamics at rest
+        shift[output] = lam[1] - lam[0]
+    assert shift["exact"] > 0.2
+    assert abs(shift["thesis"]) < 0.02
+
+
+# ---- 2. loss of relative degree ----------------------------------------------------------------
+
+
+def test_planned_move_loses_relative_degree_with_time_and_configuration(plan):
+    _methods()
+    ref = PROBLEM.Reference(ROBOT, plan.tf_minus_t0, plan.p)
+    with pytest.raises(RelativeDegreeError) as info:
+        exp_mod.NonlinearInverse(ROBOT, ref, **exp_mod.INVERSE_OPTIONS)
+    err = info.value
+    assert ref.t0 <= err.time <= ref.tf
+    assert "theta = [" in str(err) and "q = [" in str(err)
+    config = exp_mod.Configuration(ROBOT, err.state)
+    # the reported state is the grid sample (0.1 s step) nearest the point where det(beta) changes
+    # sign or sigma_min(beta) falls below the tolerance: nearly singular, not exactly
+    assert config["decoupling_ratio"] < 0.05
+    assert np.all(np.abs(config["q"]) < 1.0) and len(config["theta_deg"]) == 2
+
+
+def test_configuration_of_bad_states_is_none():
+    assert exp_mod.Configuration(ROBOT, None) is None
+    assert exp_mod.Configuration(ROBOT, np.full(12, np.nan)) is None
+    far = np.zeros(12)
+    far[:2] = [30.0, 0.0]  # out of reach
+    assert exp_mod.Configuration(ROBOT, far) is None
+
+
+# ---- 3. continuation in the duration -----------------------------------------------------------
+
+
+def test_duration_continuation_brackets_the_threshold(monkeypatch):
+    threshold = 19.0
+    calls = []
+
+    def fake(robot, ref, **options):
+        T = ref.tf - ref.t0
+        calls.append(T)
+        if T < threshold:
+            raise ConvergenceError("stand-in: no inverse", time=ref.t0, state=None)
+        return ("inverse", T)
+
+    monkeypatch.setattr(exp_mod, "NonlinearInverse", fake)
+    p = np.array([[1.0, 1.0]])
+    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, growth=1.5,
+                                                             bisections=3)
+    failed = max(a.tf_minus_t0 for a in attempts if not a.ok)
+    assert res == ("inverse", T_used)
+    assert failed < threshold <= T_used
+    assert T_used - failed == pytest.approx((22.275 - 14.85) / 8)  # three halvings
+    assert not attempts[0].ok and attempts[0].kind == "ConvergenceError"
+    assert len(calls) == 6
+    # the planned move itself feasible: one attempt
+    calls.clear()
+    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 25.0)
+    assert T_used == 25.0 and len(calls) == 1 and attempts[0].ok
+    # nothing feasible up to the maximum
+    res, T_used, _ = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, max_duration=15.0)
+    assert res is None and T_used is None
+
+
+# ---- 4. replay and tracking --------------------------------------------------------------------
+
+LONG = 25.0  # [s], a move with an inverse (the planned shape p)
+
+
+@pytest.fixture(scope="module")
+def long_inverse(plan):
+    _methods()
+    ref = PROBLEM.Reference(ROBOT, LONG, plan.p)
+    return exp_mod.NonlinearInverse(ROBOT, ref, **exp_mod.INVERSE_OPTIONS), ref
+
+
+def test_inverse_replays_through_the_reduced_model_and_the_full_plant(long_inverse):
+    res, ref = long_inverse
+    ver = exp_mod.VerifyInverse(ROBOT, res, ref)
+    assert ver["num_samples"] >= 200
+    assert ver["reduced_model_residual"] < 1e-9
+    assert ver["full_plant_residual"] < 1e-9
+    assert ver["output_residual_m"] < 1e-9
+    assert ver["momentum_rate"] < 1e-9
+    # the decoupling matrix stays regular along it
+    _, times, r, _ = exp_mod.DesiredJointTrajectory(ROBOT, res)
+    ratio, _ = exp_mod.DecouplingAlongInverse(ROBOT, times, r)
+    assert 0.05 < ratio <= 1.0
+
+
+def test_verification_detects_a_wrong_feedforward(long_inverse):
+    res, ref = long_inverse
+    bad = dataclasses.replace(res, u_samples=res.u_samples * 1.01)
+    assert exp_mod.VerifyInverse(ROBOT, bad, ref)["reduced_model_residual"] > 1e-4
+
+
+def test_pd_around_the_inverse_tracks_on_the_free_floating_plant(long_inverse):
+    res, ref = long_inverse
+    gains = exp_mod.SpaceRobotGains()
+    joint, times, r, rd = exp_mod.DesiredJointTrajectory(ROBOT, res)
+    planned = exp_mod.PlannedSpacecraftMotion(ROBOT, times, r, rd)
+    t_a, t_b = res.window
+    ts, y, x, _, _ = exp_mod.SimulateTracking(ROBOT, res.u_d, joint, gains, start_time=t_a,
+                                        end_time=t_b, theta_start=PROBLEM.theta_initial)
+    err = np.abs(y - ref.value(ts)).max(axis=1)
+    assert err.max() < 1e-4  # [m], from rest
+    rigid = exp_mod._RigidJointTrajectory(ROBOT, ref, t_a, t_b)
+    _, yb, _, _, _ = exp_mod.SimulateTracking(ROBOT, None, rigid, gains, start_time=t_a, end_time=t_b,
+                                        theta_start=PROBLEM.theta_initial)
+    assert np.abs(yb - ref.value(ts)).max() > 1000 * err.max()
+    assert exp_mod._MomentumDrift(ROBOT, x) < 1e-6
+    assert np.abs(x[:3, -1] - planned[:, -1]).max() < 1e-4
+    assert np.abs(planned[2, -1]) > 0.1  # the spacecraft does turn [rad]
+
+
+def test_feedforward_replays_open_loop_on_the_zero_momentum_model(long_inverse):
+    """u_d alone drives ZeroMomentumPlant (joint coordinates) along y_d over 1 s windows."""
+    res, ref = long_inverse
+    out = exp_mod.ReplayOpenLoop(ROBOT, res, ref, num_windows=3, horizon=1.0)
+    assert len(out["starts"]) == 3 and out["starts"][0] == ref.t0
+    assert out["max_error_m"] < 1e-5  # [m]; the Hermite-Simpson error of the 0.1 s step
