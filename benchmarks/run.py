@@ -1,0 +1,865 @@
+"""All benchmarks of issue 9: the stable-inversion engine against trajectory optimization, against
+one closed-loop simulation, its scaling, and the Ch. 7 planning solvers.
+
+::
+
+    python benchmarks/run.py [--quick | --tiny] [--json PATH] [--markdown PATH] [--closed-loop]
+                             [--robot flexible-joint|two-link ...] [--only inverse|collocation|planning ...]
+
+For the flexible-joint robot (Ch. 5, reference (5.34): 0 -> 2 rad on [1, 2] s) and the two-link
+flexible arm (Ch. 6, cycloidal move of both tips from the straight arm by 0.5 rad on [0, 1] s),
+the same rest-to-rest move on the same window ``[t_a, t_b]`` (the stable inverse's default window
+for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same plant object:
+
+- **Our inverse**: ``ComputeStableInverse`` with ``method`` ``"auto"`` and each of ``"sweep"``,
+  ``"min_energy"``, ``"linear"`` (the exact inverse of the linearization, not of the nonlinear
+  plant) at ``N/32 ... 8N`` samples (``N`` from the engine's default time step).  Best of ``k``
+  warm calls (the first call on a plant also compiles its symbolic equations: reported as
+  ``inverse_first_call_s`` in ``ratios``).  ``"min_energy"`` is run with
+  ``reference_dynamics="auto"`` (the mechanical construction, as the other methods use; its own
+  default is the general ``"system"`` construction, not measured here).
+- **Trajectory optimization**: ``DirectCollocation`` + SNOPT and + IPOPT (and, in the full run,
+  ``DirectTranscription``) on the thesis's minimum-energy exact-tracking problem (OCP I)
+  (:mod:`benchmarks.collocation`) at growing numbers of knots, while a solve is expected to
+  finish within the budget (60 s; IPOPT is stopped there, SNOPT 7.4 has no time limit, so a
+  size is skipped when the power law through the previous two solves predicts more).  Every
+  solve is a case, failures included (``success``, ``converged`` and the solver's ``status``);
+  skipped sizes are listed in ``collocation_skipped``.
+- **Accuracy, measured the same way for all**: the input (our cubic-Hermite ``u_d``, or the
+  collocation's first-order hold) replayed open loop through a fresh copy of the plant from the
+  solution's own initial state ``x(t_a)`` with Drake's ``runge_kutta5`` at accuracy 1e-10 (1e-8
+  in ``--tiny``); ``max |y - y_d|`` on a uniform 5 ms grid over the window (50 ms in ``--tiny``);
+  ``||u||_L2 = sqrt(int |u|^2 dt)`` on a 1 ms grid.  ``auto`` is replayed at every size (for the
+  comparison at equal accuracy), the other methods at the base size.  Both robots have free
+  rigid-body modes (open loop the joint angles integrate any input error twice), so
+  ``--closed-loop`` also replays the base-size inverses and every collocation in closed loop
+  with the thesis's PD gains (5.41) / (6.70) around the solution's own ``x(t)`` (Approach II).
+- **Ratio to one closed-loop simulation** (per robot): the inverse (``auto``, ``N``) against one
+  Drake simulation of the tracking loop over the window (flexible joint: PD (5.41), ``radau3`` at
+  1e-6, the Ch. 5 experiment's settings; arm: PD (6.69)-(6.70), ``runge_kutta3`` at 1e-6, the
+  Ch. 6 experiment's), best of ``k``, measured alternately in one process.
+- **Collocation over inverse at equal or better accuracy** (per robot): for every collocation
+  solve that succeeded within the budget, its time over the fastest ``auto`` inverse whose
+  replay error is no larger; the smallest such ratio (the best collocation set-up), with the
+  pair it comes from (:func:`Ratios`).
+- **Scaling**: the exponent ``p`` of ``time ~ N^p`` fitted (least squares on logs) over N, 2N,
+  4N, 8N (full; the sizes run in the other modes) and, for collocation, over the solves that
+  succeeded within the budget; of the wall time (``scaling_exponent``, the goal) and of the
+  process CPU time (``scaling_exponent_cpu_per_robot``: less sensitive to a loaded machine).
+- **Planning (Ch. 7)**: ``PlanTrajectory`` with SNOPT and with IPOPT from the same start; time,
+  CPU time, evaluations of the closed form, and the optimum each reaches.
+
+Writes the markdown tables to stdout (and ``--markdown PATH``), progress to stderr, and a JSON
+object (``--json PATH``) with ``cases`` (list of ``{"robot", "method", "N", "time_s",
+"replay_max_error", "u_l2", ...}``), ``ratios`` (per robot: ``inverse_over_simulation``,
+``collocation_over_inverse``, ...), ``scaling_exponent`` (per method: the largest over the
+robots; per robot in ``scaling_exponent_per_robot``), ``collocation_skipped``, ``planning`` and
+``goals``.  Sizes at which the engine raises (e.g. ``PreviewWindowError`` at coarse steps on
+the fixed window) are cases with ``success`` False and the error as ``status``; for ``"auto"``
+such a size is retried with the decay tolerance ``COARSE_TOLERANCE`` (status ``ok (tolerance
+1e-06)``), as a user who needs only that grid's accuracy would do.  ``--quick`` (a
+few minutes) uses ``N/32 ... N`` and collocations up to 800 / 480 knots; ``--tiny`` (the smoke
+test, under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for the simulation.
+"""
+
+import argparse
+import dataclasses
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator  # noqa: E402
+from pydrake.systems.framework import DiagramBuilder  # noqa: E402
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa: E402
+
+import drake_stableinv as dsi  # noqa: E402
+from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
+from drake_stableinv.exceptions import PreviewWindowError, StableInversionError  # noqa: E402
+from drake_stableinv.experiments.flexible_joint import (  # noqa: E402
+    FlexibleJointGains,
+    MakeStartContext,
+    MakeTrackingDiagram,
+    SimulateClosedLoop,
+)
+from drake_stableinv.experiments.two_link import (  # noqa: E402
+    MakeTrackingDiagram as MakeTwoLinkTrackingDiagram,
+)
+from drake_stableinv.experiments.two_link import TwoLinkGains  # noqa: E402
+from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams  # noqa: E402
+from drake_stableinv.robots.flexible_joint import FlexibleJointPlant  # noqa: E402
+from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference  # noqa: E402
+
+__all__ = ["Robot", "MakeRobot", "ROBOTS", "METHODS", "Replay", "Run", "main"]
+
+ROBOTS = ("flexible-joint", "two-link")
+#: Our methods; options passed to ComputeStableInverse for each.
+METHODS = {
+    "auto": {},
+    "sweep": {},
+    "min_energy": {"reference_dynamics": "auto"},
+    "linear": {},
+}
+SECTIONS = ("inverse", "collocation", "planning")
+
+REPLAY_ACCURACY = 1e-11
+REPLAY_PERIOD = 5e-3
+L2_PERIOD = 1e-3
+CL_ACCURACY = 1e-6
+COLLOCATION_BUDGET_S = 60.0
+#: Decay tolerance of ``"auto"`` on grids too coarse for the default 1e-8 (see the inverse loop).
+COARSE_TOLERANCE = 1e-6
+#: Optimality / feasibility tolerance of the collocation solvers (see benchmarks.collocation).
+COLLOCATION_TOLERANCE = 1e-6
+
+
+# ------------------------------------------------------------------------------------------
+# the two robots
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Robot:
+    """One benchmark robot: the plant object shared by all methods, and how to simulate it.
+
+    Attributes
+    ----------
+    name : str
+    plant : System
+        The plant object every method uses (inverse and collocation).
+    context : Context
+        Start equilibrium (state, ``u = 0``).
+    reference : Reference
+    rest_map : (n_q, n_y) ndarray
+        ``q = rest_map @ y`` at rest (the collocation's rigid initial guess).
+    make_plant : callable
+        A fresh plant with the same parameters (a System belongs to one Diagram).
+    tracking_diagram : callable(solution) -> (diagram, loggers)
+        The closed loop with the thesis's PD gains around ``solution.u_d``, ``solution.x_d``.
+    cl_integrator : str
+        Integrator of the closed-loop simulation (the timing reference).
+    cl_replay_integrator : str, cl_replay_accuracy : float
+        Integrator and accuracy of the closed-loop replay (accuracy measurement).
+    """
+
+    name: str
+    plant: object
+    context: object
+    reference: object
+    rest_map: np.ndarray
+    make_plant: object
+    tracking_diagram: object
+    cl_integrator: str
+    cl_replay_integrator: str
+    cl_replay_accuracy: float
+
+
+def MakeRobot(name: str) -> Robot:
+    """The benchmark case ``name`` (``"flexible-joint"`` or ``"two-link"``)."""
+    if name == "flexible-joint":
+        plant = FlexibleJointPlant()
+        context = MakeStartContext(plant, 0.0)
+
+        def tracking(solution):
+            td = MakeTrackingDiagram(FlexibleJointPlant(), solution, FlexibleJointGains())
+            return td.diagram, td.loggers
+
+        rest = np.array([[0.0], [0.0], [1.0], [1.0], [0.0]])  # theta_l = theta_r = y
+        return Robot(name, plant, context, ThesisFlexibleJointReference(), rest,
+                     FlexibleJointPlant, tracking, "radau3", "radau3", CL_ACCURACY)
+    if name == "two-link":
+        params = TwoLinkParams().ToArmParams()
+        plant = FlexibleArm(params)
+        context = plant.CreateDefaultContext()
+        plant.GetInputPort("u").FixValue(context, np.zeros(2))
+        nq = params.num_positions
+        S = np.zeros((2, nq))
+        S[0, 0] = S[1, 1] = 1.0
+
+        def tracking(solution):  # PD (6.69) with the thesis's gains (6.70)
+            td = MakeTwoLinkTrackingDiagram(FlexibleArm(params), solution, TwoLinkGains())
+            return td.diagram, td.loggers
+
+        rest = S.T.copy()  # theta = y, flexible coordinates 0
+        return Robot(name, plant, context, Cycloidal(0.0, 1.0, [0.0, 0.0], [0.5, 0.5]), rest,
+                     lambda: FlexibleArm(params), tracking, "runge_kutta3", "runge_kutta5", 1e-10)
+    raise ValueError(f"unknown robot {name!r}; valid: {list(ROBOTS)}")
+
+
+# ------------------------------------------------------------------------------------------
+# measurements
+# ------------------------------------------------------------------------------------------
+
+
+def _L2(u_traj, window):
+    t = np.arange(window[0], window[1] + 0.5 * L2_PERIOD, L2_PERIOD)
+    t = t[t <= window[1]]
+    sq = np.sum(np.atleast_2d(u_traj.vector_values(t)) ** 2, axis=0)
+    return float(math.sqrt(max(0.0, float(np.trapezoid(sq, t)))))
+
+
+def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=REPLAY_PERIOD):
+    """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring).
+
+    Returns
+    -------
+    (max_error, runtime_s) : (float, float)
+        ``max |y - y_d|`` over the window on the 5 ms grid [rad] (``inf`` when the simulation
+        fails or diverges; None in the JSON), and the simulation's wall time [s].
+    """
+    t_a, t_b = window
+    b = DiagramBuilder()
+    plant = b.AddNamedSystem("plant", robot.make_plant())
+    src = b.AddNamedSystem("u", TrajectorySource(u_traj))
+    b.Connect(src.get_output_port(), plant.GetInputPort("u"))
+    logger = LogVectorOutput(plant.GetOutputPort("y"), b, period)
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    ctx.SetTime(t_a)
+    plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.asarray(x0, dtype=float))
+    integ = ResetIntegratorFromFlags(sim, "runge_kutta5", 0.01)
+    integ.set_target_accuracy(accuracy)
+    sim.Initialize()
+    tic = time.perf_counter()
+    try:
+        sim.AdvanceTo(t_b)
+    except RuntimeError as exc:  # e.g. the integrator's step size collapsed: a diverged replay
+        _Progress(f"[{robot.name}] replay failed: {exc}")
+        return math.inf, time.perf_counter() - tic
+    elapsed = time.perf_counter() - tic
+    log = logger.FindLog(ctx)
+    t = np.asarray(log.sample_times())
+    y = np.asarray(log.data())
+    err = float(np.abs(y - robot.reference.value(t)).max())
+    if not math.isfinite(err):
+        err = math.inf
+    return err, elapsed
+
+
+def ClosedLoop(robot: Robot, solution, window, *, replay: bool, span=None):
+    """One closed-loop simulation over the window from the solution's ``x(t_a)``.
+
+    ``replay=False``: the timing reference (``cl_integrator`` at 1e-6); ``replay=True``: the
+    accuracy measurement (``cl_replay_integrator``, ``cl_replay_accuracy``).  ``span``: simulate
+    this ``(start, end)`` instead of the window.  Returns ``(max |y - y_d|, runtime_s)``.
+    """
+    t_a, t_b = window if span is None else span
+    diagram, loggers = robot.tracking_diagram(solution)
+    integrator = robot.cl_replay_integrator if replay else robot.cl_integrator
+    accuracy = robot.cl_replay_accuracy if replay else CL_ACCURACY
+    x0 = solution.x_d.value(t_a).ravel()
+    log = SimulateClosedLoop(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
+                             integrator=integrator, accuracy=accuracy)
+    err = float(np.abs(log.data["y"] - robot.reference.value(log.times)).max())
+    return err, log.runtime_s
+
+
+def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tolerance=None):
+    """Best-of-``repeats`` wall and process CPU times [s] of ``ComputeStableInverse``, and the
+    last result: ``(wall_s, cpu_s, result)``; ``tolerance`` None is the engine's default."""
+    best, best_cpu, result = np.inf, np.inf, None
+    extra = {} if tolerance is None else {"tolerance": tolerance}
+    for _ in range(repeats):
+        tic, cpu = time.perf_counter(), time.process_time()
+        result = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
+                                          output_port_index="y", method=method, window=window,
+                                          time_step=time_step, **METHODS[method], **extra)
+        best = min(best, time.perf_counter() - tic)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    return best, best_cpu, result
+
+
+def FitExponent(sizes, times):
+    """Least-squares slope of ``log time`` against ``log N`` (None for fewer than 2 points)."""
+    sizes = np.asarray(sizes, dtype=float)
+    times = np.asarray(times, dtype=float)
+    ok = np.isfinite(times) & (times > 0)
+    if np.count_nonzero(ok) < 2 or np.unique(sizes[ok]).size < 2:
+        return None
+    return float(np.polyfit(np.log(sizes[ok]), np.log(times[ok]), 1)[0])
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Sizes, repeats and accuracies of a run.
+
+    Attributes
+    ----------
+    label : str
+    factors : tuple of float
+        Multiples of the default number of samples ``N`` at which every method runs.
+    fit_factors : tuple of float
+        The subset of ``factors`` used to fit the scaling exponent (the issue's N, 2N, 4N, 8N).
+    repeats_base, repeats_scaling : int
+        Best-of-k at the base size (1 or the largest factor; also the closed-loop simulation)
+        and at the other sizes.
+    knots : dict
+        ``robot -> {(transcription, solver): knot counts}`` of the trajectory optimization.
+    replay_all_sizes : bool
+        Replay ``auto`` at every size (for the comparison at equal accuracy); every method is
+        replayed at the base size.
+    replay_accuracy : float
+        Target accuracy of the open-loop replay's ``runge_kutta5``.
+    replay_period : float
+        The uniform grid of the replay's output error [s].
+    closed_loop_replay : bool
+        Also replay the base-size inverses and the collocations in closed loop.
+    simulation_span : str
+        ``"window"``, or ``"slice"`` (``[t0, t0 + 0.05 s]``: the smoke test only).
+    planning_repeats : int
+    budget_s : float
+        A collocation solve "finishes within" this [s] (IPOPT's wall-time limit; larger knot
+        counts are skipped once a solve is predicted to exceed it).
+    """
+
+    label: str
+    factors: tuple
+    fit_factors: tuple
+    repeats_base: int
+    repeats_scaling: int
+    knots: dict
+    replay_all_sizes: bool
+    replay_accuracy: float
+    replay_period: float
+    closed_loop_replay: bool
+    simulation_span: str
+    planning_repeats: int
+    budget_s: float = COLLOCATION_BUDGET_S
+
+
+FULL = Settings(
+    "full", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1, 2, 4, 8), (1, 2, 4, 8), 3, 2,
+    {"flexible-joint": {("collocation", "snopt"): (100, 200, 400, 800, 1600),
+                        ("collocation", "ipopt"): (100, 200, 400, 800, 1600, 3200),
+                        ("transcription", "snopt"): (400, 800)},
+     "two-link": {("collocation", "snopt"): (60, 120, 240, 480, 960),
+                  ("collocation", "ipopt"): (60, 120, 240, 480, 960, 1920),
+                  ("transcription", "ipopt"): (240, 480)}},
+    True, 1e-10, REPLAY_PERIOD, False, "window", 2)
+QUICK = Settings(
+    "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
+    {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
+                        ("collocation", "ipopt"): (100, 200, 400, 800)},
+     "two-link": {("collocation", "snopt"): (60, 120, 240),
+                  ("collocation", "ipopt"): (60, 120, 240, 480)}},
+    True, 1e-10, REPLAY_PERIOD, False, "window", 1)
+TINY = Settings(
+    "tiny", (1 / 8, 1 / 4), (1 / 8, 1 / 4), 1, 1,
+    {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
+     "two-link": {("collocation", "ipopt"): (120,)}},
+    False, 1e-8, 0.05, False, "slice", 1)
+
+
+def _Progress(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress) -> dict:
+    """Our inverse at every size and method, and the closed-loop simulation, side by side.
+
+    Appends one row per (method, size) to ``cases``; returns the timing record of the robot.
+    """
+    probe_tic = time.perf_counter()
+    probe = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
+                                     output_port_index="y", method="auto")
+    cold = time.perf_counter() - probe_tic  # includes compiling the model's symbolic equations
+    window = tuple(float(t) for t in probe.window)
+    h0 = float(probe.info["time_step"])
+    n0 = int(probe.times.size)
+    progress(f"[{robot.name}] window [{window[0]:.3f}, {window[1]:.3f}] s, default step "
+             f"{h0:.3g} s (N = {n0}), first call {cold:.2f} s")
+    # The timing reference: our inverse at the base size and one closed-loop simulation,
+    # alternately, best of k (the machine's load changes slowly: side by side is fair).
+    base = 1 if 1 in settings.factors else max(settings.factors)
+    inv_best, inv_cpu, sim_best, sim_err = np.inf, np.inf, np.inf, None
+    result = None
+    span = window
+    if settings.simulation_span == "slice":
+        span = (robot.reference.t0, robot.reference.t0 + 0.05)
+    for _ in range(settings.repeats_base):
+        t_inv, c_inv, result = TimeInverse(robot, "auto", window, h0 / base, 1)
+        inv_best, inv_cpu = min(inv_best, t_inv), min(inv_cpu, c_inv)
+        sim_err, t_sim = ClosedLoop(robot, result, window, replay=False, span=span)
+        sim_best = min(sim_best, t_sim)
+    progress(f"[{robot.name}] auto {inv_best:.3f} s vs one closed-loop simulation "
+             f"{sim_best:.3f} s (ratio {inv_best / sim_best:.3f})")
+    timing = {"inverse_s": inv_best, "inverse_first_call_s": cold, "simulation_s": sim_best,
+              "simulation_integrator": robot.cl_integrator, "simulation_accuracy": CL_ACCURACY,
+              "simulation_max_error": sim_err, "simulation_span": list(span),
+              "window": list(window), "default_time_step": h0,
+              "default_N": n0, "base_N": int(result.times.size), "base_factor": base}
+    rows = {}
+    for method in METHODS:
+        for f in settings.factors:
+            k = settings.repeats_base if f == base else settings.repeats_scaling
+            tic = time.perf_counter()
+            tolerance = None
+            try:
+                if method == "auto" and f == base:
+                    t, cpu, res = inv_best, inv_cpu, result
+                else:
+                    try:
+                        t, cpu, res = TimeInverse(robot, method, window, h0 / f, k)
+                    except PreviewWindowError:
+                        if method != "auto":
+                            raise
+                        # A coarse grid decays a little slower than the continuous zero dynamics,
+                        # so on the fixed window the 1e-8 decay check fails; at the accuracy such
+                        # a grid gives (~1e-4) a user would ask for a looser decay tolerance.
+                        tolerance = COARSE_TOLERANCE
+                        t, cpu, res = TimeInverse(robot, method, window, h0 / f, k, tolerance)
+            except StableInversionError as exc:  # a result too: recorded, not hidden
+                if f == base:
+                    raise
+                row = {"robot": robot.name, "kind": "inverse", "method": method, "used": None,
+                       "N": int(round((window[1] - window[0]) * f / h0)) + 1,
+                       "factor": float(f), "time_s": time.perf_counter() - tic, "repeats": 1,
+                       "iterations": None, "evaluations": None, "replay_max_error": None,
+                       "u_l2": None, "time_step": float(h0 / f), "success": False,
+                       "status": f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"}
+                cases.append(row)
+                progress(f"[{robot.name}] {method:10s} step {h0 / f:.3g} s: {row['status']}")
+                continue
+            err = replay_s = None
+            if f == base or (settings.replay_all_sizes and method == "auto"):
+                err, replay_s = Replay(robot, res.u_d, res.x_d.value(window[0]).ravel(), window,
+                                       settings.replay_accuracy, settings.replay_period)
+            row = {"robot": robot.name, "kind": "inverse", "method": method, "used": res.method,
+                   "N": int(res.times.size), "factor": float(f), "time_s": float(t),
+                   "cpu_s": float(cpu), "repeats": k, "iterations": int(res.iterations), "evaluations": None,
+                   "replay_max_error": err, "u_l2": _L2(res.u_d, window),
+                   "time_step": float(h0 / f), "success": True, "tolerance": tolerance,
+                   "status": "ok" if tolerance is None else f"ok (tolerance {tolerance:g})",
+                   "fast_path": res.info.get("fast_path"), "replay_s": replay_s}
+            if settings.closed_loop_replay and f == base:
+                same = (robot.cl_replay_integrator == robot.cl_integrator
+                        and robot.cl_replay_accuracy == CL_ACCURACY)
+                row["replay_closed_loop_max_error"] = (
+                    sim_err if same and method == "auto"
+                    else ClosedLoop(robot, res, window, replay=True)[0])
+            cases.append(row)
+            rows[(method, f)] = row
+            rep = "not replayed" if err is None else f"replay {err:.2e} ({replay_s:.2f} s)"
+            progress(f"[{robot.name}] {method:10s} N = {row['N']:6d}  {t:7.3f} s  {rep}  "
+                     f"u_L2 {row['u_l2']:.4f}")
+    timing["base_rows"] = {m: rows[(m, base)] for m in METHODS}
+    return timing
+
+
+def PredictTime(done, num_knots):
+    """Predicted solve time at ``num_knots`` from the previous solves ``[(N, time_s), ...]``.
+
+    Power law through the last two (exponent clipped to [1, 4]); from one solve, quadratic.
+    None before the first solve.
+    """
+    if not done:
+        return None
+    n1, t1 = done[-1]
+    p = 2.0
+    if len(done) >= 2:
+        n0, t0 = done[-2]
+        if t0 > 0 and t1 > 0 and n1 != n0:
+            p = float(np.clip(math.log(t1 / t0) / math.log(n1 / n0), 1.0, 4.0))
+    return t1 * (num_knots / n1) ** p
+
+
+def CollocationName(transcription: str, solver: str) -> str:
+    """The ``method`` label of a trajectory optimization, e.g. ``"dircol+snopt"``."""
+    return ("dircol" if transcription == "collocation" else "dirtran") + "+" + solver
+
+
+def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skipped: list,
+                   progress=_Progress):
+    """DirectCollocation / DirectTranscription with SNOPT / IPOPT, growing the knots while a solve
+    is expected to finish within the budget.
+
+    Every solve is a row of ``cases`` (failures included: ``success`` False and the solver's
+    ``status``); sizes not attempted go to ``skipped`` with the reason.
+    """
+    for (transcription, solver), knots in settings.knots[robot.name].items():
+        name = CollocationName(transcription, solver)
+        if not SolverAvailable(solver):
+            skipped.append({"robot": robot.name, "method": name, "N": list(knots),
+                            "reason": f"{solver} not available in this Drake build"})
+            continue
+        done = []
+        for i, N in enumerate(knots):
+            predicted = PredictTime(done, N)
+            reason = None
+            if done and done[-1][1] > settings.budget_s:
+                reason = (f"the previous solve took {done[-1][1]:.1f} s > budget "
+                          f"{settings.budget_s:.0f} s")
+            elif (solver == "snopt" and predicted is not None
+                  and predicted > settings.budget_s):
+                # SNOPT 7.4 has no time limit; IPOPT stops itself at the budget
+                reason = (f"predicted {predicted:.0f} s > budget {settings.budget_s:.0f} s "
+                          f"(power law through the previous sizes)")
+            if reason is not None:
+                skipped.append({"robot": robot.name, "method": name, "N": list(knots[i:]),
+                                "reason": reason})
+                progress(f"[{robot.name}] {name} N >= {N}: skipped ({reason})")
+                break
+            sol = SolveMinEnergyCollocation(
+                robot.plant, robot.context, robot.reference, window, N,
+                rest_map=robot.rest_map, solver=solver, transcription=transcription,
+                tolerance=COLLOCATION_TOLERANCE, time_limit=settings.budget_s)
+            done.append((N, sol.time_s))
+            err, replay_s = Replay(robot, sol.u_traj, sol.initial_state, window,
+                                   settings.replay_accuracy, settings.replay_period)
+            row = {"robot": robot.name, "kind": "collocation", "method": name, "N": int(N),
+                   "time_s": sol.time_s, "cpu_s": sol.cpu_s, "repeats": 1,
+                   "iterations": sol.iterations,
+                   "evaluations": sol.evaluations, "replay_max_error": err,
+                   "u_l2": _L2(sol.u_traj, window), "success": sol.success,
+                   "converged": sol.converged, "status": sol.status,
+                   "within_budget": sol.time_s <= settings.budget_s,
+                   "setup_s": sol.setup_s, "num_vars": sol.info["num_vars"],
+                   "time_step": sol.info["time_step"], "cost": sol.info["cost"],
+                   "output_residual": sol.max_output_residual,
+                   "predicted_s": predicted, "replay_s": replay_s}
+            if settings.closed_loop_replay and sol.success:
+                row["replay_closed_loop_max_error"] = ClosedLoop(robot, sol, window, replay=True)[0]
+            cases.append(row)
+            progress(f"[{robot.name}] {name:13s} N = {N:5d}  {sol.time_s:7.2f} s  "
+                     f"{sol.status}  evals {sol.evaluations}  replay {err:.2e} ({replay_s:.2f} s)"
+                     f"  u_L2 {row['u_l2']:.4f}")
+
+
+def RunPlanning(repeats: int, progress=_Progress) -> dict:
+    """SNOPT vs IPOPT on the Ch. 7 planning problem (thesis Definition 10)."""
+    try:
+        from drake_stableinv.planning.space_robot_planning import (
+            LinearInverseModel,
+            PlanningProblem,
+            PlanTrajectory,
+        )
+        from drake_stableinv.robots.space_robot import SpaceRobotParams
+    except ImportError as err:  # pragma: no cover - depends on the planning module
+        return {"skipped": f"drake_stableinv.planning.space_robot_planning: {err}"}
+    model = LinearInverseModel(SpaceRobotParams(), PlanningProblem())
+    out = {}
+    for solver in ("snopt", "ipopt"):
+        if not SolverAvailable(solver):
+            out[solver] = {"skipped": f"{solver} not available"}
+            continue
+        best = None
+        for _ in range(repeats):
+            res = PlanTrajectory(solver=solver, model=model)
+            if best is None or res.runtime_s < best.runtime_s:
+                best = res
+        out[solver] = {"time_s": best.runtime_s, "cpu_s": best.cpu_s,
+                       "evaluations": int(best.num_evaluations), "cost": float(best.cost),
+                       "tf_minus_t0": float(best.tf_minus_t0), "p": best.p.tolist(),
+                       "success": bool(best.success), "status": best.solution_status}
+        progress(f"[planning] {solver}: {best.runtime_s:.3f} s, {best.num_evaluations} "
+                 f"evaluations, J = {best.cost:.6f}, T = {best.tf_minus_t0:.4f} s")
+    if "time_s" in out.get("snopt", {}) and "time_s" in out.get("ipopt", {}):
+        out["ipopt_over_snopt_time"] = out["ipopt"]["time_s"] / out["snopt"]["time_s"]
+        out["cost_difference"] = abs(out["ipopt"]["cost"] - out["snopt"]["cost"])
+        out["p_difference"] = float(np.abs(np.array(out["ipopt"]["p"])
+                                           - np.array(out["snopt"]["p"])).max())
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# summaries
+# ------------------------------------------------------------------------------------------
+
+
+def _Replayed(rows):
+    return [r for r in rows if r.get("replay_max_error") is not None]
+
+
+def Ratios(robot_name, timing, cases, budget_s=COLLOCATION_BUDGET_S):
+    """Per-robot ratios.
+
+    ``inverse_over_simulation``: our inverse (``auto``, base size) over one closed-loop
+    simulation of the window, measured side by side.
+
+    ``collocation_over_inverse``: the best collocation set-up against our inverse *at equal or
+    better replay accuracy*: for every collocation solve ``c`` that succeeded within the budget,
+    the fastest ``auto`` inverse whose replay error is ``<= c``'s (among the replayed sizes), and
+    ``c.time / inverse.time``; the minimum over ``c`` (the pair in ``collocation_reference``).
+    None when no collocation solve succeeded, or every one is more accurate than all our runs
+    (then ``collocation_more_accurate_than_inverse`` lists them).
+
+    ``most_accurate_collocation_over_inverse``: the same ratio for the most accurate collocation
+    solve (``collocation_most_accurate``).
+
+    ``collocation_at_inverse_accuracy_over_inverse``: the fastest collocation reaching the
+    base-size inverse's replay error, over its time (None when none reaches it).
+    """
+    base = timing["base_rows"]["auto"]
+    out = {"inverse_s": timing["inverse_s"], "simulation_s": timing["simulation_s"],
+           "inverse_over_simulation": timing["inverse_s"] / timing["simulation_s"],
+           "inverse_first_call_over_simulation": timing["inverse_first_call_s"]
+           / timing["simulation_s"],
+           "inverse_N": base["N"], "inverse_replay_max_error": base["replay_max_error"],
+           "collocation_over_inverse": None, "collocation_reference": None,
+           "collocation_at_inverse_accuracy_over_inverse": None,
+           "collocation_most_accurate": None, "most_accurate_collocation_over_inverse": None}
+    ours = _Replayed([c for c in cases if c["robot"] == robot_name and c["kind"] == "inverse"
+                      and c["method"] == "auto"])
+    coll = _Replayed([c for c in cases if c["robot"] == robot_name and c["kind"] == "collocation"
+                      and c.get("success") and c["time_s"] <= budget_s])
+    if not coll:
+        return out
+    pairs, unmatched = [], []
+    for c in coll:
+        ok = [r for r in ours if r["replay_max_error"] <= c["replay_max_error"]]
+        if not ok:
+            unmatched.append({k: c[k] for k in ("method", "N", "time_s", "replay_max_error")})
+            continue
+        r = min(ok, key=lambda r: r["time_s"])
+        pairs.append((c["time_s"] / r["time_s"], c, r))
+    if pairs:
+        ratio, c, r = min(pairs, key=lambda p: p[0])
+        out["collocation_over_inverse"] = ratio
+        out["collocation_reference"] = {
+            "collocation": {k: c[k] for k in ("method", "N", "time_s", "replay_max_error",
+                                              "u_l2")},
+            "inverse": {k: r[k] for k in ("method", "N", "time_s", "replay_max_error", "u_l2")}}
+    out["collocation_more_accurate_than_inverse"] = unmatched
+    best = min(coll, key=lambda c: c["replay_max_error"])
+    out["collocation_most_accurate"] = {k: best[k] for k in ("method", "N", "time_s",
+                                                            "replay_max_error")}
+    at_best = [p for p in pairs if p[1] is best]
+    out["most_accurate_collocation_over_inverse"] = at_best[0][0] if at_best else None
+    if at_best:
+        out["collocation_most_accurate"]["inverse"] = {
+            k: at_best[0][2][k] for k in ("method", "N", "time_s", "replay_max_error")}
+    reach = [c for c in coll if c["replay_max_error"] <= base["replay_max_error"]]
+    if reach:
+        fastest = min(reach, key=lambda c: c["time_s"])
+        out["collocation_at_inverse_accuracy_over_inverse"] = (fastest["time_s"]
+                                                               / timing["inverse_s"])
+    return out
+
+
+def Goals(ratios, exponents):
+    """The issue's three goals (``met`` and the values they are judged on).
+
+    ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot (None: not
+    measurable, so not met).  ``no_slower_than_one_simulation``: ``inverse_over_simulation <= 1``.
+    ``scaling_exponent_at_most_1_2``: every method of ours.
+    """
+    coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()}
+    sim = {name: r["inverse_over_simulation"] for name, r in ratios.items()}
+    ours = {m: exponents.get(m) for m in METHODS if exponents.get(m) is not None}
+    return {
+        "collocation_10x": {"met": bool(coll) and all(v is not None and v >= 10
+                                                      for v in coll.values()),
+                            "values": coll},
+        "no_slower_than_one_simulation": {"met": bool(sim) and all(v <= 1.0 for v in sim.values()),
+                                          "values": sim},
+        "scaling_exponent_at_most_1_2": {"met": bool(ours) and all(e <= 1.2 for e in ours.values()),
+                                         "values": ours},
+    }
+
+
+def _F(v, fmt="{:.3g}"):
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "-"
+    return fmt.format(v)
+
+
+def Markdown(report) -> str:
+    """The markdown tables of a report."""
+    lines = [f"Benchmark ({report['settings']}, {report['machine']}, load "
+             f"{report['load_average']}): `{report['command']}`", ""]
+    lines += ["| robot | method | N | time [s] | iterations | evaluations | replay max \\|y - y_d\\| "
+              "[rad] (open loop) | closed loop | u L2 | status |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for c in report["cases"]:
+        status = c.get("status", "")
+        if len(status) > 80:
+            status = status[:77] + "..."
+        if c["kind"] == "collocation" and not c.get("within_budget", True):
+            status += " (over budget)"
+        method = c["method"] if c.get("used") in (None, c["method"]) else \
+            f"{c['method']} ({c['used']})"
+        lines.append(
+            f"| {c['robot']} | {method} | {_F(c['N'], '{:d}')} | {_F(c['time_s'], '{:.3f}')} | "
+            f"{_F(c.get('iterations'), '{:d}')} | {_F(c.get('evaluations'), '{:d}')} | "
+            f"{_F(c['replay_max_error'], '{:.2e}')} | "
+            f"{_F(c.get('replay_closed_loop_max_error'), '{:.2e}')} | {_F(c['u_l2'], '{:.4f}')} | "
+            f"{status} |")
+    for s in report.get("collocation_skipped", []):
+        lines.append(f"| {s['robot']} | {s['method']} | {', '.join(map(str, s['N']))} | - | - | "
+                     f"- | - | - | - | not run: {s['reason']} |")
+    lines += ["", "| robot | inverse (auto) N, time [s] | one closed-loop simulation [s] | "
+              "inverse / simulation | first call / simulation | best collocation vs inverse at "
+              "equal or better accuracy | collocation / inverse | most accurate collocation vs "
+              "inverse | its ratio |",
+              "|---|---:|---:|---:|---:|---|---:|---|---:|"]
+    for name, r in report["ratios"].items():
+        ref = r.get("collocation_reference")
+        if ref:
+            c, i = ref["collocation"], ref["inverse"]
+            ref_s = (f"{c['method']} N={c['N']} {c['time_s']:.2f} s, {c['replay_max_error']:.1e} "
+                     f"vs auto N={i['N']} {i['time_s']:.3f} s, {i['replay_max_error']:.1e}")
+        else:
+            ref_s = "-"
+        best = r.get("collocation_most_accurate") or {}
+        best_s = "-"
+        if best.get("inverse"):
+            i = best["inverse"]
+            best_s = (f"{best['method']} N={best['N']} {best['time_s']:.2f} s, "
+                      f"{best['replay_max_error']:.1e} vs auto N={i['N']} {i['time_s']:.3f} s, "
+                      f"{i['replay_max_error']:.1e}")
+        lines.append(
+            f"| {name} | {r['inverse_N']}, {r['inverse_s']:.3f} | {r['simulation_s']:.3f} | "
+            f"{r['inverse_over_simulation']:.3f} | {r['inverse_first_call_over_simulation']:.3f} | "
+            f"{ref_s} | {_F(r.get('collocation_over_inverse'), '{:.1f}')} | {best_s} | "
+            f"{_F(r.get('most_accurate_collocation_over_inverse'), '{:.1f}')} |")
+    methods = list(report["scaling_exponent"])
+    lines += ["", "| scaling exponent (time ~ N^p) | " + " | ".join(methods) + " |",
+              "|---|" + "---:|" * len(methods)]
+    for name, ex in report["scaling_exponent_per_robot"].items():
+        lines.append(f"| {name} (wall) | " + " | ".join(_F(ex.get(m), "{:.2f}") for m in methods)
+                     + " |")
+    for name, ex in report.get("scaling_exponent_cpu_per_robot", {}).items():
+        lines.append(f"| {name} (CPU) | " + " | ".join(_F(ex.get(m), "{:.2f}") for m in methods)
+                     + " |")
+    pl = report.get("planning")
+    if pl:
+        lines += [""]
+        if "skipped" in pl:
+            lines.append(f"Planning (Ch. 7): skipped ({pl['skipped']}).")
+        else:
+            lines += ["| planning (Ch. 7) | time [s] | CPU [s] | evaluations | J | tf - t0 [s] | "
+                      "success | status |", "|---|---:|---:|---:|---:|---:|---|---|"]
+            for s in ("snopt", "ipopt"):
+                d = pl.get(s, {})
+                if "time_s" in d:
+                    lines.append(f"| {s.upper()} | {d['time_s']:.3f} | {d['cpu_s']:.3f} | "
+                                 f"{d['evaluations']} | {d['cost']:.8f} | {d['tf_minus_t0']:.6f} | "
+                                 f"{d['success']} | {d['status']} |")
+                else:
+                    lines.append(f"| {s.upper()} | {d.get('skipped', '-')} |||||||")
+            if "cost_difference" in pl:
+                lines.append(f"\n|J_IPOPT - J_SNOPT| = {pl['cost_difference']:.1e}, max |p_IPOPT - "
+                             f"p_SNOPT| = {pl['p_difference']:.1e}, IPOPT / SNOPT time "
+                             f"{pl['ipopt_over_snopt_time']:.2f}")
+    g = report["goals"]
+    lines += ["", "Goals: " + "; ".join(f"{k}: {'met' if v['met'] else 'MISSED'}"
+                                         for k, v in g.items())]
+    return "\n".join(lines) + "\n"
+
+
+def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress) -> dict:
+    """Run the benchmarks; returns the report dict (see the module docstring)."""
+    cases, skipped, ratios, per_robot, per_robot_cpu = [], [], {}, {}, {}
+    for name in robots:
+        robot = MakeRobot(name)
+        timing = RunInverse(robot, settings, cases, progress) if "inverse" in sections else None
+        if "collocation" in sections:
+            window = timing["window"] if timing else dsi.ComputeStableInverse(
+                robot.plant, robot.reference, context=robot.context,
+                output_port_index="y").window
+            RunCollocation(robot, settings, window, cases, skipped, progress)
+        if timing is not None:
+            ratios[name] = Ratios(name, timing, cases, settings.budget_s)
+            for key in ("window", "simulation_integrator", "simulation_span", "default_N"):
+                ratios[name][key] = timing[key]
+        ex, ex_cpu = {}, {}
+        for method in sorted({c["method"] for c in cases if c["robot"] == name}):
+            # ours: the sizes of the fit; collocation: the solves that succeeded within budget
+            rows = [c for c in cases if c["robot"] == name and c["method"] == method
+                    and c.get("success")
+                    and (c["factor"] in settings.fit_factors if c["kind"] == "inverse"
+                         else c["time_s"] <= settings.budget_s)]
+            ex[method] = FitExponent([c["N"] for c in rows], [c["time_s"] for c in rows])
+            ex_cpu[method] = FitExponent([c["N"] for c in rows], [c["cpu_s"] for c in rows])
+        per_robot[name] = ex
+        per_robot_cpu[name] = ex_cpu
+    methods = list(METHODS) + sorted({m for ex in per_robot.values() for m in ex} - set(METHODS))
+    exponents = {}
+    for m in methods:
+        vals = [ex[m] for ex in per_robot.values() if ex.get(m) is not None]
+        exponents[m] = max(vals) if vals else None
+    report = {
+        "benchmark": "issue 9: stable inversion vs trajectory optimization",
+        "settings": settings.label,
+        "command": "python benchmarks/run.py" + {"full": "", "quick": " --quick",
+                                                   "tiny": " --tiny"}[settings.label],
+        "machine": f"{os.cpu_count()} cores, {platform.machine()}",
+        "load_average": [round(v, 1) for v in os.getloadavg()] if hasattr(os, "getloadavg")
+        else None,
+        "versions": {"package": dsi.__version__, "drake": importlib.metadata.version("drake"),
+                     "python": platform.python_version()},
+        "collocation_budget_s": settings.budget_s,
+        "collocation_tolerance": COLLOCATION_TOLERANCE,
+        "cases": cases,
+        "collocation_skipped": skipped,
+        "ratios": ratios,
+        "scaling_exponent": exponents,
+        "scaling_exponent_per_robot": per_robot,
+        "scaling_exponent_cpu_per_robot": per_robot_cpu,
+        "planning": RunPlanning(settings.planning_repeats, progress) if "planning" in sections
+        else None,
+    }
+    report["goals"] = Goals(ratios, exponents)
+    return report
+
+
+def _Json(obj):
+    if isinstance(obj, dict):
+        return {str(k): _Json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_Json(v) for v in obj]
+    if isinstance(obj, np.floating | float):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="small sizes (about 2 minutes)")
+    size.add_argument("--tiny", action="store_true", help="tiny sizes (the smoke test)")
+    parser.add_argument("--json", metavar="PATH", help="write the report object here")
+    parser.add_argument("--markdown", metavar="PATH", help="also write the tables here")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="also replay the base-size inverses and the collocations in closed "
+                        "loop (PD (5.41) / (6.70) around the solution's own x(t))")
+    parser.add_argument("--robot", action="append", choices=ROBOTS,
+                        help="only this robot (repeatable; default both)")
+    parser.add_argument("--only", action="append", choices=SECTIONS,
+                        help="only this part (repeatable; default all)")
+    args = parser.parse_args(argv)
+    settings = TINY if args.tiny else QUICK if args.quick else FULL
+    if args.closed_loop:
+        settings = dataclasses.replace(settings, closed_loop_replay=True)
+    tic = time.perf_counter()
+    report = Run(settings, tuple(args.robot or ROBOTS), tuple(args.only or SECTIONS))
+    report["total_runtime_s"] = time.perf_counter() - tic
+    text = Markdown(report)
+    sys.stdout.write(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text, encoding="utf-8")
+    if args.json:
+        Path(args.json).write_text(json.dumps(_Json(report), indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Smoke test of ``benchmarks/run.py`` (issue 9): the whole pipeline at its tiny size.
+
+Runs ``python benchmarks/run.py --tiny --json PATH --markdown PATH`` as a user would (a fresh
+process: both robots, our four methods, DirectCollocation with SNOPT and IPOPT, the closed-loop
+simulation, the Ch. 7 planning solvers; 30-40 s on 2 loaded cores) and checks the report's
+schema, that every accuracy is finite, and that the collocation baseline really solves the
+tracking problem (its replayed output follows ``y_d``, its input energy matches the stable
+inverse's).  The timings themselves are not checked (the tiny sizes measure overheads).
+"""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from pydrake.solvers import IpoptSolver, SnoptSolver
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = ("flexible-joint", "two-link")
+OURS = ("auto", "sweep", "min_energy", "linear")
+NONLINEAR = ("auto", "sweep", "min_energy")
+
+#: Max replayed output error [rad] of the tiny collocations (100 knots on the 17 s window of the
+#: flexible joint's 2 rad move, 120 on the 13 s window of the arm's 0.5 rad moves): 1 % of the
+#: flexible joint's move.  A collocation that does not track (e.g. 30 knots: 0.33 rad) fails it.
+COLLOCATION_TRACKING_BOUND = 2e-2
+#: Max replayed output error [rad] of our nonlinear inverses at 1/4 of the default samples.
+INVERSE_TRACKING_BOUND = 1e-4
+
+pytestmark = [
+    pytest.mark.solver,  # in the default run (not deselected), skipped without the solvers
+    pytest.mark.skipif(
+        not all(s.available() and s.enabled() for s in (SnoptSolver(), IpoptSolver())),
+        reason="the benchmark's baseline needs SNOPT and IPOPT"),
+]
+
+
+def _Finite(x):
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _Positive(x):
+    return _Finite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    json_path, md_path = out / "report.json", out / "report.md"
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "run.py"), "--tiny", "--json", str(json_path),
+         "--markdown", str(md_path)],
+        cwd=out, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads(json_path.read_text())
+    data["_markdown"] = md_path.read_text()
+    data["_stdout"] = proc.stdout
+    return data
+
+
+def _Rows(report, robot, method=None, kind=None):
+    return [c for c in report["cases"] if c["robot"] == robot
+            and (method is None or c["method"] == method) and (kind is None or c["kind"] == kind)]
+
+
+def test_report_schema(report):
+    for key in ("cases", "ratios", "scaling_exponent", "scaling_exponent_per_robot", "planning",
+                "goals", "versions", "command", "collocation_skipped"):
+        assert key in report
+    assert report["command"] == "python benchmarks/run.py --tiny"
+    assert set(report["ratios"]) == set(ROBOTS)
+    for robot, r in report["ratios"].items():
+        assert {"inverse_over_simulation", "collocation_over_inverse"} <= set(r), robot
+    for method in OURS:
+        assert method in report["scaling_exponent"]
+    assert set(report["goals"]) == {"collocation_10x", "no_slower_than_one_simulation",
+                                    "scaling_exponent_at_most_1_2"}
+    for c in report["cases"]:
+        for key in ("robot", "method", "N", "time_s", "replay_max_error", "u_l2"):
+            assert key in c, (key, c)
+        assert c["robot"] in ROBOTS
+        assert isinstance(c["N"], int) and c["N"] > 0, c
+        assert _Positive(c["time_s"]), c
+        assert isinstance(c["success"], bool) and c["status"], c
+        if c["success"]:
+            assert _Positive(c["u_l2"]), c
+        assert c["replay_max_error"] is None or _Positive(c["replay_max_error"]), c
+
+
+def test_every_method_runs_at_two_sizes_and_the_finer_one_is_replayed(report):
+    for robot in ROBOTS:
+        for method in OURS:
+            rows = sorted(_Rows(report, robot, method), key=lambda c: c["N"])
+            assert len(rows) == 2 and rows[1]["N"] > rows[0]["N"], (robot, method)
+            assert all(c["success"] for c in rows), rows
+            assert _Positive(rows[1]["replay_max_error"]), (robot, method)
+        assert _Rows(report, robot, kind="collocation"), robot
+    methods = {c["method"] for c in report["cases"]}
+    assert {"dircol+snopt", "dircol+ipopt"} <= methods
+
+
+def test_collocation_tracks_and_solves_the_same_problem(report):
+    for robot in ROBOTS:
+        ours = [c for c in _Rows(report, robot, "auto") if c["replay_max_error"] is not None]
+        assert ours
+        for c in _Rows(report, robot, kind="collocation"):
+            assert c["success"], c
+            assert c["replay_max_error"] < COLLOCATION_TRACKING_BOUND, c
+            assert c["output_residual"] < 1e-6, c  # the tracking constraints hold at the knots
+            assert _Positive(c["evaluations"]), c
+            # minimum input energy: within 10 % of the stable inverse's (the same optimum,
+            # discretized coarsely)
+            assert abs(c["u_l2"] / ours[-1]["u_l2"] - 1.0) < 0.1, (c, ours[-1])
+
+
+def test_inverse_accuracy_is_measured_the_same_way(report):
+    for robot in ROBOTS:
+        for method in NONLINEAR:
+            err = [c["replay_max_error"] for c in _Rows(report, robot, method)
+                   if c["replay_max_error"] is not None]
+            assert err and max(err) < INVERSE_TRACKING_BOUND, (robot, method, err)
+        # the same replay separates the exact inverse of the linearization (not of the plant)
+        lin = [c["replay_max_error"] for c in _Rows(report, robot, "linear")
+               if c["replay_max_error"] is not None]
+        assert min(lin) > 10 * INVERSE_TRACKING_BOUND, (robot, lin)
+
+
+def test_ratios_and_exponents_are_finite(report):
+    for robot, r in report["ratios"].items():
+        for key in ("inverse_s", "simulation_s", "inverse_over_simulation",
+                    "collocation_over_inverse"):
+            assert _Positive(r[key]), (robot, key, r)
+        ref = r["collocation_reference"]
+        assert ref["inverse"]["replay_max_error"] <= ref["collocation"]["replay_max_error"]
+    for robot, ex in report["scaling_exponent_per_robot"].items():
+        for method in OURS:
+            assert _Finite(ex[method]), (robot, method)
+
+
+def test_planning_reaches_the_same_optimum_and_markdown(report):
+    pl = report["planning"]
+    if "skipped" in pl:
+        pytest.skip(pl["skipped"])
+    for solver in ("snopt", "ipopt"):
+        assert pl[solver]["success"], pl[solver]
+        assert _Positive(pl[solver]["time_s"]) and _Positive(pl[solver]["evaluations"])
+    assert pl["cost_difference"] < 1e-6
+    assert pl["p_difference"] < 1e-4
+    md = report["_markdown"]
+    assert md == report["_stdout"]
+    assert "| robot | method | N | time [s]" in md and "scaling exponent" in md
