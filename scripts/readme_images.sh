@@ -9,3 +9,4 @@ mkdir -p docs/images
 export MPLBACKEND=Agg
 drake-stableinv demo --quiet --plot docs/images/demo.png --json /dev/null
 drake-stableinv run flexible-joint --quiet --plot docs/images/flexible_joint.png --json /dev/null
+drake-stableinv run two-link --quiet --plot docs/images/two_link.png --json /dev/null
