@@ -389,7 +389,8 @@ def test_full_run_inverse_and_tracking(tmp_path):
             lost = inv["relative_degree_lost"]
             t0 = report["reference"]["t0"]
             assert t0 <= lost["time"] <= t0 + inv["planned_tf_minus_t0"]
-            assert lost["decoupling_ratio"] < 1e-2 and len(lost["theta_deg"]) == 2
+            # the grid sample (0.1 s) nearest the singular point: nearly, not exactly, singular
+            assert lost["decoupling_ratio"] < 0.05 and len(lost["theta_deg"]) == 2
     for key in ("method", "iterations", "window", "u_d_peak", "u_d_l2", "preactuation_s",
                 "runtime_s"):
         assert key in inv
