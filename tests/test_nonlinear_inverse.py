@@ -9,6 +9,7 @@ methods on two nonlinear non-minimum-phase benchmarks written here (not the proj
   methods apply, and the decoupling matrix is singular at ``y = 2``.
 """
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -500,6 +501,52 @@ def test_continuation_for_a_hard_move():
     assert np.abs(r.x_samples[1]).max() > 1.2
     r4 = dsi.ComputeStableInverse(plant, ref, method="min_energy", time_step=4e-3, continuation=4)
     assert np.abs(r.u_samples - r4.u_samples).max() < 1e-7 * np.abs(r.u_samples).max()
+
+
+@pytest.mark.parametrize("method", ["sweep", "min_energy"])
+def test_warm_start_from_another_duration_converges_faster_to_the_same_inverse(two_mass, method):
+    """Continuation in the duration: the inverse of the 2.1 s move, time-scaled onto the 2 s move,
+    as the Newton starting iterate, converges in fewer iterations than the cold start (smoothstep
+    blend of the equilibria) to the same inverse."""
+    plant, sweep, min_energy = two_mass
+    cold = sweep if method == "sweep" else min_energy
+    longer = dsi.ComputeStableInverse(plant, Cycloidal(0.0, 2.1, [0.0], [1.0]), method=method,
+                                      time_step=4e-3)
+    warm = dsi.ComputeStableInverse(plant, MASS_REF, method=method, time_step=4e-3,
+                                    initial_guess=longer)
+    assert warm.info["initial_guess"] == [0.0, 2.1] and cold.info["initial_guess"] is None
+    assert warm.info["continuation_steps"] == 1
+    assert warm.iterations < cold.iterations, (warm.history, cold.history)
+    assert warm.history[0] < 0.1 * cold.history[0]  # the first step is already small
+    np.testing.assert_array_equal(warm.times, cold.times)
+    assert np.abs(warm.u_samples - cold.u_samples).max() < 1e-8 * np.abs(cold.u_samples).max()
+    assert np.abs(warm.x_samples - cold.x_samples).max() < 1e-8 * np.abs(cold.x_samples).max()
+
+
+def test_warm_start_rescues_the_hard_move_without_amplitude_continuation():
+    """The 8 m cart-pole move in 0.8 s fails from the cold guess without continuation; from the
+    inverse of the same move in 1.2 s (time-scaled) it converges in one step."""
+    plant = CartPole(CartPoleParams(), True)
+    ref = Cycloidal(0.0, 0.8, [0.0], [8.0])
+    slower = dsi.ComputeStableInverse(plant, Cycloidal(0.0, 1.2, [0.0], [8.0]),
+                                      method="min_energy", time_step=4e-3)
+    r = dsi.ComputeStableInverse(plant, ref, method="min_energy", time_step=4e-3,
+                                 max_iterations=8, initial_guess=slower)
+    r4 = dsi.ComputeStableInverse(plant, ref, method="min_energy", time_step=4e-3, continuation=4)
+    assert r.info["continuation_steps"] == 1 and r.iterations <= 8
+    assert np.abs(r.u_samples - r4.u_samples).max() < 1e-7 * np.abs(r4.u_samples).max()
+
+
+def test_initial_guess_errors(two_mass):
+    plant, sweep, _ = two_mass
+    with pytest.raises(ValueError, match="initial_guess must be a StableInverseResult"):
+        dsi.ComputeStableInverse(plant, MASS_REF, method="sweep", initial_guess=sweep.x_samples)
+    bad = dataclasses.replace(sweep, x_samples=sweep.x_samples[:2])
+    with pytest.raises(ValueError, match="initial_guess has x_samples of shape"):
+        dsi.ComputeStableInverse(plant, MASS_REF, method="sweep", initial_guess=bad)
+    bad = dataclasses.replace(sweep, times=sweep.times[::-1].copy())
+    with pytest.raises(ValueError, match="initial_guess has non-finite"):
+        dsi.ComputeStableInverse(plant, MASS_REF, method="sweep", initial_guess=bad)
 
 
 def test_auto_picks_a_method_and_records_it():

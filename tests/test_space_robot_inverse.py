@@ -133,13 +133,17 @@ def test_configuration_of_bad_states_is_none():
 
 
 def test_duration_continuation_brackets_the_threshold(monkeypatch):
-    threshold = 19.0
+    """Stand-in inverse: from scratch it fails below 21 s (an artifact of the cold start), warm
+    started below 19 s.  The search grows the duration cold until 22.275 s converges, steps down
+    warm by 0.95 to the first failure, then bisects: the bracket is the warm threshold's."""
+    cold_threshold, warm_threshold = 21.0, 19.0
     calls = []
 
     def fake(robot, ref, **options):
         T = ref.tf - ref.t0
-        calls.append(T)
-        if T < threshold:
+        guess = options.get("initial_guess")
+        calls.append((T, guess))
+        if T < (cold_threshold if guess is None else warm_threshold):
             raise ConvergenceError("stand-in: no inverse", time=ref.t0, state=None)
         return ("inverse", T)
 
@@ -147,19 +151,39 @@ def test_duration_continuation_brackets_the_threshold(monkeypatch):
     p = np.array([[1.0, 1.0]])
     res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, growth=1.5,
                                                              bisections=3)
-    failed = max(a.tf_minus_t0 for a in attempts if not a.ok)
     assert res == ("inverse", T_used)
-    assert failed < threshold <= T_used
-    assert T_used - failed == pytest.approx((22.275 - 14.85) / 8)  # three halvings
+    assert [a.phase for a in attempts] == ["cold"] * 3 + ["step"] * 4 + ["bisect"] * 3
+    assert [a.ok for a in attempts[:7]] == [False, False, True, True, True, True, False]
+    first_fail = 22.275 * 0.95**4  # 18.14 s
+    last_step = 22.275 * 0.95**3  # 19.10 s
+    assert attempts[6].tf_minus_t0 == pytest.approx(first_fail)
+    lo = max(a.tf_minus_t0 for a in attempts if not a.ok and a.warm_start is not None)
+    assert lo < warm_threshold <= T_used < cold_threshold
+    assert T_used - lo == pytest.approx((last_step - first_fail) / 8)  # three halvings
+    # every warm start comes from the shortest converged longer move, and is its result
+    for k, (T, guess) in enumerate(calls):
+        done = [a.tf_minus_t0 for a in attempts[:k] if a.ok and a.tf_minus_t0 > T]
+        if attempts[k].phase == "cold":
+            assert guess is None and attempts[k].warm_start is None
+        else:
+            assert attempts[k].warm_start == min(done)
+            assert guess[0] == "inverse" and guess[1] == pytest.approx(min(done), abs=1e-9)
     assert not attempts[0].ok and attempts[0].kind == "ConvergenceError"
-    assert len(calls) == 6
     # the planned move itself feasible: one attempt
     calls.clear()
     res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 25.0)
     assert T_used == 25.0 and len(calls) == 1 and attempts[0].ok
+    # warm starts converge down to min_duration: stop there, no bisection
+    calls.clear()
+    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(
+        ROBOT, PROBLEM, p, 20.0, growth=1.5, min_duration=27.0)
+    assert [a.phase for a in attempts] == ["cold", "cold", "step", "step"]
+    assert all(a.ok for a in attempts[1:]) and T_used == pytest.approx(30.0 * 0.95**2)
     # nothing feasible up to the maximum
     res, T_used, _ = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, max_duration=15.0)
     assert res is None and T_used is None
+    with pytest.raises(ValueError, match="step_factor"):
+        exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, step_factor=1.0)
 
 
 # ---- 4. replay and tracking --------------------------------------------------------------------
@@ -219,3 +243,25 @@ def test_feedforward_replays_open_loop_on_the_zero_momentum_model(long_inverse):
     out = exp_mod.ReplayOpenLoop(ROBOT, res, ref, num_windows=3, horizon=1.0)
     assert len(out["starts"]) == 3 and out["starts"][0] == ref.t0
     assert out["max_error_m"] < 1e-5  # [m]; the Hermite-Simpson error of the 0.1 s step
+
+
+def test_warm_start_continues_the_inverse_in_the_duration(long_inverse, plan):
+    """The 25 s inverse, time-scaled, as the initial guess: the 23.75 s move (one 0.95 step)
+    converges in fewer iterations than from scratch (4 amplitude steps) to the same inverse
+    (to the tolerance 1e-4), and the 19 s move, which the cold-start bisection had bracketed as
+    infeasible ([19.56, 20.49] s), converges and verifies on the reduced model and the full plant."""
+    res, _ = long_inverse
+    opts = exp_mod.INVERSE_OPTIONS
+    ref = PROBLEM.Reference(ROBOT, 0.95 * LONG, plan.p)
+    warm = exp_mod.NonlinearInverse(ROBOT, ref, initial_guess=res, **opts)
+    cold = exp_mod.NonlinearInverse(ROBOT, ref, **opts)
+    assert warm.info["continuation_steps"] == 1 and cold.info["continuation_steps"] == 4
+    assert warm.iterations < cold.iterations
+    np.testing.assert_array_equal(warm.times, cold.times)
+    assert np.abs(warm.u_samples - cold.u_samples).max() < opts["tolerance"] * np.abs(
+        cold.u_samples).max()
+    ref19 = PROBLEM.Reference(ROBOT, 19.0, plan.p)
+    r19 = exp_mod.NonlinearInverse(ROBOT, ref19, initial_guess=warm, **opts)
+    assert r19.info["initial_guess"] == [pytest.approx(ref.t0), pytest.approx(ref.tf)]
+    ver = exp_mod.VerifyInverse(ROBOT, r19, ref19)
+    assert ver["full_plant_residual"] < 1e-9 and ver["output_residual_m"] < 1e-9

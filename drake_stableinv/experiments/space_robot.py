@@ -11,8 +11,11 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
    TipCoordinatePlant`), by :func:`drake_stableinv.ComputeStableInverse` (a registered nonlinear
    method: ``"sweep"``, else ``"min_energy"``).  The engine monitors the decoupling matrix
    (relative degree).  When the planned move has no inverse (lost relative degree or no
-   convergence), the duration is continued upward with the same shape ``p``; the shortest
-   duration with an inverse is bracketed and bisected (``min_feasible_tf_minus_t0``), and the
+   convergence), the duration is continued upward with the same shape ``p`` (each duration
+   solved from scratch) until an inverse exists, then downward with warm starts (continuation in
+   the duration: each move starts from the inverse of the nearest converged longer move, option
+   ``initial_guess``) in steps of 5 % and by bisection; the shortest duration with an inverse
+   found (``min_feasible_tf_minus_t0``, bracket ``min_feasible_bracket``), and the
    inverse and tracking of that move are reported, labelled.  The inverse is verified outside
    the chart it was computed in (:func:`VerifyInverse`: the zero-momentum model and the full
    plant at the nodes; :func:`ReplayOpenLoop`: ``u_d`` alone drives :class:`ZeroMomentumPlant`
@@ -402,6 +405,12 @@ class InverseAttempt:
         Joint angles at ``state`` [deg].
     q : list of float or None
         Modal coordinates at ``state`` [m].
+    warm_start : float or None
+        Duration [s] of the converged move whose inverse was the initial guess (None: solved from
+        scratch, with the amplitude continuation of the options).
+    phase : str
+        ``"cold"`` (solved from scratch while growing the duration), ``"step"`` (warm-started
+        steps down) or ``"bisect"`` (warm-started bisection).
     """
 
     tf_minus_t0: float
@@ -414,39 +423,55 @@ class InverseAttempt:
     decoupling_ratio: float | None = None  # sigma_min(beta) / its start value at ``state``
     theta_deg: list | None = None  # joint angles at ``state`` [deg]
     q: list | None = None  # modal coordinates at ``state``
+    warm_start: float | None = None  # duration of the inverse used as the initial guess [s]
+    phase: str = "cold"  # "cold" (from scratch, growing), "step" (warm, 5 % steps), "bisect"
 
 
 def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningProblem, p,
                                     duration: float, *, growth: float = 1.5,
                                     max_duration: float | None = None, bisections: int = 3,
-                                    progress=None, **options):
+                                    step_factor: float = 0.95, min_duration: float | None = None,
+                                    max_steps: int = 40, progress=None, **options):
     """The nonlinear inverse of the move ``(duration, p)``, continued in the duration on failure.
 
     If the move has no inverse, the duration is multiplied by ``growth`` until one exists (up to
-    ``max_duration``), then the bracket ``[last failure, first success]`` is bisected
-    ``bisections`` times: the shortest duration found with an inverse is used.  (From the planned
-    9.93 s: 14.9 s fails, 22.4 s succeeds, then bisection of [14.9, 22.4]: six solves.)
+    ``max_duration``), each move solved from scratch (the amplitude continuation of ``options``).
+    From that move the duration is continued downward with warm starts (the ``initial_guess``
+    option of the nonlinear inverse: the inverse of the shortest converged move, time-scaled):
+    multiplied by ``step_factor`` while the inverse converges (down to ``min_duration``), then the
+    bracket ``[first warm failure, last success]`` is bisected ``bisections`` times, each
+    midpoint warm-started from the shortest converged move.  A move solved from scratch can fail
+    where the warm-started one converges, so only warm failures bound the result from below.  An
+    inverse whose decoupling matrix, sampled every 0.01 s (:func:`DecouplingAlongInverse`), falls
+    below ``options["decoupling_tolerance"]`` between the collocation nodes counts as a failure
+    (``RelativeDegreeError``): the engine monitors it at the nodes only.
 
     Parameters
     ----------
     robot : SpaceRobotParams
         The robot.
     problem : PlanningProblem
-        Gives the start time, end points and the default ``max_duration``.
+        Gives the start time, end points and the default ``max_duration`` and ``min_duration``.
     p : (n, 2) array_like
         The shape of the move, coefficients of (7.35) (``sum p = [1, 1]``).
     duration : float
         The first duration tried ``T = tf - t0`` [s].
     growth : float
-        Factor between successive durations while no inverse is found.
+        Factor (> 1) between successive durations while no inverse is found.
     max_duration : float, optional
         Longest duration tried [s] (default ``problem.duration_bounds[1]``).
     bisections : int
-        Bisection steps of ``[last failure, first success]``.
+        Bisection steps of ``[first warm failure, last success]``.
+    step_factor : float
+        Factor in ``(0, 1)`` between successive warm-started durations going down (default 0.95).
+    min_duration : float, optional
+        Shortest duration tried [s] (default ``problem.duration_bounds[0]``).
+    max_steps : int
+        Most warm-started steps down (default 40).
     progress : callable(str), optional
         Receives one line per attempt.
     **options
-        Passed to :func:`NonlinearInverse`.
+        Passed to :func:`NonlinearInverse` (``initial_guess`` is set here).
 
     Returns
     -------
@@ -455,17 +480,34 @@ def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningPr
     duration_used : float or None
     attempts : list of InverseAttempt
     """
+    if not 0.0 < step_factor < 1.0:
+        raise ValueError(f"step_factor must be in (0, 1), got {step_factor}")
     progress = progress or (lambda m: None)
     max_duration = max_duration or problem.duration_bounds[1]
+    min_duration = problem.duration_bounds[0] if min_duration is None else min_duration
+    tol_dec = options.get("decoupling_tolerance")
     attempts = []
 
-    def attempt(T):
+    def attempt(T, guess=None, T_guess=None, phase="cold"):
         ref = problem.Reference(robot, T, p)
         start = _time.perf_counter()
+        how = "" if guess is None else f" (warm start from {T_guess:.4g} s)"
+        opts = dict(options) if guess is None else dict(options, initial_guess=guess)
         try:
-            res = NonlinearInverse(robot, ref, **options)
-            attempts.append(InverseAttempt(T, True, runtime_s=_time.perf_counter() - start))
-            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s: converged "
+            res = NonlinearInverse(robot, ref, **opts)
+            if tol_dec is not None and hasattr(res, "x_d"):
+                # the engine monitors beta at the collocation nodes; check between them too
+                _, times, r, _ = DesiredJointTrajectory(robot, res)
+                ratio, t_r = DecouplingAlongInverse(robot, times, r)
+                if ratio < tol_dec:
+                    raise RelativeDegreeError(
+                        f"the decoupling matrix becomes singular between the collocation nodes "
+                        f"at t = {t_r:.6g} s: sigma_min(beta) / start = {ratio:.3g} < "
+                        f"decoupling_tolerance = {tol_dec:g} (a finer time_step resolves it)",
+                        time=t_r, state=res.x_d.value(t_r).ravel())
+            attempts.append(InverseAttempt(T, True, runtime_s=_time.perf_counter() - start,
+                                           warm_start=T_guess, phase=phase))
+            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s{how}: converged "
                      f"({attempts[-1].runtime_s:.1f} s)")
             return res
         except (RelativeDegreeError, ConvergenceError, StableInversionError) as err:
@@ -477,15 +519,16 @@ def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningPr
                 state=None if st is None else [float(v) for v in np.ravel(st)],
                 runtime_s=_time.perf_counter() - start,
                 decoupling_ratio=config.get("decoupling_ratio"),
-                theta_deg=config.get("theta_deg"), q=config.get("q")))
-            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s failed: {type(err).__name__} "
-                     f"({attempts[-1].runtime_s:.1f} s)")
+                theta_deg=config.get("theta_deg"), q=config.get("q"), warm_start=T_guess,
+                phase=phase))
+            progress(f"nonlinear inverse for tf - t0 = {T:.4g} s{how} failed: "
+                     f"{type(err).__name__} ({attempts[-1].runtime_s:.1f} s)")
             return None
 
     res = attempt(duration)
     if res is not None:
         return res, duration, attempts
-    lo, hi, best = duration, None, None
+    hi, best = None, None
     T = duration
     while T < max_duration:
         T = min(T * growth, max_duration)
@@ -493,12 +536,24 @@ def InverseWithDurationContinuation(robot: SpaceRobotParams, problem: PlanningPr
         if r is not None:
             hi, best = T, r
             break
-        lo = T
     if best is None:
         return None, None, attempts
+    # continuation in the duration, downward, each move from the shortest converged one
+    lo = None
+    for _ in range(max_steps):
+        T = hi * step_factor
+        if T < min_duration:
+            break
+        r = attempt(T, best, hi, "step")
+        if r is None:
+            lo = T
+            break
+        hi, best = T, r
+    if lo is None:
+        return best, hi, attempts
     for _ in range(bisections):
         mid = 0.5 * (lo + hi)
-        r = attempt(mid)
+        r = attempt(mid, best, hi, "bisect")
         if r is not None:
             hi, best = mid, r
         else:
@@ -881,7 +936,8 @@ class SpaceRobotExperiment:
     inverse_options : dict
         The options of the nonlinear inverse used.
     min_feasible_bracket : list or None
-        ``[longest failed duration below min_feasible, min_feasible]`` [s].
+        ``[longest failed duration below min_feasible, min_feasible]`` [s] (warm-started
+        failures only, when there are any).
     """
 
     params: SpaceRobotExperimentParams
@@ -1055,12 +1111,29 @@ def RunExperiment(params: SpaceRobotExperimentParams | None = None, *, solver: s
         if not attempts[0].ok:
             exp.inverse_error = attempts[0].error
             exp.min_feasible = T_used
-            failed = [a.tf_minus_t0 for a in attempts if not a.ok
-                      and (T_used is None or a.tf_minus_t0 < T_used)]
+            # warm-started failures bound the result (a cold one may fail where a warm one converges)
+            warm = [a.tf_minus_t0 for a in attempts if not a.ok and a.warm_start is not None
+                    and (T_used is None or a.tf_minus_t0 < T_used)]
+            failed = warm or [a.tf_minus_t0 for a in attempts if not a.ok
+                              and (T_used is None or a.tf_minus_t0 < T_used)]
             exp.min_feasible_bracket = [max(failed), T_used]
         if res is not None:
             exp.inverse = res
             exp.inverse_reference = problem.Reference(robot, T_used, plan.p)
+            if not attempts[0].ok and "time_step" in opts:
+                # the shortest move is under-resolved by the search's step (peak u_d of the
+                # 16.97 s move: 49.5 N m at 0.1 s, 62.0 at 0.05 s): solve it again at half the
+                # step, warm-started from the search's inverse
+                fine = dict(opts, time_step=0.5 * opts["time_step"])
+                progress(f"refining the inverse of tf - t0 = {T_used:.4g} s with time_step = "
+                         f"{fine['time_step']:g} s (warm start)")
+                try:
+                    exp.inverse = NonlinearInverse(robot, exp.inverse_reference,
+                                                   initial_guess=res, **fine)
+                    exp.inverse_options = dict(fine)
+                except StableInversionError as err:
+                    progress(f"refinement failed ({type(err).__name__}); keeping the inverse "
+                             f"with time_step = {opts['time_step']:g} s")
     else:
         try:
             exp.inverse = NonlinearInverse(robot, reference, **opts)
@@ -1199,6 +1272,11 @@ def MakeReport(exp: SpaceRobotExperiment) -> dict:
                                            "decoupling_ratio": first.decoupling_ratio}
         inv["min_feasible_tf_minus_t0"] = exp.min_feasible
         inv["min_feasible_bracket"] = exp.min_feasible_bracket
+        inv["min_feasible_search"] = (
+            "durations grown by 1.5 from the planned one, each solved from scratch (amplitude "
+            "continuation), until an inverse exists; then continued downward with warm starts "
+            "(initial_guess: the inverse of the shortest converged move, time-scaled) in steps "
+            "of 0.95 and bisected between the first warm failure and the last success")
         inv["attempts"] = [dataclasses.asdict(a) for a in exp.attempts]
     if exp.inverse is not None:
         res = exp.inverse

@@ -89,6 +89,10 @@ extend_window : bool
     With the default window, lengthen it when the inverse has not decayed (default True).
 solve_window : (T_a, T_b), optional
     ``"min_energy"`` only: the window of the optimization (must contain the returned window).
+initial_guess : StableInverseResult, optional
+    A previous inverse of the same system and output (e.g. of a move of another duration) as the
+    Newton starting iterate, mapped onto the new grid by affine time scaling of the move and of
+    the tails; replaces the amplitude continuation (continuation in the duration).
 """
 
 import math
@@ -129,6 +133,7 @@ _OPTIONS = {
     "decoupling_tolerance",
     "extend_window",
     "solve_window",
+    "initial_guess",
 }
 
 
@@ -673,6 +678,7 @@ def ComputeNonlinearStableInverse(
     extend_window=True,
     solve_window=None,
     fast_path="auto",
+    initial_guess=None,
 ) -> StableInverseResult:
     """Nonlinear stable inverse by ``method`` (``"min_energy"`` or ``"sweep"``); see the module
     docstring for the algorithms and the options.
@@ -777,6 +783,19 @@ def ComputeNonlinearStableInverse(
         equations compiled from ``Expression``, or per-sample AutoDiffXd; ``"auto"`` (default)
         the first available.  A requested path that is not available is a ``ValueError``; a
         hand-made ``reference_dynamics`` ignores it.  The path used is ``info["fast_path"]``.
+    initial_guess : StableInverseResult or None
+        Warm start (continuation in the duration): a previous result of this function for the
+        same ``system``, ports and output, possibly of a move with another ``[t0, tf]`` and window.
+        Its state ``x_d`` is mapped onto the new grid by affine time scaling: the old move
+        ``[t0', tf']`` onto ``[t0, tf]``, the old tails ``[t_a', t0']`` and ``[tf', t_b']`` onto
+        the new ones ``[t_a, t0]`` and ``[tf, t_b]`` (held constant beyond them, e.g. on a longer
+        ``"min_energy"`` solve window); its internal coordinates ``z`` are the Newton starting
+        iterate, solved in one step: ``continuation`` is then ignored and a failure is a
+        ``ConvergenceError`` (retry without the guess for the amplitude continuation).  Not a
+        ``StableInverseResult``, or samples of the wrong shape (``x_samples`` not ``(n, N)`` with
+        ``N`` sample times, non-finite values, a reference without ``tf > t0``): ``ValueError``.
+        Recorded as ``info["initial_guess"]`` (the old ``[t0', tf']`` [s], or None).
+        Default None.
 
     Returns
     -------
@@ -827,6 +846,9 @@ def ComputeNonlinearStableInverse(
         raise ValueError(f"continuation must be None, 'auto' or a positive int, got {continuation!r}")
     if solve_window is not None and method != "min_energy":
         raise ValueError("solve_window is an option of method 'min_energy' only")
+    if initial_guess is not None:
+        _CheckGuess(initial_guess, system.num_continuous_states())
+        steps_list = [1]
     if reference_dynamics is None:
         reference_dynamics = "system" if method == "min_energy" else "auto"
 
@@ -942,11 +964,14 @@ def ComputeNonlinearStableInverse(
     for _attempt in range(5):
         Ta, Tb = solve_windows(t_a, t_b)
         last_err = None
+        guess = None
+        if initial_guess is not None:
+            guess = _GuessMap(initial_guess, rd, ref, (t_a, t_b))
         for steps in steps_list:
             try:
                 sol = _SolveWithContinuation(
                     method, rd, ref, (Ta, Tb), (t_a, t_b), time_step, steps, z_a, z_b, lin,
-                    C_s, monitor, gamma, tolerance, max_iterations, context_msg)
+                    C_s, monitor, gamma, tolerance, max_iterations, context_msg, guess)
                 break
             except ConvergenceError as err:
                 last_err = err
@@ -988,6 +1013,8 @@ def ComputeNonlinearStableInverse(
         "iterations_per_step": per_step,
         "defect_history": defects,
         "end_equilibrium": {"x": x_b.tolist(), "u": u_b.tolist()},
+        "initial_guess": None if initial_guess is None else [
+            float(initial_guess.reference.t0), float(initial_guess.reference.tf)],
     })
     _, smallest = monitor.Decoupling(it, grid)
     result.info["min_decoupling_ratio"] = float(smallest)
@@ -1022,8 +1049,53 @@ def _CheckEnd(ev_b, monitor, ref, context, rd, z_a, z_b):
                      context + " (at the end equilibrium)")
 
 
+def _CheckGuess(guess, n):
+    """Validate the ``initial_guess`` option (``ValueError`` naming it)."""
+    if not isinstance(guess, StableInverseResult):
+        raise ValueError("initial_guess must be a StableInverseResult (a previous inverse of the "
+                         f"same system and output), got {type(guess).__name__}")
+    times = np.asarray(guess.times, dtype=float)
+    x = np.asarray(guess.x_samples, dtype=float)
+    if times.ndim != 1 or times.size < 2 or x.shape != (n, times.size):
+        raise ValueError(
+            f"initial_guess has x_samples of shape {np.shape(guess.x_samples)} and "
+            f"{np.size(guess.times)} sample times; the system has {n} states, so (n, N) = "
+            f"({n}, N) with N >= 2 sample times is needed (a result of another system?)")
+    if not (np.all(np.isfinite(times)) and np.all(np.isfinite(x)) and np.all(np.diff(times) > 0)):
+        raise ValueError("initial_guess has non-finite samples or non-increasing sample times")
+    ref = guess.reference
+    t0, tf = getattr(ref, "t0", None), getattr(ref, "tf", None)
+    if t0 is None or tf is None or not (np.isfinite(t0) and np.isfinite(tf) and tf > t0):
+        raise ValueError("initial_guess must have a reference with a move [t0, tf], tf > t0")
+
+
+def _GuessMap(guess, rd, ref, ret_win):
+    """``times -> z``: the internal coordinates of the previous inverse ``guess`` at the times
+    mapped affinely (move onto move, tails onto tails, clamped to its window)."""
+    o0, of = float(guess.reference.t0), float(guess.reference.tf)
+    w0, w1 = float(guess.times[0]), float(guess.times[-1])
+    t_a, t_b = ret_win
+    t0, tf = ref.t0, ref.tf
+
+    def mapped(t):
+        s = o0 + (t - t0) * ((of - o0) / (tf - t0))
+        pre, post = t < t0, t > tf
+        if t0 > t_a:
+            s = np.where(pre, w0 + (t - t_a) * ((o0 - w0) / (t0 - t_a)), s)
+        if t_b > tf:
+            s = np.where(post, of + (t - tf) * ((w1 - of) / (t_b - tf)), s)
+        return np.clip(s, w0, w1)
+
+    def z_of(times):
+        s = mapped(np.asarray(times, dtype=float))
+        x = np.asarray(guess.x_d.vector_values(s), dtype=float)
+        return rd.Coordinates(x)
+
+    return z_of
+
+
 def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps, z_a, z_b_full,
-                           lin, C_s, monitor, gamma, tol, max_iterations, context):
+                           lin, C_s, monitor, gamma, tol, max_iterations, context, guess=None):
     t_a, t_b = ret_win
     extra = np.array([t_a, t_b]) if method == "min_energy" else np.zeros(0)
     iterations, history, defects, per_step = 0, [], [], []
@@ -1041,7 +1113,9 @@ def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps
         _CheckEnd(ev_b, monitor, ref_s, context, rd, z_prev, z_b)
         u_b = ev_b.u[:, 0]
         x_b = ev_b.x[:, 0]
-        if z is None:
+        if z is None and guess is not None:
+            z = guess(grid.times)  # warm start (steps == 1)
+        elif z is None:
             z = _Blend(grid.times, ref, z_a, z_b)
             z_last = np.repeat(z_a[:, None], z.shape[1], axis=1)  # the solution for s = 0
         else:  # secant predictor in the amplitude
