@@ -79,12 +79,12 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make ``benchmarks`` importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa: E402
 
 import drake_stableinv as dsi  # noqa: E402
 from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
+from drake_stableinv.diagrams import SimulateDiagram  # noqa: E402
 from drake_stableinv.exceptions import PreviewWindowError, StableInversionError  # noqa: E402
 from drake_stableinv.experiments.flexible_joint import (  # noqa: E402
     FlexibleJointGains,
@@ -222,25 +222,17 @@ def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=RE
     plant = b.AddNamedSystem("plant", robot.make_plant())
     src = b.AddNamedSystem("u", TrajectorySource(u_traj))
     b.Connect(src.get_output_port(), plant.GetInputPort("u"))
-    logger = LogVectorOutput(plant.GetOutputPort("y"), b, period)
+    loggers = {"y": LogVectorOutput(plant.GetOutputPort("y"), b, period)}
     diagram = b.Build()
-    sim = Simulator(diagram)
-    ctx = sim.get_mutable_context()
-    ctx.SetTime(t_a)
-    plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.asarray(x0, dtype=float))
-    integ = ResetIntegratorFromFlags(sim, "runge_kutta5", 0.01)
-    integ.set_target_accuracy(accuracy)
-    sim.Initialize()
     tic = time.perf_counter()
-    try:
-        sim.AdvanceTo(t_b)
+    try:  # SimulateDiagram also logs the part of the window before t = 0
+        log = SimulateDiagram(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
+                              accuracy=accuracy, integrator="runge_kutta5", max_step=0.01)
     except RuntimeError as exc:  # e.g. the integrator's step size collapsed: a diverged replay
         _Progress(f"[{robot.name}] replay failed: {exc}")
         return math.inf, time.perf_counter() - tic
-    elapsed = time.perf_counter() - tic
-    log = logger.FindLog(ctx)
-    t = np.asarray(log.sample_times())
-    y = np.asarray(log.data())
+    elapsed = log.runtime_s
+    t, y = log.times, log.data["y"]
     err = float(np.abs(y - robot.reference.value(t)).max())
     if not math.isfinite(err):
         err = math.inf

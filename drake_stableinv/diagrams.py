@@ -8,7 +8,7 @@ is truncated before it (thesis Sec. 4.2.2), and errors are evaluated on a unifor
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
@@ -85,7 +85,7 @@ def _LogPeriod(logger):
 
 
 def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=None, plant_name="plant",
-                    accuracy=1e-10, max_step=None):
+                    accuracy=1e-10, max_step=None, integrator=None):
     """Run a Drake ``Simulator`` from ``start_time`` to ``end_time``.
 
     Drake's periodic events never fire at negative times, so a periodic logger records nothing
@@ -108,7 +108,10 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     accuracy : float
         Integrator accuracy (error-controlled integrator).
     max_step : float, optional
-        Maximum integrator step [s].
+        Maximum integrator step [s] (with ``integrator``: default 0.01 s).
+    integrator : str, optional
+        An error-controlled scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``
+        (default: the ``Simulator``'s own, ``runge_kutta3``).
 
     Returns
     -------
@@ -126,15 +129,18 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     if initial_state is not None:
         plant = diagram.GetSubsystemByName(plant_name)
         plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.asarray(initial_state, float))
-    integ = sim.get_mutable_integrator()
+    if integrator is not None:
+        integ = ResetIntegratorFromFlags(sim, integrator, 0.01 if max_step is None else max_step)
+    else:
+        integ = sim.get_mutable_integrator()
+        if max_step is not None:
+            integ.set_maximum_step_size(max_step)
     integ.set_target_accuracy(accuracy)
-    if max_step is not None:
-        integ.set_maximum_step_size(max_step)
     pre_times, pre_data = [], {name: [] for name in loggers}
     periods = {name: _LogPeriod(logger) for name, logger in loggers.items()} if start_time < 0 else {}
     periodic = [p for p in periods.values() if p is not None]
-    t = _time.perf_counter()
     sim.Initialize()
+    t = _time.perf_counter()
     if periodic:
         if any(abs(p - periodic[0]) > 1e-12 * periodic[0] for p in periodic):
             raise ValueError(f"SimulateDiagram: loggers with different periods {periods} cannot be "

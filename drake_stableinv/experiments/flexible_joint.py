@@ -29,11 +29,9 @@ fifth of the cost; at ``1e-5``, to 1.5e-8 rad).  The comparator is not stiff and
 """
 
 import dataclasses
-import time as _time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.framework import DiagramBuilder, InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import (
     Adder,
@@ -51,7 +49,7 @@ from drake_stableinv.control.io_linearization import (
     MakeIoLinearizationDiagram,
 )
 from drake_stableinv.control.tracking import PdGains, TrackingDiagram
-from drake_stableinv.diagrams import MaxTrackingError, SimulationLog
+from drake_stableinv.diagrams import MaxTrackingError, SimulateDiagram, SimulationLog
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import (
     FlexibleJointParams,
@@ -351,24 +349,9 @@ def SimulateClosedLoop(diagram, loggers, *, start_time: float, end_time: float, 
     """
     if not end_time > start_time:
         raise ValueError(f"the simulation needs start_time < end_time, got {start_time}, {end_time}")
-    sim = Simulator(diagram)
-    ctx = sim.get_mutable_context()
-    ctx.SetTime(start_time)
-    diagram.GetSubsystemByName(plant_name).GetMyMutableContextFromRoot(ctx).SetContinuousState(
-        np.asarray(initial_state, dtype=float)
-    )
-    integ = ResetIntegratorFromFlags(sim, integrator, 0.01)
-    integ.set_target_accuracy(accuracy)
-    sim.Initialize()
-    tic = _time.perf_counter()
-    sim.AdvanceTo(end_time)
-    runtime = _time.perf_counter() - tic
-    data, times = {}, None
-    for name, logger in loggers.items():
-        log = logger.FindLog(ctx)
-        times = np.asarray(log.sample_times())
-        data[name] = np.asarray(log.data())
-    return SimulationLog(times=times, data=data, runtime_s=runtime)
+    return SimulateDiagram(diagram, loggers, start_time=start_time, end_time=end_time,
+                           initial_state=initial_state, plant_name=plant_name, accuracy=accuracy,
+                           integrator=integrator, max_step=0.01)
 
 
 @dataclass
