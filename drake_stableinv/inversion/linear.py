@@ -90,7 +90,9 @@ def MakeTimeGrid(window, breaks, time_step):
     count = 1
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         k = max(1, math.ceil((hi - lo) / time_step - 1e-9))
-        times.append(lo + (hi - lo) * np.arange(1, k + 1) / k)
+        seg_times = lo + (hi - lo) * np.arange(1, k + 1) / k
+        seg_times[-1] = hi  # lo + (hi - lo) can miss hi by an ulp: a break must be a node
+        times.append(seg_times)
         count += k
         seg.append(count - 1)
     return np.concatenate(times), seg
