@@ -79,6 +79,7 @@ All arrays follow one layout: samples on the last axis (``(n, K)``), stacks of m
 y_i^(k)``, ``p = max(r)``; Jacobians with respect to ``Y`` use the flat index ``k m + i``.
 """
 
+import math
 import re
 import weakref
 from dataclasses import dataclass
@@ -150,10 +151,10 @@ class ReferenceEvaluation:
 
         Parameters
         ----------
-        idx : int ndarray
+        idx : int ndarray or slice
             Indices of the points to keep, along the sample axis (the last axis of ``zdot``,
             ``u``, ``x``, the first of ``sigma``, ``det_sign``, ``consistency`` and of the
-            Jacobian stacks).
+            Jacobian stacks); a slice gives views of this evaluation's arrays.
 
         Returns
         -------
@@ -643,9 +644,50 @@ def CompileExpressions(expressions, variables):
             body.append("    del " + ", ".join(dead))
     body.extend(f"    out[{i}] = {o}" for i, o in late)
     src = "def _f(X):\n" + "\n".join(body) + "\n    return out\n"
-    namespace = {"np": np}
+    # The same program on Python floats for one sample (equilibria, start points): a numpy
+    # operation on a length-1 array costs ~1 us, a float operation ~30 ns.
+    scalar = ["    X = X[:, 0].tolist()", f"    out = [0.0] * {len(outs)}"] + body[2:]
+    src_1 = "def _f1(X):\n" + "\n".join(_ToScalar(line) for line in scalar) + "\n    return out\n"
+    namespace = {"np": np, "math": math, "_fmin": _FMin, "_fmax": _FMax}
     exec(compile(src, "<drake_stableinv symbolic>", "exec"), namespace)  # noqa: S102
-    return namespace["_f"]
+    exec(compile(src_1, "<drake_stableinv symbolic, one sample>", "exec"), namespace)  # noqa: S102
+    vectorized, one = namespace["_f"], namespace["_f1"]
+
+    def f(X):
+        if X.shape[1] == 1:
+            # math raises where numpy returns inf / nan (log(0), 1/0, sqrt(-1), overflow), and
+            # a negative float to a fractional power is complex: numpy's semantics then
+            try:
+                return np.array(one(X), dtype=float)[:, None]
+            except (ArithmeticError, ValueError, TypeError):
+                pass
+        return vectorized(X)
+
+    return f
+
+
+_SCALAR_NAMES = {
+    "np.sin": "math.sin", "np.cos": "math.cos", "np.tan": "math.tan", "np.arcsin": "math.asin",
+    "np.arccos": "math.acos", "np.arctan": "math.atan", "np.exp": "math.exp", "np.log": "math.log",
+    "np.sqrt": "math.sqrt", "np.abs": "abs", "np.sinh": "math.sinh", "np.cosh": "math.cosh",
+    "np.tanh": "math.tanh", "np.ceil": "math.ceil", "np.floor": "math.floor",
+    "np.arctan2": "math.atan2", "np.minimum": "_fmin", "np.maximum": "_fmax",
+    "np.power": "math.pow",
+}
+_SCALAR_RE = re.compile(r"\bnp\.[a-z0-9]+\b")
+
+
+def _ToScalar(line):
+    return _SCALAR_RE.sub(lambda mt: _SCALAR_NAMES[mt.group(0)], line)
+
+
+def _FMin(a, b):
+    # np.minimum propagates NaN from either argument; Python's min does not
+    return a if (a <= b or a != a) else b
+
+
+def _FMax(a, b):
+    return a if (a >= b or a != a) else b
 
 
 def _AsExpressions(values):
