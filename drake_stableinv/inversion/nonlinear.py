@@ -213,21 +213,32 @@ class _Iterate:
     Dp: np.ndarray | None = None
 
 
+def _EvaluateNodes(rd, grid, z, jacobian, u_guess):
+    """``(nodes, left_only, left)``: the reference dynamics at the nodes (right limits) and at
+    the left limits of the break nodes, in one call; ``u_guess`` None or ``(u_nodes, u_left)``."""
+    p = rd.max_order
+    K = z.shape[1]
+    idx = grid.left
+    if not idx.size:
+        nodes = rd.Evaluate(grid.Yn[: p + 1], z, jacobian=jacobian,
+                            u_guess=None if u_guess is None else u_guess[0])
+        return nodes, None, nodes
+    Y = np.concatenate([grid.Yn[: p + 1], grid.YL[: p + 1][:, :, idx]], axis=2)
+    zz = np.concatenate([z, z[:, idx]], axis=1)
+    ug = None if u_guess is None else np.concatenate([u_guess[0], u_guess[1][:, idx]], axis=1)
+    both = rd.Evaluate(Y, zz, jacobian=jacobian, u_guess=ug)
+    nodes = both.Take(slice(0, K))  # views
+    left_only = both.Take(slice(K, None))
+    return nodes, left_only, nodes.Replace(idx, left_only)
+
+
 def _Evaluate(rd, grid, z, jacobian, guess=None):
     """Evaluate the iterate ``z``: reference dynamics at the nodes (with Jacobians if
     ``jacobian``), at the left limits of the break nodes, at the Hermite-Simpson midpoints (values
     only: for the Newton matrix the midpoint Jacobian is the mean of the two node Jacobians, an
     O(h^2) approximation that only affects the convergence rate), and the defects."""
-    p = rd.max_order
-    nodes = rd.Evaluate(grid.Yn[: p + 1], z, jacobian=jacobian,
-                        u_guess=None if guess is None else guess.nodes.u)
-    left_only = None
-    left = nodes
-    if grid.left.size:
-        idx = grid.left
-        left_only = rd.Evaluate(grid.YL[: p + 1][:, :, idx], z[:, idx], jacobian=jacobian,
-                                u_guess=None if guess is None else guess.left.u[:, idx])
-        left = nodes.Replace(idx, left_only)
+    nodes, left_only, left = _EvaluateNodes(
+        rd, grid, z, jacobian, None if guess is None else (guess.nodes.u, guess.left.u))
     h = grid.h[None, :]
     PhiR = nodes.zdot[:, :-1]
     PhiL = left.zdot[:, 1:]
@@ -260,14 +271,7 @@ def _WithJacobians(rd, grid, it):
     matrices: only the nodes are evaluated again (the midpoints and the defects are values)."""
     if it.nodes.zdot_z is not None:
         return it
-    p = rd.max_order
-    nodes = rd.Evaluate(grid.Yn[: p + 1], it.z, jacobian=True, u_guess=it.nodes.u)
-    left_only, left = None, nodes
-    if grid.left.size:
-        idx = grid.left
-        left_only = rd.Evaluate(grid.YL[: p + 1][:, :, idx], it.z[:, idx], jacobian=True,
-                                u_guess=it.left.u[:, idx])
-        left = nodes.Replace(idx, left_only)
+    nodes, left_only, left = _EvaluateNodes(rd, grid, it.z, True, (it.nodes.u, it.left.u))
     out = _Iterate(it.z, nodes, left, left_only, it.mid, it.D)
     _NewtonMatrices(out, grid)
     return out
@@ -577,6 +581,11 @@ def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
     if np.array_equal(y, y_guess):
         s = 1.0
         out = (z, None)
+    else:  # a direct Newton solve, kept if the straight branch to it holds
+        direct = solve(y, z, u)
+        if direct is not None and _OnStraightBranch(rd, y, y_guess, z, direct[0], u):
+            s = 1.0
+            out = direct
     while s < 1.0:
         ds = min(ds, 1.0 - s)
         pred = z if dz_ds is None else z + ds * dz_ds
@@ -599,6 +608,24 @@ def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
             f"{context}: no equilibrium of the zero dynamics found for y = {_Fmt(y)} (Newton from "
             "the start equilibrium failed)")
     return out
+
+
+def _OnStraightBranch(rd, y, y_guess, z_guess, z, u, steps=8):
+    """Whether the segment from the equilibrium ``z_guess`` (output ``y_guess``) to the
+    equilibrium ``z`` (output ``y``) consists of equilibria, at the ``steps`` points the
+    continuation of :func:`_FindEquilibrium` visits first (to its intermediate tolerance).
+
+    Then that continuation, whose secant predictor is exact on a straight branch, would end at
+    ``z`` too: one evaluation of all the points replaces its ``steps`` Newton solves (e.g. at
+    rest the deflections are zero for every joint angle, so ``z`` is affine in ``y``)."""
+    s = np.arange(1, steps) / steps
+    Y = np.zeros((rd.max_order + 1, rd.num_inputs, s.size))
+    Y[0] = y_guess[:, None] + s[None, :] * (y - y_guess)[:, None]
+    Z = z_guess[:, None] + s[None, :] * (z - z_guess)[:, None]
+    ev = rd.Evaluate(Y, Z, jacobian=False, u_guess=np.repeat(u[:, None], s.size, axis=1))
+    res = np.abs(ev.zdot).max(axis=0)
+    scale = 1.0 + np.abs(Z).max(axis=0)
+    return bool(np.all(np.isfinite(res)) and np.all(res <= 1e-9 * scale))
 
 
 def _Rates(A):
@@ -970,7 +997,7 @@ def ComputeNonlinearStableInverse(
         for steps in steps_list:
             try:
                 sol = _SolveWithContinuation(
-                    method, rd, ref, (Ta, Tb), (t_a, t_b), time_step, steps, z_a, z_b, lin,
+                    method, rd, ref, (Ta, Tb), (t_a, t_b), time_step, steps, z_a, (z_b, ev_b), lin,
                     C_s, monitor, gamma, tolerance, max_iterations, context_msg, guess)
                 break
             except ConvergenceError as err:
@@ -1094,7 +1121,7 @@ def _GuessMap(guess, rd, ref, ret_win):
     return z_of
 
 
-def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps, z_a, z_b_full,
+def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps, z_a, end,
                            lin, C_s, monitor, gamma, tol, max_iterations, context, guess=None):
     t_a, t_b = ret_win
     extra = np.array([t_a, t_b]) if method == "min_energy" else np.zeros(0)
@@ -1105,12 +1132,13 @@ def _SolveWithContinuation(method, rd, ref, solve_win, ret_win, time_step, steps
         s = j / steps
         ref_s = ref if j == steps else ScaledReference(ref, s)
         grid = _MakeGrid(ref_s, solve_win, extra, time_step, rd.max_order)
-        if j == steps:
-            z_b, y_b = z_b_full, ref.yf
-        z_prev = z_b
-        z_b, ev_b = _FindEquilibrium(rd, ref_s.yf, y_b, z_b, u_b, context)
-        y_b = ref_s.yf
-        _CheckEnd(ev_b, monitor, ref_s, context, rd, z_prev, z_b)
+        if j == steps:  # the end equilibrium of the full move, found (and checked) before
+            z_b, ev_b = end
+        else:
+            z_prev = z_b
+            z_b, ev_b = _FindEquilibrium(rd, ref_s.yf, y_b, z_b, u_b, context)
+            y_b = ref_s.yf
+            _CheckEnd(ev_b, monitor, ref_s, context, rd, z_prev, z_b)
         u_b = ev_b.u[:, 0]
         x_b = ev_b.x[:, 0]
         if z is None and guess is not None:
