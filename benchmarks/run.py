@@ -14,15 +14,16 @@ for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same
 - **Our inverse**: ``ComputeStableInverse`` with ``method`` ``"auto"`` and each of ``"sweep"``,
   ``"min_energy"``, ``"linear"`` (the exact inverse of the linearization, not of the nonlinear
   plant) at ``N/32 ... 8N`` samples (``N`` from the engine's default time step).  Best of ``k``
-  warm calls (the first call on a plant also compiles its symbolic equations: reported as
-  ``inverse_first_call_s`` in ``ratios``).  ``"min_energy"`` is run with
+  warm calls, at least 5 for calls under 0.2 s (the first call on a plant also compiles its
+  symbolic equations: reported as ``inverse_first_call_s`` in ``ratios``).  ``"min_energy"`` is run with
   ``reference_dynamics="auto"`` (the mechanical construction, as the other methods use; its own
   default is the general ``"system"`` construction, not measured here).
 - **Trajectory optimization**: ``DirectCollocation`` + SNOPT and + IPOPT (and, in the full run,
   ``DirectTranscription``) on the thesis's minimum-energy exact-tracking problem (OCP I)
   (:mod:`benchmarks.collocation`) at growing numbers of knots, while a solve is expected to
   finish within the budget (60 s; IPOPT is stopped there, SNOPT 7.4 has no time limit, so a
-  size is skipped when the power law through the previous two solves predicts more).  Every
+  size is skipped when the power law through the previous two solves predicts more; solves
+  under 2 s are timed best of 3, like our short calls).  Every
   solve is a case, failures included (``success``, ``converged`` and the solver's ``status``);
   skipped sizes are listed in ``collocation_skipped``.
 - **Accuracy, measured the same way for all**: the input (our cubic-Hermite ``u_d``, or the
@@ -121,6 +122,12 @@ COLLOCATION_BUDGET_S = 60.0
 COARSE_TOLERANCE = 1e-6
 #: Optimality / feasibility tolerance of the collocation solvers (see benchmarks.collocation).
 COLLOCATION_TOLERANCE = 1e-6
+#: Inverse calls shorter than this [s] are timed best of at least SHORT_REPEATS.
+SHORT_S = 0.2
+SHORT_REPEATS = 5
+#: Collocation solves shorter than this [s] are timed best of COLLOCATION_REPEATS.
+COLLOCATION_SHORT_S = 2.0
+COLLOCATION_REPEATS = 3
 
 
 # ------------------------------------------------------------------------------------------
@@ -257,19 +264,29 @@ def ClosedLoop(robot: Robot, solution, window, *, replay: bool, span=None):
     return err, log.runtime_s
 
 
-def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tolerance=None):
+def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tolerance=None,
+                short_repeats=True):
     """Best-of-``repeats`` wall and process CPU times [s] of ``ComputeStableInverse``, and the
-    last result: ``(wall_s, cpu_s, result)``; ``tolerance`` None is the engine's default."""
+    last result: ``(wall_s, cpu_s, result, calls)``; ``tolerance`` None is the engine's default.
+
+    With ``short_repeats``, calls under :data:`SHORT_S` are repeated to at least
+    :data:`SHORT_REPEATS` (a few ms of load would otherwise decide the comparison at the
+    coarsest accuracy)."""
     best, best_cpu, result = np.inf, np.inf, None
     extra = {} if tolerance is None else {"tolerance": tolerance}
-    for _ in range(repeats):
+    calls = 0
+    while calls < repeats or (short_repeats and best < SHORT_S and calls < SHORT_REPEATS):
+        calls += 1
         tic, cpu = time.perf_counter(), time.process_time()
-        result = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
-                                          output_port_index="y", method=method, window=window,
-                                          time_step=time_step, **METHODS[method], **extra)
+        new = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
+                                       output_port_index="y", method=method, window=window,
+                                       time_step=time_step, **METHODS[method], **extra)
         best = min(best, time.perf_counter() - tic)
         best_cpu = min(best_cpu, time.process_time() - cpu)
-    return best, best_cpu, result
+        # replaced after the clock stops: freeing the previous result's trajectories (Drake
+        # polynomials, ~5 us per sample) is not part of this call
+        result = new
+    return best, best_cpu, result, calls
 
 
 def FitExponent(sizes, times):
@@ -380,7 +397,9 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     if settings.simulation_span == "slice":
         span = (robot.reference.t0, robot.reference.t0 + 0.05)
     for _ in range(settings.repeats_base):
-        t_inv, c_inv, result = TimeInverse(robot, "auto", window, h0 / base, 1)
+        # one call per turn: best of k against the simulation's best of k
+        t_inv, c_inv, result, _ = TimeInverse(robot, "auto", window, h0 / base, 1,
+                                              short_repeats=False)
         inv_best, inv_cpu = min(inv_best, t_inv), min(inv_cpu, c_inv)
         sim_err, t_sim = ClosedLoop(robot, result, window, replay=False, span=span)
         sim_best = min(sim_best, t_sim)
@@ -402,7 +421,7 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
                     t, cpu, res = inv_best, inv_cpu, result
                 else:
                     try:
-                        t, cpu, res = TimeInverse(robot, method, window, h0 / f, k)
+                        t, cpu, res, k = TimeInverse(robot, method, window, h0 / f, k)
                     except PreviewWindowError:
                         if method != "auto":
                             raise
@@ -410,7 +429,7 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
                         # so on the fixed window the 1e-8 decay check fails; at the accuracy such
                         # a grid gives (~1e-4) a user would ask for a looser decay tolerance.
                         tolerance = COARSE_TOLERANCE
-                        t, cpu, res = TimeInverse(robot, method, window, h0 / f, k, tolerance)
+                        t, cpu, res, k = TimeInverse(robot, method, window, h0 / f, k, tolerance)
             except StableInversionError as exc:  # a result too: recorded, not hidden
                 if f == base:
                     raise
@@ -506,11 +525,22 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                 robot.plant, robot.context, robot.reference, window, N,
                 rest_map=robot.rest_map, solver=solver, transcription=transcription,
                 tolerance=COLLOCATION_TOLERANCE, time_limit=settings.budget_s)
+            repeats = 1
+            if sol.success and sol.time_s < COLLOCATION_SHORT_S:
+                # short solves: best of COLLOCATION_REPEATS, as our inverse's (same solve again)
+                for _ in range(COLLOCATION_REPEATS - 1):
+                    again = SolveMinEnergyCollocation(
+                        robot.plant, robot.context, robot.reference, window, N,
+                        rest_map=robot.rest_map, solver=solver, transcription=transcription,
+                        tolerance=COLLOCATION_TOLERANCE, time_limit=settings.budget_s)
+                    repeats += 1
+                    if again.success and again.time_s < sol.time_s:
+                        sol = again
             done.append((N, sol.time_s))
             err, replay_s = Replay(robot, sol.u_traj, sol.initial_state, window,
                                    settings.replay_accuracy, settings.replay_period)
             row = {"robot": robot.name, "kind": "collocation", "method": name, "N": int(N),
-                   "time_s": sol.time_s, "cpu_s": sol.cpu_s, "repeats": 1,
+                   "time_s": sol.time_s, "cpu_s": sol.cpu_s, "repeats": repeats,
                    "iterations": sol.iterations,
                    "evaluations": sol.evaluations, "replay_max_error": err,
                    "u_l2": _L2(sol.u_traj, window), "success": sol.success,

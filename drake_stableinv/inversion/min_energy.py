@@ -86,11 +86,10 @@ def SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
     r0 = (Jdz + e) * sw[None, :]  # (m, N)
     # Levenberg-Marquardt term eps |dz|^2 (relative 1e-12): it fixes the step along boundary
     # layers that barely change u (nearly equal zero-dynamics modes) and not the fixed point.
-    H_scale = float(np.max(w[:, None, None] * np.abs(np.swapaxes(J, 1, 2) @ J)))
+    # Its scale max_k w_k max|J_k^T J_k| is on the diagonal (a PSD matrix): no (N, d, d) stack.
+    H_scale = float(np.max(w[:, None] * np.sum(J * J, axis=1))) if J.size else 0.0
     root_eps = np.sqrt(regularization * max(H_scale, 1e-300))
-    A = np.vstack([JZ.reshape(N * m, d), root_eps * Zk.reshape(N * d, d)])
-    b = np.concatenate([-r0.T.reshape(N * m), -root_eps * dz_p.T.reshape(N * d)])
-    zeta = np.linalg.lstsq(A, b, rcond=None)[0]
+    zeta = _StackedLstsq(JZ, -r0.T, root_eps * Zk, -root_eps * dz_p.T)
     dz = dz_p + (Zk @ zeta).T
     # multipliers: S^T [alpha; lam; beta] = -(grad of the cost at the new point); alpha = beta = 0
     res = ((J @ dz.T[:, :, None])[:, :, 0].T + e) * w[None, :]  # (m, N)
@@ -98,3 +97,32 @@ def SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
     y = S.Solve(-grad.T.ravel(), transpose=True)
     lam = y[ns : ns + (N - 1) * d].reshape(N - 1, d).T
     return dz, lam
+
+
+#: Samples per block of the stacked least-squares problem.
+_LSQ_BLOCK = 4096
+
+
+def _StackedLstsq(A1, b1, A2, b2):
+    """``argmin |A zeta - b|`` for ``A`` the rows of ``A1 (N, m, d)`` and ``A2 (N, d, d)``,
+    ``b`` those of ``b1 (N, m)`` and ``b2 (N, d)``, without forming ``A``.
+
+    Blocked QR (TSQR): each block ``[A_k | b_k]`` is reduced to its ``R`` factor, the stacked
+    factors once more, and the ``d x d`` triangle is solved by SVD with numpy's default ``rcond``
+    for the full ``A`` (``eps max(rows, d)``): the solution of ``np.linalg.lstsq(A, b)`` up to
+    round-off, in O(N d^2) with temporaries of one block (the full ``A`` is tens of MB at
+    10^4 - 10^5 samples, mapped afresh by the allocator on every call)."""
+    N, m, d = A1.shape
+    Rs = []
+    for a in range(0, N, _LSQ_BLOCK):
+        b = min(N, a + _LSQ_BLOCK)
+        blk = np.vstack([
+            np.column_stack([A1[a:b].reshape(-1, d), b1[a:b].reshape(-1)]),
+            np.column_stack([A2[a:b].reshape(-1, d), b2[a:b].reshape(-1)]),
+        ])
+        Rs.append(np.linalg.qr(blk, mode="r"))
+    R = np.linalg.qr(np.vstack(Rs), mode="r") if len(Rs) > 1 else Rs[0]
+    R = np.vstack([R, np.zeros((max(0, d + 1 - R.shape[0]), d + 1))])
+    rows = N * (m + d)
+    rcond = np.finfo(float).eps * max(rows, d)
+    return np.linalg.lstsq(R[:d, :d], R[:d, d], rcond=rcond)[0]

@@ -111,6 +111,7 @@ from drake_stableinv.inversion.api import RegisterMethod
 from drake_stableinv.inversion.linear import CheckRestToRest, MakeTimeGrid
 from drake_stableinv.inversion.min_energy import SolveMinEnergyStep
 from drake_stableinv.inversion.reference_dynamics import (
+    _BLOCK,
     DrakeEvaluator,
     MakeReferenceDynamics,
     ReferenceEvaluation,
@@ -256,14 +257,21 @@ def _NewtonMatrices(it, grid):
     """``Dm``, ``Dp`` of the iterate from the node Jacobians (set in place)."""
     d = it.z.shape[0]
     I = np.eye(d)[None]
-    hh = grid.h[:, None, None]
-    JR = it.nodes.zdot_z[:-1]
-    JL = it.left.zdot_z[1:]
-    # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
-    # Jc = (JR + JL) / 2
-    Jc2 = JR + JL  # 2 Jc
-    it.Dm = (hh / -6.0) * (JR + Jc2 + (0.25 * hh) * (Jc2 @ JR)) - I
-    it.Dp = (hh / -6.0) * (JL + Jc2 - (0.25 * hh) * (Jc2 @ JL)) + I
+    K = grid.h.size
+    it.Dm = np.empty((K, d, d))
+    it.Dp = np.empty((K, d, d))
+    # In blocks: temporaries of the full length (tens of MB at 10^4 - 10^5 samples) would be
+    # mapped and page-faulted afresh by the allocator on every call.
+    for a in range(0, K, _BLOCK):
+        b = min(K, a + _BLOCK)
+        hh = grid.h[a:b, None, None]
+        JR = it.nodes.zdot_z[a:b]
+        JL = it.left.zdot_z[a + 1 : b + 1]
+        # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
+        # Jc = (JR + JL) / 2
+        Jc2 = JR + JL  # 2 Jc
+        it.Dm[a:b] = (hh / -6.0) * (JR + Jc2 + (0.25 * hh) * (Jc2 @ JR)) - I
+        it.Dp[a:b] = (hh / -6.0) * (JL + Jc2 - (0.25 * hh) * (Jc2 @ JL)) + I
 
 
 def _WithJacobians(rd, grid, it):
