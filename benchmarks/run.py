@@ -348,7 +348,7 @@ class Settings:
 
 
 FULL = Settings(
-    "full", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1, 2, 4, 8), (1, 2, 4, 8), 3, 2,
+    "full", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1, 2, 4, 8), (1, 2, 4, 8), 3, 3,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400, 800, 1600),
                         ("collocation", "ipopt"): (100, 200, 400, 800, 1600, 3200),
                         ("transcription", "snopt"): (400, 800)},
