@@ -534,7 +534,9 @@ def _RestStack(rd, y):
 
 def _FindEquilibrium(rd, y, y_guess, z_guess, u_guess, context):
     """Equilibrium ``Phi(rest at y, z) = 0`` connected to ``z_guess`` (an equilibrium for the output
-    ``y_guess``) by continuation in the output (damped Newton at each step).  Returns ``(z,
+    ``y_guess``) by continuation in the output (damped Newton at each step); a direct Newton solve
+    at ``y`` is taken instead when the straight segment to it consists of equilibria
+    (:func:`_OnStraightBranch`: the continuation would end there too).  Returns ``(z,
     evaluation with Jacobians)``."""
 
     def solve(yt, z, u, final=True):
