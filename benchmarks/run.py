@@ -65,6 +65,7 @@ test, under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for 
 
 import argparse
 import dataclasses
+import functools
 import importlib.metadata
 import json
 import math
@@ -521,18 +522,16 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                                 "reason": reason})
                 progress(f"[{robot.name}] {name} N >= {N}: skipped ({reason})")
                 break
-            sol = SolveMinEnergyCollocation(
-                robot.plant, robot.context, robot.reference, window, N,
+            solve = functools.partial(
+                SolveMinEnergyCollocation, robot.plant, robot.context, robot.reference, window, N,
                 rest_map=robot.rest_map, solver=solver, transcription=transcription,
                 tolerance=COLLOCATION_TOLERANCE, time_limit=settings.budget_s)
+            sol = solve()
             repeats = 1
             if sol.success and sol.time_s < COLLOCATION_SHORT_S:
                 # short solves: best of COLLOCATION_REPEATS, as our inverse's (same solve again)
                 for _ in range(COLLOCATION_REPEATS - 1):
-                    again = SolveMinEnergyCollocation(
-                        robot.plant, robot.context, robot.reference, window, N,
-                        rest_map=robot.rest_map, solver=solver, transcription=transcription,
-                        tolerance=COLLOCATION_TOLERANCE, time_limit=settings.budget_s)
+                    again = solve()
                     repeats += 1
                     if again.success and again.time_s < sol.time_s:
                         sol = again
