@@ -245,6 +245,7 @@ def MakeFeedforwardTrajectory(params: FlexibleArmParams, reference, t_start: flo
         at_rest = hi <= reference.t0 or lo >= reference.tf  # constant torque there
         k = 1 if at_rest else max(1, int(np.ceil((hi - lo) / step - 1e-9)))
         t = lo + (hi - lo) * np.arange(k + 1) / k
+        t[-1] = hi  # exactly on the break (the product can miss it by an ulp)
         h = 1e-5 * (hi - lo) / k
         # Evaluate inside the segment: one-sided values and differences at its ends.
         eps = 1e-12 * max(1.0, abs(hi), abs(lo))

@@ -320,6 +320,7 @@ def MakeReferenceDerivativeTrajectory(reference, order: int, t_start: float, t_e
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         k = max(1, int(np.ceil((hi - lo) / step - 1e-9)))
         t = lo + (hi - lo) * np.arange(k + 1) / k
+        t[-1] = hi  # exactly on the break (the product can miss it by an ulp)
         # Evaluate strictly inside the segment so that one-sided limits are used at its ends.
         eps = 1e-12 * max(1.0, abs(hi), abs(lo))
         te = t.copy()
