@@ -17,7 +17,7 @@ import statistics
 import sys
 import time
 
-from drake_stableinv.experiments.flexible_joint import (
+from drake_stableinv.chapters.ch5 import (
     DEFAULT_START_TIME,
     FlexibleJointGains,
     MakeStartContext,
@@ -26,8 +26,7 @@ from drake_stableinv.experiments.flexible_joint import (
     SimulateClosedLoop,
 )
 from drake_stableinv.inversion import ComputeStableInverse
-from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
-from drake_stableinv.trajectories import ThesisFlexibleJointReference
+from drake_stableinv.robots.flexible_joint import FlexibleJointPlant, ThesisReference
 
 
 def _Stats(times):
@@ -37,7 +36,7 @@ def _Stats(times):
 
 def Measure(repeat: int = 3, method: str = "auto", accuracy: float = 1e-6) -> dict:
     """Time ``repeat + 1`` inverses and simulations; returns the benchmark record."""
-    ref = ThesisFlexibleJointReference()
+    ref = ThesisReference()
     plant = FlexibleJointPlant()
     context = MakeStartContext(plant, 0.0)
     inv_times, result = [], None

@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
-from drake_stableinv.demo import MakeDemoPlant
-from drake_stableinv.diagrams import MakeFeedforwardDiagram, SimulateDiagram
+from drake_stableinv.chapters.demo import MakeDemoPlant
 from drake_stableinv.inversion import ComputeStableInverse
+from drake_stableinv.simulation import MakeFeedforwardDiagram, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
 

@@ -41,7 +41,8 @@ from pydrake.systems.primitives import Adder, Linearize, MatrixGain, TrajectoryS
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 import drake_stableinv as dsi
-from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference
+from drake_stableinv.robots.flexible_joint import ThesisReference
+from drake_stableinv.trajectories import Cycloidal
 
 # ------------------------------------------------------------------------------------------
 # benchmark systems
@@ -247,7 +248,7 @@ def Cases(robots):
         from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
         from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
 
-        cases.append(("flexible-joint", FlexibleJointPlant, ThesisFlexibleJointReference(),
+        cases.append(("flexible-joint", FlexibleJointPlant, ThesisReference(),
                       ["auto", "sweep", "min_energy"], {}))
         cases.append(("two-link-arm", lambda: FlexibleArm(TwoLinkParams().ToArmParams()),
                       Cycloidal(0.0, 1.0, [0.0, 0.0], [0.5, 0.5]), ["auto", "sweep", "min_energy"],

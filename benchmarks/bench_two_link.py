@@ -22,7 +22,7 @@ import statistics
 import sys
 import time
 
-from drake_stableinv.experiments.two_link import (
+from drake_stableinv.chapters.ch6 import (
     ACCURACY,
     DEFAULT_START_TIME,
     INVERSE_TIME_STEP,

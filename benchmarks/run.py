@@ -86,21 +86,21 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa
 
 import drake_stableinv as dsi  # noqa: E402
 from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
-from drake_stableinv.diagrams import SimulateDiagram  # noqa: E402
-from drake_stableinv.exceptions import PreviewWindowError, StableInversionError  # noqa: E402
-from drake_stableinv.experiments.flexible_joint import (  # noqa: E402
+from drake_stableinv.chapters.ch5 import (  # noqa: E402
     FlexibleJointGains,
     MakeStartContext,
     MakeTrackingDiagram,
     SimulateClosedLoop,
 )
-from drake_stableinv.experiments.two_link import (  # noqa: E402
+from drake_stableinv.chapters.ch6 import (  # noqa: E402
     MakeTrackingDiagram as MakeTwoLinkTrackingDiagram,
 )
-from drake_stableinv.experiments.two_link import TwoLinkGains  # noqa: E402
+from drake_stableinv.chapters.ch6 import TwoLinkGains  # noqa: E402
+from drake_stableinv.exceptions import PreviewWindowError, StableInversionError  # noqa: E402
 from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams  # noqa: E402
-from drake_stableinv.robots.flexible_joint import FlexibleJointPlant  # noqa: E402
-from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference  # noqa: E402
+from drake_stableinv.robots.flexible_joint import FlexibleJointPlant, ThesisReference  # noqa: E402
+from drake_stableinv.simulation import SimulateDiagram  # noqa: E402
+from drake_stableinv.trajectories import Cycloidal  # noqa: E402
 
 __all__ = ["Robot", "MakeRobot", "ROBOTS", "METHODS", "Replay", "Run", "main"]
 
@@ -183,7 +183,7 @@ def MakeRobot(name: str) -> Robot:
             return td.diagram, td.loggers
 
         rest = np.array([[0.0], [0.0], [1.0], [1.0], [0.0]])  # theta_l = theta_r = y
-        return Robot(name, plant, context, ThesisFlexibleJointReference(), rest,
+        return Robot(name, plant, context, ThesisReference(), rest,
                      FlexibleJointPlant, tracking, "radau3", "radau3", CL_ACCURACY)
     if name == "two-link":
         params = TwoLinkParams().ToArmParams()
@@ -560,14 +560,14 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
 def RunPlanning(repeats: int, progress=_Progress) -> dict:
     """SNOPT vs IPOPT on the Ch. 7 planning problem (thesis Definition 10)."""
     try:
-        from drake_stableinv.planning.space_robot_planning import (
+        from drake_stableinv.planning.space_robot import (
             LinearInverseModel,
             PlanningProblem,
             PlanTrajectory,
         )
         from drake_stableinv.robots.space_robot import SpaceRobotParams
     except ImportError as err:  # pragma: no cover - depends on the planning module
-        return {"skipped": f"drake_stableinv.planning.space_robot_planning: {err}"}
+        return {"skipped": f"drake_stableinv.planning.space_robot: {err}"}
     model = LinearInverseModel(SpaceRobotParams(), PlanningProblem())
     out = {}
     for solver in ("snopt", "ipopt"):

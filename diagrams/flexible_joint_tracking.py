@@ -1,6 +1,6 @@
 """Thesis Chapter 5 (Figs. 5.2 and 5.3): stable-inversion tracking of the flexible-joint robot.
 
-A thin front end of :func:`drake_stableinv.experiments.flexible_joint.RunExperiment` (the same
+A thin front end of :func:`drake_stableinv.chapters.ch5.RunExperiment` (the same
 library function as ``drake-stableinv run flexible-joint``)::
 
     python diagrams/flexible_joint_tracking.py [--json PATH|-] [--plot PATH.png] [--short]
@@ -13,9 +13,9 @@ import argparse
 import os
 import sys
 
+from drake_stableinv.chapters.ch5 import MakeReport, PlotExperiment, RunExperiment
 from drake_stableinv.cli import Versions, WriteReport
 from drake_stableinv.exceptions import StableInversionError
-from drake_stableinv.experiments.flexible_joint import MakeReport, PlotExperiment, RunExperiment
 
 
 def main(argv=None) -> int:

@@ -15,13 +15,13 @@ the planning's linear ``u_d``).  ``--out`` is an alias of ``--plot``.
 import argparse
 import sys
 
-from drake_stableinv.experiments.space_robot import (
+from drake_stableinv.chapters.ch7 import (
     MakeReport,
     PlotExperiment,
     RunExperiment,
     SpaceRobotExperimentParams,
 )
-from drake_stableinv.planning.space_robot_planning import THESIS_TABLE_7_1
+from drake_stableinv.planning.space_robot import THESIS_TABLE_7_1
 
 
 def Table71(report) -> str:

@@ -1,6 +1,6 @@
 """Thesis Chapter 6 (Figs. 6.4, 6.6 and 6.7): tip tracking of the two-link flexible arm.
 
-A thin front end of :func:`drake_stableinv.experiments.two_link.RunExperiment` (the same library
+A thin front end of :func:`drake_stableinv.chapters.ch6.RunExperiment` (the same library
 function as ``drake-stableinv run two-link``)::
 
     python diagrams/two_link_tip_tracking.py [--json PATH|-] [--plot PATH.png] [--short]
@@ -18,9 +18,9 @@ import sys
 
 import numpy as np
 
+from drake_stableinv.chapters.ch6 import MakeReport, PlotExperiment, RunExperiment
 from drake_stableinv.cli import Versions, WriteReport
 from drake_stableinv.exceptions import StableInversionError
-from drake_stableinv.experiments.two_link import MakeReport, PlotExperiment, RunExperiment
 
 
 def main(argv=None) -> int:

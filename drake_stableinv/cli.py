@@ -17,20 +17,20 @@ import dataclasses
 import importlib
 import json
 import os
-import platform
 import sys
 
 import numpy as np
 
 from drake_stableinv.exceptions import StableInversionError
+from drake_stableinv.report import Versions, WriteReport
 
-__all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument", "Versions", "WriteReport"]
+__all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument"]
 
 #: Robot name -> experiment module.
 ROBOTS = {
-    "flexible-joint": "drake_stableinv.experiments.flexible_joint",
-    "two-link": "drake_stableinv.experiments.two_link",
-    "space-robot": "drake_stableinv.experiments.space_robot",
+    "flexible-joint": "drake_stableinv.chapters.ch5",
+    "two-link": "drake_stableinv.chapters.ch6",
+    "space-robot": "drake_stableinv.chapters.ch7",
 }
 
 
@@ -125,56 +125,6 @@ def ParseJsonArgument(text, flag):
     return value
 
 
-def Versions():
-    """Versions of the package, drake and python (report key ``versions``)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    def v(name):
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
-
-    return {"package": v("drake-stableinv"), "drake": v("drake"), "python": platform.python_version()}
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, complex):
-        return [obj.real, obj.imag]
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return _jsonable(dataclasses.asdict(obj))
-    return obj
-
-
-def WriteReport(report, path):
-    """Write ``report`` as JSON (indented, numpy values converted, no NaN) to ``path``.
-
-    Parameters
-    ----------
-    report : dict
-    path : str
-        File to write (its folder is created), or ``"-"`` for stdout.
-    """
-    text = json.dumps(_jsonable(report), indent=2, allow_nan=False)
-    if path == "-":
-        sys.stdout.write(text + "\n")
-    else:
-        directory = os.path.dirname(os.path.abspath(path))
-        os.makedirs(directory, exist_ok=True)
-        with open(path, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-
-
 def _Progress(quiet):
     def progress(message):
         if not quiet:
@@ -208,7 +158,7 @@ def _MakeParser(robot_modules):
     demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
     demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
     demo.add_argument("--quiet", action="store_true", help="no progress messages")
-    from drake_stableinv.studies import AddStudyParser
+    from drake_stableinv.studies.robustness import AddStudyParser
 
     AddStudyParser(sub)
     return parser
@@ -248,7 +198,7 @@ def main(argv=None) -> int:
         return args.handler(args)
     try:
         if args.command == "demo":
-            from drake_stableinv import demo
+            from drake_stableinv.chapters import demo
 
             report = demo.Run(progress=_Progress(args.quiet), plot_path=args.plot)
         else:

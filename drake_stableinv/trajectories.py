@@ -8,8 +8,8 @@ linear inverse) a few more; every reference here provides them in closed form, v
 Profiles (``tau = (t - t0) / (tf - t0)``):
 
 - :class:`Cycloidal`: ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.  The thesis's reference
-  (5.34) of Chapter 5 is the cycloid from 0 to 2 rad on [1, 2] s (:func:`ThesisFlexibleJointReference`).
-  It is only C^2 at ``t0`` and ``tf`` (the jerk jumps).
+  (5.34) of Chapter 5 is the cycloid from 0 to 2 rad on [1, 2] s
+  (``drake_stableinv.robots.flexible_joint.ThesisReference``).  It is only C^2 at ``t0`` and ``tf`` (the jerk jumps).
 - :class:`Quintic`: ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)``.
 - :class:`TrajectoryReference`: any pydrake ``Trajectory`` (e.g. a ``PiecewisePolynomial``), held
   constant outside its time range.
@@ -26,7 +26,6 @@ __all__ = [
     "Quintic",
     "SmoothPolynomial",
     "TrajectoryReference",
-    "ThesisFlexibleJointReference",
     "AsReference",
     "ReferenceFromSpec",
     "PROFILES",
@@ -346,13 +345,6 @@ class TrajectoryReference(Reference):
             else:
                 out[k] = np.column_stack([traj.value(ti).reshape(-1) for ti in t])
         return out
-
-
-def ThesisFlexibleJointReference() -> Cycloidal:
-    """The thesis's reference (5.34): ``y_d = 2 (t - t0) - sin(2 pi (t - t0)) / pi`` on
-    ``[t0, tf] = [1, 2]`` s, from 0 to 2 rad (a cycloid)."""
-    ref = Cycloidal(1.0, 2.0, [0.0], [2.0])
-    return ref
 
 
 PROFILES = {"cycloidal": Cycloidal, "quintic": Quintic}

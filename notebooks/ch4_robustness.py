@@ -31,15 +31,15 @@ import matplotlib.pyplot as plt
 import numpy as np
 import scipy.signal
 
+from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control import approaches, robust
-from drake_stableinv.experiments import two_link as ch6
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
-from drake_stableinv.studies import (
+from drake_stableinv.studies.error_analysis import TruncationErrorScan
+from drake_stableinv.studies.robustness import (
     ProgressPrinter,
     RunStudy,
     SimulateTracking,
-    TruncationErrorScan,
     TwoLinkStudy,
 )
 from drake_stableinv.trajectories import Cycloidal

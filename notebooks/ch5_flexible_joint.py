@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import drake_stableinv as dsi
-from drake_stableinv.experiments import flexible_joint as ch5
+from drake_stableinv.chapters import ch5 as ch5
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
 
 SHORT = os.environ.get("STABLEINV_SHORT") == "1"

@@ -34,7 +34,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import drake_stableinv as dsi
-from drake_stableinv.experiments import two_link as ch6
+from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.robots.assumed_modes import LinkModes
 from drake_stableinv.robots.flexible_arm import (
     FlexibleArm,

@@ -30,7 +30,7 @@ import os
 import matplotlib.pyplot as plt
 import numpy as np
 
-from drake_stableinv.planning import space_robot_planning as planning
+from drake_stableinv.planning import space_robot as planning
 from drake_stableinv.robots.space_robot import SpaceRobotParams
 
 SHORT = os.environ.get("STABLEINV_SHORT") == "1"
@@ -144,7 +144,7 @@ for name, th in (("start (0, 5) deg", problem.theta_initial),
 # and the full plant, and simulates the free-floating robot with joint PD (Kp = Kd = 50) from rest.
 
 # %%
-from drake_stableinv.experiments.space_robot import (
+from drake_stableinv.chapters.ch7 import (
     MakeReport,
     PlotExperiment,
     RunExperiment,

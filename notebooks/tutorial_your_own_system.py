@@ -30,7 +30,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 import drake_stableinv as dsi
 from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains
-from drake_stableinv.diagrams import MaxTrackingError, SimulateDiagram
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
 SHORT = os.environ.get("STABLEINV_SHORT") == "1"  # the test suite runs a shorter version

@@ -225,8 +225,8 @@ def test_the_walk_finds_the_api(problems):
     # A few names that must be checked (guards against a walk that silently checks nothing).
     for key in ("drake_stableinv.inversion.api:ComputeStableInverse",
                 "drake_stableinv.inversion.analysis:AnalyzeZeroDynamics",
-                "drake_stableinv.experiments.two_link:ThesisTables",
-                "drake_stableinv.experiments.two_link:TwoLinkGains.FromDict",
+                "drake_stableinv.chapters.ch6:ThesisTables",
+                "drake_stableinv.chapters.ch6:TwoLinkGains.FromDict",
                 "drake_stableinv.robots.flexible_arm:FlexibleArmParams",
                 "drake_stableinv.visualization:AnimateArm"):
         assert key in problems, key

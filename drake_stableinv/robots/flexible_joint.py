@@ -23,7 +23,7 @@ Equations implemented (thesis numbering, with the errata of ``DESIGN.md`` Sec. 4
 - the coordinate change (5.20)-(5.24): :func:`CoordinateTransformation`;
 - the reference dynamics (5.25)-(5.27), (5.30), with the sign of the centrifugal term of (5.27)
   row 1 corrected and the slip term of row 3 dropped; at ``y_d = 0`` the zero dynamics (5.29):
-  :func:`ReferenceDynamics`.
+  :func:`ThesisReferenceDynamics`.
 
 Frictions (from (5.11)): ``b1`` acts on ``x_p`` and ``y_p`` (platform-base, linear), ``b2`` on
 ``theta_p`` (platform-base, angular), ``b3`` on ``theta_l - theta_r`` (link-rotor), ``b4`` on
@@ -45,6 +45,8 @@ from pydrake.math import cos, sin
 from pydrake.systems.framework import ContinuousStateIndex, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_stableinv.trajectories import Cycloidal
+
 __all__ = [
     "FlexibleJointParams",
     "FlexibleJointPlant_",
@@ -57,7 +59,8 @@ __all__ = [
     "PotentialEnergy",
     "DissipationPower",
     "CoordinateTransformation",
-    "ReferenceDynamics",
+    "ThesisReferenceDynamics",
+    "ThesisReference",
 ]
 
 _NQ = 5
@@ -384,7 +387,7 @@ def CoordinateTransformation():
     return np.block([[m_phi1, z1], [z1, m_phi1], [m_phi2, z2], [z2, m_phi2]])
 
 
-def ReferenceDynamics(params, y, ydot, yddot, eta, etadot):
+def ThesisReferenceDynamics(params, y, ydot, yddot, eta, etadot):
     """Reference dynamics (5.27) / (5.30) and inverse-dynamics output (5.25), corrected.
 
     In the coordinates (5.20), ``eta = [x_p, y_p, theta_lr, theta_p]`` with
@@ -496,7 +499,7 @@ def FlexibleJointPlant_(T):
             """The :class:`FlexibleJointParams` of this plant."""
             return self._params
 
-        def get_input_port_u(self):
+        def get_u_input_port(self):
             """The ``u`` input port (motor torque, size 1)."""
             return self._u_port
 
@@ -558,3 +561,9 @@ def FlexibleJointPlant_(T):
 
 
 FlexibleJointPlant = FlexibleJointPlant_[None]
+
+
+def ThesisReference() -> Cycloidal:
+    """The thesis's reference (5.34): ``y_d = 2 (t - t0) - sin(2 pi (t - t0)) / pi`` on
+    ``[t0, tf] = [1, 2]`` s, from 0 to 2 rad (a cycloid)."""
+    return Cycloidal(1.0, 2.0, [0.0], [2.0])

@@ -1,4 +1,4 @@
-"""The robustness study (drake_stableinv.studies): seeded sampling of parameter uncertainty, the
+"""The robustness study (drake_stableinv.studies.robustness): seeded sampling of parameter uncertainty, the
 batch runner on the serial, process-pool and Dask backends (identical rows for the same seed),
 the tidy table, the summary, the progress callback, and the ``study`` command line.
 
@@ -17,7 +17,7 @@ import pytest
 
 from drake_stableinv.robots.flexible_arm import TwoLinkParams
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams
-from drake_stableinv.studies import (
+from drake_stableinv.studies.robustness import (
     STUDY_ROBOTS,
     AddStudyParser,
     FlexibleJointStudy,

@@ -9,6 +9,7 @@ it stays at its ultimate bound."""
 import numpy as np
 import pytest
 
+from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control.approaches import (
     ComputeApproachIInverse,
     MakeApproachIDiagram,
@@ -23,7 +24,6 @@ from drake_stableinv.control.robust import (
     MechanicalInputMatrix,
     RobustTerm,
 )
-from drake_stableinv.experiments import two_link as ch6
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import (
     FlexibleArm,
@@ -32,7 +32,7 @@ from drake_stableinv.robots.flexible_arm import (
     MassMatrix,
     TwoLinkParams,
 )
-from drake_stableinv.studies import SimulateTracking
+from drake_stableinv.studies.robustness import SimulateTracking
 
 ARM = TwoLinkParams().ToArmParams()
 N_Q = ARM.num_positions

@@ -6,14 +6,14 @@ import pytest
 import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from lti_systems import RandomLti
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LinearSystem, LogVectorOutput
 from pydrake.trajectories import PiecewisePolynomial
 
 import drake_stableinv as dsi
-from drake_stableinv.diagrams import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
+from drake_stableinv.simulation import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal, SmoothPolynomial
+from tests.systems import RandomLti
 
 
 @st.composite

@@ -4,7 +4,7 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
 
 1. Planning (Definition 10, Sec. 7.5.2): the tip trajectory (7.35) minimizing (7.32) under
    (7.33)-(7.34) on the closed-form linear stable inverse (Sec. 7.4), with SNOPT or IPOPT
-   (:mod:`drake_stableinv.planning.space_robot_planning`); the thesis's ``p*``, ``tf*`` (7.64) and
+   (:mod:`drake_stableinv.planning.space_robot`); the thesis's ``p*``, ``tf*`` (7.64) and
    the sinusoid (7.70) are evaluated on the same model (Table 7.1 analog).
 2. The nonlinear stable inverse of the planned move on the *exact* zero-momentum reduction, in
    the tip coordinates ``s = [y, q]`` (:class:`~drake_stableinv.robots.space_robot.
@@ -73,7 +73,7 @@ from drake_stableinv.exceptions import (
 )
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.inversion.api import METHODS
-from drake_stableinv.planning.space_robot_planning import (
+from drake_stableinv.planning.space_robot import (
     THESIS_P_STAR,
     THESIS_TABLE_7_1,
     THESIS_TF_STAR_MINUS_T0,

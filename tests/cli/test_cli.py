@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from drake_stableinv import cli
-from drake_stableinv.experiments import flexible_joint as fj
+from drake_stableinv.chapters import ch5 as fj
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
 NONLINEAR = ("sweep", "min_energy")
 

@@ -4,20 +4,20 @@ import json
 
 import numpy as np
 import pytest
-from lti_systems import InvariantZeros, RandomLti
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 from pydrake.trajectories import PiecewisePolynomial
 
 import drake_stableinv as dsi
 from drake_stableinv import cli
+from drake_stableinv.robots.flexible_joint import ThesisReference
 from drake_stableinv.trajectories import (
     Cycloidal,
     Quintic,
     ReferenceFromSpec,
     SmoothPolynomial,
-    ThesisFlexibleJointReference,
     TrajectoryReference,
 )
+from tests.systems import InvariantZeros, RandomLti
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -99,7 +99,7 @@ def test_reference_derivatives_match_finite_differences():
 
 
 def test_thesis_reference_is_equation_5_34():
-    ref = ThesisFlexibleJointReference()
+    ref = ThesisReference()
     t = np.linspace(1.0, 2.0, 11)
     expected = 2.0 * (t - 1.0) - np.sin(2.0 * np.pi * (t - 1.0)) / np.pi
     assert np.allclose(ref.value(t)[0], expected, atol=1e-14)
@@ -150,7 +150,7 @@ def test_simulation_log_covers_negative_start_times():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource, Integrator, LogVectorOutput
 
-    from drake_stableinv.diagrams import SimulateDiagram
+    from drake_stableinv.simulation import SimulateDiagram
 
     builder = DiagramBuilder()
     rate = builder.AddSystem(ConstantVectorSource([1.5, -2.0]))

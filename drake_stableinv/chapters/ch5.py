@@ -19,7 +19,7 @@ The experiment behind ``drake-stableinv run flexible-joint`` and ``diagrams/flex
    which diverges at the rate of the unstable zeros: :func:`CausalInverse`, :func:`GrowthRate`.
 5. The Fig. 5.3 comparator: input/output linearization of the reduced (``theta_p = 0``)
    minimum-phase model with full-state feedback, simulated on the full plant
-   (:mod:`drake_stableinv.control.io_linearization`).
+   (:mod:`drake_stableinv.baselines.io_linearization`).
 
 The PD loop is stiff (a closed-loop eigenvalue near ``-a_d (1/I_r + 1/I_p) = -3.3e4`` 1/s): it is
 integrated with Drake's implicit ``radau3`` integrator (error controlled, accuracy ``1e-6``: for
@@ -44,19 +44,20 @@ from pydrake.systems.primitives import (
 from pydrake.trajectories import PiecewisePolynomial
 from scipy.integrate import solve_ivp
 
-from drake_stableinv.control.io_linearization import (
+from drake_stableinv.baselines.io_linearization import (
     IoLinearizationGains,
     MakeIoLinearizationDiagram,
 )
 from drake_stableinv.control.tracking import PdGains, TrackingDiagram
-from drake_stableinv.diagrams import MaxTrackingError, SimulateDiagram, SimulationLog
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import (
     FlexibleJointParams,
     FlexibleJointPlant,
-    ReferenceDynamics,
+    ThesisReference,
+    ThesisReferenceDynamics,
 )
-from drake_stableinv.trajectories import ReferenceFromSpec, ThesisFlexibleJointReference
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram, SimulationLog
+from drake_stableinv.trajectories import ReferenceFromSpec
 
 __all__ = [
     "PARAMETERS",
@@ -325,7 +326,7 @@ def SimulateClosedLoop(diagram, loggers, *, start_time: float, end_time: float, 
                        plant_name: str = "plant") -> SimulationLog:
     """Drake ``Simulator`` run from ``initial_state`` at ``start_time`` to ``end_time``.
 
-    Like :func:`drake_stableinv.diagrams.SimulateDiagram`, with a choice of integrator (the PD
+    Like :func:`drake_stableinv.simulation.SimulateDiagram`, with a choice of integrator (the PD
     loop is stiff).
 
     Parameters
@@ -406,7 +407,7 @@ def CausalInverse(params: FlexibleJointParams, reference, *, t_start: float, t_e
 
     def rhs(t, Y):
         d = reference.Derivatives(t, 2)[:, 0, 0]
-        a, _ = ReferenceDynamics(params, d[0], d[1], d[2], Y[:4], Y[4:])
+        a, _ = ThesisReferenceDynamics(params, d[0], d[1], d[2], Y[:4], Y[4:])
         return np.concatenate([Y[4:], np.asarray(a, dtype=float)])
 
     def blowup(t, Y):
@@ -434,7 +435,7 @@ def CausalInverse(params: FlexibleJointParams, reference, *, t_start: float, t_e
         states[:, mask] = sol.sol(times[mask])
     D = reference.Derivatives(times, 2)[:, 0, :]
     u = np.array([
-        float(ReferenceDynamics(params, D[0, i], D[1, i], D[2, i], states[:4, i], states[4:, i])[1])
+        float(ThesisReferenceDynamics(params, D[0, i], D[1, i], D[2, i], states[:4, i], states[4:, i])[1])
         for i in range(times.size)
     ])
     return CausalInverseResult(times, states[:4], states[4:], u, diverged)
@@ -586,7 +587,7 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
     if params is None:
         params = FlexibleJointParams()
     if reference is None:
-        reference = ThesisFlexibleJointReference()
+        reference = ThesisReference()
         spec = {**reference.to_dict(), "profile": "thesis"}
     else:
         spec = reference.to_dict()
@@ -851,7 +852,7 @@ def Run(params, reference_spec, gains, start_time, progress, plot_path, extra) -
         The report (DESIGN.md section 3).
     """
     del extra
-    thesis = ThesisFlexibleJointReference()
+    thesis = ThesisReference()
     spec_in = {} if reference_spec is None else dict(reference_spec)
     reference = ReferenceFromSpec(spec_in, default=thesis, thesis=thesis)
     spec = reference.to_dict()

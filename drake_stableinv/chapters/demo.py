@@ -11,8 +11,8 @@ import numpy as np
 import scipy.signal
 from pydrake.systems.primitives import LinearSystem
 
-from drake_stableinv.diagrams import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
+from drake_stableinv.simulation import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
 __all__ = ["MakeDemoPlant", "Run"]

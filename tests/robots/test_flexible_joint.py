@@ -26,7 +26,7 @@ from drake_stableinv.robots.flexible_joint import (
     MassMatrix,
     OutputMatrix,
     PotentialEnergy,
-    ReferenceDynamics,
+    ThesisReferenceDynamics,
 )
 
 # Table 5.2 as printed by DESIGN.md (the thesis prints two decimals): (re, im), im > 0.
@@ -50,7 +50,7 @@ def _random_points(rng, n):
 def _derivatives(plant, x, u):
     context = plant.CreateDefaultContext()
     context.SetContinuousState(x)
-    plant.get_input_port_u().FixValue(context, np.atleast_1d(u))
+    plant.get_u_input_port().FixValue(context, np.atleast_1d(u))
     return plant.EvalTimeDerivatives(context).CopyToVector()
 
 
@@ -111,7 +111,7 @@ def test_ports_and_sizes():
     assert plant.GetInputPort("u").size() == 1
     assert plant.GetOutputPort("state").size() == 10
     assert plant.GetOutputPort("y").size() == 1
-    assert plant.get_input_port_u().get_name() == "u"
+    assert plant.get_u_input_port().get_name() == "u"
     assert plant.get_state_output_port().get_name() == "state"
     assert plant.get_y_output_port().get_name() == "y"
     assert plant.num_continuous_states() == 10
@@ -222,7 +222,7 @@ def test_derivatives_match_independent_lagrangian(params):
         expected = np.linalg.solve(Mi, -ri)
         np.testing.assert_allclose(Mi, MassMatrix(params, q[i]), rtol=0, atol=1e-13)
         context.SetContinuousState(np.concatenate([q[i], v[i]]))
-        plant.get_input_port_u().FixValue(context, [u[i]])
+        plant.get_u_input_port().FixValue(context, [u[i]])
         xdot = plant.EvalTimeDerivatives(context).CopyToVector()
         np.testing.assert_array_equal(xdot[:5], v[i])
         err = np.abs(xdot[5:] - expected)
@@ -332,7 +332,7 @@ def test_autodiff_jacobian_matches_central_differences():
         z = np.concatenate([q[i], v[i], [u[i]]])
         z_ad = InitializeAutoDiff(z)[:, 0]
         context_ad.SetContinuousState(z_ad[:10])
-        plant_ad.get_input_port_u().FixValue(context_ad, z_ad[10:])
+        plant_ad.get_u_input_port().FixValue(context_ad, z_ad[10:])
         f_ad = plant_ad.EvalTimeDerivatives(context_ad).CopyToVector()
         f0 = _derivatives(plant, z[:10], z[10])
         np.testing.assert_array_equal(ExtractValue(f_ad)[:, 0], f0)
@@ -388,7 +388,7 @@ def test_symbolic_plant_with_symbolic_state():
     us = MakeVectorVariable(1, "u")
     context = plant_sym.CreateDefaultContext()
     context.SetContinuousState(xs)
-    plant_sym.get_input_port_u().FixValue(context, us)
+    plant_sym.get_u_input_port().FixValue(context, us)
     f_sym = plant_sym.EvalTimeDerivatives(context).CopyToVector()
     rng = np.random.default_rng(6)
     q, v, u = _random_points(rng, 5)
@@ -406,11 +406,11 @@ def test_symbolic_plant_with_symbolic_state():
 def _linearization_at_rest(params):
     plant = FlexibleJointPlant(params=params)
     context = plant.CreateDefaultContext()
-    plant.get_input_port_u().FixValue(context, [0.0])
+    plant.get_u_input_port().FixValue(context, [0.0])
     return Linearize(
         plant,
         context,
-        input_port_index=plant.get_input_port_u().get_index(),
+        input_port_index=plant.get_u_input_port().get_index(),
         output_port_index=plant.get_y_output_port().get_index(),
     )
 
@@ -449,7 +449,7 @@ def test_zero_dynamics_eigenvalues_table_5_2():
 def _reference_dynamics_jacobian(params, y=0.0):
     """A_eta of (5.35): the linearization of the reference dynamics at rest, by AutoDiff."""
     z = InitializeAutoDiff(np.zeros(8))[:, 0]
-    eta_ddot, u = ReferenceDynamics(params, y, 0.0, 0.0, z[:4], z[4:])
+    eta_ddot, u = ThesisReferenceDynamics(params, y, 0.0, 0.0, z[:4], z[4:])
     A_eta = np.zeros((8, 8))
     A_eta[:4, 4:] = np.eye(4)
     A_eta[4:, :] = ExtractGradient(eta_ddot)
@@ -481,7 +481,7 @@ def test_reference_dynamics_consistent_with_plant():
             y, ydot, yddot = rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(-20, 20)
             eta = np.concatenate([rng.uniform(-0.05, 0.05, 2), rng.uniform(-0.5, 0.5, 2)])
             etadot = np.concatenate([rng.uniform(-0.5, 0.5, 2), rng.uniform(-3.0, 3.0, 2)])
-            eta_ddot, u = ReferenceDynamics(params, y, ydot, yddot, eta, etadot)
+            eta_ddot, u = ThesisReferenceDynamics(params, y, ydot, yddot, eta, etadot)
             x = M_phi_inv @ np.concatenate([[y, ydot], eta, etadot])
             np.testing.assert_allclose(M_phi @ x, np.concatenate([[y, ydot], eta, etadot]))
             xdot = _derivatives(plant, x, u)

@@ -1,8 +1,8 @@
 """Thesis Chapter 6 end to end: zero dynamics at y = [0, 90 deg], Tables 6.2 / 6.3 beside ours,
 the stable inverse of the default cycloidal tip moves, Approach II tracking with the joint PD law
 (6.69), the computed-torque baseline (6.71), ``drake-stableinv run two-link`` and
-``diagrams/two_link_tip_tracking.py`` (drake_stableinv.experiments.two_link,
-drake_stableinv.control.computed_torque)."""
+``diagrams/two_link_tip_tracking.py`` (drake_stableinv.chapters.ch6,
+drake_stableinv.baselines.computed_torque)."""
 
 import base64
 import dataclasses
@@ -21,7 +21,7 @@ from pydrake.systems.framework import InputPortSelection, OutputPortSelection
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
 
 from drake_stableinv import cli
-from drake_stableinv.control.computed_torque import (
+from drake_stableinv.baselines.computed_torque import (
     ComputedTorqueController,
     ComputedTorqueController_,
     MakeComputedTorqueDiagram,
@@ -29,9 +29,8 @@ from drake_stableinv.control.computed_torque import (
     RigidInverseDynamics,
     RigidModelParams,
 )
-from drake_stableinv.diagrams import SimulateDiagram
+from drake_stableinv.chapters import ch6 as tl
 from drake_stableinv.exceptions import NotHyperbolicError
-from drake_stableinv.experiments import two_link as tl
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.robots.flexible_arm import (
@@ -40,8 +39,9 @@ from drake_stableinv.robots.flexible_arm import (
     MassMatrix,
     TwoLinkParams,
 )
+from drake_stableinv.simulation import SimulateDiagram
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
+ROOT = pathlib.Path(__file__).resolve().parents[2]
 ARM = TwoLinkParams().ToArmParams()
 Y_EQ = np.array([0.0, np.pi / 2])
 # Ours for Table 6.1 (the issue): open-loop eigenvalues at theta = [0, 90 deg], q = 0, im >= 0.

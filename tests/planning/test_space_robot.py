@@ -1,4 +1,4 @@
-"""Tests of drake_stableinv.planning.space_robot_planning (thesis Sec. 7.3-7.5, Definition 10).
+"""Tests of drake_stableinv.planning.space_robot (thesis Sec. 7.3-7.5, Definition 10).
 
 1. the series reference (7.35): rest to rest, derivatives against finite differences
 2. the closed-form linear inverse against the engine's exact linear inverse of the linearized
@@ -16,7 +16,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.primitives import LinearSystem
 
 from drake_stableinv import ComputeStableInverse, SolverUnavailableError
-from drake_stableinv.planning.space_robot_planning import (
+from drake_stableinv.planning.space_robot import (
     THESIS_P_STAR,
     THESIS_TF_STAR_MINUS_T0,
     EvaluateTrajectory,
@@ -337,7 +337,7 @@ def test_cli_errors_are_one_line(capsys):
 def test_extra_arguments_are_added_once():
     import argparse
 
-    from drake_stableinv.experiments.space_robot import ExtraArguments
+    from drake_stableinv.chapters.ch7 import ExtraArguments
 
     parser = argparse.ArgumentParser()
     ExtraArguments(parser)
@@ -351,7 +351,7 @@ def test_extra_arguments_are_added_once():
 
 
 def _nonlinear_method():
-    from drake_stableinv.experiments.space_robot import _EnsureNonlinearMethods
+    from drake_stableinv.chapters.ch7 import _EnsureNonlinearMethods
 
     return _EnsureNonlinearMethods()
 

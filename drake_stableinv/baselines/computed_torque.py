@@ -31,7 +31,7 @@ from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, Traje
 from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_stableinv.control.io_linearization import MakeReferenceDerivativeTrajectory
+from drake_stableinv.baselines.io_linearization import MakeReferenceDerivativeTrajectory
 from drake_stableinv.control.tracking import TrackingDiagram
 from drake_stableinv.robots.flexible_arm import BiasTerm, FlexibleArmParams, MassMatrix
 

@@ -12,6 +12,8 @@ from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.primitives import LinearSystem, MatrixGain
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_stableinv.chapters import ch5 as ch5
+from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control.approaches import (
     CloneSystem,
     ComputeApproachIInverse,
@@ -25,15 +27,13 @@ from drake_stableinv.control.approaches import (
     PdFeedback,
 )
 from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains
-from drake_stableinv.diagrams import MaxTrackingError
-from drake_stableinv.experiments import flexible_joint as ch5
-from drake_stableinv.experiments import two_link as ch6
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.inversion.analysis import LinearizeAt
 from drake_stableinv.robots.flexible_arm import FlexibleArm, LinearizeAtRest, TwoLinkParams
-from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
-from drake_stableinv.studies import SimulateTracking
-from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference
+from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
+from drake_stableinv.simulation import MaxTrackingError
+from drake_stableinv.studies.robustness import SimulateTracking
+from drake_stableinv.trajectories import Cycloidal
 
 ARM = TwoLinkParams().ToArmParams()
 N_Q = ARM.num_positions
@@ -253,7 +253,7 @@ def test_approaches_I_and_II_same_trajectory_flexible_joint():
     params = FlexibleJointParams()
     plant = FlexibleJointPlant(params)
     ctx = ch5.MakeStartContext(plant, 0.0)
-    ref = ThesisFlexibleJointReference()
+    ref = ThesisReference()
     pd = ch5.FlexibleJointGains().PdGains()
     inv_II = ComputeStableInverse(plant, ref, context=ctx, method="sweep", output_port_index="y")
     inv_I = ComputeApproachIInverse(plant, pd, ref, context=ctx, method="sweep", output_port="y")

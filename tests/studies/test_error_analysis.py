@@ -1,4 +1,4 @@
-"""The error analysis of thesis Sec. 4.2 made measurable (drake_stableinv.studies): the tracking
+"""The error analysis of thesis Sec. 4.2 (drake_stableinv.studies.error_analysis): the tracking
 error of Approach II against the truncation time T falls like exp(-beta T) with beta the slowest
 unstable zero-dynamics rate (Theorem 6, (4.26)-(4.27)), and against a perturbation delta of u_d it
 is proportional to delta (Theorem 7, (4.28)).  On a non-minimum-phase LTI plant with two unstable
@@ -9,20 +9,20 @@ import numpy as np
 import pytest
 import scipy.signal
 
+from drake_stableinv.chapters import ch5 as ch5
+from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control.approaches import MakeLinearPlant
-from drake_stableinv.experiments import flexible_joint as ch5
-from drake_stableinv.experiments import two_link as ch6
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
-from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
-from drake_stableinv.studies import (
+from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
+from drake_stableinv.studies.error_analysis import (
     ErrorScan,
     FeedforwardPerturbationScan,
     FitExponentialRate,
     FitPowerLaw,
     TruncationErrorScan,
 )
-from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference
+from drake_stableinv.trajectories import Cycloidal
 
 ZEROS = (1.5, 4.0, -2.0)
 POLES = (-1.0, -2.5, -1.0 + 2.0j, -1.0 - 2.0j, -3.0)
@@ -138,7 +138,7 @@ def test_truncation_error_flexible_joint():
     by 1 s, so that every start time t0 - T is >= 0 (Drake's implicit integrators require
     non-negative times)."""
     plant = FlexibleJointPlant(FlexibleJointParams())
-    thesis = ThesisFlexibleJointReference()
+    thesis = ThesisReference()
     ref = Cycloidal(thesis.t0 + 1.0, thesis.tf + 1.0, thesis.y0, thesis.yf)
     inverse = ComputeStableInverse(plant, ref, context=ch5.MakeStartContext(plant, 0.0),
                                    output_port_index="y", tolerance=1e-10)

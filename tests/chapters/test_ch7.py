@@ -1,4 +1,4 @@
-"""Tests of the Chapter 7 nonlinear inverse and tracking (drake_stableinv.experiments.space_robot).
+"""Tests of the Chapter 7 nonlinear inverse and tracking (drake_stableinv.chapters.ch7).
 
 1. why the planned move is hard: the start configuration is 5 deg from the elbow singularity, and
    the exact tip output (``|l + i w|``) couples the deflection quadratically into the weak radial
@@ -15,11 +15,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from drake_stableinv.chapters import ch7 as exp_mod
 from drake_stableinv.exceptions import ConvergenceError, RelativeDegreeError
-from drake_stableinv.experiments import space_robot as exp_mod
 from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization, SelectPorts
 from drake_stableinv.inversion.reference_dynamics import MakeReferenceDynamics
-from drake_stableinv.planning.space_robot_planning import (
+from drake_stableinv.planning.space_robot import (
     EvaluateTrajectory,
     LinearInverseModel,
     PlanTrajectory,

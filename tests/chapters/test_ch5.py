@@ -1,7 +1,7 @@
 """Thesis Chapter 5 end to end: zero dynamics (Table 5.2), the stable inverse of (5.34), the
 Approach II tracking diagram with the PD law (5.40)-(5.41), the causal inverse's divergence and the
-Fig. 5.3 comparator (drake_stableinv.experiments.flexible_joint,
-drake_stableinv.control.io_linearization)."""
+Fig. 5.3 comparator (drake_stableinv.chapters.ch5,
+drake_stableinv.baselines.io_linearization)."""
 
 import dataclasses
 
@@ -10,7 +10,7 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.systems.primitives import MatrixGain, TrajectorySource
 
-from drake_stableinv.control.io_linearization import (
+from drake_stableinv.baselines.io_linearization import (
     IoLinearizationGains,
     MakeIoLinearizationDiagram,
     MakeReferenceDerivativeTrajectory,
@@ -20,9 +20,7 @@ from drake_stableinv.control.io_linearization import (
     ReducedModelOutputDerivatives,
     ReducedModelState,
 )
-from drake_stableinv.control.tracking import MakeApproachIIDiagram
-from drake_stableinv.diagrams import MaxTrackingError
-from drake_stableinv.experiments.flexible_joint import (
+from drake_stableinv.chapters.ch5 import (
     CausalInverse,
     ClosedLoopEigenvalues,
     FlexibleJointGains,
@@ -33,10 +31,12 @@ from drake_stableinv.experiments.flexible_joint import (
     RestState,
     SimulateClosedLoop,
 )
+from drake_stableinv.control.tracking import MakeApproachIIDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.inversion.api import METHODS
-from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
-from drake_stableinv.trajectories import Cycloidal, ThesisFlexibleJointReference
+from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
+from drake_stableinv.simulation import MaxTrackingError
+from drake_stableinv.trajectories import Cycloidal
 
 # Table 5.2 as printed (two decimals), im > 0.
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
@@ -58,7 +58,7 @@ def plant():
 
 @pytest.fixture(scope="module")
 def ref():
-    return ThesisFlexibleJointReference()
+    return ThesisReference()
 
 
 @pytest.fixture(scope="module")
@@ -251,7 +251,7 @@ def test_causal_inverse_diverges_at_the_unstable_zero_rate(plant):
     assert np.abs(c.eta[3][-1000:]).max() > 1e3 * np.abs(c.eta[3][c.times <= 2.0]).max()
     # The thesis's move: the platform angle reaches 1 rad right after the move, and the causal
     # input is hundreds of times the stable inverse's peak.
-    c = CausalInverse(p, ThesisFlexibleJointReference(), t_start=0.5, t_end=3.0)
+    c = CausalInverse(p, ThesisReference(), t_start=0.5, t_end=3.0)
     assert c.diverged_at is not None and c.diverged_at < 2.1
     assert np.abs(c.u).max() > 100 * 7.44
     # Up to the move the causal input is at rest (round-off aside): it is causal.
@@ -277,7 +277,7 @@ def test_reduced_model_is_the_plant_with_the_platform_held(plant):
     for i in range(20):
         x = np.concatenate([q[i], [0.0], v[i], [0.0]])
         ctx.SetContinuousState(x)
-        plant.get_input_port_u().FixValue(ctx, [u[i]])
+        plant.get_u_input_port().FixValue(ctx, [u[i]])
         full = plant.EvalTimeDerivatives(ctx).CopyToVector()[5:9]
         np.testing.assert_allclose(ReducedModelAccelerations(p, q[i], v[i], u[i]), full,
                                    rtol=1e-12, atol=1e-10)

@@ -19,7 +19,7 @@ The experiment behind ``drake-stableinv run two-link`` and ``diagrams/two_link_t
    an ``Adder`` and the plant), simulated by a Drake ``Simulator`` from rest at ``start_time``
    (default 0: the feedforward before it is truncated, Sec. 4.2.2), errors on a uniform grid.
 4. The baseline: computed torque (6.71) on the rigid model (``theta_d = y_d``,
-   :mod:`drake_stableinv.control.computed_torque`), with the same gains and with gains tuned for
+   :mod:`drake_stableinv.baselines.computed_torque`), with the same gains and with gains tuned for
    the smallest tip error (:func:`TuneComputedTorqueGains`; stored in
    :data:`TUNED_COMPUTED_TORQUE_GAINS` for the default arm and reference).
 
@@ -43,23 +43,23 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from drake_stableinv.control.computed_torque import (
+from drake_stableinv.baselines.computed_torque import (
     MakeComputedTorqueDiagram,
     MakeFeedforwardTrajectory,
 )
 from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains, TrackingDiagram
-from drake_stableinv.diagrams import (
-    MakeFeedforwardDiagram,
-    MaxTrackingError,
-    SimulateDiagram,
-    SimulationLog,
-)
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import (
     FlexibleArm,
     FlexibleArmParams,
     LinearizeAtRest,
     TwoLinkParams,
+)
+from drake_stableinv.simulation import (
+    MakeFeedforwardDiagram,
+    MaxTrackingError,
+    SimulateDiagram,
+    SimulationLog,
 )
 from drake_stableinv.trajectories import Cycloidal, ReferenceFromSpec
 from drake_stableinv.visualization import AddMeshcatArguments, MaybeAnimate, TipPath

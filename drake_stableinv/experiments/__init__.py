@@ -1,1 +1,0 @@
-"""Thesis reproductions behind ``drake-stableinv run ROBOT`` (one module per robot)."""
