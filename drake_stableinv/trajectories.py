@@ -9,7 +9,8 @@ Profiles (``tau = (t - t0) / (tf - t0)``):
 
 - :class:`Cycloidal`: ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.  The thesis's reference
   (5.34) of Chapter 5 is the cycloid from 0 to 2 rad on [1, 2] s
-  (``drake_stableinv.robots.flexible_joint.ThesisReference``).  It is only C^2 at ``t0`` and ``tf`` (the jerk jumps).
+  (``drake_stableinv.robots.flexible_joint.ThesisReference``).  It is only C^2 at ``t0`` and
+  ``tf`` (the jerk jumps).
 - :class:`Quintic`: ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)``.
 - :class:`TrajectoryReference`: any pydrake ``Trajectory`` (e.g. a ``PiecewisePolynomial``), held
   constant outside its time range.
