@@ -1,74 +1,66 @@
-"""Thesis Chapter 6 (Figs. 6.4, 6.6 and 6.7): tip tracking of the two-link flexible arm.
+"""Thesis Ch. 6: the two-link flexible arm tracks its tip reference by stable inversion + joint PD.
 
-A thin front end of :func:`drake_stableinv.chapters.ch6.RunExperiment` (the same library
-function as ``drake-stableinv run two-link``)::
-
-    python diagrams/two_link_tip_tracking.py [--json PATH|-] [--plot PATH.png] [--short]
-                                             [--compare-methods] [--retune]
-
-``--short`` (or ``STABLEINV_SHORT=1``) skips the open-loop replay of ``u_d`` and the tuned
-computed-torque run (the report then has the computed-torque baseline with the thesis's gains
-only).  ``--compare-methods`` also computes the inverse by the minimum-energy method and reports
-its difference from the sweep; ``--retune`` re-tunes the computed-torque gains (slow).
+Inverts the assumed-modes arm (Appendix-A sweep), composes ``u_d`` and ``x_d``
+(``TrajectorySource``s), the joint PD law (6.69)-(6.70) and the arm in a ``DiagramBuilder``
+(Approach II, Fig. 6.5), simulates from rest at t = 0 and plots the tips against ``y_d``.
+``drake-stableinv run two-link`` is the full experiment (computed-torque baseline, report).
 """
 
 import argparse
-import os
+import json
 import sys
 
 import numpy as np
 
-from drake_stableinv.chapters.ch6 import MakeReport, PlotExperiment, RunExperiment
-from drake_stableinv.cli import Versions, WriteReport
-from drake_stableinv.exceptions import StableInversionError
+from drake_stableinv import ComputeStableInverse
+from drake_stableinv.chapters.ch6 import (
+    INVERSE_TIME_STEP,
+    DefaultReference,
+    MakeStartContext,
+    MakeTrackingDiagram,
+    RestState,
+    TwoLinkGains,
+)
+from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 
 
 def main(argv=None) -> int:
-    """Run the Chapter 6 experiment; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    parser.add_argument("--method", default="auto", help="inversion method (default: the sweep)")
     parser.add_argument("--plot", metavar="PATH.png", help="write the figure")
-    parser.add_argument("--short", action="store_true",
-                        help="quick mode (also STABLEINV_SHORT=1): no open-loop replay, no tuned "
-                        "computed-torque run")
-    parser.add_argument("--compare-methods", action="store_true",
-                        help="also invert by the minimum-energy method and report the difference")
-    parser.add_argument("--retune", action="store_true",
-                        help="re-tune the computed-torque gains (a few hundred simulations)")
+    parser.add_argument("--json", metavar="PATH", help="write the numbers printed (JSON)")
     args = parser.parse_args(argv)
-    short = args.short or os.environ.get("STABLEINV_SHORT", "") not in ("", "0")
 
-    def progress(message):
-        print(f"[two_link_tip_tracking] {message}", file=sys.stderr, flush=True)
+    arm = TwoLinkParams().ToArmParams()
+    plant, reference = FlexibleArm(arm), DefaultReference()
+    inverse = ComputeStableInverse(plant, reference, context=MakeStartContext(plant, reference.y0),
+                                   output_port_index="y", method=args.method,
+                                   time_step=INVERSE_TIME_STEP)
+    tracking = MakeTrackingDiagram(FlexibleArm(arm), inverse, TwoLinkGains())
+    end = reference.tf + 6.0
+    log = SimulateDiagram(tracking.diagram, tracking.loggers, start_time=0.0, end_time=end,
+                          initial_state=RestState(arm, reference.y0), accuracy=1e-6)
+    error = MaxTrackingError(log.times, log.data["y"], reference, 0.0)
+    numbers = {"method": inverse.method, "iterations": inverse.iterations,
+               "u_d_peak": inverse.Metrics().u_d_peak, "max_error": error}
+    print(f"stable inverse ({inverse.method}, {inverse.iterations} iterations); tracking from "
+          f"rest at 0 s: max tip error {np.round(error, 7).tolist()} rad")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(numbers, f, indent=2)
+    if args.plot:
+        import matplotlib.pyplot as plt
 
-    try:
-        exp = RunExperiment(replay=not short, baseline_tuned=not short or args.retune,
-                            compare_methods=args.compare_methods, retune=args.retune,
-                            progress=progress)
-        report = MakeReport(exp)
-        report["versions"] = Versions()
-        if args.plot:
-            PlotExperiment(exp, args.plot)
-            progress(f"figure written to {args.plot}")
-        if args.json:
-            WriteReport(report, args.json)
-        else:
-            inv, trk, base = report["inverse"], report["tracking"], report["baseline"]
-            print(f"zero dynamics: {report['zero_dynamics']['num_stable']} stable / "
-                  f"{report['zero_dynamics']['num_unstable']} unstable")
-            print(f"inverse ({inv['method']}, {inv['iterations']} iterations): peak |u_d| "
-                  f"{np.round(inv['u_d_peak'], 5).tolist()} N m, L2 {inv['u_d_l2']:.4f}, "
-                  f"{inv['runtime_s']:.3f} s")
-            print(f"tracking from rest at {trk['start_time']} s: max tip error "
-                  f"{np.array(trk['max_error']).round(7).tolist()} rad")
-            print(f"computed torque (same gains): {np.round(base['max_error_deg'], 3).tolist()} deg")
-            if "tuned" in base:
-                print(f"computed torque (tuned): {np.round(base['tuned']['max_error_deg'], 3).tolist()}"
-                      " deg")
-        return 0
-    except (StableInversionError, ValueError) as err:
-        print(f"two_link_tip_tracking: error: {err}", file=sys.stderr)
-        return 2
+        fig, ax = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+        for i in range(2):
+            ax[i].plot(log.times, np.degrees(log.data["y"][i]), label=f"y{i + 1}")
+            ax[i].plot(log.times, np.degrees(reference.value(log.times)[i]), "k--", label="y_d")
+            ax[i].set_ylabel(f"tip {i + 1} [deg]")
+            ax[i].legend()
+        ax[1].set_xlabel("t [s]")
+        fig.savefig(args.plot, dpi=100)
+    return 0
 
 
 if __name__ == "__main__":

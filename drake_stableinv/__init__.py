@@ -1,8 +1,12 @@
 """drake-stableinv: stable inversion of non-minimum-phase systems on Drake.
 
-The core API: :func:`AnalyzeZeroDynamics` (relative degree and zero dynamics at an equilibrium)
-and :func:`ComputeStableInverse` (the bounded, non-causal inverse ``(x_d, u_d)`` of a reference
-output), with the exceptions of :mod:`drake_stableinv.exceptions`.
+The core API: :func:`AnalyzeZeroDynamics` (relative degree and zero dynamics at an equilibrium),
+:func:`ComputeStableInverse` (the bounded, non-causal inverse ``(x_d, u_d)`` of a reference
+output, a :class:`StableInverseResult`), references (:class:`Cycloidal`, :class:`Quintic`, any
+Drake ``Trajectory``), the feedforward diagram and the simulation runner
+(:func:`MakeFeedforwardDiagram`, :func:`SimulateDiagram`), and the exceptions.  The thesis's
+robots are in :mod:`drake_stableinv.robots`, the tracking controllers in
+:mod:`drake_stableinv.control`, the chapters' experiments in :mod:`drake_stableinv.chapters`.
 """
 
 from drake_stableinv import trajectories
@@ -20,20 +24,27 @@ from drake_stableinv.inversion import (
     StableInverseResult,
     ZeroDynamicsReport,
 )
+from drake_stableinv.simulation import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
+from drake_stableinv.trajectories import Cycloidal, Quintic
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AnalyzeZeroDynamics",
     "ComputeStableInverse",
-    "ConvergenceError",
-    "NotHyperbolicError",
-    "PreviewWindowError",
-    "RelativeDegreeError",
-    "SolverUnavailableError",
     "StableInverseResult",
-    "StableInversionError",
     "ZeroDynamicsReport",
+    "Cycloidal",
+    "Quintic",
+    "MakeFeedforwardDiagram",
+    "SimulateDiagram",
+    "MaxTrackingError",
+    "StableInversionError",
+    "NotHyperbolicError",
+    "RelativeDegreeError",
+    "PreviewWindowError",
+    "ConvergenceError",
+    "SolverUnavailableError",
     "trajectories",
     "__version__",
 ]

@@ -4,12 +4,16 @@
 
     drake-stableinv run ROBOT [--set NAME=VALUE ...] [--reference JSON] [--gains JSON]
                               [--start-time T] [--json PATH|-] [--plot PATH.png] [--quiet]
+                              [robot flags]
     drake-stableinv demo [--json PATH|-] [--plot PATH.png] [--quiet]
+    drake-stableinv study ROBOT --samples N [options]
 
-``ROBOT`` is one of :data:`ROBOTS`.  Each robot's experiment module provides ``PARAMETERS`` (its
-frozen parameter dataclass), ``Run(params, reference_spec, gains, start_time, progress,
-plot_path, extra)`` returning the report dict, and ``ExtraArguments(parser)`` for its own flags.
-Errors are one line on stderr and a non-zero exit status, never a traceback.
+``ROBOT`` is one of :data:`ROBOTS`, each a subparser with its own flags.  A robot's chapter module
+(:mod:`drake_stableinv.chapters`) provides ``Options`` (a frozen dataclass: ``params``,
+``reference``, ``gains``, ``start_time`` and the robot's own settings), ``Run(options, progress)``,
+``Report(experiment)``, ``Plot(experiment)`` and, for the arms, ``Animate(experiment, meshcat)``;
+this module only parses, calls them and writes.  All argparse of the package is here.  Errors are
+one line on stderr and a non-zero exit status, never a traceback.
 """
 
 import argparse
@@ -22,16 +26,18 @@ import sys
 import numpy as np
 
 from drake_stableinv.exceptions import StableInversionError
-from drake_stableinv.report import Versions, WriteReport
+from drake_stableinv.report import Versions, WriteFigure, WriteReport
+from drake_stableinv.settings import LoadTyped
 
 __all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument"]
 
-#: Robot name -> experiment module.
+#: Robot name -> its chapter module.
 ROBOTS = {
     "flexible-joint": "drake_stableinv.chapters.ch5",
     "two-link": "drake_stableinv.chapters.ch6",
     "space-robot": "drake_stableinv.chapters.ch7",
 }
+_METHODS = ("auto", "sweep", "min_energy", "linear")
 
 
 class CliError(Exception):
@@ -44,7 +50,7 @@ def ApplySettings(params, settings):
     Parameters
     ----------
     params : dataclass instance
-        The robot's parameters (its ``PARAMETERS()``).
+        The robot's parameters (its chapter's ``Options().params``).
     settings : list of str or None
         The ``--set`` items, ``"NAME=VALUE"`` with ``NAME`` a field of ``params``.
 
@@ -133,48 +139,217 @@ def _Progress(quiet):
     return progress
 
 
-def _MakeParser(robot_modules):
+# --------------------------------------------------------------------------------------------
+# the parser
+# --------------------------------------------------------------------------------------------
+
+
+def _OutputFlags(parser):
+    parser.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    parser.add_argument("--plot", metavar="PATH.png", help="write the figure")
+    parser.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def _CommonRunFlags():
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override one parameter (thesis symbol); repeatable")
+    common.add_argument("--reference", metavar="JSON",
+                        help='reference output: {"profile", "t0", "tf", "y0", "yf"} or a JSON file')
+    common.add_argument("--gains", metavar="JSON", help="feedback gains (robot specific) as JSON")
+    common.add_argument("--start-time", type=float, default=None,
+                        help="simulation start time [s] (plant at rest)")
+    _OutputFlags(common)
+    return common
+
+
+def _MeshcatFlags(parser):
+    parser.add_argument("--meshcat", action="store_true",
+                        help="animate the simulated arm in Meshcat, served live on localhost "
+                        "(waits for Enter when stdin is a terminal)")
+    parser.add_argument("--meshcat-html", metavar="PATH", default=None,
+                        help="write the Meshcat animation as a static HTML file")
+
+
+def _TwoLinkFlags(parser):
+    parser.add_argument("--method", default="auto", choices=_METHODS,
+                        help="stable-inversion method (default auto: the sweep)")
+    parser.add_argument("--compare-methods", action="store_true",
+                        help="also invert by the other nonlinear method and report the difference")
+    parser.add_argument("--retune", action="store_true",
+                        help="tune the computed-torque gains for this run (slow: a few hundred "
+                        "simulations) instead of the stored ones")
+    parser.add_argument("--time-step", type=float, default=None, metavar="S",
+                        help="sample step of the inverse [s] (default 0.005)")
+    parser.add_argument("--no-replay", action="store_true",
+                        help="skip the open-loop replay of u_d")
+    _MeshcatFlags(parser)
+
+
+def _SpaceRobotFlags(parser):
+    parser.add_argument("--solver", choices=("snopt", "ipopt"), default="snopt",
+                        help="planning solver (default snopt)")
+    parser.add_argument("--terms", type=int, default=None, metavar="N",
+                        help="terms of the trajectory series (7.35) (default 3)")
+    parser.add_argument("--plan-only", action="store_true", help="stop after planning")
+    _MeshcatFlags(parser)
+
+
+_ROBOT_FLAGS = {"flexible-joint": None, "two-link": _TwoLinkFlags, "space-robot": _SpaceRobotFlags}
+_ROBOT_HELP = {
+    "flexible-joint": "Chapter 5: the flexible-joint robot on a wobbly platform",
+    "two-link": "Chapter 6: the two-link flexible arm against computed torque",
+    "space-robot": "Chapter 7: planning and tracking of the free-floating flexible space robot",
+}
+
+
+def _StudyParser(sub):
+    from drake_stableinv.studies.robustness import BACKENDS, STUDY_ROBOTS
+
+    p = sub.add_parser(
+        "study", help="closed-loop robustness to sampled parameter uncertainty",
+        description="Run N closed-loop simulations of ROBOT with its physical parameters sampled "
+                    "uniformly within +-spread of their nominal values; the controllers are "
+                    "designed on the nominal model.")
+    p.add_argument("robot", choices=sorted(STUDY_ROBOTS), help="which robot")
+    p.add_argument("--samples", type=int, required=True, help="number of sampled plants N")
+    p.add_argument("--spread", type=float, default=0.1,
+                   help="relative half-width of the uniform distribution (default 0.1: +-10%%)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
+    p.add_argument("--backend", choices=BACKENDS, default="serial",
+                   help="serial, a local process pool, or a Dask cluster (default serial)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask scheduler address (default with --backend dask: a LocalCluster)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes of the process pool / local Dask cluster (default: CPUs)")
+    p.add_argument("--parameters", metavar="NAMES",
+                   help="comma-separated parameters to sample (default: masses, stiffness, damping)")
+    p.add_argument("--start-time", type=float, default=None, help="simulation start [s]")
+    p.add_argument("--end-time", type=float, default=None, help="simulation end [s]")
+    p.add_argument("--accuracy", type=float, default=None, help="integrator accuracy")
+    p.add_argument("--method", choices=_METHODS, default=None,
+                   help="inversion method of the nominal inverse (default auto)")
+    p.add_argument("--no-nominal", action="store_true", help="skip the nominal plant's run")
+    p.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+
+
+def _MakeParser():
     parser = argparse.ArgumentParser(
         prog="drake-stableinv",
         description="Stable inversion of non-minimum-phase systems on Drake (thesis reproductions).",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="invert, simulate and report one robot of the thesis")
-    run.add_argument("robot", choices=sorted(ROBOTS), help="which robot")
-    run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                     help="override one parameter (thesis symbol); repeatable")
-    run.add_argument("--reference", metavar="JSON",
-                     help='reference output: {"profile", "t0", "tf", "y0", "yf"} or a JSON file')
-    run.add_argument("--gains", metavar="JSON", help="feedback gains (robot specific) as JSON")
-    run.add_argument("--start-time", type=float, default=None,
-                     help="simulation start time [s] (plant at rest)")
-    run.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
-    run.add_argument("--plot", metavar="PATH.png", help="write the figure")
-    run.add_argument("--quiet", action="store_true", help="no progress messages")
-    for mod in robot_modules.values():
-        if mod is not None and hasattr(mod, "ExtraArguments"):
-            mod.ExtraArguments(run)
+    robots = run.add_subparsers(dest="robot", required=True, metavar="ROBOT",
+                                title="robots", description=" | ".join(ROBOTS))
+    common = _CommonRunFlags()
+    for name in ROBOTS:
+        p = robots.add_parser(name, parents=[common], help=_ROBOT_HELP[name],
+                              description=_ROBOT_HELP[name])
+        if _ROBOT_FLAGS[name] is not None:
+            _ROBOT_FLAGS[name](p)
     demo = sub.add_parser("demo", help="linear stable inverse of a non-minimum-phase LTI system")
-    demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
-    demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
-    demo.add_argument("--quiet", action="store_true", help="no progress messages")
-    from drake_stableinv.studies.robustness import AddStudyParser
-
-    AddStudyParser(sub)
+    _OutputFlags(demo)
+    _StudyParser(sub)
     return parser
 
 
-def _LoadRobotModules():
-    mods = {}
-    for name, path in ROBOTS.items():
-        try:
-            mods[name] = importlib.import_module(path)
-        except ModuleNotFoundError as err:
-            if err.name is not None and err.name.startswith("drake_stableinv"):
-                mods[name] = None
-            else:
-                raise
-    return mods
+# --------------------------------------------------------------------------------------------
+# the commands
+# --------------------------------------------------------------------------------------------
+
+
+def _Options(chapter, args):
+    """The chapter's ``Options`` from the parsed flags."""
+    default = chapter.Options()
+    changes = {
+        "params": ApplySettings(default.params, args.set),
+        "reference": ParseJsonArgument(args.reference, "--reference"),
+        "gains": LoadTyped(type(default.gains), ParseJsonArgument(args.gains, "--gains"),
+                           name="--gains"),
+        "start_time": args.start_time,
+    }
+    if args.robot == "two-link":
+        changes.update(method=args.method, compare_methods=args.compare_methods,
+                       retune=args.retune, replay=not args.no_replay)
+        if args.time_step is not None:
+            changes["time_step"] = args.time_step
+    elif args.robot == "space-robot":
+        changes.update(solver=args.solver, plan_only=args.plan_only)
+        if args.terms is not None:
+            changes["terms"] = args.terms
+    return dataclasses.replace(default, **changes)
+
+
+def _Animate(chapter, exp, args, progress):
+    """``--meshcat`` / ``--meshcat-html``: the chapter's animation, served or recorded."""
+    from pydrake.geometry import Meshcat
+
+    from drake_stableinv.visualization import WriteStaticHtml
+
+    try:
+        meshcat = Meshcat()
+    except RuntimeError as err:
+        raise CliError(f"cannot start Meshcat: {err}") from err
+    chapter.Animate(exp, meshcat)
+    if args.meshcat_html:
+        progress(f"Meshcat animation written to {WriteStaticHtml(meshcat, args.meshcat_html)}")
+    if args.meshcat:
+        progress(f"Meshcat animation served at {meshcat.web_url()}")
+        if getattr(sys.stdin, "isatty", lambda: False)():
+            progress("press Enter to stop the Meshcat server")
+            try:
+                sys.stdin.readline()  # not input(): its prompt would go to stdout (--json -)
+            except KeyboardInterrupt:
+                pass
+        else:
+            progress("not waiting (stdin is not a terminal): the server stops when the program "
+                     "exits")
+    return meshcat
+
+
+def _RunRobot(args, progress):
+    chapter = importlib.import_module(ROBOTS[args.robot])
+    options = _Options(chapter, args)
+    exp = chapter.Run(options, progress)
+    report = chapter.Report(exp)
+    if getattr(args, "meshcat", False) or getattr(args, "meshcat_html", None):
+        _Animate(chapter, exp, args, progress)
+    if args.plot:
+        progress(f"figure written to {WriteFigure(chapter.Plot(exp), args.plot)}")
+    return report
+
+
+def _RunDemo(args, progress):
+    from drake_stableinv.chapters import demo
+
+    exp = demo.Run(progress)
+    report = demo.Report(exp)
+    if args.plot:
+        progress(f"figure written to {WriteFigure(demo.Plot(exp), args.plot)}")
+    return report
+
+
+def _RunStudy(args, progress):
+    from drake_stableinv.studies.robustness import RunStudyCommand
+
+    parameters = None
+    if args.parameters:
+        parameters = tuple(s.strip() for s in args.parameters.split(",") if s.strip())
+    return RunStudyCommand(
+        args.robot, samples=args.samples, spread=args.spread, seed=args.seed,
+        backend=args.backend, scheduler=args.scheduler, workers=args.workers,
+        parameters=parameters, start_time=args.start_time, end_time=args.end_time,
+        accuracy=args.accuracy, method=args.method, include_nominal=not args.no_nominal,
+        quiet=args.quiet)
+
+
+_SUMMARY = {
+    "run": ("robot", "zero_dynamics_eigenvalues", "inverse", "tracking", "baseline"),
+    "demo": ("robot", "zero_dynamics_eigenvalues", "inverse", "tracking", "baseline"),
+    "study": ("robot", "samples", "seed", "backend", "summary"),
+}
 
 
 def main(argv=None) -> int:
@@ -189,49 +364,25 @@ def main(argv=None) -> int:
     -------
     int
         Exit status: 0 on success, 2 for bad input or a failed inversion (one line on stderr),
-        130 when interrupted; ``study`` returns the study's own status.
+        130 when interrupted.
     """
-    mods = _LoadRobotModules()
-    parser = _MakeParser(mods)
-    args = parser.parse_args(argv)
-    if args.command == "study":
-        return args.handler(args)
+    args = _MakeParser().parse_args(argv)
+    progress = _Progress(args.quiet)
+    commands = {"run": _RunRobot, "demo": _RunDemo, "study": _RunStudy}
     try:
-        if args.command == "demo":
-            from drake_stableinv.chapters import demo
-
-            report = demo.Run(progress=_Progress(args.quiet), plot_path=args.plot)
-        else:
-            mod = mods[args.robot]
-            if mod is None:
-                raise CliError(f"robot {args.robot!r} is not available in this version")
-            params = ApplySettings(mod.PARAMETERS(), args.set)
-            report = mod.Run(
-                params=params,
-                reference_spec=ParseJsonArgument(args.reference, "--reference"),
-                gains=ParseJsonArgument(args.gains, "--gains"),
-                start_time=args.start_time,
-                progress=_Progress(args.quiet),
-                plot_path=args.plot,
-                extra=args,
-            )
+        report = commands[args.command](args, progress)
         report.setdefault("versions", Versions())
         if args.json:
             WriteReport(report, args.json)
         elif not args.quiet:
-            WriteReport(_Summary(report), "-")
+            WriteReport({k: report[k] for k in _SUMMARY[args.command] if k in report}, "-")
         return 0
-    except (CliError, StableInversionError, ValueError) as err:
+    except (CliError, StableInversionError, ValueError, OSError) as err:
         print(f"drake-stableinv: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("drake-stableinv: interrupted", file=sys.stderr)
         return 130
-
-
-def _Summary(report):
-    keys = ("robot", "zero_dynamics_eigenvalues", "inverse", "tracking", "baseline")
-    return {k: report[k] for k in keys if k in report}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -20,21 +20,17 @@ plays boolean tracks as discrete steps, so exactly one shape per link is visible
 spacecraft are single objects moved by keyframed transforms.
 
 The scene is planar (world ``z = 0``); by default the camera is Meshcat's 2D (orthographic,
-top-down) mode fitted to everything drawn.
-
-Command line: :func:`AddMeshcatArguments` adds ``--meshcat`` (serve the animation live on
-localhost) and ``--meshcat-html PATH`` (write a self-contained static HTML recording) to a parser;
-:func:`MaybeAnimate` does what they ask.
+top-down) mode fitted to everything drawn.  The command line's ``--meshcat`` and
+``--meshcat-html`` (:mod:`drake_stableinv.cli`) serve or record what a chapter's ``Animate`` draws.
 """
 
-import os
-import sys
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Box, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from drake_stableinv.report import WriteText
 from drake_stableinv.robots import space_robot as _space_robot
 from drake_stableinv.robots.flexible_arm import FlexibleArmParams, LinkPolylines
 
@@ -47,8 +43,6 @@ __all__ = [
     "SpaceRobotTipPathFromOutput",
     "AnimateArm",
     "WriteStaticHtml",
-    "AddMeshcatArguments",
-    "MaybeAnimate",
 ]
 
 #: Frame rate of the recordings [1/s].
@@ -576,92 +570,4 @@ def WriteStaticHtml(meshcat: Meshcat, path) -> str:
     str
         The absolute path written.
     """
-    path = os.path.abspath(os.fspath(path))
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, "w", encoding="utf-8") as f:
-        f.write(meshcat.StaticHtml())
-    return path
-
-
-# --------------------------------------------------------------------------------------------
-# Command line
-# --------------------------------------------------------------------------------------------
-
-
-def AddMeshcatArguments(parser):
-    """Add ``--meshcat`` and ``--meshcat-html PATH`` to an argparse parser.
-
-    Once: a second call on the same parser does nothing, so every experiment module may call it on
-    the shared ``run`` parser.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser or argument group
-    """
-    existing = set(parser._option_string_actions)  # noqa: SLF001 - argparse has no public query
-    if "--meshcat" not in existing:
-        parser.add_argument("--meshcat", action="store_true",
-                            help="animate the simulated arm in Meshcat, served live on localhost "
-                            "(waits for Enter when stdin is a terminal)")
-    if "--meshcat-html" not in existing:
-        parser.add_argument("--meshcat-html", metavar="PATH", default=None,
-                            help="write the Meshcat animation as a static HTML file")
-
-
-def MaybeAnimate(args, times, states, params, *, base_poses=None, desired_tip_path=None,
-                 progress=None, prefix: str = "stableinv", wait=None):
-    """Animate when ``args`` asks for it (``--meshcat`` / ``--meshcat-html``), else do nothing.
-
-    Parameters
-    ----------
-    args : argparse.Namespace or None
-        Read: ``meshcat`` (bool), ``meshcat_html`` (path or None); None or missing: off.
-    times, states, params, base_poses, desired_tip_path
-        As :func:`AnimateArm`.
-    progress : callable(str), optional
-        Where to report the URL / file written (default: stderr).
-    prefix : str
-    wait : bool, optional
-        With ``--meshcat``, block until Enter (or Ctrl-C / end of input) so a browser can
-        connect.  Default: when stdin is a terminal.
-
-    Returns
-    -------
-    pydrake.geometry.Meshcat or None
-        The meshcat (its server lives as long as the object), None when not asked.
-
-    Raises
-    ------
-    ValueError
-        Meshcat cannot start (e.g. no free port in 7000-7099), or bad inputs.
-    """
-    live = bool(getattr(args, "meshcat", False)) if args is not None else False
-    html = getattr(args, "meshcat_html", None) if args is not None else None
-    if not live and not html:
-        return None
-    if progress is None:
-        def progress(message):
-            print(f"[drake-stableinv] {message}", file=sys.stderr, flush=True)
-    try:
-        meshcat = Meshcat()
-    except RuntimeError as err:
-        raise ValueError(f"cannot start Meshcat: {err}") from err
-    AnimateArm(meshcat, times, states, params, base_poses=base_poses,
-               desired_tip_path=desired_tip_path, prefix=prefix)
-    if html:
-        written = WriteStaticHtml(meshcat, html)
-        progress(f"Meshcat animation written to {written}")
-    if live:
-        progress(f"Meshcat animation served at {meshcat.web_url()}")
-        if wait is None:
-            wait = bool(getattr(sys.stdin, "isatty", lambda: False)())
-        if wait:
-            progress("press Enter to stop the Meshcat server")
-            try:
-                sys.stdin.readline()  # not input(): its prompt would go to stdout (--json -)
-            except KeyboardInterrupt:
-                pass
-        else:
-            progress("not waiting (stdin is not a terminal): the server stops when the program "
-                     "exits")
-    return meshcat
+    return WriteText(path, meshcat.StaticHtml())

@@ -44,18 +44,18 @@ print("preview time (pre, post) for 1e-8:", zd.preview_time(1e-8))
 
 # %% [markdown]
 # ## Stable inverse, tracking and the Fig. 5.3 comparator
-# `RunExperiment` computes the nonlinear stable inverse (the Appendix-A sweep), simulates the PD
+# `ch5.Run` computes the nonlinear stable inverse (the Appendix-A sweep), simulates the PD
 # loop (5.40)-(5.41) from rest at t = 0.5 s, the same loop from `x_d(0.5)`, the
 # input/output-linearization comparator and the causal inverse.
 
 # %%
-exp = ch5.RunExperiment(comparator=True, causal=True, from_desired_state=not SHORT)
+exp = ch5.Run(ch5.Options(comparator=True, causal=True, from_desired_state=not SHORT))
 m = exp.inverse.Metrics()
 print(f"method {exp.inverse.method}, {exp.inverse.iterations} iterations, "
       f"{exp.inverse.runtime_s:.2f} s")
 print(f"peak |u_d| = {m.u_d_peak[0]:.4f} N m (thesis 7.440), L2 = {m.u_d_l2:.4f} (5.002)")
 print(f"pre-actuation {m.preactuation_s[0]:.3f} s (0.713), post-actuation {m.postactuation_s[0]:.3f} s (0.435)")
-report = ch5.MakeReport(exp)
+report = ch5.Report(exp)
 print("tracking from rest:", report["tracking"]["max_error"], "rad (DESIGN.md: 1.805e-3)")
 print("comparator:", report["baseline"]["max_error"], "rad")
 
@@ -63,13 +63,7 @@ print("comparator:", report["baseline"]["max_error"], "rad")
 # ## Figures 5.2 and 5.3
 
 # %%
-path = "ch5_figure.png"
-ch5.PlotExperiment(exp, path)
-img = plt.imread(path)
-fig, ax = plt.subplots(figsize=(8, 10))
-ax.imshow(img)
-ax.axis("off")
-plt.close(fig) if SHORT else plt.show()
+ch5.Plot(exp)
 
 # %% [markdown]
 # ## The causal inverse diverges at the rate of the unstable zeros

@@ -177,15 +177,15 @@ print(tables["note"])
 # ## The stable inverse of the thesis's move and Fig. 6.4
 #
 # The reference (Fig. 6.3, "a similar profile for link one"): cycloidal tip moves
-# `y1: 0 -> 45 deg`, `y2: 90 -> 30 deg` on `[1, 3] s`. `RunExperiment` analyses both end
+# `y1: 0 -> 45 deg`, `y2: 90 -> 30 deg` on `[1, 3] s`. `ch6.Run` analyses both end
 # equilibria, computes the stable inverse `(x_d, u_d)` of the nonlinear reference dynamics
 # (6.38)-(6.41) by the Appendix-A sweep, simulates the Approach II loop (Fig. 6.5) from rest at
 # `t = 0` and the computed-torque loop (6.71).
 
 # %%
-exp = ch6.RunExperiment(replay=not SHORT, baseline_tuned=not SHORT, progress=print)
+exp = ch6.Run(ch6.Options(replay=not SHORT, baseline_tuned=not SHORT), progress=print)
 inv = exp.inverse
-report = ch6.MakeReport(exp)
+report = ch6.Report(exp)
 metrics = inv.Metrics(num_samples=200001)
 print(f"method {inv.method}, {inv.iterations} iterations, history {np.array(inv.history)}")
 print(f"window [{inv.window[0]:.3f}, {inv.window[1]:.3f}] s, {inv.runtime_s:.2f} s wall")
@@ -302,13 +302,7 @@ assert min(base["improvement"]["same_gains"]) > 10
 # --plot`) is the same library function:
 
 # %%
-path = "ch6_figure.png"
-ch6.PlotExperiment(exp, path)
-img = plt.imread(path)
-fig, ax = plt.subplots(figsize=(9, 10))
-ax.imshow(img)
-ax.axis("off")
-show(fig)
+ch6.Plot(exp)
 
 # %% [markdown]
 # ## Meshcat animation (not in the short mode)
@@ -320,10 +314,6 @@ show(fig)
 if not SHORT:
     from pydrake.geometry import StartMeshcat
 
-    from drake_stableinv.visualization import AnimateArm, TipPath
-
     meshcat = StartMeshcat()
-    t_log = exp.log.times
-    desired = TipPath(arm, inv.x_d.vector_values(np.clip(t_log, *inv.window)))
-    AnimateArm(meshcat, t_log, exp.log.data["x"], arm, desired_tip_path=desired)
+    ch6.Animate(exp, meshcat)
     print("open", meshcat.web_url(), "and press play")

@@ -67,7 +67,12 @@ def _IsTemplate(obj):
 
 
 def _DefinedIn(obj, mod):
-    return getattr(obj, "__module__", None) == mod.__name__
+    """Defined in ``mod``, or in a private module of the package and re-exported by ``mod``
+    (then documented under the public name)."""
+    home = getattr(obj, "__module__", None) or ""
+    if home == mod.__name__:
+        return True
+    return home.startswith("drake_stableinv.") and any(p.startswith("_") for p in home.split("."))
 
 
 def _Sections(doc: str) -> dict:
@@ -226,7 +231,7 @@ def test_the_walk_finds_the_api(problems):
     for key in ("drake_stableinv.inversion.api:ComputeStableInverse",
                 "drake_stableinv.inversion.analysis:AnalyzeZeroDynamics",
                 "drake_stableinv.chapters.ch6:ThesisTables",
-                "drake_stableinv.chapters.ch6:TwoLinkGains.FromDict",
+                "drake_stableinv.chapters.ch6:TwoLinkGains.PdGains",
                 "drake_stableinv.robots.flexible_arm:FlexibleArmParams",
                 "drake_stableinv.visualization:AnimateArm"):
         assert key in problems, key

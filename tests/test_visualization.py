@@ -9,6 +9,7 @@ vertices).
 
 import argparse
 import base64
+import io
 import json
 import os
 import re
@@ -23,6 +24,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from drake_stableinv import cli
 from drake_stableinv.robots import space_robot
 from drake_stableinv.robots.flexible_arm import (
     FlexibleArm,
@@ -32,10 +34,8 @@ from drake_stableinv.robots.flexible_arm import (
     TipPositions,
 )
 from drake_stableinv.visualization import (
-    AddMeshcatArguments,
     AnimateArm,
     ArmGeometry,
-    MaybeAnimate,
     SpaceRobotTipPathFromOutput,
     TipPath,
     WriteStaticHtml,
@@ -237,20 +237,21 @@ def _HtmlPayload(html: str) -> bytes:
     return b"".join(base64.b64decode(c) for c in chunks)
 
 
-def test_static_html_and_command_line(simulation, tmp_path):
+def test_static_html_and_command_line(simulation, tmp_path, monkeypatch):
+    """``--meshcat-html`` / ``--meshcat`` of the command line (``cli._Animate``) on a chapter
+    whose ``Animate`` draws the simulated arm."""
     times, states = simulation
-    parser = argparse.ArgumentParser()
-    AddMeshcatArguments(parser)
-    AddMeshcatArguments(parser)  # shared parser: a second call is a no-op
+
+    class Chapter:
+        @staticmethod
+        def Animate(exp, meshcat):
+            AnimateArm(meshcat, exp[0], exp[1], PARAMS, desired_tip_path=_Desired(*exp))
+
     html = tmp_path / "sub" / "arm.html"
-    args = parser.parse_args(["--meshcat-html", str(html)])
-    assert args.meshcat is False
-    assert MaybeAnimate(parser.parse_args([]), times, states, PARAMS) is None
-    assert MaybeAnimate(None, times, states, PARAMS) is None
     messages = []
-    mc = MaybeAnimate(args, times, states, PARAMS, desired_tip_path=_Desired(times, states),
-                      progress=messages.append)
-    assert mc is not None and html.is_file()
+    args = argparse.Namespace(meshcat=False, meshcat_html=str(html))
+    assert cli._Animate(Chapter, (times, states), args, messages.append) is not None
+    assert html.is_file()
     assert messages == [f"Meshcat animation written to {html}"]
     text = html.read_text(encoding="utf-8")
     assert text.lstrip().startswith("<!DOCTYPE html>")
@@ -261,13 +262,15 @@ def test_static_html_and_command_line(simulation, tmp_path):
         assert path.encode() in payload, path
     assert b"/stableinv/link1/frame_00031" not in payload
     assert b".visible" in payload  # the per-frame visibility tracks of the animation
+    assert not list(html.parent.glob(".*.tmp"))  # the atomic write left no temporary file
     # Live: served on localhost, no waiting without a terminal.
-    live = parser.parse_args(["--meshcat"])
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
     messages.clear()
-    mc = MaybeAnimate(live, times[:11], states[:, :11], PARAMS, progress=messages.append,
-                      wait=False)
+    live = argparse.Namespace(meshcat=True, meshcat_html=None)
+    mc = cli._Animate(Chapter, (times[:11], states[:, :11]), live, messages.append)
     assert mc.web_url().startswith("http://localhost:")
     assert messages[0] == f"Meshcat animation served at {mc.web_url()}"
+    assert "not waiting" in messages[1]
     # WriteStaticHtml returns the absolute path.
     assert WriteStaticHtml(mc, tmp_path / "live.html") == str(tmp_path / "live.html")
 

@@ -1,6 +1,7 @@
 """Thesis Chapter 5 end to end: output tracking of the flexible-joint robot on a wobbly platform.
 
-The experiment behind ``drake-stableinv run flexible-joint`` and ``diagrams/flexible_joint_tracking.py``:
+The experiment behind ``drake-stableinv run flexible-joint``: :class:`Options` -> :func:`Run` ->
+:func:`Report` (the JSON report), :func:`Plot` (Figs. 5.2-5.3).
 
 1. Zero dynamics at the start equilibrium (Table 5.2, relative degree 2 (5.19)).
 2. Stable inverse ``(x_d, u_d)`` of the reference (5.34) (or another rest-to-rest move) on the
@@ -21,11 +22,9 @@ The experiment behind ``drake-stableinv run flexible-joint`` and ``diagrams/flex
    minimum-phase model with full-state feedback, simulated on the full plant
    (:mod:`drake_stableinv.baselines.io_linearization`).
 
-The PD loop is stiff (a closed-loop eigenvalue near ``-a_d (1/I_r + 1/I_p) = -3.3e4`` 1/s): it is
-integrated with Drake's implicit ``radau3`` integrator (error controlled, accuracy ``1e-6``: for
-the thesis case its maximum errors agree with explicit RK3 at accuracy ``1e-8`` to 5e-9 rad, at a
-fifth of the cost; at ``1e-5``, to 1.5e-8 rad).  The comparator is not stiff and uses
-``runge_kutta3``.
+The PD loop is stiff (a closed-loop eigenvalue near ``-a_d (1/I_r + 1/I_p)``): it is integrated
+with Drake's implicit ``radau3`` (error controlled, accuracy ``1e-6``); the comparator is not stiff
+and uses ``runge_kutta3``.
 """
 
 import dataclasses
@@ -60,11 +59,11 @@ from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram, Simula
 from drake_stableinv.trajectories import ReferenceFromSpec
 
 __all__ = [
-    "PARAMETERS",
-    "ROBOT",
-    "DEFAULT_START_TIME",
-    "SIMULATION_TAIL_S",
-    "COMPARATOR_NAME",
+    "Options",
+    "Run",
+    "Plot",
+    "Report",
+    "FlexibleJointExperiment",
     "FlexibleJointGains",
     "RestState",
     "MakeStartContext",
@@ -75,21 +74,16 @@ __all__ = [
     "CausalInverseResult",
     "CausalInverse",
     "GrowthRate",
-    "FlexibleJointExperiment",
-    "RunExperiment",
-    "MakeReport",
-    "PlotExperiment",
-    "Run",
+    "DEFAULT_START_TIME",
+    "SIMULATION_TAIL_S",
 ]
 
-#: The robot's parameter dataclass (the CLI's ``--set`` names are its fields).
-PARAMETERS = FlexibleJointParams
 ROBOT = "flexible-joint"
 #: Simulation start [s] (thesis Sec. 5.4.2: "Forward simulation starts from t = 0.5 second").
 DEFAULT_START_TIME = 0.5
 #: The simulation ends this long after the move, ``tf + 1 s`` (3 s for the thesis reference).
 SIMULATION_TAIL_S = 1.0
-COMPARATOR_NAME = (
+_COMPARATOR_NAME = (
     "input/output linearization of the reduced model theta_p = 0 (Freeman and Kokotovic), "
     "full-state feedback (thesis Sec. 5.4.2, Fig. 5.3)"
 )
@@ -134,38 +128,6 @@ class FlexibleJointGains:
                 raise ValueError(f"gain {name} must be finite, got {value!r}")
             object.__setattr__(self, name, float(value))
         object.__setattr__(self, "io_poles", IoLinearizationGains(self.io_poles).poles)
-
-    @classmethod
-    def FromDict(cls, d):
-        """The gains of the CLI's ``--gains`` object.
-
-        Parameters
-        ----------
-        d : dict or None
-            ``{"a_p": .., "a_d": .., "io_poles": [..]}``, every key optional (missing keys keep
-            the defaults; None gives all defaults).
-
-        Returns
-        -------
-        FlexibleJointGains
-
-        Raises
-        ------
-        ValueError
-            Not a dict, unknown keys (the message lists the valid ones), or bad values.
-        """
-        if d is None:
-            return cls()
-        if not isinstance(d, dict):
-            raise ValueError(f"--gains: expected a JSON object, got {type(d).__name__}")
-        valid = [f.name for f in dataclasses.fields(cls)]
-        unknown = sorted(set(d) - set(valid))
-        if unknown:
-            raise ValueError(f"--gains: unknown keys {unknown}; valid keys: {valid}")
-        try:
-            return cls(**d)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"--gains: {err}") from err
 
     def PdGains(self) -> PdGains:
         """The PD law (5.40) as :class:`drake_stableinv.control.tracking.PdGains`:
@@ -478,7 +440,7 @@ def GrowthRate(times, signal, t_from: float, t_to: float) -> float:
 
 @dataclass
 class FlexibleJointExperiment:
-    """Everything :func:`RunExperiment` computed (the report is :func:`MakeReport`).
+    """Everything :func:`Run` computed (the report is :func:`Report`).
 
     Attributes
     ----------
@@ -527,36 +489,23 @@ class FlexibleJointExperiment:
     accuracy: float
 
 
-def _NoProgress(message):
-    del message
+@dataclass(frozen=True)
+class Options:
+    """Everything a Chapter 5 run needs (defaults: the thesis's case, ``drake-stableinv run
+    flexible-joint`` without flags).
 
-
-def _CheckStable(eigenvalues, gains):
-    ev = np.asarray(eigenvalues, dtype=complex)
-    if np.max(ev.real) >= 0.0:
-        bad = ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in ev[ev.real >= 0.0])
-        raise ValueError(f"the closed loop with a_p = {gains.a_p:g}, a_d = {gains.a_d:g} is not "
-                         f"stable: eigenvalues {bad}")
-
-
-def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
-                  gains: FlexibleJointGains = FlexibleJointGains(),
-                  start_time: float = DEFAULT_START_TIME, *, method: str = "auto",
-                  tolerance: float = 1e-8, from_desired_state: bool = True,
-                  comparator: bool = True, causal: bool = True, accuracy: float = 1e-6,
-                  reference_spec: dict | None = None, progress=_NoProgress) -> FlexibleJointExperiment:
-    """Zero dynamics, stable inverse, closed-loop tracking, comparator, causal inverse.
-
-    Parameters
+    Attributes
     ----------
-    params : FlexibleJointParams, optional
-        Default: Table 5.1.
-    reference : Reference, optional
-        A rest-to-rest move of ``y = th_l - th_p``; default the thesis's (5.34).
+    params : FlexibleJointParams
+        The robot (Table 5.1; ``--set NAME=VALUE`` edits its fields).
+    reference : dict, Reference or None
+        The move of ``y = th_l - th_p`` [rad]: a ``--reference`` object (``{"profile": "thesis" |
+        "cycloidal" | "quintic", "t0", "tf", "y0", "yf"}``, missing keys from the thesis's
+        (5.34)), a :class:`~drake_stableinv.trajectories.Reference`, or None for (5.34).
     gains : FlexibleJointGains
-    start_time : float
-        [s]; the plant starts at rest there (the simulation ends ``SIMULATION_TAIL_S`` after
-        ``tf``).
+        PD (5.40)-(5.41) and the comparator's poles (``--gains``).
+    start_time : float or None
+        The plant starts at rest there [s]; None: :data:`DEFAULT_START_TIME` (``--start-time``).
     method : str
         Inversion method of :func:`drake_stableinv.ComputeStableInverse`.
     tolerance : float
@@ -569,9 +518,47 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
         Integrate the causal inverse (until it diverges).
     accuracy : float
         Integrator accuracy of the closed-loop simulations.
-    reference_spec : dict, optional
-        How the reference was given (for the report); default ``reference.to_dict()``.
-    progress : callable(str)
+    """
+
+    params: FlexibleJointParams = dataclasses.field(default_factory=FlexibleJointParams)
+    reference: object = None
+    gains: FlexibleJointGains = dataclasses.field(default_factory=FlexibleJointGains)
+    start_time: float | None = None
+    method: str = "auto"
+    tolerance: float = 1e-8
+    from_desired_state: bool = True
+    comparator: bool = True
+    causal: bool = True
+    accuracy: float = 1e-6
+
+
+def _CheckStable(eigenvalues, gains):
+    ev = np.asarray(eigenvalues, dtype=complex)
+    if np.max(ev.real) >= 0.0:
+        bad = ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in ev[ev.real >= 0.0])
+        raise ValueError(f"the closed loop with a_p = {gains.a_p:g}, a_d = {gains.a_d:g} is not "
+                         f"stable: eigenvalues {bad}")
+
+
+def _Reference(given):
+    """``(reference, spec)``: the move and how the report names it."""
+    thesis = ThesisReference()
+    if given is None:
+        return thesis, {**thesis.to_dict(), "profile": "thesis"}
+    if isinstance(given, dict):
+        reference = ReferenceFromSpec(given, default=thesis, thesis=thesis)
+        return reference, {**reference.to_dict(), "profile": given.get("profile", "thesis")}
+    return given, given.to_dict()
+
+
+def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:  # noqa: B008
+    """Zero dynamics, stable inverse, closed-loop tracking, comparator, causal inverse.
+
+    Parameters
+    ----------
+    options : Options
+    progress : callable(str), optional
+        Receives a line per step.
 
     Returns
     -------
@@ -580,19 +567,14 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
     Raises
     ------
     ValueError
-        Bad times, or an unstable closed loop (the message lists the unstable eigenvalues).
+        Bad options, or an unstable closed loop (the message lists the unstable eigenvalues).
     StableInversionError
         From the inversion (not hyperbolic, no relative degree, ...).
     """
-    if params is None:
-        params = FlexibleJointParams()
-    if reference is None:
-        reference = ThesisReference()
-        spec = {**reference.to_dict(), "profile": "thesis"}
-    else:
-        spec = reference.to_dict()
-    if reference_spec is not None:
-        spec = dict(reference_spec)
+    progress = progress or (lambda message: None)
+    params, gains, accuracy = options.params, options.gains, options.accuracy
+    reference, spec = _Reference(options.reference)
+    start_time = DEFAULT_START_TIME if options.start_time is None else options.start_time
     if reference.num_outputs != 1:
         raise ValueError(f"the flexible-joint robot has one output; the reference has "
                          f"{reference.num_outputs}")
@@ -614,7 +596,7 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
     lin = zd.linearization
     _CheckStable(np.linalg.eigvals(lin.A - lin.B @ gains.PdGains().StateGain()), gains)
     inverse = ComputeStableInverse(plant, reference, context=context, output_port_index="y",
-                                   method=method, tolerance=tolerance)
+                                   method=options.method, tolerance=options.tolerance)
     progress(f"stable inverse ({inverse.method}) on [{inverse.window[0]:.3f}, "
              f"{inverse.window[1]:.3f}] s in {inverse.runtime_s:.3f} s")
 
@@ -632,7 +614,7 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
     progress(f"tracking from rest at {start_time:g} s: max |y - y_d| = {err[0]:.4g} rad "
              f"({log.runtime_s:.2f} s)")
     log_d = None
-    if from_desired_state:
+    if options.from_desired_state:
         x0 = np.asarray(inverse.x_d.value(start_time), dtype=float).ravel()
         if start_time < inverse.window[0]:
             x0 = x_rest
@@ -642,7 +624,7 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
         progress(f"tracking from x_d({start_time:g}): max |y - y_d| = {err_d[0]:.3g} rad")
 
     comp_log, comp_ev, comp_note = None, None, None
-    if comparator:
+    if options.comparator:
         try:
             comp = MakeIoLinearizationDiagram(
                 FlexibleJointPlant(params), reference, t_start=min(start_time, reference.t0) - 0.1,
@@ -659,7 +641,7 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
             progress(f"comparator (I/O linearization): max |y - y_d| = {c_err[0]:.4g} rad")
 
     causal_res = None
-    if causal:
+    if options.causal:
         causal_res = CausalInverse(params, reference, t_start=min(start_time, reference.t0),
                                    t_end=end_time)
         if causal_res.diverged_at is not None:
@@ -679,7 +661,7 @@ def _Pairs(ev):
     return [[float(v.real), float(v.imag)] for v in np.asarray(ev, dtype=complex)]
 
 
-def MakeReport(exp: FlexibleJointExperiment) -> dict:
+def Report(exp: FlexibleJointExperiment) -> dict:
     """The report object of DESIGN.md section 3 (``versions`` is added by the caller).
 
     Beyond the contract's keys: ``gains``, ``relative_degree``, ``inverse.postactuation_s``
@@ -690,7 +672,7 @@ def MakeReport(exp: FlexibleJointExperiment) -> dict:
     Parameters
     ----------
     exp : FlexibleJointExperiment
-        From :func:`RunExperiment`.
+        From :func:`Run`.
 
     Returns
     -------
@@ -716,7 +698,7 @@ def MakeReport(exp: FlexibleJointExperiment) -> dict:
         tracking["max_error_from_desired_state"] = MaxTrackingError(
             exp.log_from_desired.times, exp.log_from_desired.data["y"], ref, exp.start_time
         )
-    baseline = {"name": COMPARATOR_NAME, "max_error": None, "poles": list(exp.gains.io_poles)}
+    baseline = {"name": _COMPARATOR_NAME, "max_error": None, "poles": list(exp.gains.io_poles)}
     if exp.comparator_log is not None:
         log = exp.comparator_log
         baseline["max_error"] = MaxTrackingError(log.times, log.data["y"], ref, exp.start_time)
@@ -753,8 +735,8 @@ def _FineSamples(window):
     return int(min(400001, max(20001, (window[1] - window[0]) / 1e-4 + 1)))
 
 
-def PlotExperiment(exp: FlexibleJointExperiment, path: str):
-    """Figures 5.2 and 5.3 and the causal inverse, written to a PNG file.
+def Plot(exp: FlexibleJointExperiment):
+    """Figures 5.2 and 5.3 and the causal inverse.
 
     Panels: ``y`` and ``y_d`` [rad] with the Fig. 5.3 comparator (I/O linearization); the
     tracking errors [rad]; Fig. 5.2's ``u_d`` [N m] with the pre- and post-actuation intervals
@@ -764,20 +746,21 @@ def PlotExperiment(exp: FlexibleJointExperiment, path: str):
     Parameters
     ----------
     exp : FlexibleJointExperiment
-        From :func:`RunExperiment`.
-    path : str or path-like
-        Output PNG file.
-    """
-    import matplotlib
+        From :func:`Run`.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Not attached to pyplot (save it with :func:`drake_stableinv.report.WriteFigure`).
+    """
+    from matplotlib.figure import Figure
 
     ref = exp.reference
     inv = exp.inverse
     fine = inv.Metrics(num_samples=_FineSamples(inv.window))
     pre, post = fine.preactuation_s[0], fine.postactuation_s[0]
-    fig, ax = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    fig = Figure(figsize=(8, 10))
+    ax = fig.subplots(4, 1, sharex=True)
     t = exp.log.times
     t_plot = np.linspace(min(exp.start_time, ref.t0 - pre - 0.2), exp.end_time, 3000)
     ax[0].plot(t_plot, ref.value(t_plot)[0], "k--", lw=1, label="y_d (5.34)")
@@ -824,50 +807,5 @@ def PlotExperiment(exp: FlexibleJointExperiment, path: str):
     ax[3].legend(loc="upper left", fontsize=8)
     ax[3].set_xlim(t_plot[0], t_plot[-1])
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def Run(params, reference_spec, gains, start_time, progress, plot_path, extra) -> dict:
-    """The ``drake-stableinv run flexible-joint`` contract (see :mod:`drake_stableinv.cli`).
-
-    Parameters
-    ----------
-    params : FlexibleJointParams
-    reference_spec : dict or None
-        ``{"profile": "thesis" | "cycloidal" | "quintic", "t0", "tf", "y0", "yf"}``; missing keys
-        from the thesis's reference (5.34).
-    gains : dict or None
-        ``{"a_p": .., "a_d": .., "io_poles": [..]}``.
-    start_time : float or None
-        Default 0.5 s.
-    progress : callable(str)
-    plot_path : str or None
-    extra : argparse.Namespace or None
-        Unused (no robot-specific flags).
-
-    Returns
-    -------
-    dict
-        The report (DESIGN.md section 3).
-    """
-    del extra
-    thesis = ThesisReference()
-    spec_in = {} if reference_spec is None else dict(reference_spec)
-    reference = ReferenceFromSpec(spec_in, default=thesis, thesis=thesis)
-    spec = reference.to_dict()
-    spec["profile"] = spec_in.get("profile", "thesis")
-    exp = RunExperiment(
-        params=params,
-        reference=reference,
-        gains=FlexibleJointGains.FromDict(gains),
-        start_time=DEFAULT_START_TIME if start_time is None else start_time,
-        method="auto",
-        reference_spec=spec,
-        progress=progress,
-    )
-    report = MakeReport(exp)
-    if plot_path:
-        PlotExperiment(exp, plot_path)
-        progress(f"figure written to {plot_path}")
-    return report
+    fig.set_dpi(110)  # the resolution of the saved figure
+    return fig

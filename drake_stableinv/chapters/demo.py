@@ -6,6 +6,7 @@ like ``exp(0.5 t)``.  The stable inverse of a cycloidal move of the output from 
 ``[0, 2]`` s starts acting before ``t0`` (pre-actuation) and replays the output exactly.
 """
 
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
@@ -15,7 +16,7 @@ from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.simulation import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
-__all__ = ["MakeDemoPlant", "Run"]
+__all__ = ["MakeDemoPlant", "DemoExperiment", "Run", "Report", "Plot"]
 
 
 def MakeDemoPlant() -> LinearSystem:
@@ -28,8 +29,33 @@ def MakeDemoPlant() -> LinearSystem:
     return plant
 
 
-def Run(progress=print, plot_path=None) -> dict:
-    """Analyse, invert, simulate the linear demo plant; return the report (``drake-stableinv demo``).
+@dataclass
+class DemoExperiment:
+    """Everything :func:`Run` computed.
+
+    Attributes
+    ----------
+    plant : LinearSystem
+    reference : Cycloidal
+    zero_dynamics : ZeroDynamicsReport
+    inverse : StableInverseResult
+    log : SimulationLog
+        The open-loop replay of ``u_d`` from ``x_d(t_a)``.
+    causal_times, causal_u : (N,) ndarray
+        The causal inverse from rest (forward Euler) [s], and its input.
+    """
+
+    plant: LinearSystem
+    reference: Cycloidal
+    zero_dynamics: object
+    inverse: object
+    log: object
+    causal_times: np.ndarray
+    causal_u: np.ndarray
+
+
+def Run(progress=None) -> DemoExperiment:
+    """Analyse, invert and replay the linear demo plant (``drake-stableinv demo``).
 
     The plant ``10 (s^2 - s + 4) / ((s^2 + 0.4 s + 9)(s^2 + 0.6 s + 25))`` (non-minimum phase),
     a cycloidal move ``0 -> 1`` on ``[0, 2]`` s, the open-loop replay of ``u_d`` from ``x_d(t_a)``
@@ -37,16 +63,14 @@ def Run(progress=print, plot_path=None) -> dict:
 
     Parameters
     ----------
-    progress : callable(str)
+    progress : callable(str), optional
         Receives progress messages.
-    plot_path : str, optional
-        Where to write the figure (PNG); none when None.
 
     Returns
     -------
-    dict
-        The report (DESIGN.md section 3 keys).
+    DemoExperiment
     """
+    progress = progress or (lambda message: None)
     plant = MakeDemoPlant()
     ref = Cycloidal(0.0, 2.0, [0.0], [1.0])
     zd = AnalyzeZeroDynamics(plant, plant.CreateDefaultContext())
@@ -62,24 +86,36 @@ def Run(progress=print, plot_path=None) -> dict:
     progress(f"replay: max |y - y_d| = {err[0]:.3g}")
     # Classical causal inverse: the same reference dynamics integrated forward from rest at t0.
     nf = zd.normal_form
-    causal_growth = float(np.max(zd.eigenvalues.real))
-    lin = plant
-    A = lin.A()
+    A = plant.A()
     t = np.linspace(0.0, 6.0, 601)
     x = np.zeros(A.shape[0])
     W = ref.Derivatives(t, 2)
     u_causal = np.zeros(t.size)
-    xs = []
     for i in range(t.size):
         xi = np.array([W[0, 0, i], W[1, 0, i]])
         eta = nf.N.T @ x
         x = nf.P @ xi + nf.N @ eta
         u_causal[i] = nf.Input(x[:, None], W[2:3, 0, i : i + 1])[0, 0]
-        xs.append(x)
         if i + 1 < t.size:
             h = t[i + 1] - t[i]
-            x = x + h * (A @ x + lin.B()[:, 0] * u_causal[i])
-    metrics = result.Metrics()
+            x = x + h * (A @ x + plant.B()[:, 0] * u_causal[i])
+    return DemoExperiment(plant, ref, zd, result, log, t, u_causal)
+
+
+def Report(exp: DemoExperiment) -> dict:
+    """The report object of DESIGN.md section 3 (``versions`` is added by the caller).
+
+    Parameters
+    ----------
+    exp : DemoExperiment
+
+    Returns
+    -------
+    dict
+    """
+    ref, result, zd, log = exp.reference, exp.inverse, exp.zero_dynamics, exp.log
+    A = exp.plant.A()
+    err = MaxTrackingError(log.times, log.data["y"], ref)
     report = {
         "robot": "linear-demo",
         "parameters": {"numerator": [10.0, -10.0, 40.0], "denominator": list(
@@ -89,34 +125,42 @@ def Run(progress=print, plot_path=None) -> dict:
         "open_loop_eigenvalues": [[float(v.real), float(v.imag)] for v in np.linalg.eigvals(A)],
         "closed_loop_eigenvalues": [[float(v.real), float(v.imag)] for v in np.linalg.eigvals(A)],
         "inverse": result.ReportDict(),
-        "tracking": {"start_time": t_a, "max_error": err, "runtime_s": log.runtime_s},
+        "tracking": {"start_time": result.window[0], "max_error": err,
+                     "runtime_s": log.runtime_s},
         "baseline": {
             "name": "causal inverse from rest (Euler, diverges)",
-            "growth_rate_per_s": causal_growth,
-            "max_abs_u": float(np.max(np.abs(u_causal))),
+            "growth_rate_per_s": float(np.max(zd.eigenvalues.real)),
+            "max_abs_u": float(np.max(np.abs(exp.causal_u))),
         },
     }
-    report["inverse"]["preactuation_s"] = metrics.preactuation_s
-    if plot_path:
-        _Plot(plot_path, result, log, ref, t, u_causal)
-        progress(f"figure written to {plot_path}")
+    report["inverse"]["preactuation_s"] = result.Metrics().preactuation_s
     return report
 
 
-def _Plot(path, result, log, ref, t_causal, u_causal):
-    import matplotlib
+def Plot(exp: DemoExperiment):
+    """The replayed output against ``y_d``, and ``u_d`` against the diverging causal inverse.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Parameters
+    ----------
+    exp : DemoExperiment
 
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.figure import Figure
+
+    ref, result, log = exp.reference, exp.inverse, exp.log
     t = np.linspace(ref.t0 - 6.0, ref.tf + 4.0, 4000)
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    fig = Figure(figsize=(7, 5))
+    ax = fig.subplots(2, 1, sharex=True)
     ax[0].plot(log.times, log.data["y"][0], label="y (replay of u_d)")
     ax[0].plot(t, ref.value(t)[0], "--", label="y_d")
     ax[0].set_ylabel("output")
     ax[0].legend()
     ax[1].plot(t, result.u_d.vector_values(np.clip(t, *result.window))[0], label="stable inverse u_d")
-    ax[1].plot(t_causal, np.clip(u_causal, -50, 50), ":", label="causal inverse (clipped)")
+    ax[1].plot(exp.causal_times, np.clip(exp.causal_u, -50, 50), ":",
+               label="causal inverse (clipped)")
     ax[1].axvline(ref.t0, color="k", lw=0.5)
     ax[1].axvline(ref.tf, color="k", lw=0.5)
     ax[1].set_ylabel("input")
@@ -125,5 +169,5 @@ def _Plot(path, result, log, ref, t_causal, u_causal):
     ax[1].legend()
     fig.suptitle("Stable inversion of a non-minimum-phase LTI system")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.set_dpi(110)  # the resolution of the saved figure
+    return fig

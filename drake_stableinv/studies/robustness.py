@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from drake_stableinv.report import Versions, WriteReport
+from drake_stableinv.report import Versions
 from drake_stableinv.simulation import MaxTrackingError, SimulationLog
 
 __all__ = [
@@ -55,8 +55,7 @@ __all__ = [
     "StudyResult",
     "RunStudy",
     "Summarize",
-    "AddStudyParser",
-    "RunStudyCli",
+    "RunStudyCommand",
     "SimulateTracking",
 ]
 
@@ -899,123 +898,91 @@ def RunStudy(case, *, samples: int, spread: float = 0.1, seed: int = 0, backend:
 # --------------------------------------------------------------------------------------------
 
 
-def AddStudyParser(subparsers):
-    """Add ``study`` to the ``drake-stableinv`` sub-commands (``subparsers`` of argparse)::
-
-        drake-stableinv study ROBOT --samples N [--spread 0.1] [--seed S]
-                              [--backend serial|process|dask] [--scheduler ADDRESS]
-                              [--workers K] [--parameters a,b,...] [--start-time T]
-                              [--end-time T] [--accuracy A] [--method M] [--no-nominal]
-                              [--json PATH|-] [--quiet]
-
-    The parser's ``handler`` default is :func:`RunStudyCli`.
+def RunStudyCommand(robot: str, *, samples: int, spread: float = 0.1, seed: int = 0,
+                    backend: str = "serial", scheduler: str | None = None,
+                    workers: int | None = None, parameters: tuple | None = None,
+                    start_time: float | None = None, end_time: float | None = None,
+                    accuracy: float | None = None, method: str | None = None,
+                    include_nominal: bool = True, quiet: bool = False) -> dict:
+    """``drake-stableinv study``: run a study and return its report (with ``versions``).
 
     Parameters
     ----------
-    subparsers : argparse action of ``add_subparsers()``
+    robot : str
+        One of :data:`STUDY_ROBOTS`.
+    samples : int
+        Sampled plants, ``>= 1``.
+    spread : float
+        Relative half-width of the uniform distribution.
+    seed : int
+        Seed of the samples.
+    backend : str
+        One of :data:`BACKENDS`.
+    scheduler : str or None
+        Dask scheduler address (``backend="dask"`` only; default a LocalCluster).
+    workers : int or None
+        Processes of the process pool / local Dask cluster (default: CPUs).
+    parameters : tuple of str or None
+        Parameters to sample (default: the case's).
+    start_time, end_time, accuracy : float or None
+        Simulation span [s] and integrator accuracy (default: the case's).
+    method : str or None
+        Inversion method of the nominal inverse.
+    include_nominal : bool
+        Also run the nominal plant.
+    quiet : bool
+        No progress messages on stderr.
 
     Returns
     -------
-    argparse.ArgumentParser
-        The ``study`` parser.
+    dict
+        The report (:meth:`StudyResult.ToReport` and ``versions``).
+
+    Raises
+    ------
+    ValueError
+        Bad arguments.
     """
-    p = subparsers.add_parser(
-        "study", help="closed-loop robustness to sampled parameter uncertainty",
-        description="Run N closed-loop simulations of ROBOT with its physical parameters sampled "
-                    "uniformly within +-spread of their nominal values; the controllers are "
-                    "designed on the nominal model.")
-    p.add_argument("robot", choices=sorted(STUDY_ROBOTS), help="which robot")
-    p.add_argument("--samples", type=int, required=True, help="number of sampled plants N")
-    p.add_argument("--spread", type=float, default=0.1,
-                   help="relative half-width of the uniform distribution (default 0.1: +-10%%)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
-    p.add_argument("--backend", choices=BACKENDS, default="serial",
-                   help="serial, a local process pool, or a Dask cluster (default serial)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="dask scheduler address (default with --backend dask: a LocalCluster)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes of the process pool / local Dask cluster (default: CPUs)")
-    p.add_argument("--parameters", metavar="NAMES",
-                   help="comma-separated parameters to sample (default: masses, stiffness, damping)")
-    p.add_argument("--start-time", type=float, default=None, help="simulation start [s]")
-    p.add_argument("--end-time", type=float, default=None, help="simulation end [s]")
-    p.add_argument("--accuracy", type=float, default=None, help="integrator accuracy")
-    p.add_argument("--method", choices=("auto", "linear", "sweep", "min_energy"), default=None,
-                   help="inversion method of the nominal inverse (default auto)")
-    p.add_argument("--no-nominal", action="store_true", help="skip the nominal plant's run")
-    p.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
-    p.add_argument("--quiet", action="store_true", help="no progress messages")
-    p.set_defaults(handler=RunStudyCli)
-    return p
-
-
-def RunStudyCli(args) -> int:
-    """Run ``drake-stableinv study`` for parsed ``args`` (errors: one line on stderr, status 2).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed by the parser of :func:`AddStudyParser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
-    try:
-        if args.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {args.samples}")
-        settings = {"start_time": args.start_time, "end_time": args.end_time,
-                    "method": args.method}
-        if args.accuracy is not None:
-            if not (np.isfinite(args.accuracy) and args.accuracy > 0):
-                raise ValueError(f"--accuracy must be > 0, got {args.accuracy}")
-            settings["accuracy"] = args.accuracy
-        if args.parameters:
-            settings["parameters"] = tuple(s.strip() for s in args.parameters.split(",")
-                                           if s.strip())
-        case = MakeStudyCase(args.robot, **settings)
-        if args.scheduler and args.backend != "dask":
-            raise ValueError("--scheduler needs --backend dask")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        progress = None if args.quiet else ProgressPrinter(f"study {args.robot}")
-        if not args.quiet:
-            print(f"[drake-stableinv] study {args.robot}: nominal inverse and {args.samples} "
-                  f"samples ({args.backend})", file=sys.stderr, flush=True)
-        client, cluster = None, None
-        if args.backend == "dask":
-            try:
-                from dask.distributed import Client, LocalCluster
-            except ImportError as err:
-                raise ValueError("--backend dask needs dask.distributed: pip install "
-                                 "'drake-stableinv[distributed]'") from err
-            if args.scheduler:
-                client = Client(args.scheduler)
-            else:
-                cluster = LocalCluster(n_workers=args.workers or os.cpu_count() or 1,
-                                       threads_per_worker=1, dashboard_address=None)
-                client = Client(cluster)
+    if samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {samples}")
+    settings = {"start_time": start_time, "end_time": end_time, "method": method}
+    if accuracy is not None:
+        if not (np.isfinite(accuracy) and accuracy > 0):
+            raise ValueError(f"--accuracy must be > 0, got {accuracy}")
+        settings["accuracy"] = accuracy
+    if parameters:
+        settings["parameters"] = tuple(parameters)
+    case = MakeStudyCase(robot, **settings)
+    if scheduler and backend != "dask":
+        raise ValueError("--scheduler needs --backend dask")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    progress = None if quiet else ProgressPrinter(f"study {robot}")
+    if not quiet:
+        print(f"[drake-stableinv] study {robot}: nominal inverse and {samples} "
+              f"samples ({backend})", file=sys.stderr, flush=True)
+    client, cluster = None, None
+    if backend == "dask":
         try:
-            result = RunStudy(case, samples=args.samples, spread=args.spread, seed=args.seed,
-                              backend=args.backend, client=client, workers=args.workers,
-                              include_nominal=not args.no_nominal, progress=progress)
-        finally:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
-        report = result.ToReport()
-        report["versions"] = Versions()
-        if args.json:
-            WriteReport(report, args.json)
-        elif not args.quiet:
-            WriteReport({k: report[k] for k in ("robot", "samples", "seed", "backend", "summary")},
-                        "-")
-        return 0
-    except (ValueError, OSError) as err:
-        print(f"drake-stableinv: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("drake-stableinv: interrupted", file=sys.stderr)
-        return 130
+            from dask.distributed import Client, LocalCluster
+        except ImportError as err:
+            raise ValueError("--backend dask needs dask.distributed: pip install "
+                             "'drake-stableinv[distributed]'") from err
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, dashboard_address=None)
+            client = Client(cluster)
+    try:
+        result = RunStudy(case, samples=samples, spread=spread, seed=seed, backend=backend,
+                          client=client, workers=workers, include_nominal=include_nominal,
+                          progress=progress)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    report = result.ToReport()
+    report["versions"] = Versions()
+    return report

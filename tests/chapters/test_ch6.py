@@ -12,7 +12,6 @@ import json
 import os
 import pathlib
 import re
-import types
 
 import numpy as np
 import pytest
@@ -39,6 +38,7 @@ from drake_stableinv.robots.flexible_arm import (
     MassMatrix,
     TwoLinkParams,
 )
+from drake_stableinv.settings import LoadTyped
 from drake_stableinv.simulation import SimulateDiagram
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -264,10 +264,14 @@ def test_online_and_precomputed_computed_torque_agree():
 # ---------------------------------------------------------------------------------------------
 
 
+def _LoadGains(d):
+    return LoadTyped(tl.TwoLinkGains, d, name="--gains")
+
+
 def test_gains_parsing():
-    g = tl.TwoLinkGains.FromDict(None)
+    g = _LoadGains(None)
     assert g.Kp == ((0.5, 0.0), (0.0, 0.375)) and g.Kd == g.Kp
-    g = tl.TwoLinkGains.FromDict({"Kp": [1, 2], "Kd": 0.5, "ct_Kp": [[1, 0.1], [0, 2]]})
+    g = _LoadGains({"Kp": [1, 2], "Kd": 0.5, "ct_Kp": [[1, 0.1], [0, 2]]})
     assert g.Kp == ((1.0, 0.0), (0.0, 2.0))
     assert g.Kd == ((0.5, 0.0), (0.0, 0.5))
     assert g.ct_Kp == ((1.0, 0.1), (0.0, 2.0))
@@ -278,44 +282,45 @@ def test_gains_parsing():
     assert not np.any(K[:, 2:6]) and not np.any(K[:, 8:])
     assert json.loads(json.dumps(g.to_dict()))["Kp"] == [[1.0, 0.0], [0.0, 2.0]]
     with pytest.raises(ValueError, match=r"unknown keys \['kp'\]; valid keys"):
-        tl.TwoLinkGains.FromDict({"kp": [1, 1]})
+        _LoadGains({"kp": [1, 1]})
     with pytest.raises(ValueError, match="Kd"):
-        tl.TwoLinkGains.FromDict({"Kd": [1, 2, 3]})
+        _LoadGains({"Kd": [1, 2, 3]})
     with pytest.raises(ValueError, match="finite"):
-        tl.TwoLinkGains.FromDict({"Kp": [float("inf"), 1]})
+        _LoadGains({"Kp": [float("inf"), 1]})
     with pytest.raises(ValueError, match="must be"):
-        tl.TwoLinkGains.FromDict({"Kp": "high"})
+        _LoadGains({"Kp": "high"})
 
 
 def test_run_passes_the_cli_arguments(monkeypatch):
-    seen = {}
+    seen = []
 
-    def fake_run_experiment(**kwargs):
-        seen.update(kwargs)
+    def fake_run(options, progress):
+        seen.append(options)
         return "experiment"
 
-    monkeypatch.setattr(tl, "RunExperiment", fake_run_experiment)
-    monkeypatch.setattr(tl, "MakeReport", lambda exp: {"robot": "two-link", "exp": exp})
-    extra = types.SimpleNamespace(two_link_method="min_energy", two_link_compare_methods=True,
-                                  two_link_retune=False, two_link_no_replay=True,
-                                  two_link_time_step=0.01)
-    report = tl.Run(TwoLinkParams(EI2=0.5), {"profile": "quintic", "tf": 4.0},
-                    {"Kp": [1.0, 0.5]}, None, print, None, extra)
-    assert report["exp"] == "experiment" and report["runtime_s"] >= 0
-    assert seen["params"] == TwoLinkParams(EI2=0.5)
-    assert seen["start_time"] == 0.0
-    assert seen["gains"].Kp == ((1.0, 0.0), (0.0, 0.5))
-    assert seen["gains"].Kd == tl.THESIS_GAINS["Kd"]
-    assert seen["method"] == "min_energy" and seen["compare_methods"] and not seen["replay"]
-    assert seen["time_step"] == 0.01
-    ref = seen["reference"]
+    monkeypatch.setattr(tl, "Run", fake_run)
+    monkeypatch.setattr(tl, "Report", lambda exp: {"robot": "two-link", "exp": exp})
+    assert cli.main(["run", "two-link", "--quiet", "--set", "EI2=0.5", "--reference",
+                     '{"profile": "quintic", "tf": 4.0}', "--gains", '{"Kp": [1.0, 0.5]}',
+                     "--method", "min_energy", "--compare-methods", "--no-replay",
+                     "--time-step", "0.01"]) == 0
+    options = seen[-1]
+    assert options.params == TwoLinkParams(EI2=0.5)
+    assert options.start_time is None
+    assert options.gains.Kp == ((1.0, 0.0), (0.0, 0.5))
+    assert options.gains.Kd == tl.THESIS_GAINS["Kd"]
+    assert options.method == "min_energy" and options.compare_methods and not options.replay
+    assert options.time_step == 0.01 and not options.retune
+    ref, spec = tl._Reference(options.reference)
     assert type(ref).__name__ == "Quintic" and (ref.t0, ref.tf) == (1.0, 4.0)
     np.testing.assert_allclose(ref.yf, [np.pi / 4, np.pi / 6])
-    assert seen["reference_spec"]["profile"] == "quintic"
-    tl.Run(TwoLinkParams(), None, None, 0.25, print, None, None)
-    assert seen["start_time"] == 0.25 and seen["method"] == "auto" and seen["replay"]
-    assert seen["time_step"] == tl.INVERSE_TIME_STEP
-    assert seen["reference_spec"] == {**tl.DefaultReference().to_dict(), "profile": "thesis"}
+    assert spec["profile"] == "quintic"
+    assert cli.main(["run", "two-link", "--quiet", "--start-time", "0.25"]) == 0
+    options = seen[-1]
+    assert options.start_time == 0.25 and options.method == "auto" and options.replay
+    assert options.time_step == tl.INVERSE_TIME_STEP
+    assert tl._Reference(options.reference)[1] == {**tl.DefaultReference().to_dict(),
+                                                   "profile": "thesis"}
 
 
 @pytest.mark.parametrize(
@@ -328,7 +333,7 @@ def test_run_passes_the_cli_arguments(monkeypatch):
         (["--set", "alpha_d=0"], "not hyperbolic"),
         (["--reference", '{"y0": [0]}'], "2 entries"),
         (["--start-time", "20"], "start_time"),
-        (["--two-link-time-step", "-1"], "time_step must be positive"),
+        (["--time-step", "-1"], "time_step must be positive"),
     ],
 )
 def test_cli_errors_are_one_line(argv, needle, capsys):
@@ -479,19 +484,16 @@ def _load_script():
     return mod
 
 
-def test_diagram_script_short(tmp_path, capsys):
+def test_diagram_script(tmp_path, capsys):
     mod = _load_script()
     path, png = tmp_path / "r.json", tmp_path / "fig.png"
-    assert mod.main(["--short", "--json", str(path), "--plot", str(png)]) == 0
-    # the figure of Figs. 6.4, 6.6 and 6.7 (PlotExperiment)
-    assert png.stat().st_size > 20_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert mod.main(["--json", str(path), "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = json.loads(path.read_text())
-    assert r["robot"] == "two-link" and "tuned" not in r["baseline"]
-    assert "replay_max_error" not in r["inverse"]
     if "sweep" in METHODS:
-        np.testing.assert_allclose(r["tracking"]["max_error"], TRACKING_FROM_REST, rtol=0.1)
-    np.testing.assert_allclose(r["baseline"]["max_error_deg"], CT_THESIS_GAINS_DEG, rtol=0.1)
-    assert "[two_link_tip_tracking]" in capsys.readouterr().err
+        assert r["method"] == "sweep"
+        np.testing.assert_allclose(r["max_error"], TRACKING_FROM_REST, rtol=0.1)
+    assert "max tip error" in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,7 +557,7 @@ def test_tuned_gains_are_a_local_optimum():
 def test_cli_gains_and_start_time_change_the_run(tmp_path):
     path = tmp_path / "r.json"
     rc = cli.main(["run", "two-link", "--gains", '{"Kp": [1.0, 0.75], "Kd": [1.0, 0.75]}',
-                   "--start-time", "-2", "--two-link-no-replay", "--json", str(path), "--quiet"])
+                   "--start-time", "-2", "--no-replay", "--json", str(path), "--quiet"])
     assert rc == 0
     r = json.loads(path.read_text())
     assert r["tracking"]["start_time"] == -2.0
@@ -563,7 +565,7 @@ def test_cli_gains_and_start_time_change_the_run(tmp_path):
     # Starting earlier truncates less of the pre-actuation: a smaller error than from t = 0.
     assert max(r["tracking"]["max_error"]) < 0.5 * min(TRACKING_FROM_REST)
     cl = _complex(r["closed_loop_eigenvalues"])
-    K = tl.TwoLinkGains.FromDict({"Kp": [1.0, 0.75], "Kd": [1.0, 0.75]}).StateGain()
+    K = _LoadGains({"Kp": [1.0, 0.75], "Kd": [1.0, 0.75]}).StateGain()
     _assert_same_spectrum(cl, tl.ClosedLoopEigenvalues(ARM, Y_EQ, K), 1e-9)
     # the inverse does not depend on the gains (Approach II)
     np.testing.assert_allclose(r["inverse"]["u_d_peak"], U_D_PEAK, rtol=2e-4)

@@ -81,12 +81,12 @@ def test_report_numbers(thesis_run):
 def test_options_reach_the_experiment(monkeypatch, tmp_path):
     seen = {}
 
-    def fake_run_experiment(**kwargs):
-        seen.update(kwargs)
+    def fake_run(options, progress):
+        seen["options"] = options
         return "experiment"
 
-    monkeypatch.setattr(fj, "RunExperiment", fake_run_experiment)
-    monkeypatch.setattr(fj, "MakeReport", lambda exp: {"robot": "flexible-joint", "exp": exp})
+    monkeypatch.setattr(fj, "Run", fake_run)
+    monkeypatch.setattr(fj, "Report", lambda exp: {"robot": "flexible-joint", "exp": exp})
     path = tmp_path / "r.json"
     rc = cli.main([
         "run", "flexible-joint", "--quiet", "--json", str(path),
@@ -96,16 +96,19 @@ def test_options_reach_the_experiment(monkeypatch, tmp_path):
         "--start-time", "0.25",
     ])
     assert rc == 0
-    assert seen["params"] == dataclasses.replace(FlexibleJointParams(), k2=3000.0, b3=0.05)
-    ref = seen["reference"]
-    assert type(ref).__name__ == "Quintic"
-    assert (ref.t0, ref.tf, list(ref.y0), list(ref.yf)) == (1.0, 2.5, [0.0], [1.0])
-    assert seen["reference_spec"] == {"profile": "quintic", "t0": 1.0, "tf": 2.5, "y0": [0.0],
-                                      "yf": [1.0]}
-    assert seen["gains"] == fj.FlexibleJointGains(a_p=20000.0, a_d=1200.0)
-    assert seen["start_time"] == 0.25 and seen["method"] == "auto"
+    options = seen["options"]
+    assert isinstance(options, fj.Options)
+    assert options.params == dataclasses.replace(FlexibleJointParams(), k2=3000.0, b3=0.05)
+    assert options.reference == {"profile": "quintic", "tf": 2.5, "yf": [1.0]}
+    assert options.gains == fj.FlexibleJointGains(a_p=20000.0, a_d=1200.0)
+    assert options.start_time == 0.25 and options.method == "auto"
     report = json.loads(path.read_text())
     assert report["exp"] == "experiment" and "versions" in report
+    # the --reference object becomes the move and the report's spec (missing keys: (5.34))
+    ref, spec = fj._Reference(options.reference)
+    assert type(ref).__name__ == "Quintic"
+    assert (ref.t0, ref.tf, list(ref.y0), list(ref.yf)) == (1.0, 2.5, [0.0], [1.0])
+    assert spec == {"profile": "quintic", "t0": 1.0, "tf": 2.5, "y0": [0.0], "yf": [1.0]}
 
 
 @pytest.mark.parametrize(
@@ -133,18 +136,17 @@ def test_errors_are_one_line(capsys, argv, needle):
     assert lines[0].startswith("drake-stableinv: error:") and needle in lines[0]
 
 
-def test_diagram_script_short_mode(tmp_path):
+def test_diagram_script(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location(
         "flexible_joint_tracking", ROOT / "diagrams" / "flexible_joint_tracking.py"
     )
     script = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(script)
-    path = tmp_path / "short.json"
-    assert script.main(["--short", "--json", str(path)]) == 0
+    path, png = tmp_path / "numbers.json", tmp_path / "fig.png"
+    assert script.main(["--accuracy", "1e-5", "--json", str(path), "--plot", str(png)]) == 0
     r = json.loads(path.read_text())
-    assert r["robot"] == "flexible-joint" and "versions" in r
-    assert r["tracking"]["accuracy"] == 1e-5
-    assert "max_error_from_desired_state" not in r["tracking"] and "causal_inverse" not in r
-    if r["inverse"]["method"] in NONLINEAR:
-        assert abs(r["tracking"]["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
-    assert 2e-3 < r["baseline"]["max_error"][0] < 5e-3
+    assert r["method"] in NONLINEAR
+    assert abs(r["u_d_peak"][0] - 7.440) < 5e-4  # DESIGN.md section 4
+    assert abs(r["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "max |y - y_d|" in capsys.readouterr().out

@@ -7,7 +7,6 @@ computed torque (6.71) designed on the nominal rigid model), shortened for the t
 at 0.5 s to 3 s at integrator accuracy 1e-3 (the identity of the backends does not depend on
 the accuracy; the errors here are 1e-3..1e-1 rad)."""
 
-import argparse
 import dataclasses
 import io
 import json
@@ -15,16 +14,15 @@ import json
 import numpy as np
 import pytest
 
+from drake_stableinv import cli
 from drake_stableinv.robots.flexible_arm import TwoLinkParams
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams
 from drake_stableinv.studies.robustness import (
     STUDY_ROBOTS,
-    AddStudyParser,
     FlexibleJointStudy,
     MakeStudyCase,
     ProgressPrinter,
     RunStudy,
-    RunStudyCli,
     SampleParameters,
     Summarize,
     TwoLinkStudy,
@@ -180,20 +178,12 @@ def test_progress_printer_throttles():
     assert quiet.getvalue() == ""  # a short run prints nothing
 
 
-def Parser():
-    parser = argparse.ArgumentParser(prog="drake-stableinv")
-    AddStudyParser(parser.add_subparsers(dest="command", required=True))
-    return parser
-
-
 def test_cli_writes_the_report(tmp_path, capsys):
     path = tmp_path / "study.json"
-    args = Parser().parse_args([
+    assert cli.main([
         "study", "two-link", "--samples", "2", "--spread", "0.05", "--seed", "11",
         "--start-time", "0.5", "--end-time", "2.0", "--accuracy", "1e-3", "--method", "linear",
-        "--parameters", "rho1,EI2", "--no-nominal", "--json", str(path), "--quiet"])
-    assert args.handler is RunStudyCli
-    assert RunStudyCli(args) == 0
+        "--parameters", "rho1,EI2", "--no-nominal", "--json", str(path), "--quiet"]) == 0
     report = json.loads(path.read_text())
     assert report["robot"] == "two-link" and report["samples"] == 2 and report["seed"] == 11
     assert report["backend"] == "serial" and report["sampled_parameters"] == ["rho1", "EI2"]
@@ -213,11 +203,11 @@ def test_cli_errors_are_one_line(capsys):
                          "--scheduler needs --backend dask"),
                         (["study", "two-link", "--samples", "1", "--parameters", "mass"],
                          "valid names")):
-        assert RunStudyCli(Parser().parse_args(argv)) == 2
+        assert cli.main([*argv, "--quiet"]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and match in err, err
     with pytest.raises(SystemExit):
-        Parser().parse_args(["study", "space-robot", "--samples", "1"])
+        cli.main(["study", "space-robot", "--samples", "1"])
 
 
 def test_flexible_joint_case():
@@ -233,9 +223,7 @@ def test_flexible_joint_case():
 
 
 def test_console_script_dispatches_study(tmp_path):
-    """``drake-stableinv study`` goes through the package's entry point, not just the sub-parser."""
-    from drake_stableinv import cli
-
+    """``drake-stableinv study`` goes through the package's entry point."""
     path = tmp_path / "study.json"
     status = cli.main(["study", "two-link", "--samples", "1", "--spread", "0.05", "--seed", "3",
                        "--start-time", "0.5", "--end-time", "1.5", "--accuracy", "1e-3",
