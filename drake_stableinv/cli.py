@@ -23,6 +23,7 @@ import numpy as np
 
 from drake_stableinv.exceptions import StableInversionError
 from drake_stableinv.report import Versions, WriteReport
+from drake_stableinv.visualization import AddMeshcatArguments, WriteStaticHtml
 
 __all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument"]
 
@@ -154,6 +155,7 @@ def _MakeParser(robot_modules):
     for mod in robot_modules.values():
         if mod is not None and hasattr(mod, "ExtraArguments"):
             mod.ExtraArguments(run)
+    _AddChapterArguments(run)
     demo = sub.add_parser("demo", help="linear stable inverse of a non-minimum-phase LTI system")
     demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
     demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
@@ -205,6 +207,8 @@ def main(argv=None) -> int:
             mod = mods[args.robot]
             if mod is None:
                 raise CliError(f"robot {args.robot!r} is not available in this version")
+            if hasattr(mod, "Options"):
+                return _RunChapter(mod, args)
             params = ApplySettings(mod.PARAMETERS(), args.set)
             report = mod.Run(
                 params=params,
@@ -215,18 +219,61 @@ def main(argv=None) -> int:
                 plot_path=args.plot,
                 extra=args,
             )
-        report.setdefault("versions", Versions())
-        if args.json:
-            WriteReport(report, args.json)
-        elif not args.quiet:
-            WriteReport(_Summary(report), "-")
-        return 0
+        return _WriteReport(report, args)
     except (CliError, StableInversionError, ValueError) as err:
         print(f"drake-stableinv: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("drake-stableinv: interrupted", file=sys.stderr)
         return 130
+
+
+def _WriteReport(report, args):
+    """Write ``report`` as ``--json`` asks (a summary on stdout without it); exit status 0."""
+    report.setdefault("versions", Versions())
+    if args.json:
+        WriteReport(report, args.json)
+    elif not args.quiet:
+        WriteReport(_Summary(report), "-")
+    return 0
+
+
+def _AddChapterArguments(run):
+    """The space robot's flags (until each robot has its own subparser)."""
+    run.add_argument("--solver", choices=["snopt", "ipopt"], default="snopt",
+                     help="space-robot: planning solver (default snopt)")
+    run.add_argument("--terms", type=int, default=3,
+                     help="space-robot: number n of terms of (7.35) (default 3)")
+    run.add_argument("--plan-only", action="store_true", help="space-robot: stop after planning")
+    AddMeshcatArguments(run)
+
+
+def _RunChapter(mod, args):
+    """``run`` of a chapter module with ``Options``, ``Run``, ``Report``, ``Plot``, ``Animate``."""
+    progress = _Progress(args.quiet)
+    gains = ParseJsonArgument(args.gains, "--gains") or {}
+    valid = sorted(f.name for f in dataclasses.fields(mod.SpaceRobotGains))
+    if set(gains) - set(valid):
+        raise CliError(f"unknown gains {sorted(set(gains) - set(valid))}; valid: {valid}")
+    options = mod.Options(params=ApplySettings(mod.Options().params, args.set),
+                          reference=ParseJsonArgument(args.reference, "--reference"),
+                          gains=mod.SpaceRobotGains(**gains), start_time=args.start_time,
+                          solver=args.solver, terms=args.terms, plan_only=args.plan_only)
+    exp = mod.Run(options, progress)
+    report = mod.Report(exp)
+    if exp.sim is not None and (args.meshcat or args.meshcat_html):
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+        mod.Animate(exp, meshcat)
+        if args.meshcat_html:
+            progress(f"Meshcat animation written to {WriteStaticHtml(meshcat, args.meshcat_html)}")
+        if args.meshcat:
+            progress(f"Meshcat animation served at {meshcat.web_url()}")
+    if args.plot:
+        mod.Plot(exp).savefig(args.plot)
+        progress(f"figure written to {args.plot}")
+    return _WriteReport(report, args)
 
 
 def _Summary(report):

@@ -27,11 +27,12 @@
 # %%
 import os
 
-import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import display
 
-from drake_stableinv.planning import space_robot as planning
-from drake_stableinv.robots.space_robot import SpaceRobotParams
+from drake_stableinv import planning
+from drake_stableinv.chapters import ch7
+from drake_stableinv.robots.space_robot import SpaceRobotParams, TipJacobian
 
 SHORT = os.environ.get("STABLEINV_SHORT") == "1"
 params = SpaceRobotParams()
@@ -74,50 +75,12 @@ for name, t in planning.THESIS_TABLE_7_1.items():
     print(f"{'thesis: ' + name:32s} {t['time']:7.2f} {t['u_l2']:7.2f} {t['q_l2']:7.2f} {t['cost']:8.2f}")
 
 # %% [markdown]
-# ## The planned tip trajectory (Fig. 7.3 analog)
+# ## Planned motion and tip trajectory (Fig. 7.2 and 7.3 analogs)
+# The rigid arm at five instants along the planned tip path (spacecraft held fixed), and the tip
+# trajectory (7.35).
 
 # %%
-ref = result.reference
-t = np.linspace(ref.t0 - 2.0, ref.tf + 2.0, 600)
-y = ref.value(t)
-fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-ax[0].plot(t, y[0], label="y1")
-ax[0].plot(t, y[1], label="y2")
-ax[0].set_xlabel("t [s]")
-ax[0].set_ylabel("tip position [m]")
-ax[0].legend()
-ax[1].plot(y[0], y[1])
-ax[1].set_aspect("equal")
-ax[1].set_xlabel("y1 [m]")
-ax[1].set_ylabel("y2 [m]")
-fig.tight_layout()
-plt.close(fig) if SHORT else plt.show()
-
-# %% [markdown]
-# ## Planned motion (Fig. 7.2 analog): the rigid arm along the planned tip path
-
-# %%
-from drake_stableinv.robots.space_robot import (
-    ArmPolylines,
-    InverseKinematics,
-    SpacecraftOutline,
-    TipJacobian,
-)
-
-fig, ax = plt.subplots(figsize=(5, 5))
-for k, tau in enumerate(np.linspace(0.0, 1.0, 5)):
-    th = InverseKinematics(params, ref.value(ref.t0 + tau * (ref.tf - ref.t0)), np.zeros(4))
-    psi = np.concatenate([[0.0, 0.0, 0.0], th, np.zeros(4)])
-    for link in ArmPolylines(params, psi):
-        ax.plot(link[:, 0], link[:, 1], "-", color=plt.cm.viridis(k / 4), lw=2)
-    ax.annotate(str(k + 1), ArmPolylines(params, psi)[1][-1])
-box = SpacecraftOutline(params, np.zeros(9))
-ax.plot(box[:, 0], box[:, 1], "k-")
-ax.set_aspect("equal")
-ax.set_xlabel("x [m]")
-ax.set_ylabel("y [m]")
-ax.set_title("positions 1-5 along the planned move")
-plt.close(fig) if SHORT else plt.show()
+display(ch7.PlotPlan(params, result.reference))
 
 # %% [markdown]
 # ## Why the planned move is hard: the start is 5 deg from the elbow singularity
@@ -138,24 +101,31 @@ for name, th in (("start (0, 5) deg", problem.theta_initial),
 
 # %% [markdown]
 # ## Nonlinear inverse, shortest feasible move, tracking (Figs. 7.4-7.5)
-# `RunExperiment` tries the planned move on the exact reduced model (output (7.16)-(7.17)); where
-# the decoupling matrix becomes singular it reports the time and configuration, then continues in
-# the duration (same shape p) to the shortest move with an inverse, verifies it on the reduced model
+# `ch7.Run` tries the planned move on the exact reduced model (output (7.16)-(7.17)); where the
+# decoupling matrix becomes singular it reports the time and configuration, then continues in the
+# duration (same shape p) to the shortest move with an inverse, verifies it on the reduced model
 # and the full plant, and simulates the free-floating robot with joint PD (Kp = Kd = 50) from rest.
+#
+# What a full run finds: along the planned 9.93 s move the decoupling matrix of the exact reduced
+# model becomes singular (the sweep raises `RelativeDegreeError` with the time and configuration in
+# its message). The linear inverse at the *start* configuration of that move needs |u_d| = 45 N m
+# and |q11| = 0.78 (the planning model: 5 N m, 0.125). With the true tip point of the
+# assumed-modes field as the output (`output="exact"`: |l + i w| lengthens the chord by w^2 / 2l)
+# the quadratic coupling of the deflection into the weak radial direction makes the reference
+# dynamics depend strongly on the tip velocity and acceleration (the unstable zero-dynamics
+# eigenvalue moves from 0.684 to 0.977 1/s for a radial tip speed of 3 cm/s; with (7.16)-(7.17),
+# which keeps the chord length, to 0.690), a stable pair crosses into the right half plane along
+# the move, the Newton iteration stalls (`ConvergenceError` with a regular decoupling matrix) and
+# converged inverses carry torque spikes (47 N m at 20 s against 9.3 N m with (7.16)-(7.17); kN m
+# at 12.4 s). The chord of an inextensible beam shortens by ~0.19 w^2 / l, so (7.16)-(7.17) is
+# also the closer model to second order.
 
 # %%
-from drake_stableinv.chapters.ch7 import (
-    MakeReport,
-    PlotExperiment,
-    RunExperiment,
-    SpaceRobotExperimentParams,
-)
-
 if SHORT:
     print("short mode: nonlinear inverse and tracking skipped (run without STABLEINV_SHORT)")
 else:
-    exp = RunExperiment(SpaceRobotExperimentParams(), progress=print)
-    report = MakeReport(exp)
+    exp = ch7.Run(ch7.Options(), progress=print)
+    report = ch7.Report(exp)
     inv = report["inverse"]
     print("planned move:", inv.get("error_kind"), inv.get("relative_degree_lost"))
     print("shortest feasible tf - t0:", inv["min_feasible_tf_minus_t0"], "bracket",
@@ -165,7 +135,4 @@ else:
     print("tip error [m]:", tr["max_error"], "PD alone:", report["baseline"]["max_error"])
     print("spacecraft final:", tr["spacecraft_final"], "planned:", tr["spacecraft_planned"],
           "momentum drift:", tr["momentum_drift"])
-    PlotExperiment(exp, "ch7_space_robot.png")
-    from IPython.display import Image, display
-
-    display(Image("ch7_space_robot.png"))
+    display(ch7.Plot(exp))

@@ -1,4 +1,5 @@
-"""Tests of the Chapter 7 nonlinear inverse and tracking (drake_stableinv.chapters.ch7).
+"""Tests of the Chapter 7 nonlinear inverse and tracking (drake_stableinv.chapters.ch7 and its
+``_ch7_*`` modules).
 
 1. why the planned move is hard: the start configuration is 5 deg from the elbow singularity, and
    the exact tip output (``|l + i w|``) couples the deflection quadratically into the weak radial
@@ -15,11 +16,12 @@ import dataclasses
 import numpy as np
 import pytest
 
+from drake_stableinv.chapters import _ch7_inverse, _ch7_tracking
 from drake_stableinv.chapters import ch7 as exp_mod
 from drake_stableinv.exceptions import ConvergenceError, RelativeDegreeError
 from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization, SelectPorts
 from drake_stableinv.inversion.reference_dynamics import MakeReferenceDynamics
-from drake_stableinv.planning.space_robot import (
+from drake_stableinv.planning import (
     EvaluateTrajectory,
     LinearInverseModel,
     PlanTrajectory,
@@ -114,7 +116,7 @@ def test_planned_move_loses_relative_degree_with_time_and_configuration(plan):
     err = info.value
     assert ref.t0 <= err.time <= ref.tf
     assert "theta = [" in str(err) and "q = [" in str(err)
-    config = exp_mod.Configuration(ROBOT, err.state)
+    config = _ch7_inverse.Configuration(ROBOT, err.state)
     # the reported state is the grid sample (0.1 s step) nearest the point where det(beta) changes
     # sign or sigma_min(beta) falls below the tolerance: nearly singular, not exactly
     assert config["decoupling_ratio"] < 0.05
@@ -122,17 +124,17 @@ def test_planned_move_loses_relative_degree_with_time_and_configuration(plan):
 
 
 def test_configuration_of_bad_states_is_none():
-    assert exp_mod.Configuration(ROBOT, None) is None
-    assert exp_mod.Configuration(ROBOT, np.full(12, np.nan)) is None
+    assert _ch7_inverse.Configuration(ROBOT, None) is None
+    assert _ch7_inverse.Configuration(ROBOT, np.full(12, np.nan)) is None
     far = np.zeros(12)
     far[:2] = [30.0, 0.0]  # out of reach
-    assert exp_mod.Configuration(ROBOT, far) is None
+    assert _ch7_inverse.Configuration(ROBOT, far) is None
 
 
 # ---- 3. continuation in the duration -----------------------------------------------------------
 
 
-def test_duration_continuation_brackets_the_threshold(monkeypatch):
+def test_duration_continuation_brackets_the_threshold():
     """Stand-in inverse: from scratch it fails below 21 s (an artifact of the cold start), warm
     started below 19 s.  The search grows the duration cold until 22.275 s converges, steps down
     warm by 0.95 to the first failure, then bisects: the bracket is the warm threshold's."""
@@ -147,10 +149,9 @@ def test_duration_continuation_brackets_the_threshold(monkeypatch):
             raise ConvergenceError("stand-in: no inverse", time=ref.t0, state=None)
         return ("inverse", T)
 
-    monkeypatch.setattr(exp_mod, "NonlinearInverse", fake)
     p = np.array([[1.0, 1.0]])
-    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, growth=1.5,
-                                                             bisections=3)
+    res, T_used, attempts = _ch7_inverse.InverseWithDurationContinuation(
+        ROBOT, PROBLEM, p, 9.9, invert=fake, growth=1.5, bisections=3)
     assert res == ("inverse", T_used)
     assert [a.phase for a in attempts] == ["cold"] * 3 + ["step"] * 4 + ["bisect"] * 3
     assert [a.ok for a in attempts[:7]] == [False, False, True, True, True, True, False]
@@ -171,19 +172,22 @@ def test_duration_continuation_brackets_the_threshold(monkeypatch):
     assert not attempts[0].ok and attempts[0].kind == "ConvergenceError"
     # the planned move itself feasible: one attempt
     calls.clear()
-    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 25.0)
+    res, T_used, attempts = _ch7_inverse.InverseWithDurationContinuation(
+        ROBOT, PROBLEM, p, 25.0, invert=fake)
     assert T_used == 25.0 and len(calls) == 1 and attempts[0].ok
     # warm starts converge down to min_duration: stop there, no bisection
     calls.clear()
-    res, T_used, attempts = exp_mod.InverseWithDurationContinuation(
-        ROBOT, PROBLEM, p, 20.0, growth=1.5, min_duration=27.0)
+    res, T_used, attempts = _ch7_inverse.InverseWithDurationContinuation(
+        ROBOT, PROBLEM, p, 20.0, invert=fake, growth=1.5, min_duration=27.0)
     assert [a.phase for a in attempts] == ["cold", "cold", "step", "step"]
     assert all(a.ok for a in attempts[1:]) and T_used == pytest.approx(30.0 * 0.95**2)
     # nothing feasible up to the maximum
-    res, T_used, _ = exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, max_duration=15.0)
+    res, T_used, _ = _ch7_inverse.InverseWithDurationContinuation(
+        ROBOT, PROBLEM, p, 9.9, invert=fake, max_duration=15.0)
     assert res is None and T_used is None
     with pytest.raises(ValueError, match="step_factor"):
-        exp_mod.InverseWithDurationContinuation(ROBOT, PROBLEM, p, 9.9, step_factor=1.0)
+        _ch7_inverse.InverseWithDurationContinuation(
+            ROBOT, PROBLEM, p, 9.9, invert=fake, step_factor=1.0)
 
 
 # ---- 4. replay and tracking --------------------------------------------------------------------
@@ -200,39 +204,39 @@ def long_inverse(plan):
 
 def test_inverse_replays_through_the_reduced_model_and_the_full_plant(long_inverse):
     res, ref = long_inverse
-    ver = exp_mod.VerifyInverse(ROBOT, res, ref)
+    ver = _ch7_tracking.VerifyInverse(ROBOT, res, ref)
     assert ver["num_samples"] >= 200
     assert ver["reduced_model_residual"] < 1e-9
     assert ver["full_plant_residual"] < 1e-9
     assert ver["output_residual_m"] < 1e-9
     assert ver["momentum_rate"] < 1e-9
     # the decoupling matrix stays regular along it
-    _, times, r, _ = exp_mod.DesiredJointTrajectory(ROBOT, res)
-    ratio, _ = exp_mod.DecouplingAlongInverse(ROBOT, times, r)
+    _, times, r, _ = _ch7_inverse.DesiredJointTrajectory(ROBOT, res)
+    ratio, _ = _ch7_inverse.DecouplingAlongInverse(ROBOT, times, r)
     assert 0.05 < ratio <= 1.0
 
 
 def test_verification_detects_a_wrong_feedforward(long_inverse):
     res, ref = long_inverse
     bad = dataclasses.replace(res, u_samples=res.u_samples * 1.01)
-    assert exp_mod.VerifyInverse(ROBOT, bad, ref)["reduced_model_residual"] > 1e-4
+    assert _ch7_tracking.VerifyInverse(ROBOT, bad, ref)["reduced_model_residual"] > 1e-4
 
 
 def test_pd_around_the_inverse_tracks_on_the_free_floating_plant(long_inverse):
     res, ref = long_inverse
     gains = exp_mod.SpaceRobotGains()
-    joint, times, r, rd = exp_mod.DesiredJointTrajectory(ROBOT, res)
-    planned = exp_mod.PlannedSpacecraftMotion(ROBOT, times, r, rd)
+    joint, times, r, rd = _ch7_inverse.DesiredJointTrajectory(ROBOT, res)
+    planned = _ch7_tracking.PlannedSpacecraftMotion(ROBOT, times, r, rd)
     t_a, t_b = res.window
-    ts, y, x, _, _ = exp_mod.SimulateTracking(ROBOT, res.u_d, joint, gains, start_time=t_a,
-                                        end_time=t_b, theta_start=PROBLEM.theta_initial)
+    ts, y, x, _, _ = _ch7_tracking.SimulateTracking(ROBOT, res.u_d, joint, gains, start_time=t_a,
+                                                    end_time=t_b, theta_start=PROBLEM.theta_initial)
     err = np.abs(y - ref.value(ts)).max(axis=1)
     assert err.max() < 1e-4  # [m], from rest
-    rigid = exp_mod._RigidJointTrajectory(ROBOT, ref, t_a, t_b)
-    _, yb, _, _, _ = exp_mod.SimulateTracking(ROBOT, None, rigid, gains, start_time=t_a, end_time=t_b,
-                                        theta_start=PROBLEM.theta_initial)
+    rigid = _ch7_tracking.RigidJointTrajectory(ROBOT, ref, t_a, t_b)
+    _, yb, _, _, _ = _ch7_tracking.SimulateTracking(ROBOT, None, rigid, gains, start_time=t_a,
+                                                    end_time=t_b, theta_start=PROBLEM.theta_initial)
     assert np.abs(yb - ref.value(ts)).max() > 1000 * err.max()
-    assert exp_mod._MomentumDrift(ROBOT, x) < 1e-6
+    assert _ch7_tracking.MomentumDrift(ROBOT, x) < 1e-6
     assert np.abs(x[:3, -1] - planned[:, -1]).max() < 1e-4
     assert np.abs(planned[2, -1]) > 0.1  # the spacecraft does turn [rad]
 
@@ -240,7 +244,7 @@ def test_pd_around_the_inverse_tracks_on_the_free_floating_plant(long_inverse):
 def test_feedforward_replays_open_loop_on_the_zero_momentum_model(long_inverse):
     """u_d alone drives ZeroMomentumPlant (joint coordinates) along y_d over 1 s windows."""
     res, ref = long_inverse
-    out = exp_mod.ReplayOpenLoop(ROBOT, res, ref, num_windows=3, horizon=1.0)
+    out = _ch7_tracking.ReplayOpenLoop(ROBOT, res, ref, num_windows=3, horizon=1.0)
     assert len(out["starts"]) == 3 and out["starts"][0] == ref.t0
     assert out["max_error_m"] < 1e-5  # [m]; the Hermite-Simpson error of the 0.1 s step
 
@@ -263,5 +267,5 @@ def test_warm_start_continues_the_inverse_in_the_duration(long_inverse, plan):
     ref19 = PROBLEM.Reference(ROBOT, 19.0, plan.p)
     r19 = exp_mod.NonlinearInverse(ROBOT, ref19, initial_guess=warm, **opts)
     assert r19.info["initial_guess"] == [pytest.approx(ref.t0), pytest.approx(ref.tf)]
-    ver = exp_mod.VerifyInverse(ROBOT, r19, ref19)
+    ver = _ch7_tracking.VerifyInverse(ROBOT, r19, ref19)
     assert ver["full_plant_residual"] < 1e-9 and ver["output_residual_m"] < 1e-9

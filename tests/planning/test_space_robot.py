@@ -1,4 +1,4 @@
-"""Tests of drake_stableinv.planning.space_robot (thesis Sec. 7.3-7.5, Definition 10).
+"""Tests of drake_stableinv.planning (thesis Sec. 7.3-7.5, Definition 10).
 
 1. the series reference (7.35): rest to rest, derivatives against finite differences
 2. the closed-form linear inverse against the engine's exact linear inverse of the linearized
@@ -16,7 +16,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.primitives import LinearSystem
 
 from drake_stableinv import ComputeStableInverse, SolverUnavailableError
-from drake_stableinv.planning.space_robot import (
+from drake_stableinv.planning import (
     THESIS_P_STAR,
     THESIS_TF_STAR_MINUS_T0,
     EvaluateTrajectory,
@@ -27,8 +27,8 @@ from drake_stableinv.planning.space_robot import (
     SeriesReference,
     SinusoidCoefficients,
     SolverAvailable,
-    _Normalized,
 )
+from drake_stableinv.planning.space_robot import _Normalized
 from drake_stableinv.robots.space_robot import ReducedLinearization, SpaceRobotParams
 from drake_stableinv.trajectories import Reference
 
@@ -334,17 +334,26 @@ def test_cli_errors_are_one_line(capsys):
     assert "only 't0'" in capsys.readouterr().err
 
 
-def test_extra_arguments_are_added_once():
-    import argparse
+def test_options_defaults_are_the_command_line_defaults():
+    from drake_stableinv.chapters.ch7 import Options, SpaceRobotExperimentParams, SpaceRobotGains
 
-    from drake_stableinv.chapters.ch7 import ExtraArguments
+    options = Options()
+    assert (options.solver, options.terms, options.plan_only) == ("snopt", 3, False)
+    assert options.params == SpaceRobotExperimentParams() and options.gains == SpaceRobotGains()
+    assert options.reference is None and options.start_time is None
 
-    parser = argparse.ArgumentParser()
-    ExtraArguments(parser)
-    ExtraArguments(parser)  # a second registration must not clash
-    args = parser.parse_args(["--solver", "ipopt", "--terms", "4", "--plan-only"])
-    assert (args.space_robot_solver, args.space_robot_terms, args.space_robot_plan_only) == (
-        "ipopt", 4, True)
+
+def test_gains_take_a_number_or_a_pair_per_joint():
+    from drake_stableinv.chapters.ch7 import SpaceRobotGains
+
+    gains = SpaceRobotGains(Kp=30, Kd=[10.0, 20.0])
+    assert gains.Kp == (30.0, 30.0) and gains.Kd == (10.0, 20.0)
+    assert SpaceRobotGains(Kd=5.0).Kp == (50.0, 50.0)
+    np.testing.assert_array_equal(gains.Matrix(), [[30, 0, 10, 0], [0, 30, 0, 20]])
+    with pytest.raises(ValueError, match="gains: Kp must be positive and finite"):
+        SpaceRobotGains(Kp=-1.0)
+    with pytest.raises(ValueError, match="gains: Kd must be positive and finite"):
+        SpaceRobotGains(Kd=[1.0, float("inf")])
 
 
 # ---- 6. nonlinear inverse and tracking (slow) ---------------------------------------------------------
