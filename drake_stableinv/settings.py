@@ -35,22 +35,22 @@ def _Load(cls, data):
     return cls(**{k: _Convert(v, hints.get(k)) for k, v in data.items()})
 
 
-def LoadTyped(cls, data, *, name: str):
-    """An instance of the dataclass ``cls`` from the JSON object ``data``.
+def LoadTyped(settings_type, data, *, name: str):
+    """An instance of the dataclass ``settings_type`` from the JSON object ``data``.
 
     Parameters
     ----------
-    cls : type
+    settings_type : type
         A (frozen) dataclass whose fields all have defaults; its ``__post_init__`` validates.
     data : Mapping or None
         Field name -> value (numbers, strings, lists, nested objects); missing keys keep the
-        defaults; None gives ``cls()``.
+        defaults; None gives ``settings_type()``.
     name : str
         What the object is, for messages (e.g. ``"--gains"``).
 
     Returns
     -------
-    cls instance
+    settings_type instance
 
     Raises
     ------
@@ -59,10 +59,10 @@ def LoadTyped(cls, data, *, name: str):
         ones), or a value the dataclass rejects; the message starts with ``name``.
     """
     if data is None:
-        return cls()
+        return settings_type()
     if not isinstance(data, Mapping):
         raise ValueError(f"{name}: expected a JSON object, got {type(data).__name__}")
     try:
-        return _Load(cls, data)
+        return _Load(settings_type, data)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name}: {err}") from err

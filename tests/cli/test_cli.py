@@ -150,3 +150,18 @@ def test_diagram_script(tmp_path, capsys):
     assert abs(r["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "max |y - y_d|" in capsys.readouterr().out
+
+
+def test_space_robot_flags_reach_the_options(monkeypatch):
+    from drake_stableinv.chapters import ch7
+
+    seen = []
+    monkeypatch.setattr(ch7, "Run", lambda options, progress: seen.append(options) or "exp")
+    monkeypatch.setattr(ch7, "Report", lambda exp: {"robot": "space-robot"})
+    assert cli.main(["run", "space-robot", "--quiet", "--solver", "ipopt", "--terms", "4",
+                     "--plan-only", "--gains", '{"Kp": 20}']) == 0
+    options = seen[-1]
+    assert (options.solver, options.terms, options.plan_only) == ("ipopt", 4, True)
+    assert options.gains == ch7.SpaceRobotGains(Kp=20)
+    assert cli.main(["run", "space-robot", "--quiet"]) == 0
+    assert (seen[-1].solver, seen[-1].terms, seen[-1].plan_only) == ("snopt", 3, False)
