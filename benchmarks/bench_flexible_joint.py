@@ -23,10 +23,10 @@ from drake_stableinv.chapters.ch5 import (
     MakeStartContext,
     MakeTrackingDiagram,
     RestState,
-    SimulateClosedLoop,
 )
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import FlexibleJointPlant, ThesisReference
+from drake_stableinv.simulation import SimulateDiagram
 
 
 def _Stats(times):
@@ -49,8 +49,9 @@ def Measure(repeat: int = 3, method: str = "auto", accuracy: float = 1e-6) -> di
     end = ref.tf + 1.0
     sim_times = []
     for _ in range(repeat + 1):
-        log = SimulateClosedLoop(td.diagram, td.loggers, start_time=DEFAULT_START_TIME,
-                                 end_time=end, initial_state=RestState(0.0), accuracy=accuracy)
+        log = SimulateDiagram(td.diagram, td.loggers, start_time=DEFAULT_START_TIME,
+                              end_time=end, initial_state=RestState(0.0), integrator="radau3",
+                              accuracy=accuracy)
         sim_times.append(log.runtime_s)
     inv, sim = _Stats(inv_times), _Stats(sim_times)
     return {

@@ -90,7 +90,6 @@ from drake_stableinv.chapters.ch5 import (  # noqa: E402
     FlexibleJointGains,
     MakeStartContext,
     MakeTrackingDiagram,
-    SimulateClosedLoop,
 )
 from drake_stableinv.chapters.ch6 import (  # noqa: E402
     MakeTrackingDiagram as MakeTwoLinkTrackingDiagram,
@@ -259,8 +258,8 @@ def ClosedLoop(robot: Robot, solution, window, *, replay: bool, span=None):
     integrator = robot.cl_replay_integrator if replay else robot.cl_integrator
     accuracy = robot.cl_replay_accuracy if replay else CL_ACCURACY
     x0 = solution.x_d.value(t_a).ravel()
-    log = SimulateClosedLoop(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
-                             integrator=integrator, accuracy=accuracy)
+    log = SimulateDiagram(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
+                          integrator=integrator, accuracy=accuracy)
     err = float(np.abs(log.data["y"] - robot.reference.value(log.times)).max())
     return err, log.runtime_s
 

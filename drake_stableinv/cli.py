@@ -158,9 +158,7 @@ def _MakeParser(robot_modules):
     demo.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
     demo.add_argument("--plot", metavar="PATH.png", help="write the figure")
     demo.add_argument("--quiet", action="store_true", help="no progress messages")
-    from drake_stableinv.studies.robustness import AddStudyParser
-
-    AddStudyParser(sub)
+    _AddStudyParser(sub)
     return parser
 
 
@@ -222,6 +220,70 @@ def main(argv=None) -> int:
             WriteReport(_Summary(report), "-")
         return 0
     except (CliError, StableInversionError, ValueError) as err:
+        print(f"drake-stableinv: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("drake-stableinv: interrupted", file=sys.stderr)
+        return 130
+
+
+# A private adapter from argparse to studies.robustness.RunStudyCommand (the lead's cli rewrite
+# replaces it).
+def _AddStudyParser(subparsers):
+    """Add the ``study`` sub-command (its handler: :func:`_RunStudy`)."""
+    from drake_stableinv.studies.robustness import BACKENDS, STUDY_ROBOTS
+
+    p = subparsers.add_parser(
+        "study", help="closed-loop robustness to sampled parameter uncertainty",
+        description="Run N closed-loop simulations of ROBOT with its physical parameters sampled "
+                    "uniformly within +-spread of their nominal values; the controllers are "
+                    "designed on the nominal model.")
+    p.add_argument("robot", choices=sorted(STUDY_ROBOTS), help="which robot")
+    p.add_argument("--samples", type=int, required=True, help="number of sampled plants N")
+    p.add_argument("--spread", type=float, default=0.1,
+                   help="relative half-width of the uniform distribution (default 0.1: +-10%%)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
+    p.add_argument("--backend", choices=BACKENDS, default="serial",
+                   help="serial, a local process pool, or a Dask cluster (default serial)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask scheduler address (default with --backend dask: a LocalCluster)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes of the process pool / local Dask cluster (default: CPUs)")
+    p.add_argument("--parameters", metavar="NAMES",
+                   help="comma-separated parameters to sample (default: masses, stiffness, damping)")
+    p.add_argument("--start-time", type=float, default=None, help="simulation start [s]")
+    p.add_argument("--end-time", type=float, default=None, help="simulation end [s]")
+    p.add_argument("--accuracy", type=float, default=None, help="integrator accuracy")
+    p.add_argument("--method", choices=("auto", "linear", "sweep", "min_energy"), default=None,
+                   help="inversion method of the nominal inverse (default auto)")
+    p.add_argument("--no-nominal", action="store_true", help="skip the nominal plant's run")
+    p.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(handler=_RunStudy)
+    return p
+
+
+def _RunStudy(args) -> int:
+    """Run ``study`` for parsed ``args``; errors: one line on stderr, status 2."""
+    from drake_stableinv.studies.robustness import RunStudyCommand
+
+    try:
+        parameters = None
+        if args.parameters:
+            parameters = tuple(s.strip() for s in args.parameters.split(",") if s.strip())
+        report = RunStudyCommand(
+            args.robot, samples=args.samples, spread=args.spread, seed=args.seed,
+            backend=args.backend, scheduler=args.scheduler, workers=args.workers,
+            parameters=parameters, start_time=args.start_time, end_time=args.end_time,
+            accuracy=args.accuracy, method=args.method, include_nominal=not args.no_nominal,
+            quiet=args.quiet)
+        if args.json:
+            WriteReport(report, args.json)
+        elif not args.quiet:
+            WriteReport({k: report[k] for k in ("robot", "samples", "seed", "backend", "summary")},
+                        "-")
+        return 0
+    except (ValueError, OSError) as err:
         print(f"drake-stableinv: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

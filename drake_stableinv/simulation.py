@@ -1,10 +1,13 @@
-"""Builders of Drake diagrams around a stable inverse, and the tracking metrics.
+"""The one simulation runner (:func:`SimulateDiagram`), its log and the tracking metrics.
 
 The convention for every tracking metric (DESIGN.md section 1): the plant starts at
 ``start_time`` from a given state (by default at rest at the initial equilibrium), the feedforward
-is truncated before it (thesis Sec. 4.2.2), and errors are evaluated on a uniform grid.
+is truncated before it (thesis Sec. 4.2.2), and errors are evaluated on a uniform grid, also
+before ``t = 0`` (where Drake's periodic loggers record nothing: the runner samples them there).
+:func:`MakeFeedforwardDiagram` builds the open-loop replay ``u_d -> plant``.
 """
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +18,8 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_stableinv.inversion.analysis import SelectPorts
 
 __all__ = ["MakeFeedforwardDiagram", "SimulateDiagram", "SimulationLog", "MaxTrackingError"]
+
+_GRID_ANCHORS = ("zero", "start")
 
 
 def MakeFeedforwardDiagram(plant, result, *, input_port=None, output_port=None, log_period=1e-3):
@@ -67,11 +72,9 @@ class SimulationLog:
 
 
 def _LogPeriod(logger):
-    """The publish period [s] of a periodic ``VectorLogSink`` (None if it logs per step).
-
-    pydrake does not bind the logger's periodic-event attributes, so the period is read off a tiny
-    simulation of the logger alone (a system without state: the simulator jumps event to event).
-    """
+    """The publish period [s] of a periodic ``VectorLogSink`` (None if it logs per step)."""
+    # pydrake does not bind the logger's periodic-event attributes: read the period off a tiny
+    # simulation of the logger alone (no state: the simulator jumps from event to event)
     context = logger.CreateDefaultContext()
     logger.get_input_port().FixValue(context, np.zeros(logger.get_input_port().size()))
     sim = Simulator(logger, context)
@@ -85,19 +88,21 @@ def _LogPeriod(logger):
 
 
 def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=None, plant_name="plant",
-                    accuracy=1e-10, max_step=None, integrator=None):
-    """Run a Drake ``Simulator`` from ``start_time`` to ``end_time``.
+                    accuracy=1e-10, max_step=None, integrator=None, grid_anchor="zero"):
+    """Run a Drake ``Simulator`` from ``start_time`` to ``end_time``: the one simulation runner.
 
     Drake's periodic events never fire at negative times, so a periodic logger records nothing
-    before ``t = 0``.  When ``start_time < 0`` this function samples the loggers' inputs itself on
-    the same grid (``k * period`` for ``k < 0``), so the returned log covers the whole run.
+    before ``t = 0``.  When ``start_time < 0`` this function samples the loggers' inputs itself
+    up to ``t = 0`` on a grid of the loggers' period (``grid_anchor``), so the returned log covers
+    the whole run; from ``t = 0`` on the loggers' own events log on ``k * period``.
 
     Parameters
     ----------
     diagram : Diagram
         The closed loop (or open-loop) diagram containing ``loggers``.
     loggers : dict of VectorLogSink
-        Name -> logger; each appears as a row block of :attr:`SimulationLog.data`.
+        Name -> logger; each appears as a row block of :attr:`SimulationLog.data`.  Before
+        ``t = 0`` the periodic ones must share one period.
     start_time, end_time : float
         Simulated interval [s].
     initial_state : (n,) ndarray, optional
@@ -112,17 +117,28 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     integrator : str, optional
         An error-controlled scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``
         (default: the ``Simulator``'s own, ``runge_kutta3``).
+    grid_anchor : {"zero", "start"}
+        The grid of the samples before ``t = 0``: ``"zero"``, ``k * period`` (the loggers' own
+        grid continued to negative times; a ``start_time`` off that grid is not sampled);
+        ``"start"``, ``start_time + k * period`` (the first sample at ``start_time``).  The
+        simulator stops at every sample time, so the two grids give slightly different runs.
 
     Returns
     -------
     SimulationLog
-        Samples on the loggers' uniform grid over ``[start_time, end_time]``.
-    """
-    import time as _time
+        Samples over ``[start_time, end_time]``.
 
+    Raises
+    ------
+    ValueError
+        Not ``start_time < end_time`` (finite), an unknown ``grid_anchor``, or loggers of
+        different periods from a negative ``start_time``.
+    """
     if not (np.isfinite(start_time) and np.isfinite(end_time) and end_time > start_time):
         raise ValueError(f"SimulateDiagram needs finite start_time < end_time; got "
                          f"[{start_time}, {end_time}]")
+    if grid_anchor not in _GRID_ANCHORS:
+        raise ValueError(f"grid_anchor must be one of {_GRID_ANCHORS}, got {grid_anchor!r}")
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     ctx.SetTime(start_time)
@@ -136,28 +152,21 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
         if max_step is not None:
             integ.set_maximum_step_size(max_step)
     integ.set_target_accuracy(accuracy)
-    pre_times, pre_data = [], {name: [] for name in loggers}
     periods = {name: _LogPeriod(logger) for name, logger in loggers.items()} if start_time < 0 else {}
-    periodic = [p for p in periods.values() if p is not None]
+    grid = _GridBeforeZero(periods, start_time, end_time, grid_anchor)
     sim.Initialize()
-    t = _time.perf_counter()
-    if periodic:
-        if any(abs(p - periodic[0]) > 1e-12 * periodic[0] for p in periodic):
-            raise ValueError(f"SimulateDiagram: loggers with different periods {periods} cannot be "
-                             "merged before t = 0; give them one period")
-        period = periodic[0]
-        k0 = int(np.ceil(start_time / period - 1e-9))
-        for k in range(k0, 0):
-            tk = k * period
-            if tk > ctx.get_time():
-                sim.AdvanceTo(tk)
-            pre_times.append(ctx.get_time())
-            for name, logger in loggers.items():
-                if periods[name] is not None:
-                    pre_data[name].append(
-                        np.array(logger.get_input_port().Eval(logger.GetMyContextFromRoot(ctx))))
+    tic = time.perf_counter()
+    pre_times, pre_data = [], {name: [] for name in loggers}
+    for tk in grid:
+        if tk > ctx.get_time():
+            sim.AdvanceTo(tk)
+        pre_times.append(ctx.get_time())
+        for name, logger in loggers.items():
+            if periods[name] is not None:
+                pre_data[name].append(
+                    np.array(logger.get_input_port().Eval(logger.GetMyContextFromRoot(ctx))))
     sim.AdvanceTo(end_time)
-    runtime = _time.perf_counter() - t
+    runtime = time.perf_counter() - tic
     data = {}
     times = None
     for name, logger in loggers.items():
@@ -169,6 +178,27 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
         times = log_times
         data[name] = values
     return SimulationLog(times=np.asarray(times), data=data, runtime_s=runtime)
+
+
+def _GridBeforeZero(periods, start_time, end_time, grid_anchor):
+    """The sample times in ``[start_time, min(0, end_time)]`` (``t = 0`` excluded) of the loggers'
+    common period, on the grid of ``grid_anchor``."""
+    periodic = [p for p in periods.values() if p is not None]
+    if not periodic:
+        return []
+    if any(abs(p - periodic[0]) > 1e-12 * periodic[0] for p in periodic):
+        raise ValueError(f"SimulateDiagram: loggers with different periods {periods} cannot be "
+                         "merged before t = 0; give them one period")
+    period = periodic[0]
+    if grid_anchor == "zero":
+        k0 = int(np.ceil(start_time / period - 1e-9))
+        return [k * period for k in range(k0, 0) if k * period <= end_time]
+    grid = []
+    while True:
+        t = start_time + len(grid) * period
+        if t > -1e-9 * period or t > end_time:
+            return grid
+        grid.append(t)
 
 
 def MaxTrackingError(times, y, reference, start_time=None):

@@ -14,6 +14,9 @@ Profiles (``tau = (t - t0) / (tf - t0)``):
 - :class:`Quintic`: ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)``.
 - :class:`TrajectoryReference`: any pydrake ``Trajectory`` (e.g. a ``PiecewisePolynomial``), held
   constant outside its time range.
+
+:func:`MakeReferenceDerivativeTrajectory` samples a reference and its derivatives into a
+``PiecewisePolynomial`` (for a ``TrajectorySource`` feeding a controller).
 """
 
 from dataclasses import dataclass, field
@@ -30,6 +33,7 @@ __all__ = [
     "AsReference",
     "ReferenceFromSpec",
     "PROFILES",
+    "MakeReferenceDerivativeTrajectory",
 ]
 
 
@@ -427,3 +431,52 @@ def ReferenceFromSpec(spec: dict, default: Reference, thesis: Reference | None =
         )
     return cls(t0, tf, y0, yf)
 
+
+def MakeReferenceDerivativeTrajectory(reference, order: int, t_start: float, t_end: float,
+                                      step: float = 1e-3) -> PiecewisePolynomial:
+    """``[y_d, y_d', .., y_d^(order)]`` as a cubic-Hermite ``PiecewisePolynomial`` on
+    ``[t_start, t_end]``, with knots at the reference's breaks (derivatives may jump there).
+
+    Parameters
+    ----------
+    reference : Reference
+        The reference (any number of outputs ``m``).
+    order : int
+        Highest derivative.
+    t_start, t_end : float
+        Time span [s].
+    step : float
+        Largest knot spacing [s] (interpolation error ``O(step^4)``).
+
+    Returns
+    -------
+    PiecewisePolynomial
+        Column vector ``[y_d; y_d'; ...; y_d^(order)]`` of size ``(order + 1) * m``.
+    """
+    if not t_end > t_start:
+        raise ValueError(f"need t_start < t_end, got {t_start}, {t_end}")
+    pts = [t_start] + [b for b in np.unique(reference.breaks()) if t_start < b < t_end] + [t_end]
+    pp = None
+    for lo, hi in zip(pts[:-1], pts[1:], strict=True):
+        k = max(1, int(np.ceil((hi - lo) / step - 1e-9)))
+        t = lo + (hi - lo) * np.arange(k + 1) / k
+        t[-1] = hi  # exactly on the break (the product can miss it by an ulp)
+        # Evaluate strictly inside the segment so that one-sided limits are used at its ends.
+        eps = 1e-12 * max(1.0, abs(hi), abs(lo))
+        te = t.copy()
+        te[0] += eps
+        te[-1] -= eps
+        D = reference.Derivatives(te, order + 1)  # (order + 2, m, K)
+        m = D.shape[1]
+        vals = np.concatenate([D[j] for j in range(order + 1)], axis=0).reshape(
+            (order + 1) * m, -1
+        )
+        ders = np.concatenate([D[j + 1] for j in range(order + 1)], axis=0).reshape(
+            (order + 1) * m, -1
+        )
+        piece = PiecewisePolynomial.CubicHermite(t, vals, ders)
+        if pp is None:
+            pp = piece
+        else:
+            pp.ConcatenateInTime(piece)
+    return pp

@@ -35,13 +35,8 @@ from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control import approaches, robust
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import FlexibleArm, TwoLinkParams
-from drake_stableinv.studies.error_analysis import TruncationErrorScan
-from drake_stableinv.studies.robustness import (
-    ProgressPrinter,
-    RunStudy,
-    SimulateTracking,
-    TwoLinkStudy,
-)
+from drake_stableinv.simulation import SimulateDiagram
+from drake_stableinv.studies import ProgressPrinter, RunStudy, TruncationErrorScan, TwoLinkStudy
 from drake_stableinv.trajectories import Cycloidal
 
 SHORT = os.environ.get("STABLEINV_SHORT") == "1"
@@ -74,11 +69,11 @@ logs = {}
 for name, td in (
     ("Approach I", approaches.MakeApproachIDiagram(FlexibleArm(ARM), GAINS, inv_I,
                                                    output_port="y", log_period=5e-3)),
-    ("Approach II", approaches.MakeApproachIIFeedbackDiagram(FlexibleArm(ARM), GAINS, inv_II,
-                                                            output_port="y", log_period=5e-3)),
+    ("Approach II", approaches.MakeApproachIIDiagram(FlexibleArm(ARM), GAINS, inv_II,
+                                                    output_port="y", log_period=5e-3)),
 ):
-    logs[name] = SimulateTracking(td.diagram, td.loggers, start_time=0.0, end_time=end,
-                                  initial_state=X_REST, accuracy=1e-6)
+    logs[name] = SimulateDiagram(td.diagram, td.loggers, start_time=0.0, end_time=end,
+                                 initial_state=X_REST, integrator="runge_kutta3", accuracy=1e-6)
 diff = np.max(np.abs(logs["Approach I"].data["y"] - logs["Approach II"].data["y"]))
 print(f"max |y_I - y_II| = {diff:.2e} rad")
 fig, ax = plt.subplots(1, 2, figsize=(11, 3.5))
@@ -143,11 +138,12 @@ for name, eps0 in (("nominal", None), ("robust (4.47)", 1e-3)):
     p = FlexibleArm(ARM)
     term = None if eps0 is None else robust.MakeRobustTerm(p, GAINS, StartContext(p), rho,
                                                           eps0=eps0, Q=Q, t_ref=start)
-    td = approaches.MakeApproachIIFeedbackDiagram(
+    td = approaches.MakeApproachIIDiagram(
         p, GAINS, inv_II, robust=term, output_port="y", log_period=0.01,
         uncertainty=robust.MatchedUncertainty.InputDisturbance(N_X, Disturbance))
-    log = SimulateTracking(td.diagram, td.loggers, start_time=start, end_time=end,
-                           initial_state=X_REST, accuracy=1e-4, grid_step=0.01)
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=start, end_time=end,
+                          initial_state=X_REST, integrator="runge_kutta3", accuracy=1e-4,
+                          grid_anchor="start")
     errors[name] = (log.times, log.data["y"] - REF.value(log.times))
 for name, (_, e) in errors.items():
     print(f"{name:14s} max tip errors {np.abs(e).max(axis=1).round(5)} rad")

@@ -29,7 +29,7 @@ from pydrake.systems.framework import BasicVector_, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 import drake_stableinv as dsi
-from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains
+from drake_stableinv.control.approaches import MakeApproachIIDiagram, PdGains
 from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
@@ -109,7 +109,7 @@ print(result.Metrics())
 
 # %%
 gains = PdGains(S=[[1.0, 0.0]], Kp=[[20.0]], Kd=[[5.0]])
-tracking = MakeApproachIIDiagram(plant, result, gains, output_port="y")
+tracking = MakeApproachIIDiagram(plant, gains, result, output_port="y")
 log = SimulateDiagram(tracking.diagram, tracking.loggers, start_time=-1.0, end_time=3.0,
                       accuracy=1e-10)
 err = MaxTrackingError(log.times, log.data["y"], ref)

@@ -1,0 +1,42 @@
+"""The chapters' comparators: robot-specific tracking controllers that stable inversion is measured
+against (they know their robot's model; :mod:`drake_stableinv.control` does not).
+
+- :mod:`~drake_stableinv.baselines.computed_torque`: computed torque on the rigid model of the
+  flexible arm (thesis (6.71), Ch. 6).
+- :mod:`~drake_stableinv.baselines.io_linearization`: input/output linearization of the
+  flexible-joint robot's reduced model (thesis Fig. 5.3, Ch. 5).
+"""
+
+from drake_stableinv.baselines.computed_torque import (
+    ComputedTorqueController,
+    ComputedTorqueController_,
+    MakeComputedTorqueDiagram,
+    MakeFeedforwardTrajectory,
+    RigidInverseDynamics,
+    RigidModelParams,
+)
+from drake_stableinv.baselines.io_linearization import (
+    IoLinearizationGains,
+    MakeIoLinearizationDiagram,
+    ReducedModelAccelerations,
+    ReducedModelIoLinearization,
+    ReducedModelIoLinearization_,
+    ReducedModelOutputDerivatives,
+    ReducedModelState,
+)
+
+__all__ = [
+    "RigidModelParams",
+    "RigidInverseDynamics",
+    "ComputedTorqueController_",
+    "ComputedTorqueController",
+    "MakeFeedforwardTrajectory",
+    "MakeComputedTorqueDiagram",
+    "IoLinearizationGains",
+    "ReducedModelAccelerations",
+    "ReducedModelOutputDerivatives",
+    "ReducedModelState",
+    "ReducedModelIoLinearization_",
+    "ReducedModelIoLinearization",
+    "MakeIoLinearizationDiagram",
+]

@@ -31,9 +31,9 @@ from pydrake.systems.primitives import Adder, LogVectorOutput, MatrixGain, Traje
 from pydrake.systems.scalar_conversion import TemplateSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_stableinv.baselines.io_linearization import MakeReferenceDerivativeTrajectory
-from drake_stableinv.control.tracking import TrackingDiagram
+from drake_stableinv.control.approaches import TrackingDiagram
 from drake_stableinv.robots.flexible_arm import BiasTerm, FlexibleArmParams, MassMatrix
+from drake_stableinv.trajectories import MakeReferenceDerivativeTrajectory
 
 __all__ = [
     "RigidModelParams",

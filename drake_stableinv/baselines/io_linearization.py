@@ -26,8 +26,7 @@ model is minimum phase.  The control law
 makes the tracking error of the reduced model obey ``e''' + c2 e'' + c1 e' + c0 e = 0``; by
 default a triple pole at ``-10`` 1/s (:class:`IoLinearizationGains`).  The law feeds ``y_d'''``
 through: where the jerk of the reference jumps (at ``t0`` and ``tf`` of (5.34)), the torque jumps
-by ``y_d''' / b`` (57 N m for the thesis case, against a peak ``|u_d|`` of 7.44 N m for the stable
-inverse).
+by ``y_d''' / b``.
 
 On the full plant the controller measures the full state and uses ``q_r = [x_p, y_p, theta_l,
 theta_r]`` (absolute angles: the model that neglects the platform's rotation does not distinguish
@@ -35,11 +34,10 @@ theta_r]`` (absolute angles: the model that neglects the platform's rotation doe
 rotor-platform friction ``b4 theta_p'``, so the law tracks ``theta_l`` almost exactly, and the
 output error ``y - y_d = (theta_l - y_d) - theta_p`` is essentially the neglected platform
 rotation ``-theta_p``, whatever the poles.  (Feeding the angles relative to the platform instead
-makes the neglected rotation act inside the loop: we found that closed loop unstable with a
-triple pole at -20 1/s.)
+makes the neglected rotation act inside the loop.)
 
 The reference ``[y_d, y_d', y_d'', y_d''']`` reaches the controller through a ``TrajectorySource``
-(:func:`MakeReferenceDerivativeTrajectory`).
+(:func:`drake_stableinv.trajectories.MakeReferenceDerivativeTrajectory`).
 """
 
 from dataclasses import dataclass
@@ -49,9 +47,10 @@ from pydrake.math import cos, sin
 from pydrake.systems.framework import DiagramBuilder, LeafSystem_
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.systems.scalar_conversion import TemplateSystem
-from pydrake.trajectories import PiecewisePolynomial
 
+from drake_stableinv.control.approaches import TrackingDiagram
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams
+from drake_stableinv.trajectories import MakeReferenceDerivativeTrajectory
 
 __all__ = [
     "IoLinearizationGains",
@@ -60,9 +59,7 @@ __all__ = [
     "ReducedModelState",
     "ReducedModelIoLinearization_",
     "ReducedModelIoLinearization",
-    "MakeReferenceDerivativeTrajectory",
     "MakeIoLinearizationDiagram",
-    "IoLinearizationDiagram",
 ]
 
 
@@ -292,77 +289,10 @@ def ReducedModelIoLinearization_(T):
 ReducedModelIoLinearization = ReducedModelIoLinearization_[None]
 
 
-def MakeReferenceDerivativeTrajectory(reference, order: int, t_start: float, t_end: float,
-                                      step: float = 1e-3) -> PiecewisePolynomial:
-    """``[y_d, y_d', .., y_d^(order)]`` as a cubic-Hermite ``PiecewisePolynomial`` on
-    ``[t_start, t_end]``, with knots at the reference's breaks (derivatives may jump there).
-
-    Parameters
-    ----------
-    reference : drake_stableinv.trajectories.Reference
-        A single-output reference.
-    order : int
-        Highest derivative.
-    t_start, t_end : float
-        Time span [s].
-    step : float
-        Largest knot spacing [s] (interpolation error ``O(step^4)``).
-
-    Returns
-    -------
-    PiecewisePolynomial
-        Column vector of size ``(order + 1) * m`` ordered ``[y, y', ...]`` per output.
-    """
-    if not t_end > t_start:
-        raise ValueError(f"need t_start < t_end, got {t_start}, {t_end}")
-    pts = [t_start] + [b for b in np.unique(reference.breaks()) if t_start < b < t_end] + [t_end]
-    pp = None
-    for lo, hi in zip(pts[:-1], pts[1:], strict=True):
-        k = max(1, int(np.ceil((hi - lo) / step - 1e-9)))
-        t = lo + (hi - lo) * np.arange(k + 1) / k
-        t[-1] = hi  # exactly on the break (the product can miss it by an ulp)
-        # Evaluate strictly inside the segment so that one-sided limits are used at its ends.
-        eps = 1e-12 * max(1.0, abs(hi), abs(lo))
-        te = t.copy()
-        te[0] += eps
-        te[-1] -= eps
-        D = reference.Derivatives(te, order + 1)  # (order + 2, m, K)
-        m = D.shape[1]
-        vals = np.concatenate([D[j] for j in range(order + 1)], axis=0).reshape(
-            (order + 1) * m, -1
-        )
-        ders = np.concatenate([D[j + 1] for j in range(order + 1)], axis=0).reshape(
-            (order + 1) * m, -1
-        )
-        piece = PiecewisePolynomial.CubicHermite(t, vals, ders)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
-
-
-@dataclass
-class IoLinearizationDiagram:
-    """A built comparator diagram and its loggers.
-
-    Attributes
-    ----------
-    diagram : Diagram
-        Subsystems ``plant``, ``y_d`` (``TrajectorySource``), ``io_linearization``; exported
-        output ``y``.
-    loggers : dict
-        ``"y"``, ``"x"`` and ``"u"`` ``VectorLogSink``s.
-    """
-
-    diagram: object
-    loggers: dict
-
-
 def MakeIoLinearizationDiagram(plant, reference, *, t_start: float, t_end: float,
                                gains: IoLinearizationGains = IoLinearizationGains(),
                                design_params: FlexibleJointParams | None = None,
-                               log_period: float = 1e-3) -> IoLinearizationDiagram:
+                               log_period: float = 1e-3) -> TrackingDiagram:
     """The Fig. 5.3 comparator: reduced-model I/O linearization driving the full plant.
 
     Parameters
@@ -381,7 +311,10 @@ def MakeIoLinearizationDiagram(plant, reference, *, t_start: float, t_end: float
 
     Returns
     -------
-    IoLinearizationDiagram
+    TrackingDiagram
+        Subsystems ``plant``, ``y_d`` (``TrajectorySource`` of ``[y_d, y_d', y_d'', y_d''']``),
+        ``io_linearization``; exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``; ``K`` is
+        ``None`` (not a linear state feedback).
     """
     if design_params is None:
         design_params = plant.params()
@@ -403,4 +336,4 @@ def MakeIoLinearizationDiagram(plant, reference, *, t_start: float, t_end: float
     }
     diagram = builder.Build()
     diagram.set_name("io_linearization_comparator")
-    return IoLinearizationDiagram(diagram, loggers)
+    return TrackingDiagram(diagram, loggers, None)

@@ -48,7 +48,7 @@ from drake_stableinv.baselines.io_linearization import (
     IoLinearizationGains,
     MakeIoLinearizationDiagram,
 )
-from drake_stableinv.control.tracking import PdGains, TrackingDiagram
+from drake_stableinv.control.approaches import PdGains, TrackingDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import (
     FlexibleJointParams,
@@ -56,7 +56,7 @@ from drake_stableinv.robots.flexible_joint import (
     ThesisReference,
     ThesisReferenceDynamics,
 )
-from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram, SimulationLog
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import ReferenceFromSpec
 
 __all__ = [
@@ -71,7 +71,6 @@ __all__ = [
     "MakeDesiredRelativeRotorTrajectory",
     "MakeTrackingDiagram",
     "ClosedLoopEigenvalues",
-    "SimulateClosedLoop",
     "CausalInverseResult",
     "CausalInverse",
     "GrowthRate",
@@ -168,7 +167,7 @@ class FlexibleJointGains:
             raise ValueError(f"--gains: {err}") from err
 
     def PdGains(self) -> PdGains:
-        """The PD law (5.40) as :class:`drake_stableinv.control.tracking.PdGains`:
+        """The PD law (5.40) as :class:`drake_stableinv.control.approaches.PdGains`:
         ``gamma(x) = -a_p (th_r - th_p) - a_d (th_r' - th_p')``."""
         return PdGains(S=np.array([[0.0, 0.0, 0.0, 1.0, -1.0]]), Kp=np.array([[self.a_p]]),
                        Kd=np.array([[self.a_d]]))
@@ -319,40 +318,6 @@ def ClosedLoopEigenvalues(diagram, state, time: float, plant_name: str = "plant"
                                         OutputPortSelection.kNoOutput)
     ev = np.linalg.eigvals(np.atleast_2d(lin.A())).astype(complex)
     return ev[np.lexsort((ev.imag, ev.real))]
-
-
-def SimulateClosedLoop(diagram, loggers, *, start_time: float, end_time: float, initial_state,
-                       integrator: str = "radau3", accuracy: float = 1e-6,
-                       plant_name: str = "plant") -> SimulationLog:
-    """Drake ``Simulator`` run from ``initial_state`` at ``start_time`` to ``end_time``.
-
-    Like :func:`drake_stableinv.simulation.SimulateDiagram`, with a choice of integrator (the PD
-    loop is stiff).
-
-    Parameters
-    ----------
-    diagram : Diagram
-    loggers : dict of VectorLogSink
-    start_time, end_time : float
-        [s].
-    initial_state : (n,) ndarray
-        State of the subsystem ``plant_name`` at ``start_time``.
-    integrator : str
-        A scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``.
-    accuracy : float
-        Target accuracy of the error-controlled integrator.
-    plant_name : str
-        Name of the subsystem whose state ``initial_state`` sets.
-
-    Returns
-    -------
-    SimulationLog
-    """
-    if not end_time > start_time:
-        raise ValueError(f"the simulation needs start_time < end_time, got {start_time}, {end_time}")
-    return SimulateDiagram(diagram, loggers, start_time=start_time, end_time=end_time,
-                           initial_state=initial_state, plant_name=plant_name, accuracy=accuracy,
-                           integrator=integrator, max_step=0.01)
 
 
 @dataclass
@@ -626,8 +591,9 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
     ol_ev = np.linalg.eigvals(zd.linearization.A).astype(complex)
     ol_ev = ol_ev[np.lexsort((ol_ev.imag, ol_ev.real))]
 
-    log = SimulateClosedLoop(tracking.diagram, tracking.loggers, start_time=start_time,
-                             end_time=end_time, initial_state=x_rest, accuracy=accuracy)
+    log = SimulateDiagram(tracking.diagram, tracking.loggers, start_time=start_time,
+                          end_time=end_time, initial_state=x_rest, integrator="radau3",
+                          accuracy=accuracy)
     err = MaxTrackingError(log.times, log.data["y"], reference, start_time)
     progress(f"tracking from rest at {start_time:g} s: max |y - y_d| = {err[0]:.4g} rad "
              f"({log.runtime_s:.2f} s)")
@@ -636,8 +602,9 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
         x0 = np.asarray(inverse.x_d.value(start_time), dtype=float).ravel()
         if start_time < inverse.window[0]:
             x0 = x_rest
-        log_d = SimulateClosedLoop(tracking.diagram, tracking.loggers, start_time=start_time,
-                                   end_time=end_time, initial_state=x0, accuracy=accuracy)
+        log_d = SimulateDiagram(tracking.diagram, tracking.loggers, start_time=start_time,
+                                end_time=end_time, initial_state=x0, integrator="radau3",
+                                accuracy=accuracy)
         err_d = MaxTrackingError(log_d.times, log_d.data["y"], reference, start_time)
         progress(f"tracking from x_d({start_time:g}): max |y - y_d| = {err_d[0]:.3g} rad")
 
@@ -652,9 +619,9 @@ def RunExperiment(params: FlexibleJointParams | None = None, reference=None,
             comp_note = f"not run: {err_c}"
         else:
             comp_ev = ClosedLoopEigenvalues(comp.diagram, x_rest, t_rest)
-            comp_log = SimulateClosedLoop(comp.diagram, comp.loggers, start_time=start_time,
-                                          end_time=end_time, initial_state=x_rest,
-                                          integrator="runge_kutta3", accuracy=accuracy)
+            comp_log = SimulateDiagram(comp.diagram, comp.loggers, start_time=start_time,
+                                       end_time=end_time, initial_state=x_rest,
+                                       integrator="runge_kutta3", accuracy=accuracy)
             c_err = MaxTrackingError(comp_log.times, comp_log.data["y"], reference, start_time)
             progress(f"comparator (I/O linearization): max |y - y_d| = {c_err[0]:.4g} rad")
 

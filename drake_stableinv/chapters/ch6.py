@@ -14,7 +14,7 @@ The experiment behind ``drake-stableinv run two-link`` and ``diagrams/two_link_t
 
        u = u_d - Kp (theta - theta_d) - Kd (theta' - theta_d'),     Kp = Kd = diag(0.5, 0.375),
 
-   built by :func:`drake_stableinv.control.tracking.MakeApproachIIDiagram` (``TrajectorySource`` s
+   built by :func:`drake_stableinv.control.approaches.MakeApproachIIDiagram` (``TrajectorySource`` s
    of ``u_d`` and ``x_d``, of which the PD gain reads ``theta_d`` and ``theta_d'``, ``MatrixGain`` s,
    an ``Adder`` and the plant), simulated by a Drake ``Simulator`` from rest at ``start_time``
    (default 0: the feedforward before it is truncated, Sec. 4.2.2), errors on a uniform grid.
@@ -47,7 +47,7 @@ from drake_stableinv.baselines.computed_torque import (
     MakeComputedTorqueDiagram,
     MakeFeedforwardTrajectory,
 )
-from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains, TrackingDiagram
+from drake_stableinv.control.approaches import MakeApproachIIDiagram, PdGains, TrackingDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import (
     FlexibleArm,
@@ -245,7 +245,7 @@ class TwoLinkGains:
             raise ValueError(f"--gains: {err}") from err
 
     def PdGains(self, num_positions: int = 6) -> PdGains:
-        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.tracking.PdGains`.
+        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.approaches.PdGains`.
 
         Parameters
         ----------
@@ -433,9 +433,9 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
                         log_period: float = LOG_PERIOD) -> TrackingDiagram:
     """Approach II (Fig. 6.5, (6.69)): ``u = u_d - Kp (theta - theta_d) - Kd (theta' - theta_d')``.
 
-    Subsystems ``plant``, ``u_d``, ``x_d`` (``TrajectorySource`` s), ``gamma_x_d`` /
+    Subsystems ``plant``, ``u_d``, ``x_d`` (``TrajectorySource`` s), ``minus_gamma_x_d`` /
     ``gamma_x`` (``MatrixGain`` s ``K`` / ``-K`` that read only ``theta``, ``theta'``),
-    ``feedback`` (``Adder``); exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``.
+    ``u`` (``Adder``); exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``.
 
     Parameters
     ----------
@@ -452,7 +452,7 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
     -------
     TrackingDiagram
     """
-    return MakeApproachIIDiagram(plant, result, gains.PdGains(plant.params().num_positions),
+    return MakeApproachIIDiagram(plant, gains.PdGains(plant.params().num_positions), result,
                                  output_port="y", log_period=log_period)
 
 

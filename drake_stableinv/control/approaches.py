@@ -1,5 +1,5 @@
 """The two equivalent tracking control systems of thesis Sec. 4.1 (Fig. 4.1), for any plant and any
-static feedback ``gamma`` given as a Drake system.
+static feedback ``gamma``: gains (:class:`PdGains`, a matrix ``K``) or a Drake system.
 
 With a stabilizing feedback ``u = gamma(x) + nu`` the stabilized system is (4.1)-(4.2)
 
@@ -13,8 +13,7 @@ stabilized system, with ``nu_d = u_d - gamma(x_d)`` (4.3).
   its own nominal input, ``u = nu_d + gamma(x)`` (:func:`MakeApproachIDiagram`).
 - **Approach II** (4.4): the plant is inverted and the controller is feedforward plus feedback,
   ``u = u_d + gamma(x) - gamma(x_d)`` with ``u_d`` and ``x_d`` from ``TrajectorySource`` s
-  (:func:`MakeApproachIIFeedbackDiagram`; :func:`drake_stableinv.control.tracking.
-  MakeApproachIIDiagram` is the special case of a linear PD law).
+  (:func:`MakeApproachIIDiagram`).
 
 Both loops have the same closed-loop dynamics.  Either diagram optionally adds the robust term
 ``nu_0`` of (4.31)-(4.32) (a :class:`drake_stableinv.control.robust.RobustTerm`, fed by ``x`` and
@@ -22,18 +21,19 @@ Both loops have the same closed-loop dynamics.  Either diagram optionally adds t
 is added to the plant's input: :class:`drake_stableinv.control.robust.MatchedUncertainty`).
 
 The feedback ``gamma`` is a *static* Drake system with one input (the plant's full state ``x``) and
-one output (``u``-sized): by default (:func:`PdFeedback`) the PD law on measured coordinates
-``gamma(x) = -Kp S q - Kd S v`` as a ``MatrixGain`` (scalar-convertible, linearizable).  Drake's
-``PidController`` computes the same ``gamma(x) - gamma(x_d)`` but always carries an integrator state
-(even with ``ki = 0``), whose eigenvalue at zero would make the stabilized system's zero dynamics
-non-hyperbolic (Assumption 3) and so not invertible for Approach I; a static gain is its
-equivalent here.  A nonlinear ``gamma`` (any ``LeafSystem``) works too; it must support
-``Clone()`` (scalar conversion, e.g. a ``TemplateSystem``) or be given as a factory returning a
-fresh instance, because Approach II needs two copies (``gamma(x)`` and ``gamma(x_d)``).
+one output (``u``-sized): for gains, the PD law on measured coordinates
+``gamma(x) = -Kp S q - Kd S v`` as a ``MatrixGain`` (:func:`PdFeedback`; scalar-convertible,
+linearizable).  Drake's ``PidController`` computes the same ``gamma(x) - gamma(x_d)`` but always
+carries an integrator state (even with ``ki = 0``), whose eigenvalue at zero would make the
+stabilized system's zero dynamics non-hyperbolic (Assumption 3) and so not invertible for
+Approach I; a static gain is its equivalent here.  A nonlinear ``gamma`` (any ``LeafSystem``)
+works too; it must support ``Clone()`` (scalar conversion, e.g. a ``TemplateSystem``) or be given
+as a factory returning a fresh instance, because the diagrams need several copies.
 """
 
 import dataclasses
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
@@ -47,23 +47,71 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_stableinv.control.tracking import PdGains, TrackingDiagram
 from drake_stableinv.inversion.analysis import SelectPorts
 from drake_stableinv.inversion.api import ComputeStableInverse
 from drake_stableinv.inversion.result import StableInverseResult
 
 __all__ = [
+    "PdGains",
+    "TrackingDiagram",
     "PdFeedback",
-    "FeedbackFactory",
     "EvalFeedback",
     "CloneSystem",
-    "FeedbackGain",
     "MakeStabilizedPlant",
     "ComputeApproachIInverse",
     "MakeApproachIDiagram",
-    "MakeApproachIIFeedbackDiagram",
+    "MakeApproachIIDiagram",
     "MakeLinearPlant",
 ]
+
+
+@dataclass(frozen=True)
+class PdGains:
+    """A PD law on measured coordinates ``z = S q`` of a mechanical state ``x = [q, v]``.
+
+    ``gamma(x) = -Kp S q - Kd S v = -K x`` with ``K = [Kp S, Kd S]``.
+
+    Parameters
+    ----------
+    S : (k, n_q) ndarray
+        Selection of the measured coordinates (e.g. joint angles, or ``theta_r - theta_p``).
+    Kp, Kd : (n_u, k) ndarray
+        Proportional [N m / rad] and derivative [N m s / rad] gains.
+    """
+
+    S: np.ndarray
+    Kp: np.ndarray
+    Kd: np.ndarray
+
+    def StateGain(self) -> np.ndarray:
+        """``K = [Kp S, Kd S]`` such that ``gamma(x) = -K x``, shape ``(n_u, 2 n_q)``."""
+        S = np.atleast_2d(np.asarray(self.S, dtype=float))
+        Kp = np.atleast_2d(np.asarray(self.Kp, dtype=float))
+        Kd = np.atleast_2d(np.asarray(self.Kd, dtype=float))
+        if Kp.shape != Kd.shape or Kp.shape[1] != S.shape[0]:
+            raise ValueError(
+                f"gains: Kp {Kp.shape} and Kd {Kd.shape} must both be (n_u, {S.shape[0]})"
+            )
+        return np.hstack([Kp @ S, Kd @ S])
+
+
+@dataclass
+class TrackingDiagram:
+    """A built tracking diagram and its loggers.
+
+    Attributes
+    ----------
+    diagram : Diagram
+        The closed loop, with the plant as subsystem ``plant`` and the exported output ``y``.
+    loggers : dict
+        ``"y"``, ``"x"`` and ``"u"`` ``VectorLogSink`` s (and ``"nu0"``, ``"delta"`` when used).
+    K : (n_u, n_x) ndarray or None
+        State-feedback gain of a linear ``gamma(x) = -K x`` (``None`` for a nonlinear one).
+    """
+
+    diagram: object
+    loggers: dict
+    K: np.ndarray | None
 
 
 # --------------------------------------------------------------------------------------------
@@ -84,7 +132,7 @@ def PdFeedback(gains) -> MatrixGain:
     MatrixGain
         Input: the plant's state ``x`` ``(n,)``; output ``gamma(x)`` ``(m,)``.
     """
-    K = FeedbackGain(gains)
+    K = _FeedbackGain(gains)
     if K is None:
         raise ValueError("PdFeedback: gains must be PdGains or a matrix K")
     system = MatrixGain(-K)
@@ -92,23 +140,9 @@ def PdFeedback(gains) -> MatrixGain:
     return system
 
 
-def FeedbackGain(feedback) -> np.ndarray | None:
-    """The state gain ``K`` of ``gamma(x) = -K x`` for ``PdGains`` or a matrix, else ``None``.
-
-    Parameters
-    ----------
-    feedback : PdGains, (m, n) array_like, System or callable
-        The feedback ``gamma``; a system or a factory has no gain matrix (``None``).
-
-    Returns
-    -------
-    (m, n) ndarray or None
-
-    Raises
-    ------
-    ValueError
-        A matrix that is not finite and 2-D.
-    """
+def _FeedbackGain(feedback) -> np.ndarray | None:
+    """The gain ``K`` of ``gamma(x) = -K x`` for ``PdGains`` or a finite matrix; ``None`` for a
+    system or a factory."""
     if isinstance(feedback, PdGains):
         return feedback.StateGain()
     if isinstance(feedback, System) or callable(feedback):
@@ -119,30 +153,10 @@ def FeedbackGain(feedback) -> np.ndarray | None:
     return K
 
 
-def FeedbackFactory(feedback, num_states: int, num_inputs: int) -> Callable[[], System]:
-    """A factory of fresh, validated instances of the feedback system ``gamma``.
-
-    Parameters
-    ----------
-    feedback : PdGains, (m, n) array_like, System or callable
-        ``PdGains`` / a gain ``K``: :func:`PdFeedback`.  A ``System``: cloned on every call (it
-        must support ``Clone()``; the given instance itself is never wired into a diagram).  A
-        callable: called without arguments, it must return a new ``System``.
-    num_states, num_inputs : int
-        Sizes ``n`` of the plant's state and ``m`` of its input.
-
-    Returns
-    -------
-    callable
-        ``make() -> System`` with one input port of size ``n`` and one output port of size ``m``,
-        without state.
-
-    Raises
-    ------
-    ValueError
-        Wrong sizes, ports, state, or a system that cannot be cloned.
-    """
-    K = FeedbackGain(feedback)
+def _FeedbackFactory(feedback, num_states: int, num_inputs: int) -> Callable[[], System]:
+    """A factory ``make() -> System`` of fresh, validated instances of ``gamma`` (static, one
+    ``(num_states,)`` input, one ``(num_inputs,)`` output; raises ValueError otherwise)."""
+    K = _FeedbackGain(feedback)
     if K is not None:
         if K.shape != (num_inputs, num_states):
             raise ValueError(
@@ -156,10 +170,11 @@ def FeedbackFactory(feedback, num_states: int, num_inputs: int) -> Callable[[], 
         template = feedback
 
         def make():
+            # the given instance itself is never wired into a diagram
             return CloneSystem(template, "feedback")
     elif callable(feedback):
         make = feedback
-    else:  # pragma: no cover - FeedbackGain handles the remaining types
+    else:  # pragma: no cover - _FeedbackGain handles the remaining types
         raise ValueError(f"feedback: unsupported type {type(feedback).__name__}")
 
     def make_checked():
@@ -239,7 +254,7 @@ def EvalFeedback(feedback, x) -> np.ndarray:
     """
     x = np.asarray(x, dtype=float)
     cols = np.atleast_2d(x.T).T if x.ndim == 1 else x
-    K = FeedbackGain(feedback)
+    K = _FeedbackGain(feedback)
     if K is not None:
         out = -K @ cols
     else:
@@ -255,6 +270,7 @@ def EvalFeedback(feedback, x) -> np.ndarray:
 
 
 def _Ports(plant, input_port, output_port, state_port):
+    """The plant's input, output and full-state output ports (ValueError without the last)."""
     u_port, y_port = SelectPorts(plant, input_port, output_port)
     if not plant.HasOutputPort(state_port):
         raise ValueError(f"the plant has no full-state output port {state_port!r}")
@@ -276,8 +292,8 @@ def MakeStabilizedPlant(plant, feedback, *, input_port=None, output_port=None,
     plant : System
         Plant with input ``u``, output ``y`` and full-state output ``state_port``; it must support
         ``Clone()`` (the given instance stays free for other diagrams).
-    feedback : PdGains, (m, n) array_like, System or factory
-        ``gamma`` (see :func:`FeedbackFactory`).
+    feedback : PdGains, (m, n) array_like, System or callable
+        ``gamma`` (see :func:`MakeApproachIIDiagram`).
     input_port, output_port : int, str or None
         As :func:`drake_stableinv.inversion.analysis.SelectPorts`.
     state_port : str
@@ -289,7 +305,7 @@ def MakeStabilizedPlant(plant, feedback, *, input_port=None, output_port=None,
         input ``nu`` ``(m,)``, outputs ``y`` and ``state``.  Its continuous state is the plant's.
     """
     u_port, y_port, x_port = _Ports(plant, input_port, output_port, state_port)
-    make_gamma = FeedbackFactory(feedback, x_port.size(), u_port.size())
+    make_gamma = _FeedbackFactory(feedback, x_port.size(), u_port.size())
     clone = CloneSystem(plant, "plant")
     u_port = clone.get_input_port(u_port.get_index())
     y_port = clone.get_output_port(y_port.get_index())
@@ -318,8 +334,8 @@ def ComputeApproachIInverse(plant, feedback, y_d, *, context=None, method: str =
     ----------
     plant : System
         The plant (not modified; cloned into the stabilized system).
-    feedback : PdGains, (m, n) array_like, System or factory
-        ``gamma`` (see :func:`FeedbackFactory`).
+    feedback : PdGains, (m, n) array_like, System or callable
+        ``gamma`` (see :func:`MakeApproachIIDiagram`).
     y_d : Reference or pydrake Trajectory
         Rest-to-rest reference output.
     context : Context of ``plant``, optional
@@ -349,7 +365,7 @@ def ComputeApproachIInverse(plant, feedback, y_d, *, context=None, method: str =
     """
     u_port, y_port, x_port = _Ports(plant, input_port, output_port, state_port)
     n, m = x_port.size(), u_port.size()
-    make_gamma = FeedbackFactory(feedback, n, m)
+    make_gamma = _FeedbackFactory(feedback, n, m)
     if context is None:
         context = plant.CreateDefaultContext()
         u_port.FixValue(context, np.zeros(m))
@@ -370,7 +386,7 @@ def ComputeApproachIInverse(plant, feedback, y_d, *, context=None, method: str =
     elif method == "min_energy":
         # the pre-stabilizing feedback changes the minimum-energy objective (|nu| instead of |u|)
         gamma_system = make_gamma()
-        K = FeedbackGain(feedback)
+        K = _FeedbackGain(feedback)
 
         def gamma(x):
             return -K @ x if K is not None else EvalFeedback(gamma_system, x)
@@ -386,13 +402,14 @@ def ComputeApproachIInverse(plant, feedback, y_d, *, context=None, method: str =
                                       input_port_index=u_port.get_index(),
                                       output_port_index=y_port.get_index(), method=method,
                                       **options)
-        gamma_system, K = make_gamma(), FeedbackGain(feedback)
+        gamma_system, K = make_gamma(), _FeedbackGain(feedback)
         result = _WithNu(result, _NuTrajectory(result, gamma_system, K), gamma_system, K)
     result.info["approach"] = "I"
     return result
 
 
 def _WithNu(result, nu_d, gamma_system, K):
+    """The plant's inverse with ``nu_d`` as its input (the plant's ``u_d`` kept in ``info``)."""
     gam = -K @ result.x_samples if K is not None else EvalFeedback(gamma_system, result.x_samples)
     info = dict(result.info)
     info["plant_u_d"] = result.u_d
@@ -401,8 +418,8 @@ def _WithNu(result, nu_d, gamma_system, K):
 
 
 def _GammaRate(gamma_system, K, x, xdot):
-    """``d/dt gamma(x(t)) = J_gamma(x) xdot`` at the columns (exact for a gain, else central
-    differences along ``xdot``, relative step 1e-7)."""
+    """``d/dt gamma(x(t)) = J_gamma(x) xdot`` at the columns of ``x`` and ``xdot``."""
+    # exact for a gain, else central differences along xdot (relative step 1e-7)
     if K is not None:
         return -K @ xdot
     speed = np.linalg.norm(xdot, axis=0)
@@ -417,9 +434,9 @@ def _GammaRate(gamma_system, K, x, xdot):
 
 
 def _NuTrajectory(result, gamma_system, K) -> PiecewisePolynomial:
-    """``nu_d = u_d - gamma(x_d)`` (4.3) as a cubic-Hermite ``PiecewisePolynomial`` on the knots of
-    ``u_d``, with the exact knot derivatives ``u_d' - J_gamma(x_d) x_d'`` (one-sided at the
-    reference's breaks, where the derivatives of ``u_d`` and ``x_d`` may jump)."""
+    """``nu_d = u_d - gamma(x_d)`` (4.3), cubic Hermite on the knots of ``u_d``."""
+    # the knot derivatives are exact, u_d' - J_gamma(x_d) x_d', one-sided at the reference's
+    # breaks (where the derivatives of u_d and x_d may jump)
     u, x = result.u_d, result.x_d
     knots = np.asarray(u.get_segment_times())
     cuts = [0, knots.size - 1]
@@ -449,6 +466,7 @@ def _NuTrajectory(result, gamma_system, K) -> PiecewisePolynomial:
 
 
 def _Sources(builder, inverse, names):
+    """``TrajectorySource`` s of ``u_d`` (as ``"u_d"`` or ``"nu_d"``) and ``x_d``, by name."""
     out = {}
     for name in names:
         traj = inverse.u_d if name in ("u_d", "nu_d") else inverse.x_d
@@ -457,8 +475,7 @@ def _Sources(builder, inverse, names):
 
 
 def _AddRobustAndUncertainty(builder, robust, uncertainty, x_port, x_d_port, m):
-    """Wire the optional robust term (inputs ``x``, ``x_d``) and uncertainty (inputs ``x``, ``u``).
-    Returns ``(nu0_system or None, uncertainty_system or None)``."""
+    """Add the optional robust term and uncertainty: ``(nu0 or None, uncertainty or None)``."""
     nu0 = None
     if robust is not None:
         if robust.get_output_port(0).size() != m:
@@ -512,18 +529,12 @@ def MakeApproachIDiagram(plant, feedback, inverse: StableInverseResult, *, robus
     ----------
     plant : System
         The plant (wired into the diagram as subsystem ``plant``).
-    feedback : PdGains, (m, n) array_like, System or factory
-        The same ``gamma`` the inverse was computed with.
+    feedback : PdGains, (m, n) array_like, System or callable
+        The same ``gamma`` the inverse was computed with (see :func:`MakeApproachIIDiagram`).
     inverse : StableInverseResult
         From :func:`ComputeApproachIInverse` (its ``u_d`` is ``nu_d``).
-    robust : RobustTerm, optional
-        ``nu_0`` (inputs ``x``, ``x_d``; output of size ``m``), added to ``nu_d``.
-    uncertainty : MatchedUncertainty, optional
-        ``Delta`` (inputs ``x``, ``u``; output ``delta``), added to the plant's input (4.29).
-    input_port, output_port, state_port
-        Ports of the plant.
-    log_period : float
-        Logger period [s].
+    robust, uncertainty, input_port, output_port, state_port, log_period
+        As :func:`MakeApproachIIDiagram` (``nu_0`` is added to ``nu_d``).
 
     Returns
     -------
@@ -538,7 +549,7 @@ def MakeApproachIDiagram(plant, feedback, inverse: StableInverseResult, *, robus
                          "(ComputeApproachIInverse), whose nominal input is nu_d")
     u_port, y_port, x_port = _Ports(plant, input_port, output_port, state_port)
     n, m = x_port.size(), u_port.size()
-    make_gamma = FeedbackFactory(feedback, n, m)
+    make_gamma = _FeedbackFactory(feedback, n, m)
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     names = ["nu_d", "x_d"] if robust is not None else ["nu_d"]
@@ -553,7 +564,7 @@ def MakeApproachIDiagram(plant, feedback, inverse: StableInverseResult, *, robus
     if nu0 is not None:
         builder.Connect(nu0.get_output_port(0), add.get_input_port(2))
     return _Finish(builder, add.get_output_port(), delta, u_port, y_port, x_port, nu0,
-                   "approach_I", log_period, FeedbackGain(feedback))
+                   "approach_I", log_period, _FeedbackGain(feedback))
 
 
 # --------------------------------------------------------------------------------------------
@@ -561,34 +572,53 @@ def MakeApproachIDiagram(plant, feedback, inverse: StableInverseResult, *, robus
 # --------------------------------------------------------------------------------------------
 
 
-def MakeApproachIIFeedbackDiagram(plant, feedback, inverse: StableInverseResult, *, robust=None,
-                                  uncertainty=None, input_port=None, output_port=None,
-                                  state_port: str = "state",
-                                  log_period: float = 1e-3) -> TrackingDiagram:
-    """Approach II (4.4), (4.32): ``u = u_d + gamma(x) - gamma(x_d) (+ nu_0)`` around the plant.
+def MakeApproachIIDiagram(plant, feedback, inverse: StableInverseResult, *, robust=None,
+                          uncertainty=None, input_port=None, output_port=None,
+                          state_port: str = "state", log_period: float = 1e-3) -> TrackingDiagram:
+    """Approach II (4.4), (4.32): ``u = u_d - gamma(x_d) + gamma(x) (+ nu_0)`` around the plant.
+
+    With gains, ``gamma(x) = -K x`` and the law is ``u = u_d + K x_d - K x``: for
+    :class:`PdGains` the PD law ``u = u_d + Kp (z_d - z) + Kd (zdot_d - zdot)`` on the measured
+    coordinates ``z = S q``, built from Drake primitives (``MatrixGain``, ``Adder``) so that the
+    whole diagram stays scalar-convertible and linearizable.
 
     Parameters
     ----------
     plant : System
-    feedback : PdGains, (m, n) array_like, System or factory
-        ``gamma`` (two instances are wired: on ``x`` and on ``x_d``).
+        Plant with input ``u``, output ``y`` and a full-state output ``state_port`` (wired into
+        the diagram as subsystem ``plant``).
+    feedback : PdGains, (m, n) array_like, System or callable
+        ``gamma``: gains (``K = [Kp S, Kd S]``, or the state gain ``K`` itself), a static Drake
+        system with one input (the state, ``(n,)``) and one output (``(m,)``), cloned for every
+        use (it must support scalar conversion or ``Clone()``), or a factory returning a new
+        such system on every call.
     inverse : StableInverseResult
         Stable inverse of the *plant* (``u_d``, ``x_d`` as ``TrajectorySource`` s).
     robust : RobustTerm, optional
-        ``nu_0`` of (4.38) / (4.47).
+        ``nu_0`` of (4.38) / (4.47) (inputs ``x``, ``x_d``; output of size ``m``).
     uncertainty : MatchedUncertainty, optional
-        ``Delta`` added to the plant's input (4.29).
-    input_port, output_port, state_port
-        Ports of the plant.
+        ``Delta`` (inputs ``x``, ``u``; output ``delta``), added to the plant's input (4.29).
+    input_port, output_port : int, str or None
+        The plant's input / output port (index or name; default as
+        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
+    state_port : str
+        The plant's full-state output port read by ``gamma``.
     log_period : float
-        Logger period [s].
+        Logger period [s] (the uniform grid of the metrics).
 
     Returns
     -------
     TrackingDiagram
-        Subsystems ``plant``, ``u_d``, ``x_d``, ``gamma_x``, ``gamma_x_d``, ``minus_gamma_x_d``,
-        ``u`` (the commanded input), and ``nu0``, ``uncertainty``, ``plant_input`` when used.
-        Exported output ``y``; loggers ``y``, ``x``, ``u``, ``nu0``, ``delta``.
+        Subsystems ``plant``, ``u_d``, ``x_d``, ``gamma_x`` (``gamma(x)``), ``minus_gamma_x_d``
+        (``-gamma(x_d)``: the ``MatrixGain`` ``K`` for gains, else a sign change after
+        ``gamma_x_d``), ``u`` (the commanded input, an ``Adder``), and ``nu0``, ``uncertainty``,
+        ``plant_input`` when used.  Exported output ``y``; loggers ``y``, ``x``, ``u``, ``nu0``,
+        ``delta``.  ``K`` is the state gain for gains, else ``None``.
+
+    Raises
+    ------
+    ValueError
+        ``inverse`` is not the plant's (e.g. Approach I's), wrong sizes, or a missing port.
     """
     if not isinstance(inverse, StableInverseResult):
         raise ValueError("inverse must be a StableInverseResult")
@@ -596,27 +626,31 @@ def MakeApproachIIFeedbackDiagram(plant, feedback, inverse: StableInverseResult,
         raise ValueError("Approach II needs the inverse of the plant, not of the stabilized system")
     u_port, y_port, x_port = _Ports(plant, input_port, output_port, state_port)
     n, m = x_port.size(), u_port.size()
-    make_gamma = FeedbackFactory(feedback, n, m)
+    make_gamma = _FeedbackFactory(feedback, n, m)
+    K = _FeedbackGain(feedback)
     builder = DiagramBuilder()
     builder.AddNamedSystem("plant", plant)
     src = _Sources(builder, inverse, ["u_d", "x_d"])
     g_x = builder.AddNamedSystem("gamma_x", make_gamma())
-    g_xd = builder.AddNamedSystem("gamma_x_d", make_gamma())
-    neg = builder.AddNamedSystem("minus_gamma_x_d", MatrixGain(-np.eye(m)))
     builder.Connect(x_port, g_x.get_input_port(0))
-    builder.Connect(src["x_d"].get_output_port(), g_xd.get_input_port(0))
-    builder.Connect(g_xd.get_output_port(0), neg.get_input_port())
+    if K is not None:  # -gamma(x_d) = K x_d in one gain
+        neg = builder.AddNamedSystem("minus_gamma_x_d", MatrixGain(K))
+        builder.Connect(src["x_d"].get_output_port(), neg.get_input_port())
+    else:
+        g_xd = builder.AddNamedSystem("gamma_x_d", make_gamma())
+        neg = builder.AddNamedSystem("minus_gamma_x_d", MatrixGain(-np.eye(m)))
+        builder.Connect(src["x_d"].get_output_port(), g_xd.get_input_port(0))
+        builder.Connect(g_xd.get_output_port(0), neg.get_input_port())
     nu0, delta = _AddRobustAndUncertainty(builder, robust, uncertainty, x_port,
                                           src["x_d"].get_output_port(), m)
     add = builder.AddNamedSystem("u", Adder(4 if nu0 is not None else 3, m))
     builder.Connect(src["u_d"].get_output_port(), add.get_input_port(0))
-    builder.Connect(g_x.get_output_port(0), add.get_input_port(1))
-    builder.Connect(neg.get_output_port(), add.get_input_port(2))
+    builder.Connect(neg.get_output_port(), add.get_input_port(1))
+    builder.Connect(g_x.get_output_port(0), add.get_input_port(2))
     if nu0 is not None:
         builder.Connect(nu0.get_output_port(0), add.get_input_port(3))
     return _Finish(builder, add.get_output_port(), delta, u_port, y_port, x_port, nu0,
-                   "approach_II", log_period, FeedbackGain(feedback))
-
+                   "approach_II", log_period, K)
 
 
 def MakeLinearPlant(A, B, C, D=None) -> Diagram:

@@ -28,6 +28,7 @@ import numpy as np
 import scipy.linalg
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_stableinv.control.approaches import EvalFeedback, MakeStabilizedPlant
 from drake_stableinv.inversion.analysis import LinearizeAt, SelectPorts
 
 __all__ = [
@@ -88,8 +89,8 @@ def LinearizedErrorDynamics(plant, feedback, context, *, input_port=None, output
     ----------
     plant : System
         Scalar-convertible plant (cloned).
-    feedback : PdGains, (m, n) array_like, System or factory
-        ``gamma`` (see :func:`drake_stableinv.control.approaches.FeedbackFactory`).
+    feedback : PdGains, (m, n) array_like, System or callable
+        ``gamma`` (see :func:`drake_stableinv.control.approaches.MakeApproachIIDiagram`).
     context : Context of ``plant``
         State ``x_eq`` and input ``u_eq`` of the expansion point.
     input_port, output_port : int, str or None
@@ -102,8 +103,6 @@ def LinearizedErrorDynamics(plant, feedback, context, *, input_port=None, output
     -------
     (n, n) ndarray
     """
-    from drake_stableinv.control.approaches import EvalFeedback, MakeStabilizedPlant
-
     u_port, _ = SelectPorts(plant, input_port, output_port)
     u_eq = (np.asarray(u_port.Eval(context), dtype=float) if u_port.HasValue(context)
             else np.zeros(u_port.size()))
@@ -346,7 +345,7 @@ def MakeRobustTerm(plant, feedback, context, rho, *, eps0: float = 1e-3, beta0: 
     Parameters
     ----------
     plant : System
-    feedback : PdGains, (m, n) array_like, System or factory
+    feedback : PdGains, (m, n) array_like, System or callable
     context : Context of ``plant``
         The equilibrium of the linearization (e.g. the start of the move).
     rho : float or callable
@@ -357,11 +356,8 @@ def MakeRobustTerm(plant, feedback, context, rho, *, eps0: float = 1e-3, beta0: 
         Of the Lyapunov equation (default identity).
     input_matrix : callable, optional
         ``g(x)`` (overrides the default).
-    input_port, output_port : int, str or None
-        The plant's input / output port (index or name; default as
-        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
-    state_port : str
-        The plant's full-state output port read by ``gamma``.
+    input_port, output_port, state_port
+        Ports of the plant, as :func:`LinearizedErrorDynamics`.
 
     Returns
     -------

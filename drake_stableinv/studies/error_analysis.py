@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_stableinv.control.approaches import CloneSystem, MakeApproachIIFeedbackDiagram
+from drake_stableinv.control.approaches import CloneSystem, MakeApproachIIDiagram
 from drake_stableinv.control.robust import MatchedUncertainty
-from drake_stableinv.simulation import MaxTrackingError
-from drake_stableinv.studies.robustness import SimulateTracking
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 
 __all__ = [
     "ErrorScan",
@@ -112,7 +111,7 @@ def TruncationErrorScan(plant, feedback, inverse, truncation_times, *, rest_stat
     ----------
     plant : System
         Cloned for every simulation.
-    feedback : PdGains, (m, n) array_like, System or factory
+    feedback : PdGains, (m, n) array_like, System or callable
         ``gamma``.
     inverse : StableInverseResult
         Of the plant; its window must start before ``t0 - max(T)``.
@@ -146,17 +145,10 @@ def TruncationErrorScan(plant, feedback, inverse, truncation_times, *, rest_stat
         raise ValueError(f"t0 - T = {ref.t0 - T.max():g} s is before the inverse's window "
                          f"{inverse.window}")
     end = ref.tf + 1.0 if end_time is None else float(end_time)
-    errors = []
-    for Tk in T:
-        td = MakeApproachIIFeedbackDiagram(CloneSystem(plant, "plant"), feedback, inverse,
-                                           output_port=output_port, state_port=state_port,
-                                           log_period=log_period)
-        start = ref.t0 - Tk
-        log = SimulateTracking(td.diagram, td.loggers, start_time=start, end_time=end,
-                               initial_state=rest_state, integrator=integrator, accuracy=accuracy,
-                               grid_step=log_period)
-        errors.append(MaxTrackingError(log.times, log.data["y"], ref, start))
-    E = np.array(errors)
+    loop = {"end": end, "integrator": integrator, "accuracy": accuracy, "log_period": log_period,
+            "output_port": output_port, "state_port": state_port}
+    E = np.array([_MaxError(plant, feedback, inverse, start=ref.t0 - Tk,
+                            initial_state=rest_state, **loop) for Tk in T])
     return ErrorScan(values=T, max_error=E, fitted_rate=FitExponentialRate(T, E.max(axis=1)),
                      predicted_rate=float(inverse.zero_dynamics.slowest_unstable_rate))
 
@@ -181,19 +173,8 @@ def FeedforwardPerturbationScan(plant, feedback, inverse, amplitudes, perturbati
         [s].
     initial_state : (n,) array_like
         E.g. ``x_d(start_time)`` (then the unperturbed error is only the inverse's accuracy).
-    end_time : float, optional
-        Default ``tf + 1 s``.
-    integrator : str
-        Error-controlled scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()``.
-    accuracy : float
-        Integrator accuracy.
-    log_period : float
-        Logger period [s] (the error grid).
-    output_port : int, str or None
-        The plant's output (default as
-        :func:`~drake_stableinv.inversion.analysis.SelectPorts`).
-    state_port : str
-        The plant's full-state output port read by ``gamma``.
+    end_time, integrator, accuracy, log_period, output_port, state_port
+        As :func:`TruncationErrorScan`.
 
     Returns
     -------
@@ -209,14 +190,23 @@ def FeedforwardPerturbationScan(plant, feedback, inverse, amplitudes, perturbati
         def d(t, delta=float(delta)):
             return delta * np.asarray(perturbation(t), dtype=float)
 
-        td = MakeApproachIIFeedbackDiagram(
-            CloneSystem(plant, "plant"), feedback, inverse, output_port=output_port,
-            state_port=state_port, log_period=log_period,
-            uncertainty=MatchedUncertainty.InputDisturbance(n, d))
-        log = SimulateTracking(td.diagram, td.loggers, start_time=start_time, end_time=end,
-                               initial_state=initial_state, integrator=integrator,
-                               accuracy=accuracy, grid_step=log_period)
-        errors.append(MaxTrackingError(log.times, log.data["y"], ref, start_time))
+        errors.append(_MaxError(plant, feedback, inverse, start=start_time, end=end,
+                                initial_state=initial_state, integrator=integrator,
+                                accuracy=accuracy, log_period=log_period, output_port=output_port,
+                                state_port=state_port,
+                                uncertainty=MatchedUncertainty.InputDisturbance(n, d)))
     E = np.array(errors)
     fit = FitPowerLaw(amps, E.max(axis=1)) if amps.size >= 2 else float("nan")
     return ErrorScan(values=amps, max_error=E, fitted_rate=fit, predicted_rate=1.0)
+
+
+def _MaxError(plant, feedback, inverse, *, start, end, initial_state, integrator, accuracy,
+              log_period, output_port, state_port, uncertainty=None):
+    """Per-output ``max |y - y_d|`` of Approach II on a clone of ``plant`` from ``start``."""
+    td = MakeApproachIIDiagram(CloneSystem(plant, "plant"), feedback, inverse,
+                               output_port=output_port, state_port=state_port,
+                               log_period=log_period, uncertainty=uncertainty)
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=start, end_time=end,
+                          initial_state=initial_state, integrator=integrator, accuracy=accuracy,
+                          grid_anchor="start")
+    return MaxTrackingError(log.times, log.data["y"], inverse.reference, start)

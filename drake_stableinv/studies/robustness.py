@@ -1,14 +1,13 @@
 """Robustness studies: Monte-Carlo closed-loop runs over sampled parameters (thesis Ch. 4).
 
-Robustness study
-----------------
 :func:`RunStudy` runs ``N`` closed-loop simulations of a robot whose physical parameters are
 sampled around their nominal values (each chosen parameter multiplied by an independent
 ``1 + spread * U(-1, 1)``), with the controllers designed on the *nominal* model: the stable inverse
 ``(x_d, u_d)`` is computed once from the nominal model (the study is about the closed loop under
 plant uncertainty), and so is the chapter's comparator (the baseline of the run report).  Each
 sample records the per-output ``max |y - y_d|`` of stable inversion + PD feedback
-(``max_error``) and of the baseline (``baseline_max_error``) on the run report's uniform grid.
+(``max_error``) and of the baseline (``baseline_max_error``) on a uniform grid.  The cases
+(what is simulated) are in :mod:`drake_stableinv.studies.cases`.
 
 The samples are drawn in the calling process from ``numpy.random.default_rng(seed)`` (row ``i``
 does not depend on ``N``) and each simulation is deterministic, so the rows are the same, bit for
@@ -17,16 +16,7 @@ bit, whatever the backend: ``"serial"``, ``"process"`` (a local ``concurrent.fut
 extra).  Progress is reported through a callback (:class:`ProgressPrinter` prints to stderr at
 most every few seconds).  :meth:`StudyResult.ToDataFrame` returns a tidy ``pandas`` table (the
 optional ``pandas`` dependency); :meth:`StudyResult.ToReport` the JSON object of the
-``drake-stableinv study`` command (:func:`AddStudyParser`, :func:`RunStudyCli`).
-
-A study case is any picklable object with the attributes ``name`` (str), ``nominal`` (a frozen
-parameter dataclass), ``parameters`` (names of the sampled fields), ``num_outputs`` and the methods
-``Prepare() -> prepared`` (picklable: computed once, shipped to the workers) and
-``Simulate(prepared, params) -> {"max_error": [...], "baseline_max_error": [...]}``.  Built in:
-:class:`TwoLinkStudy` (Ch. 6: stable inversion + joint PD (6.69) vs computed torque (6.71) on the
-nominal rigid model) and :class:`FlexibleJointStudy` (Ch. 5: stable inversion + PD (5.41) vs the
-reduced-model input/output linearization of Fig. 5.3 designed on the nominal model).
-
+``drake-stableinv study`` command, which :func:`RunStudyCommand` runs.
 """
 
 import concurrent.futures
@@ -39,500 +29,24 @@ import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 
-from drake_stableinv.report import Versions, WriteReport
-from drake_stableinv.simulation import MaxTrackingError, SimulationLog
+from drake_stableinv.report import Versions
+from drake_stableinv.studies._transport import Pack, Unpack
+from drake_stableinv.studies.cases import STUDY_ROBOTS, MakeStudyCase, _CheckParameterNames
 
 __all__ = [
     "BACKENDS",
     "STUDY_ROBOTS",
-    "TwoLinkStudy",
-    "FlexibleJointStudy",
-    "MakeStudyCase",
     "SampleParameters",
     "ProgressPrinter",
     "StudyResult",
     "RunStudy",
     "Summarize",
-    "AddStudyParser",
-    "RunStudyCli",
-    "SimulateTracking",
+    "RunStudyCommand",
 ]
 
+#: The execution backends of :func:`RunStudy`.
 BACKENDS = ("serial", "process", "dask")
-
-
-# --------------------------------------------------------------------------------------------
-# simulation helper
-# --------------------------------------------------------------------------------------------
-
-
-def SimulateTracking(diagram, loggers, *, start_time: float, end_time: float, initial_state,
-                     integrator: str = "runge_kutta3", accuracy: float = 1e-6,
-                     grid_step: float | None = None, plant_name: str = "plant") -> SimulationLog:
-    """Drake ``Simulator`` run of a closed-loop diagram from ``initial_state`` at ``start_time``.
-
-    Parameters
-    ----------
-    diagram : Diagram
-    loggers : dict of VectorLogSink
-    start_time, end_time : float
-        [s].
-    initial_state : (n,) ndarray
-        State of the subsystem ``plant_name`` at ``start_time``.
-    integrator : str
-        A scheme of ``pydrake.systems.analysis.GetIntegrationSchemes()`` (error controlled).
-    accuracy : float
-        Target accuracy.
-    grid_step : float, optional
-        The loggers' period [s]; required when ``start_time < 0``.  Drake's periodic events
-        happen at ``k * period`` for ``k >= 0`` only, so a periodic logger records nothing
-        before ``t = 0``: from a negative start the grid ``start_time + k * grid_step`` up to
-        ``t = 0`` is logged by forced publishes (``VectorLogSink``'s default triggers include
-        ``kForced``), and the periodic events take over from ``t = 0``.
-    plant_name : str
-        Name of the subsystem whose state ``initial_state`` sets.
-
-    Returns
-    -------
-    SimulationLog
-
-    Raises
-    ------
-    ValueError
-        ``start_time >= end_time``, or a negative ``start_time`` without ``grid_step``.
-    """
-    if not end_time > start_time:
-        raise ValueError(f"the simulation needs start_time < end_time, got {start_time}, {end_time}")
-    sim = Simulator(diagram)
-    ctx = sim.get_mutable_context()
-    ctx.SetTime(start_time)
-    diagram.GetSubsystemByName(plant_name).GetMyMutableContextFromRoot(ctx).SetContinuousState(
-        np.asarray(initial_state, dtype=float))
-    integ = ResetIntegratorFromFlags(sim, integrator, 0.01)
-    integ.set_target_accuracy(accuracy)
-    sim.Initialize()
-    tic = _time.perf_counter()
-    if start_time < 0.0:
-        if grid_step is None or not grid_step > 0:
-            raise ValueError("a simulation from a negative start_time needs grid_step (Drake's "
-                             "periodic loggers publish at t = k * period >= 0 only)")
-        k = 0
-        while True:
-            t = start_time + k * grid_step
-            if t > -1e-9 * grid_step or t > end_time:
-                break
-            sim.AdvanceTo(t)
-            diagram.ForcedPublish(ctx)
-            k += 1
-    sim.AdvanceTo(end_time)
-    runtime = _time.perf_counter() - tic
-    data, times = {}, None
-    for name, logger in loggers.items():
-        log = logger.FindLog(ctx)
-        times = np.asarray(log.sample_times())
-        data[name] = np.asarray(log.data())
-    return SimulationLog(times=times, data=data, runtime_s=runtime)
-
-
-def _Lightweight(result):
-    """The inverse without its sample arrays and extras (what the closed loop needs: ``u_d``,
-    ``x_d``, the reference, the window)."""
-    empty = np.zeros((0, 0))
-    return dataclasses.replace(result, times=np.zeros(0), x_samples=empty, u_samples=empty,
-                               info={}, history=list(result.history))
-
-
-@dataclass(frozen=True)
-class _PackedTrajectory:
-    """A piecewise-cubic ``PiecewisePolynomial`` as numpy arrays: the breaks and the Taylor
-    coefficients of every segment at its start (pickling the ``PiecewisePolynomial`` itself
-    costs seconds and tens of MB for the ~1e4 segments of an inverse)."""
-
-    breaks: np.ndarray
-    taylor: np.ndarray  # (4, rows, segments): value and derivatives 1..3 at the segment starts
-
-
-def _PackTrajectory(pp):
-    n = pp.get_number_of_segments()
-    if pp.cols() != 1 or any(pp.getSegmentPolynomialDegree(i) > 3 for i in range(n)):
-        return pp  # not piecewise cubic: pickled as is
-    breaks = np.asarray(pp.get_segment_times(), dtype=float)
-    starts = breaks[:-1]
-    taylor = np.stack([pp.vector_values(starts)] + [pp.derivative(k).vector_values(starts)
-                                                    for k in (1, 2, 3)])
-    return _PackedTrajectory(breaks, taylor)
-
-
-def _UnpackTrajectory(packed):
-    """Rebuild the cubic segments exactly: cubic Hermite on runs of segments that join with a
-    continuous value and derivative, concatenated where they do not."""
-    from pydrake.trajectories import PiecewisePolynomial
-
-    if not isinstance(packed, _PackedTrajectory):
-        return packed
-    b, (v, d, s2, s3) = packed.breaks, packed.taylor
-    h = np.diff(b)
-    v_end = v + d * h + s2 * h**2 / 2.0 + s3 * h**3 / 6.0
-    d_end = d + s2 * h + s3 * h**2 / 2.0
-    scale_v = max(float(np.abs(v).max()), 1e-300)
-    scale_d = max(float(np.abs(d).max()), 1e-300)
-    jump = ((np.abs(v_end[:, :-1] - v[:, 1:]).max(axis=0) > 1e-12 * scale_v)
-            | (np.abs(d_end[:, :-1] - d[:, 1:]).max(axis=0) > 1e-9 * scale_d))
-    cuts = [0, *list(np.nonzero(jump)[0] + 1), h.size]
-    pp = None
-    for a, e in zip(cuts[:-1], cuts[1:], strict=True):
-        values = np.column_stack([v[:, a:e], v_end[:, e - 1]])
-        derivs = np.column_stack([d[:, a:e], d_end[:, e - 1]])
-        piece = PiecewisePolynomial.CubicHermite(b[a:e + 1], values, derivs)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
-
-
-def _Pack(prepared):
-    """``prepared`` with its trajectories packed (``PiecewisePolynomial`` s and the ``u_d``,
-    ``x_d`` of ``StableInverseResult`` s), recursively through dicts."""
-    from pydrake.trajectories import PiecewisePolynomial
-
-    from drake_stableinv.inversion.result import StableInverseResult
-
-    if isinstance(prepared, dict):
-        return {k: _Pack(v) for k, v in prepared.items()}
-    if isinstance(prepared, PiecewisePolynomial):
-        return _PackTrajectory(prepared)
-    if isinstance(prepared, StableInverseResult):
-        light = _Lightweight(prepared)
-        return ("StableInverseResult", light.reference, light.zero_dynamics, {
-            f.name: (_PackTrajectory(getattr(light, f.name)) if f.name in ("u_d", "x_d")
-                     else getattr(light, f.name))
-            for f in dataclasses.fields(light) if f.name not in ("reference", "zero_dynamics")})
-    return prepared
-
-
-def _Unpack(packed):
-    """Inverse of :func:`_Pack`."""
-    from drake_stableinv.inversion.result import StableInverseResult
-
-    if isinstance(packed, dict):
-        return {k: _Unpack(v) for k, v in packed.items()}
-    if isinstance(packed, _PackedTrajectory):
-        return _UnpackTrajectory(packed)
-    if isinstance(packed, tuple) and len(packed) == 4 and packed[0] == "StableInverseResult":
-        _, reference, zero_dynamics, fields = packed
-        values = {k: _UnpackTrajectory(v) for k, v in fields.items()}
-        return StableInverseResult(reference=reference, zero_dynamics=zero_dynamics, **values)
-    return packed
-
-
-# --------------------------------------------------------------------------------------------
-# study cases
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TwoLinkStudy:
-    """The two-link flexible arm of Ch. 6 under parameter uncertainty.
-
-    Stable inversion + joint PD (6.69) (Approach II, the run report's tracking) against the
-    computed-torque baseline (6.71) with the same gains, whose feedforward
-    ``M11(y_d) y_d'' + H1(y_d, y_d')`` is that of the *nominal* rigid model.  Both from rest at
-    ``start_time`` on the run report's grid; the inverse (``method``) of the nominal model.
-
-    Attributes
-    ----------
-    nominal : TwoLinkParams
-        Nominal arm (Table 6.1).
-    parameters : tuple of str
-        Sampled fields: masses, inertias, stiffnesses and damping (not the lengths, which define
-        the output).
-    reference : Reference or None
-        Default: :func:`drake_stableinv.chapters.ch6.DefaultReference`.
-    start_time, end_time : float or None
-        [s]; default the run report's (``0``, ``tf + 6``).
-    accuracy, log_period : float or None
-        Integrator accuracy and grid step [s]; default the run report's (``1e-6``, ``5e-3``).
-    method : str
-        Inversion method of the nominal inverse.
-    num_modes : int
-        Assumed modes per link.
-    name : str
-        Robot name (as on the command line, the report's ``robot``).
-    num_outputs : int
-        Outputs of the robot (entries of each ``max_error``).
-    baseline_name : str
-        The comparator, for the report.
-    """
-
-    nominal: object = None
-    parameters: tuple = ("rho1", "rho2", "EI1", "EI2", "m_e1", "m_e2", "i_b1", "i_b2", "alpha_d")
-    reference: object = None
-    start_time: float | None = None
-    end_time: float | None = None
-    accuracy: float | None = None
-    log_period: float | None = None
-    method: str = "auto"
-    num_modes: int = 2
-    name: str = "two-link"
-    num_outputs: int = 2
-    baseline_name: str = "computed torque (6.71) on the nominal rigid model, same PD gains"
-
-    def __post_init__(self):
-        from drake_stableinv.robots.flexible_arm import TwoLinkParams
-
-        if self.nominal is None:
-            object.__setattr__(self, "nominal", TwoLinkParams())
-        _CheckParameterNames(self.nominal, self.parameters)
-
-    def _Settings(self):
-        from drake_stableinv.chapters import ch6 as ch6
-
-        ref = self.reference if self.reference is not None else ch6.DefaultReference()
-        start = ch6.DEFAULT_START_TIME if self.start_time is None else float(self.start_time)
-        end = float(ref.tf + ch6.SIMULATION_TAIL_S) if self.end_time is None else float(
-            self.end_time)
-        acc = ch6.ACCURACY if self.accuracy is None else float(self.accuracy)
-        period = ch6.LOG_PERIOD if self.log_period is None else float(self.log_period)
-        if not start < end:
-            raise ValueError(f"start_time {start} must be before end_time {end}")
-        return ch6, ref, start, end, acc, period
-
-    def Prepare(self) -> dict:
-        """The nominal inverse and the nominal computed-torque feedforward (computed once,
-        shared by all samples).
-
-        Returns
-        -------
-        dict
-            ``{"inverse", "feedforward", "method"}``.
-        """
-        from drake_stableinv.baselines.computed_torque import MakeFeedforwardTrajectory
-        from drake_stableinv.inversion import ComputeStableInverse
-        from drake_stableinv.robots.flexible_arm import FlexibleArm
-
-        ch6, ref, start, end, _, _ = self._Settings()
-        arm = self.nominal.ToArmParams(num_modes=self.num_modes)
-        plant = FlexibleArm(arm)
-        inverse = ComputeStableInverse(plant, ref, context=ch6.MakeStartContext(plant, ref.y0),
-                                       output_port_index="y", method=self.method)
-        t_lo = min(start, ref.t0)
-        ff = MakeFeedforwardTrajectory(arm, ref, t_lo, max(end, ref.tf))
-        return {"inverse": _Lightweight(inverse), "feedforward": ff, "method": inverse.method}
-
-    def Simulate(self, prepared, params) -> dict:
-        """Both closed loops on one sampled arm.
-
-        Parameters
-        ----------
-        prepared : dict
-            From :meth:`Prepare`.
-        params : TwoLinkParams
-            The sampled arm.
-
-        Returns
-        -------
-        dict
-            ``{"max_error", "baseline_max_error"}``, per output [rad].
-        """
-        from drake_stableinv.baselines.computed_torque import MakeComputedTorqueDiagram
-        from drake_stableinv.robots.flexible_arm import FlexibleArm
-
-        ch6, ref, start, end, acc, period = self._Settings()
-        arm = params.ToArmParams(num_modes=self.num_modes)
-        gains = ch6.TwoLinkGains()
-        x0 = ch6.RestState(arm, ref.y0)
-        si = ch6.MakeTrackingDiagram(FlexibleArm(arm), prepared["inverse"], gains,
-                                     log_period=period)
-        log = SimulateTracking(si.diagram, si.loggers, start_time=start, end_time=end,
-                               initial_state=x0, accuracy=acc, grid_step=period)
-        ct = MakeComputedTorqueDiagram(FlexibleArm(arm), ref, gains.Kp, gains.Kd,
-                                       t_start=min(start, ref.t0), t_end=max(end, ref.tf),
-                                       feedforward_trajectory=prepared["feedforward"],
-                                       log_period=period)
-        log_ct = SimulateTracking(ct.diagram, ct.loggers, start_time=start, end_time=end,
-                                  initial_state=x0, accuracy=acc, grid_step=period)
-        return {"max_error": MaxTrackingError(log.times, log.data["y"], ref, start),
-                "baseline_max_error": MaxTrackingError(log_ct.times, log_ct.data["y"], ref, start)}
-
-    def Settings(self) -> dict:
-        """The resolved simulation settings (for the report)."""
-        _, ref, start, end, acc, period = self._Settings()
-        return {"reference": ref.to_dict(), "start_time": start, "end_time": end,
-                "accuracy": acc, "grid_step": period, "method": self.method,
-                "num_modes": self.num_modes, "baseline": self.baseline_name}
-
-
-@dataclass(frozen=True)
-class FlexibleJointStudy:
-    """The flexible-joint robot of Ch. 5 under parameter uncertainty.
-
-    Stable inversion + PD (5.41) on ``theta_r - theta_p`` (the run report's tracking, from rest at
-    ``start_time``, ``radau3``) against the Fig. 5.3 comparator (input/output linearization of the
-    reduced model, designed on the *nominal* parameters).
-
-    Attributes
-    ----------
-    nominal : FlexibleJointParams
-    parameters : tuple of str
-        Default: masses and inertias, springs and dampers (not the geometry ``r0``).
-    reference : Reference or None
-        Default: the thesis's (5.34).
-    start_time, end_time : float or None
-        [s]; default the run report's (``0.5``, ``tf + 1``).
-    accuracy : float
-        Integrator accuracy (run report: 1e-6).
-    log_period : float
-        Grid step [s] (run report: 1e-3).
-    method : str
-        Inversion method of the nominal inverse.
-    name : str
-        Robot name (as on the command line, the report's ``robot``).
-    num_outputs : int
-        Outputs of the robot (entries of each ``max_error``).
-    baseline_name : str
-        The comparator, for the report.
-    """
-
-    nominal: object = None
-    parameters: tuple = ("M", "m", "I_l", "I_r", "I_p", "k1", "k2", "k3", "b1", "b2", "b3", "b4")
-    reference: object = None
-    start_time: float | None = None
-    end_time: float | None = None
-    accuracy: float = 1e-6
-    log_period: float = 1e-3
-    method: str = "auto"
-    name: str = "flexible-joint"
-    num_outputs: int = 1
-    baseline_name: str = ("input/output linearization of the nominal reduced model theta_p = 0 "
-                          "(Fig. 5.3)")
-
-    def __post_init__(self):
-        from drake_stableinv.robots.flexible_joint import FlexibleJointParams
-
-        if self.nominal is None:
-            object.__setattr__(self, "nominal", FlexibleJointParams())
-        _CheckParameterNames(self.nominal, self.parameters)
-
-    def _Settings(self):
-        from drake_stableinv.chapters import ch5 as ch5
-        from drake_stableinv.robots.flexible_joint import ThesisReference
-
-        ref = self.reference if self.reference is not None else ThesisReference()
-        start = ch5.DEFAULT_START_TIME if self.start_time is None else float(self.start_time)
-        end = float(ref.tf + ch5.SIMULATION_TAIL_S) if self.end_time is None else float(
-            self.end_time)
-        if not start < end:
-            raise ValueError(f"start_time {start} must be before end_time {end}")
-        return ch5, ref, start, end
-
-    def Prepare(self) -> dict:
-        """The nominal inverse (computed once, shared by all samples).
-
-        Returns
-        -------
-        dict
-            ``{"inverse", "method"}``.
-        """
-        from drake_stableinv.inversion import ComputeStableInverse
-        from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
-
-        ch5, ref, _, _ = self._Settings()
-        plant = FlexibleJointPlant(self.nominal)
-        inverse = ComputeStableInverse(plant, ref, context=ch5.MakeStartContext(plant, ref.y0[0]),
-                                       output_port_index="y", method=self.method)
-        return {"inverse": _Lightweight(inverse), "method": inverse.method}
-
-    def Simulate(self, prepared, params) -> dict:
-        """Both closed loops on one sampled robot.
-
-        Parameters
-        ----------
-        prepared : dict
-            From :meth:`Prepare`.
-        params : FlexibleJointParams
-            The sampled robot.
-
-        Returns
-        -------
-        dict
-            ``{"max_error", "baseline_max_error"}``, per output [rad].
-        """
-        from drake_stableinv.baselines.io_linearization import MakeIoLinearizationDiagram
-        from drake_stableinv.robots.flexible_joint import FlexibleJointPlant
-
-        ch5, ref, start, end = self._Settings()
-        gains = ch5.FlexibleJointGains()
-        x0 = ch5.RestState(ref.y0[0])
-        si = ch5.MakeTrackingDiagram(FlexibleJointPlant(params), prepared["inverse"], gains,
-                                     log_period=self.log_period)
-        log = SimulateTracking(si.diagram, si.loggers, start_time=start, end_time=end,
-                               initial_state=x0, integrator="radau3", accuracy=self.accuracy,
-                               grid_step=self.log_period)
-        comp = MakeIoLinearizationDiagram(FlexibleJointPlant(params), ref,
-                                          t_start=min(start, ref.t0) - 0.1, t_end=end + 0.1,
-                                          gains=gains.IoLinearizationGains(),
-                                          design_params=self.nominal, log_period=self.log_period)
-        log_c = SimulateTracking(comp.diagram, comp.loggers, start_time=start, end_time=end,
-                                 initial_state=x0, integrator="runge_kutta3",
-                                 accuracy=self.accuracy, grid_step=self.log_period)
-        return {"max_error": MaxTrackingError(log.times, log.data["y"], ref, start),
-                "baseline_max_error": MaxTrackingError(log_c.times, log_c.data["y"], ref, start)}
-
-    def Settings(self) -> dict:
-        """The resolved simulation settings (for the report)."""
-        _, ref, start, end = self._Settings()
-        return {"reference": ref.to_dict(), "start_time": start, "end_time": end,
-                "accuracy": self.accuracy, "grid_step": self.log_period, "method": self.method,
-                "baseline": self.baseline_name}
-
-
-#: Robot name (as on the command line) -> study case class.
-STUDY_ROBOTS = {"two-link": TwoLinkStudy, "flexible-joint": FlexibleJointStudy}
-
-
-def _CheckParameterNames(nominal, names):
-    valid = [f.name for f in dataclasses.fields(nominal)]
-    unknown = [n for n in names if n not in valid]
-    if unknown or not names:
-        raise ValueError(f"unknown or no parameters to sample {unknown}; valid names: "
-                         f"{' '.join(valid)}")
-    for n in names:
-        value = getattr(nominal, n)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ValueError(f"parameter {n!r} is not a number and cannot be sampled")
-
-
-def MakeStudyCase(robot: str, **settings):
-    """The built-in study case of ``robot`` (``"two-link"`` or ``"flexible-joint"``).
-
-    Parameters
-    ----------
-    robot : str
-    **settings
-        Fields of the case (``nominal``, ``parameters``, ``start_time``, ...); ``None`` values are
-        ignored.
-
-    Raises
-    ------
-    ValueError
-        Unknown robot (the message lists the supported ones) or settings.
-    """
-    if robot not in STUDY_ROBOTS:
-        raise ValueError(f"the study supports the robots {sorted(STUDY_ROBOTS)}, not {robot!r}")
-    cls = STUDY_ROBOTS[robot]
-    valid = {f.name for f in dataclasses.fields(cls)} - {"name", "num_outputs", "baseline_name"}
-    unknown = sorted(set(settings) - valid)
-    if unknown:
-        raise ValueError(f"unknown study settings {unknown}; valid: {sorted(valid)}")
-    return cls(**{k: v for k, v in settings.items() if v is not None})
-
-
-# --------------------------------------------------------------------------------------------
-# sampling, running, summarizing
-# --------------------------------------------------------------------------------------------
 
 
 def SampleParameters(nominal, names, samples: int, spread: float, seed: int) -> list:
@@ -594,19 +108,22 @@ _WORKER = {}
 
 
 def _InitWorker(case, packed):
+    """Process-pool initializer: keep the case and the unpacked prepared data."""
     _WORKER["case"] = case
-    _WORKER["prepared"] = _Unpack(packed)
+    _WORKER["prepared"] = Unpack(packed)
 
 
 def _RunInWorker(index, params):
+    """One row in a process-pool worker."""
     return _RunOne(_WORKER["case"], _WORKER["prepared"], index, params)
 
 
 def _RunDaskTask(case, shipped, index, params):
+    """One row in a Dask worker (the prepared data unpacked once per worker and study)."""
     token, packed = shipped
     entry = _WORKER.get("dask")  # (token, unpacked): one atomic read / write (worker threads)
     if entry is None or entry[0] != token:  # unpack once per worker and study
-        entry = (token, _Unpack(packed))
+        entry = (token, Unpack(packed))
         _WORKER["dask"] = entry
     return _RunOne(case, entry[1], index, params)
 
@@ -750,6 +267,7 @@ class StudyResult:
 
 
 def _Stats(values):
+    """Per-output mean, std, min, median, 95th percentile and max of ``(k, p)`` values."""
     a = np.asarray(values, dtype=float)  # (k, p)
     return {
         "mean": [float(v) for v in a.mean(axis=0)],
@@ -796,6 +314,7 @@ def Summarize(rows, nominal=None) -> dict:
 
 
 def _Report(progress, done, total):
+    """Call ``progress(done, total)`` if given."""
     if progress is not None:
         progress(done, total)
 
@@ -808,6 +327,7 @@ def RunStudy(case, *, samples: int, spread: float = 0.1, seed: int = 0, backend:
     Parameters
     ----------
     case : TwoLinkStudy, FlexibleJointStudy or any study case
+        See :mod:`drake_stableinv.studies.cases`.
     samples : int
         Number of sampled plants ``N``.
     spread : float
@@ -849,8 +369,8 @@ def RunStudy(case, *, samples: int, spread: float = 0.1, seed: int = 0, backend:
         prepared = case.Prepare()
     # every backend simulates with the same trajectories, rebuilt from the same packed arrays
     # (bit-identical rows); the packed form is also what is shipped to the workers
-    packed = _Pack(prepared)
-    prepared = _Unpack(packed)
+    packed = Pack(prepared)
+    prepared = Unpack(packed)
     nominal = None
     if include_nominal:
         row = _RunOne(case, prepared, -1, case.nominal)
@@ -894,128 +414,94 @@ def RunStudy(case, *, samples: int, spread: float = 0.1, seed: int = 0, backend:
         runtime_s=_time.perf_counter() - tic)
 
 
-# --------------------------------------------------------------------------------------------
-# command line
-# --------------------------------------------------------------------------------------------
-
-
-def AddStudyParser(subparsers):
-    """Add ``study`` to the ``drake-stableinv`` sub-commands (``subparsers`` of argparse)::
-
-        drake-stableinv study ROBOT --samples N [--spread 0.1] [--seed S]
-                              [--backend serial|process|dask] [--scheduler ADDRESS]
-                              [--workers K] [--parameters a,b,...] [--start-time T]
-                              [--end-time T] [--accuracy A] [--method M] [--no-nominal]
-                              [--json PATH|-] [--quiet]
-
-    The parser's ``handler`` default is :func:`RunStudyCli`.
+def RunStudyCommand(robot: str, *, samples: int, spread: float = 0.1, seed: int = 0,
+                    backend: str = "serial", scheduler: str | None = None,
+                    workers: int | None = None, parameters: tuple[str, ...] | None = None,
+                    start_time: float | None = None, end_time: float | None = None,
+                    accuracy: float | None = None, method: str | None = None,
+                    include_nominal: bool = True, quiet: bool = False) -> dict:
+    """The ``drake-stableinv study`` command: a study of a built-in case, as its report.
 
     Parameters
     ----------
-    subparsers : argparse action of ``add_subparsers()``
+    robot : str
+        A key of :data:`STUDY_ROBOTS`.
+    samples : int
+        Number of sampled plants ``N`` (``>= 1``).
+    spread : float
+        Relative half-width of the uniform distribution (0.1: +-10 %).
+    seed : int
+        Seed of the samples.
+    backend : {"serial", "process", "dask"}
+    scheduler : str, optional
+        Address of a Dask scheduler (``backend="dask"``; default: a ``LocalCluster`` of
+        ``workers`` single-threaded workers, closed at the end).
+    workers : int, optional
+        Processes of the process pool / the local Dask cluster (default: the CPUs).
+    parameters : tuple of str, optional
+        The parameters to sample (default: the case's masses, stiffness and damping).
+    start_time, end_time : float, optional
+        Simulated interval [s] (default: the case's).
+    accuracy : float, optional
+        Integrator accuracy (default: the case's).
+    method : {"auto", "linear", "sweep", "min_energy"}, optional
+        Inversion method of the nominal inverse (default ``"auto"``).
+    include_nominal : bool
+        Also simulate the nominal plant.
+    quiet : bool
+        No progress messages (otherwise on stderr).
 
     Returns
     -------
-    argparse.ArgumentParser
-        The ``study`` parser.
+    dict
+        :meth:`StudyResult.ToReport` with ``"versions"``.
+
+    Raises
+    ------
+    ValueError
+        A bad value (the message names the command-line option), or ``backend="dask"`` without
+        dask.distributed installed.
     """
-    p = subparsers.add_parser(
-        "study", help="closed-loop robustness to sampled parameter uncertainty",
-        description="Run N closed-loop simulations of ROBOT with its physical parameters sampled "
-                    "uniformly within +-spread of their nominal values; the controllers are "
-                    "designed on the nominal model.")
-    p.add_argument("robot", choices=sorted(STUDY_ROBOTS), help="which robot")
-    p.add_argument("--samples", type=int, required=True, help="number of sampled plants N")
-    p.add_argument("--spread", type=float, default=0.1,
-                   help="relative half-width of the uniform distribution (default 0.1: +-10%%)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
-    p.add_argument("--backend", choices=BACKENDS, default="serial",
-                   help="serial, a local process pool, or a Dask cluster (default serial)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="dask scheduler address (default with --backend dask: a LocalCluster)")
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes of the process pool / local Dask cluster (default: CPUs)")
-    p.add_argument("--parameters", metavar="NAMES",
-                   help="comma-separated parameters to sample (default: masses, stiffness, damping)")
-    p.add_argument("--start-time", type=float, default=None, help="simulation start [s]")
-    p.add_argument("--end-time", type=float, default=None, help="simulation end [s]")
-    p.add_argument("--accuracy", type=float, default=None, help="integrator accuracy")
-    p.add_argument("--method", choices=("auto", "linear", "sweep", "min_energy"), default=None,
-                   help="inversion method of the nominal inverse (default auto)")
-    p.add_argument("--no-nominal", action="store_true", help="skip the nominal plant's run")
-    p.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
-    p.add_argument("--quiet", action="store_true", help="no progress messages")
-    p.set_defaults(handler=RunStudyCli)
-    return p
-
-
-def RunStudyCli(args) -> int:
-    """Run ``drake-stableinv study`` for parsed ``args`` (errors: one line on stderr, status 2).
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed by the parser of :func:`AddStudyParser`.
-
-    Returns
-    -------
-    int
-        Exit status.
-    """
-    try:
-        if args.samples < 1:
-            raise ValueError(f"--samples must be >= 1, got {args.samples}")
-        settings = {"start_time": args.start_time, "end_time": args.end_time,
-                    "method": args.method}
-        if args.accuracy is not None:
-            if not (np.isfinite(args.accuracy) and args.accuracy > 0):
-                raise ValueError(f"--accuracy must be > 0, got {args.accuracy}")
-            settings["accuracy"] = args.accuracy
-        if args.parameters:
-            settings["parameters"] = tuple(s.strip() for s in args.parameters.split(",")
-                                           if s.strip())
-        case = MakeStudyCase(args.robot, **settings)
-        if args.scheduler and args.backend != "dask":
-            raise ValueError("--scheduler needs --backend dask")
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        progress = None if args.quiet else ProgressPrinter(f"study {args.robot}")
-        if not args.quiet:
-            print(f"[drake-stableinv] study {args.robot}: nominal inverse and {args.samples} "
-                  f"samples ({args.backend})", file=sys.stderr, flush=True)
-        client, cluster = None, None
-        if args.backend == "dask":
-            try:
-                from dask.distributed import Client, LocalCluster
-            except ImportError as err:
-                raise ValueError("--backend dask needs dask.distributed: pip install "
-                                 "'drake-stableinv[distributed]'") from err
-            if args.scheduler:
-                client = Client(args.scheduler)
-            else:
-                cluster = LocalCluster(n_workers=args.workers or os.cpu_count() or 1,
-                                       threads_per_worker=1, dashboard_address=None)
-                client = Client(cluster)
+    if samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {samples}")
+    settings = {"start_time": start_time, "end_time": end_time, "method": method}
+    if accuracy is not None:
+        if not (np.isfinite(accuracy) and accuracy > 0):
+            raise ValueError(f"--accuracy must be > 0, got {accuracy}")
+        settings["accuracy"] = accuracy
+    if parameters:
+        settings["parameters"] = tuple(parameters)
+    case = MakeStudyCase(robot, **settings)
+    if scheduler and backend != "dask":
+        raise ValueError("--scheduler needs --backend dask")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    progress = None if quiet else ProgressPrinter(f"study {robot}")
+    if not quiet:
+        print(f"[drake-stableinv] study {robot}: nominal inverse and {samples} samples "
+              f"({backend})", file=sys.stderr, flush=True)
+    client, cluster = None, None
+    if backend == "dask":
         try:
-            result = RunStudy(case, samples=args.samples, spread=args.spread, seed=args.seed,
-                              backend=args.backend, client=client, workers=args.workers,
-                              include_nominal=not args.no_nominal, progress=progress)
-        finally:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
-        report = result.ToReport()
-        report["versions"] = Versions()
-        if args.json:
-            WriteReport(report, args.json)
-        elif not args.quiet:
-            WriteReport({k: report[k] for k in ("robot", "samples", "seed", "backend", "summary")},
-                        "-")
-        return 0
-    except (ValueError, OSError) as err:
-        print(f"drake-stableinv: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("drake-stableinv: interrupted", file=sys.stderr)
-        return 130
+            from dask.distributed import Client, LocalCluster
+        except ImportError as err:
+            raise ValueError("--backend dask needs dask.distributed: pip install "
+                             "'drake-stableinv[distributed]'") from err
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1,
+                                   threads_per_worker=1, dashboard_address=None)
+            client = Client(cluster)
+    try:
+        result = RunStudy(case, samples=samples, spread=spread, seed=seed, backend=backend,
+                          client=client, workers=workers, include_nominal=include_nominal,
+                          progress=progress)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    report = result.ToReport()
+    report["versions"] = Versions()
+    return report

@@ -13,7 +13,6 @@ from pydrake.systems.primitives import MatrixGain, TrajectorySource
 from drake_stableinv.baselines.io_linearization import (
     IoLinearizationGains,
     MakeIoLinearizationDiagram,
-    MakeReferenceDerivativeTrajectory,
     ReducedModelAccelerations,
     ReducedModelIoLinearization,
     ReducedModelIoLinearization_,
@@ -29,14 +28,13 @@ from drake_stableinv.chapters.ch5 import (
     MakeStartContext,
     MakeTrackingDiagram,
     RestState,
-    SimulateClosedLoop,
 )
-from drake_stableinv.control.tracking import MakeApproachIIDiagram
+from drake_stableinv.control.approaches import MakeApproachIIDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
-from drake_stableinv.simulation import MaxTrackingError
-from drake_stableinv.trajectories import Cycloidal
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
+from drake_stableinv.trajectories import Cycloidal, MakeReferenceDerivativeTrajectory
 
 # Table 5.2 as printed (two decimals), im > 0.
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
@@ -164,7 +162,7 @@ def test_feedback_law_is_5_41(plant, linear_inverse):
     # same as MakeApproachIIDiagram with PdGains(S = [0 0 0 1 -1], Kp = a_p, Kd = a_d).
     gains = FlexibleJointGains(a_p=123.0, a_d=4.5)
     ours = MakeTrackingDiagram(FlexibleJointPlant(), linear_inverse, gains)
-    theirs = MakeApproachIIDiagram(FlexibleJointPlant(), linear_inverse, gains.PdGains())
+    theirs = MakeApproachIIDiagram(FlexibleJointPlant(), gains.PdGains(), linear_inverse)
     rng = np.random.default_rng(7)
     for _ in range(5):
         t = rng.uniform(0.0, 3.0)
@@ -175,7 +173,7 @@ def test_feedback_law_is_5_41(plant, linear_inverse):
             - gains.a_p * ((x[3] - x[4]) - (xd[3] - xd[4]))
             - gains.a_d * ((x[8] - x[9]) - (xd[8] - xd[9]))
         )
-        for td, adder in ((ours, "u"), (theirs, "feedback")):
+        for td, adder in ((ours, "u"), (theirs, "u")):
             ctx = td.diagram.CreateDefaultContext()
             ctx.SetTime(t)
             td.diagram.GetSubsystemByName("plant").GetMyMutableContextFromRoot(
@@ -212,8 +210,8 @@ def test_small_move_replays_the_linear_inverse(plant):
     inv = ComputeStableInverse(plant, ref, output_port_index="y", method="linear")
     td = MakeTrackingDiagram(FlexibleJointPlant(), inv, FlexibleJointGains())
     x0 = inv.x_d.value(0.5).ravel()
-    log = SimulateClosedLoop(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
-                             initial_state=x0, accuracy=1e-5)
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
+                          initial_state=x0, integrator="radau3", accuracy=1e-5)
     err = MaxTrackingError(log.times, log.data["y"], ref, 0.5)[0]
     assert err < 1e-5 * 1e-6
     assert np.allclose(log.times[:3], [0.5, 0.501, 0.502])  # the uniform 1 ms grid
@@ -223,12 +221,13 @@ def test_small_move_replays_the_linear_inverse(plant):
 @needs_sweep
 def test_tracking_thesis_case(plant, ref, sweep_inverse):
     td = MakeTrackingDiagram(FlexibleJointPlant(), sweep_inverse, FlexibleJointGains())
-    rest = SimulateClosedLoop(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
-                              initial_state=RestState(0.0), accuracy=1e-5)
+    rest = SimulateDiagram(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
+                           initial_state=RestState(0.0), integrator="radau3", accuracy=1e-5)
     err = MaxTrackingError(rest.times, rest.data["y"], ref, 0.5)[0]
     assert abs(err - THESIS_ERROR_FROM_REST) < 0.05 * THESIS_ERROR_FROM_REST
-    on = SimulateClosedLoop(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
-                            initial_state=sweep_inverse.x_d.value(0.5).ravel(), accuracy=1e-5)
+    on = SimulateDiagram(td.diagram, td.loggers, start_time=0.5, end_time=3.0,
+                         initial_state=sweep_inverse.x_d.value(0.5).ravel(), integrator="radau3",
+                         accuracy=1e-5)
     assert MaxTrackingError(on.times, on.data["y"], ref, 0.5)[0] < 1e-6
 
 
@@ -338,9 +337,9 @@ def test_comparator_on_the_full_plant(plant, ref):
     assert np.isclose(ev.real.min(), -p.k3 / p.b3, rtol=1e-3)  # the link-rotor zero
     designed = ev[np.abs(ev + 10.0) < 1.0]
     assert designed.size == 3  # the triple pole (split by round-off: +- 0.2)
-    log = SimulateClosedLoop(comp.diagram, comp.loggers, start_time=0.5, end_time=3.0,
-                             initial_state=RestState(0.0), integrator="runge_kutta3",
-                             accuracy=1e-6)
+    log = SimulateDiagram(comp.diagram, comp.loggers, start_time=0.5, end_time=3.0,
+                          initial_state=RestState(0.0), integrator="runge_kutta3",
+                          accuracy=1e-6)
     err = MaxTrackingError(log.times, log.data["y"], ref, 0.5)[0]
     x = log.data["x"]
     theta_l_err = np.abs(x[2] - ref.value(log.times)[0]).max()

@@ -18,21 +18,20 @@ from drake_stableinv.control.approaches import (
     CloneSystem,
     ComputeApproachIInverse,
     EvalFeedback,
-    FeedbackFactory,
-    FeedbackGain,
     MakeApproachIDiagram,
-    MakeApproachIIFeedbackDiagram,
+    MakeApproachIIDiagram,
     MakeLinearPlant,
     MakeStabilizedPlant,
     PdFeedback,
+    PdGains,
+    _FeedbackFactory,
+    _FeedbackGain,
 )
-from drake_stableinv.control.tracking import MakeApproachIIDiagram, PdGains
 from drake_stableinv.inversion import ComputeStableInverse
 from drake_stableinv.inversion.analysis import LinearizeAt
 from drake_stableinv.robots.flexible_arm import FlexibleArm, LinearizeAtRest, TwoLinkParams
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
-from drake_stableinv.simulation import MaxTrackingError
-from drake_stableinv.studies.robustness import SimulateTracking
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal
 
 ARM = TwoLinkParams().ToArmParams()
@@ -81,8 +80,8 @@ CubicPd = CubicPd_[None]
 
 
 def Simulate(td, start, end, x0, *, accuracy, integrator="runge_kutta3"):
-    return SimulateTracking(td.diagram, td.loggers, start_time=start, end_time=end,
-                            initial_state=x0, integrator=integrator, accuracy=accuracy)
+    return SimulateDiagram(td.diagram, td.loggers, start_time=start, end_time=end,
+                           initial_state=x0, integrator=integrator, accuracy=accuracy)
 
 
 def MaxDiff(a, b, key):
@@ -105,7 +104,7 @@ def test_stabilized_plant_ports_state_and_linearization():
     assert stab.CreateDefaultContext().num_continuous_states() == 2 * N_Q
     # the given plant was cloned, not used: it can still go into another diagram
     other = FlexibleArm(ARM)
-    MakeApproachIIFeedbackDiagram(plant, GAINS, ComputeStableInverse(
+    MakeApproachIIDiagram(plant, GAINS, ComputeStableInverse(
         other, REF, context=StartContext(other), method="linear", tolerance=1e-4))
     # (4.1): the linearization at rest is A - B K (gamma = -K x)
     ctx = stab.CreateDefaultContext()
@@ -120,34 +119,34 @@ def test_stabilized_plant_ports_state_and_linearization():
 
 def test_feedback_factory_and_evaluation():
     n, m = 2 * N_Q, 2
-    make = FeedbackFactory(GAINS, n, m)
+    make = _FeedbackFactory(GAINS, n, m)
     a, b = make(), make()
     assert a is not b and isinstance(a, MatrixGain) and a.get_name() == "gamma"
-    np.testing.assert_array_equal(FeedbackGain(GAINS), K)
-    np.testing.assert_array_equal(FeedbackGain(K), K)
-    assert FeedbackGain(PdFeedback(K)) is None
+    np.testing.assert_array_equal(_FeedbackGain(GAINS), K)
+    np.testing.assert_array_equal(_FeedbackGain(K), K)
+    assert _FeedbackGain(PdFeedback(K)) is None
     rng = np.random.default_rng(4)
     x = rng.standard_normal((n, 5))
     np.testing.assert_allclose(EvalFeedback(GAINS, x), -K @ x, rtol=1e-15)
     np.testing.assert_allclose(EvalFeedback(PdFeedback(K), x), -K @ x, rtol=1e-14)
     np.testing.assert_allclose(EvalFeedback(GAINS, x[:, 0]), -K @ x[:, 0], rtol=1e-15)
     cubic = CubicPd(K, 0.1)
-    clone = FeedbackFactory(cubic, n, m)()
+    clone = _FeedbackFactory(cubic, n, m)()
     assert clone is not cubic
     np.testing.assert_allclose(EvalFeedback(clone, x), -K @ x - 0.1 * x[:2] ** 3, rtol=1e-14)
     with pytest.raises(ValueError, match="state gain must be"):
-        FeedbackFactory(np.ones((2, 3)), n, m)
+        _FeedbackFactory(np.ones((2, 3)), n, m)
     with pytest.raises(ValueError, match="one input"):  # estimated and desired state
-        FeedbackFactory(lambda: PidController(np.ones(1), np.zeros(1), np.ones(1)), 2, 1)()
+        _FeedbackFactory(lambda: PidController(np.ones(1), np.zeros(1), np.ones(1)), 2, 1)()
     with pytest.raises(ValueError, match="static"):  # a dynamic controller is not gamma(x)
-        FeedbackFactory(lambda: LinearSystem([[-1.0]], [[1.0, 0.0]], [[1.0]], [[0.0, 0.0]]),
+        _FeedbackFactory(lambda: LinearSystem([[-1.0]], [[1.0, 0.0]], [[1.0]], [[0.0, 0.0]]),
                         2, 1)()
     with pytest.raises(ValueError, match="state size"):
-        FeedbackFactory(MatrixGain(np.ones((2, 3))), n, m)()
+        _FeedbackFactory(MatrixGain(np.ones((2, 3))), n, m)()
     with pytest.raises(ValueError, match="not a System"):
-        FeedbackFactory(lambda: 3.0, n, m)()
+        _FeedbackFactory(lambda: 3.0, n, m)()
     with pytest.raises(ValueError, match="finite"):
-        FeedbackGain(np.array([[np.nan]]))
+        _FeedbackGain(np.array([[np.nan]]))
 
 
 def test_clone_keeps_ports_and_parameters():
@@ -169,9 +168,9 @@ def test_builder_errors():
     inv_I = ComputeApproachIInverse(plant, GAINS, REF, context=StartContext(plant),
                                     tolerance=1e-4)
     with pytest.raises(ValueError, match="inverse of the plant"):
-        MakeApproachIIFeedbackDiagram(FlexibleArm(ARM), GAINS, inv_I)
+        MakeApproachIIDiagram(FlexibleArm(ARM), GAINS, inv_I)
     with pytest.raises(ValueError, match="full-state output"):
-        MakeApproachIIFeedbackDiagram(FlexibleArm(ARM), GAINS, inv, state_port="x")
+        MakeApproachIIDiagram(FlexibleArm(ARM), GAINS, inv, state_port="x")
 
 
 # ------------------------------------------------------------------------------------------
@@ -207,14 +206,13 @@ def test_approaches_I_and_II_same_trajectory_two_link_linear(two_link_linear):
     start, end = 0.0, 3.5
     log_I = Simulate(MakeApproachIDiagram(FlexibleArm(ARM), GAINS, inv_I, log_period=5e-3),
                      start, end, X_REST, accuracy=1e-6)
-    log_II = Simulate(MakeApproachIIFeedbackDiagram(FlexibleArm(ARM), GAINS, inv_II,
-                                                    log_period=5e-3),
+    log_II = Simulate(MakeApproachIIDiagram(FlexibleArm(ARM), GAINS, inv_II, log_period=5e-3),
                       start, end, X_REST, accuracy=1e-6)
     assert MaxDiff(log_I, log_II, "y") < 1e-8
     assert MaxDiff(log_I, log_II, "x") < 1e-8
     assert MaxDiff(log_I, log_II, "u") < 1e-8
-    # and the special case of drake_stableinv.control.tracking (Fig. 6.5), the same loop
-    td = MakeApproachIIDiagram(FlexibleArm(ARM), inv_II, GAINS, output_port="y", log_period=5e-3)
+    # and the chapter's special case (Fig. 6.5), the same loop
+    td = ch6.MakeTrackingDiagram(FlexibleArm(ARM), inv_II, ch6.TwoLinkGains(), log_period=5e-3)
     log_t = Simulate(td, start, end, X_REST, accuracy=1e-6)
     assert MaxDiff(log_t, log_II, "y") < 1e-8
     # the linear inverse on the nonlinear arm: a real tracking error, the same in both
@@ -238,8 +236,8 @@ def test_approaches_I_and_II_same_trajectory_two_link_sweep_nonlinear_gamma():
     start, end = 0.0, 3.5
     log_I = Simulate(MakeApproachIDiagram(FlexibleArm(ARM), gamma, inv_I, output_port="y",
                                           log_period=5e-3), start, end, X_REST, accuracy=1e-6)
-    log_II = Simulate(MakeApproachIIFeedbackDiagram(FlexibleArm(ARM), gamma, inv_II,
-                                                    output_port="y", log_period=5e-3),
+    log_II = Simulate(MakeApproachIIDiagram(FlexibleArm(ARM), gamma, inv_II,
+                                            output_port="y", log_period=5e-3),
                       start, end, X_REST, accuracy=1e-6)
     assert MaxDiff(log_I, log_II, "y") < 1e-8
     assert MaxDiff(log_I, log_II, "x") < 1e-8
@@ -261,8 +259,8 @@ def test_approaches_I_and_II_same_trajectory_flexible_joint():
     x0 = ch5.RestState(0.0)
     log_I = Simulate(MakeApproachIDiagram(FlexibleJointPlant(params), pd, inv_I, output_port="y"),
                      start, end, x0, accuracy=1e-6, integrator="radau3")
-    log_II = Simulate(MakeApproachIIFeedbackDiagram(FlexibleJointPlant(params), pd, inv_II,
-                                                    output_port="y"),
+    log_II = Simulate(MakeApproachIIDiagram(FlexibleJointPlant(params), pd, inv_II,
+                                            output_port="y"),
                       start, end, x0, accuracy=1e-6, integrator="radau3")
     assert MaxDiff(log_I, log_II, "y") < 1e-8
     assert MaxDiff(log_I, log_II, "x") < 1e-8

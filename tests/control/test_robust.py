@@ -13,7 +13,7 @@ from drake_stableinv.chapters import ch6 as ch6
 from drake_stableinv.control.approaches import (
     ComputeApproachIInverse,
     MakeApproachIDiagram,
-    MakeApproachIIFeedbackDiagram,
+    MakeApproachIIDiagram,
 )
 from drake_stableinv.control.robust import (
     InputMatrixFromSystem,
@@ -32,7 +32,7 @@ from drake_stableinv.robots.flexible_arm import (
     MassMatrix,
     TwoLinkParams,
 )
-from drake_stableinv.studies.robustness import SimulateTracking
+from drake_stableinv.simulation import SimulateDiagram
 
 ARM = TwoLinkParams().ToArmParams()
 N_Q = ARM.num_positions
@@ -77,13 +77,14 @@ def Run(inverse, *, robust, disturbance, end, approach="II"):
                               Q=Q_THETA, t_ref=START)
     unc = MatchedUncertainty.InputDisturbance(N_X, disturbance)
     if approach == "II":
-        td = MakeApproachIIFeedbackDiagram(plant, GAINS, inverse, robust=term, uncertainty=unc,
-                                           output_port="y", log_period=0.01)
+        td = MakeApproachIIDiagram(plant, GAINS, inverse, robust=term, uncertainty=unc,
+                                   output_port="y", log_period=0.01)
     else:
         td = MakeApproachIDiagram(plant, GAINS, inverse, robust=term, uncertainty=unc,
                                   output_port="y", log_period=0.01)
-    log = SimulateTracking(td.diagram, td.loggers, start_time=START, end_time=end,
-                           initial_state=X_REST, accuracy=ACCURACY, grid_step=0.01)
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=START, end_time=end,
+                          initial_state=X_REST, integrator="runge_kutta3", accuracy=ACCURACY,
+                          grid_anchor="start")
     e_y = np.abs(log.data["y"] - REF.value(log.times))
     e_x = np.linalg.norm(log.data["x"] - inverse.x_d.vector_values(log.times), axis=0)
     return log, e_y, e_x

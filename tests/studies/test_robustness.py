@@ -1,13 +1,13 @@
 """The robustness study (drake_stableinv.studies.robustness): seeded sampling of parameter uncertainty, the
 batch runner on the serial, process-pool and Dask backends (identical rows for the same seed),
-the tidy table, the summary, the progress callback, and the ``study`` command line.
+the tidy table, the summary, the progress callback, the ``study`` command (RunStudyCommand) and
+its command line.
 
 The closed loops are the run report's (two-link arm: stable inversion + joint PD (6.69) against
 computed torque (6.71) designed on the nominal rigid model), shortened for the tests: from rest
 at 0.5 s to 3 s at integrator accuracy 1e-3 (the identity of the backends does not depend on
 the accuracy; the errors here are 1e-3..1e-1 rad)."""
 
-import argparse
 import dataclasses
 import io
 import json
@@ -15,16 +15,16 @@ import json
 import numpy as np
 import pytest
 
+from drake_stableinv import cli
 from drake_stableinv.robots.flexible_arm import TwoLinkParams
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams
-from drake_stableinv.studies.robustness import (
+from drake_stableinv.studies import (
     STUDY_ROBOTS,
-    AddStudyParser,
     FlexibleJointStudy,
     MakeStudyCase,
     ProgressPrinter,
     RunStudy,
-    RunStudyCli,
+    RunStudyCommand,
     SampleParameters,
     Summarize,
     TwoLinkStudy,
@@ -180,21 +180,19 @@ def test_progress_printer_throttles():
     assert quiet.getvalue() == ""  # a short run prints nothing
 
 
-def Parser():
-    parser = argparse.ArgumentParser(prog="drake-stableinv")
-    AddStudyParser(parser.add_subparsers(dest="command", required=True))
-    return parser
-
-
-def test_cli_writes_the_report(tmp_path, capsys):
+def test_study_command_returns_the_report_the_cli_writes(tmp_path, capsys):
+    report = RunStudyCommand("two-link", samples=2, spread=0.05, seed=11, start_time=0.5,
+                             end_time=2.0, accuracy=1e-3, method="linear",
+                             parameters=("rho1", "EI2"), include_nominal=False, quiet=True)
+    json.dumps(report, allow_nan=False)
     path = tmp_path / "study.json"
-    args = Parser().parse_args([
+    assert cli.main([
         "study", "two-link", "--samples", "2", "--spread", "0.05", "--seed", "11",
         "--start-time", "0.5", "--end-time", "2.0", "--accuracy", "1e-3", "--method", "linear",
-        "--parameters", "rho1,EI2", "--no-nominal", "--json", str(path), "--quiet"])
-    assert args.handler is RunStudyCli
-    assert RunStudyCli(args) == 0
-    report = json.loads(path.read_text())
+        "--parameters", "rho1,EI2", "--no-nominal", "--json", str(path), "--quiet"]) == 0
+    written = json.loads(path.read_text())
+    assert written["rows"] == report["rows"] and written["summary"] == report["summary"]
+    report = written
     assert report["robot"] == "two-link" and report["samples"] == 2 and report["seed"] == 11
     assert report["backend"] == "serial" and report["sampled_parameters"] == ["rho1", "EI2"]
     assert len(report["rows"]) == 2
@@ -207,17 +205,20 @@ def test_cli_writes_the_report(tmp_path, capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_cli_errors_are_one_line(capsys):
-    for argv, match in ((["study", "two-link", "--samples", "0"], "--samples"),
-                        (["study", "two-link", "--samples", "1", "--scheduler", "tcp://x:1"],
-                         "--scheduler needs --backend dask"),
-                        (["study", "two-link", "--samples", "1", "--parameters", "mass"],
-                         "valid names")):
-        assert RunStudyCli(Parser().parse_args(argv)) == 2
+def test_study_command_errors_and_cli_errors_are_one_line(capsys):
+    for argv, kwargs, match in (
+            (["study", "two-link", "--samples", "0"], {"samples": 0}, "--samples"),
+            (["study", "two-link", "--samples", "1", "--scheduler", "tcp://x:1"],
+             {"samples": 1, "scheduler": "tcp://x:1"}, "--scheduler needs --backend dask"),
+            (["study", "two-link", "--samples", "1", "--parameters", "mass"],
+             {"samples": 1, "parameters": ("mass",)}, "valid names")):
+        with pytest.raises(ValueError, match=match):
+            RunStudyCommand("two-link", quiet=True, **kwargs)
+        assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and match in err, err
     with pytest.raises(SystemExit):
-        Parser().parse_args(["study", "space-robot", "--samples", "1"])
+        cli.main(["study", "space-robot", "--samples", "1"])
 
 
 def test_flexible_joint_case():
@@ -234,8 +235,6 @@ def test_flexible_joint_case():
 
 def test_console_script_dispatches_study(tmp_path):
     """``drake-stableinv study`` goes through the package's entry point, not just the sub-parser."""
-    from drake_stableinv import cli
-
     path = tmp_path / "study.json"
     status = cli.main(["study", "two-link", "--samples", "1", "--spread", "0.05", "--seed", "3",
                        "--start-time", "0.5", "--end-time", "1.5", "--accuracy", "1e-3",
