@@ -456,7 +456,7 @@ def MakeReferenceDerivativeTrajectory(reference, order: int, t_start: float, t_e
     if not t_end > t_start:
         raise ValueError(f"need t_start < t_end, got {t_start}, {t_end}")
     pts = [t_start] + [b for b in np.unique(reference.breaks()) if t_start < b < t_end] + [t_end]
-    pp = None
+    pieces = []
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         k = max(1, int(np.ceil((hi - lo) / step - 1e-9)))
         t = lo + (hi - lo) * np.arange(k + 1) / k
@@ -474,9 +474,7 @@ def MakeReferenceDerivativeTrajectory(reference, order: int, t_start: float, t_e
         ders = np.concatenate([D[j + 1] for j in range(order + 1)], axis=0).reshape(
             (order + 1) * m, -1
         )
-        piece = PiecewisePolynomial.CubicHermite(t, vals, ders)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
+        pieces.append(PiecewisePolynomial.CubicHermite(t, vals, ders))
+    for piece in pieces[1:]:
+        pieces[0].ConcatenateInTime(piece)
+    return pieces[0]

@@ -26,17 +26,17 @@ from drake_stableinv.baselines.io_linearization import (
 )
 
 __all__ = [
-    "RigidModelParams",
-    "RigidInverseDynamics",
-    "ComputedTorqueController_",
     "ComputedTorqueController",
-    "MakeFeedforwardTrajectory",
-    "MakeComputedTorqueDiagram",
+    "ComputedTorqueController_",
     "IoLinearizationGains",
+    "MakeComputedTorqueDiagram",
+    "MakeFeedforwardTrajectory",
+    "MakeIoLinearizationDiagram",
     "ReducedModelAccelerations",
+    "ReducedModelIoLinearization",
+    "ReducedModelIoLinearization_",
     "ReducedModelOutputDerivatives",
     "ReducedModelState",
-    "ReducedModelIoLinearization_",
-    "ReducedModelIoLinearization",
-    "MakeIoLinearizationDiagram",
+    "RigidInverseDynamics",
+    "RigidModelParams",
 ]

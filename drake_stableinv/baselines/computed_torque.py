@@ -240,7 +240,7 @@ def MakeFeedforwardTrajectory(params: FlexibleArmParams, reference, t_start: flo
                                 for k in range(D.shape[2])])
 
     pts = [t_start] + [b for b in np.unique(reference.breaks()) if t_start < b < t_end] + [t_end]
-    pp = None
+    pieces = []
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         at_rest = hi <= reference.t0 or lo >= reference.tf  # constant torque there
         k = 1 if at_rest else max(1, int(np.ceil((hi - lo) / step - 1e-9)))
@@ -255,12 +255,10 @@ def MakeFeedforwardTrajectory(params: FlexibleArmParams, reference, t_start: flo
         values = tau(te)
         lo_t, hi_t = np.maximum(te - h, lo + eps), np.minimum(te + h, hi - eps)
         derivs = (tau(hi_t) - tau(lo_t)) / (hi_t - lo_t)
-        piece = PiecewisePolynomial.CubicHermite(t, values, derivs)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
+        pieces.append(PiecewisePolynomial.CubicHermite(t, values, derivs))
+    for piece in pieces[1:]:
+        pieces[0].ConcatenateInTime(piece)
+    return pieces[0]
 
 
 def MakeComputedTorqueDiagram(plant, reference, Kp, Kd, *, t_start: float, t_end: float,

@@ -446,7 +446,7 @@ def _NuTrajectory(result, gamma_system, K) -> PiecewisePolynomial:
             cuts.append(k)
     cuts = sorted(set(cuts))
     du, dx = u.derivative(1), x.derivative(1)
-    pp = None
+    pieces = []
     for ia, ib in zip(cuts[:-1], cuts[1:], strict=True):
         t = knots[ia:ib + 1]
         xv = x.vector_values(t)
@@ -457,12 +457,10 @@ def _NuTrajectory(result, gamma_system, K) -> PiecewisePolynomial:
         gam = -K @ xv if K is not None else EvalFeedback(gamma_system, xv)
         nu = u.vector_values(t) - gam
         nudot = udot - _GammaRate(gamma_system, K, xv, xdot)
-        piece = PiecewisePolynomial.CubicHermite(t, nu, nudot)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
+        pieces.append(PiecewisePolynomial.CubicHermite(t, nu, nudot))
+    for piece in pieces[1:]:
+        pieces[0].ConcatenateInTime(piece)
+    return pieces[0]
 
 
 def _Sources(builder, inverse, names):

@@ -55,16 +55,14 @@ def _UnpackTrajectory(packed):
     jump = ((np.abs(v_end[:, :-1] - v[:, 1:]).max(axis=0) > 1e-12 * scale_v)
             | (np.abs(d_end[:, :-1] - d[:, 1:]).max(axis=0) > 1e-9 * scale_d))
     cuts = [0, *list(np.nonzero(jump)[0] + 1), h.size]
-    pp = None
+    pieces = []
     for a, e in zip(cuts[:-1], cuts[1:], strict=True):
         values = np.column_stack([v[:, a:e], v_end[:, e - 1]])
         derivs = np.column_stack([d[:, a:e], d_end[:, e - 1]])
-        piece = PiecewisePolynomial.CubicHermite(b[a:e + 1], values, derivs)
-        if pp is None:
-            pp = piece
-        else:
-            pp.ConcatenateInTime(piece)
-    return pp
+        pieces.append(PiecewisePolynomial.CubicHermite(b[a:e + 1], values, derivs))
+    for piece in pieces[1:]:
+        pieces[0].ConcatenateInTime(piece)
+    return pieces[0]
 
 
 def Pack(prepared):

@@ -183,12 +183,8 @@ class FlexibleJointStudy:
         Grid step [s] (run report: 1e-3).
     method : str
         Inversion method of the nominal inverse.
-    name : str
-        Robot name (as on the command line, the report's ``robot``).
-    num_outputs : int
-        Outputs of the robot (entries of each ``max_error``).
-    baseline_name : str
-        The comparator, for the report.
+    name, num_outputs, baseline_name
+        As :class:`TwoLinkStudy`.
     """
 
     nominal: object = None
@@ -238,14 +234,8 @@ class FlexibleJointStudy:
 
         Parameters
         ----------
-        prepared : dict
-            From :meth:`Prepare`.
-        params : FlexibleJointParams
-            The sampled robot.
-
-        Returns
-        -------
-        dict
+        prepared, params
+            From :meth:`Prepare`; the sampled :class:`FlexibleJointParams`.
         """
         ref, start, end = self._Settings()
         gains = ch5.FlexibleJointGains()
