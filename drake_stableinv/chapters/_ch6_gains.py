@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_stableinv.control.tracking import PdGains
+from drake_stableinv.control.approaches import PdGains
 
 #: The thesis's joint PD gains (6.70), ``Kp = Kd = diag(0.5, 0.375)`` [N m/rad], [N m s/rad].
 THESIS_GAINS = {"Kp": ((0.5, 0.0), (0.0, 0.375)), "Kd": ((0.5, 0.0), (0.0, 0.375))}
@@ -67,7 +67,7 @@ class TwoLinkGains:
             object.__setattr__(self, f.name, _Matrix2(getattr(self, f.name), f.name))
 
     def PdGains(self, num_positions: int = 6) -> PdGains:
-        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.tracking.PdGains`.
+        """The PD law (6.68) on ``theta`` as :class:`~drake_stableinv.control.approaches.PdGains`.
 
         Parameters
         ----------

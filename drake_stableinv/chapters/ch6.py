@@ -15,7 +15,7 @@ The experiment behind ``drake-stableinv run two-link``: :class:`Options` -> :fun
 
        u = u_d - Kp (theta - theta_d) - Kd (theta' - theta_d'),     Kp = Kd = diag(0.5, 0.375),
 
-   built by :func:`drake_stableinv.control.tracking.MakeApproachIIDiagram` (``TrajectorySource`` s
+   built by :func:`drake_stableinv.control.approaches.MakeApproachIIDiagram` (``TrajectorySource`` s
    of ``u_d`` and ``x_d``, of which the PD gain reads ``theta_d`` and ``theta_d'``, ``MatrixGain`` s,
    an ``Adder`` and the plant), simulated by a Drake ``Simulator`` from rest at ``start_time``
    (default 0: the feedforward before it is truncated, Sec. 4.2.2), errors on a uniform grid.
@@ -62,7 +62,7 @@ from drake_stableinv.chapters._ch6_tables import (
     ThesisTables,
     _Pairs,
 )
-from drake_stableinv.control.tracking import MakeApproachIIDiagram, TrackingDiagram
+from drake_stableinv.control.approaches import MakeApproachIIDiagram, TrackingDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_arm import FlexibleArm, FlexibleArmParams, TwoLinkParams
 from drake_stableinv.simulation import (
@@ -171,9 +171,9 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
                         log_period: float = LOG_PERIOD) -> TrackingDiagram:
     """Approach II (Fig. 6.5, (6.69)): ``u = u_d - Kp (theta - theta_d) - Kd (theta' - theta_d')``.
 
-    Subsystems ``plant``, ``u_d``, ``x_d`` (``TrajectorySource`` s), ``gamma_x_d`` /
+    Subsystems ``plant``, ``u_d``, ``x_d`` (``TrajectorySource`` s), ``minus_gamma_x_d`` /
     ``gamma_x`` (``MatrixGain`` s ``K`` / ``-K`` that read only ``theta``, ``theta'``),
-    ``feedback`` (``Adder``); exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``.
+    ``u`` (``Adder``); exported output ``y``; loggers ``"y"``, ``"x"``, ``"u"``.
 
     Parameters
     ----------
@@ -190,7 +190,7 @@ def MakeTrackingDiagram(plant, result, gains: TwoLinkGains, *,
     -------
     TrackingDiagram
     """
-    return MakeApproachIIDiagram(plant, result, gains.PdGains(plant.params().num_positions),
+    return MakeApproachIIDiagram(plant, gains.PdGains(plant.params().num_positions), result,
                                  output_port="y", log_period=log_period)
 
 
