@@ -177,56 +177,41 @@ class LinkModes:
             return b * (hyp_s + A * s + B * c)
         return b**2 * (hyp_c + A * c - B * s)
 
+    def _Scaled(self, z, order: int) -> np.ndarray:
+        """The scaled functions' derivative of ``order`` at ``z``, shape ``(M,) + shape(z)``."""
+        z = np.asarray(z, dtype=float)
+        out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), order)
+        return out.reshape((self.num_modes,) + z.shape)
+
     def phi(self, z) -> np.ndarray:
-        """Shape functions ``phi_j(z)`` at the points ``z``.
+        """Shape functions ``phi_j(z)``, shape ``(M,) + shape(z)``, dimensionless for a
+        dimensionless scale.
 
         Parameters
         ----------
         z : float or array_like
             Positions along the link [m], ``0 <= z <= l``.
-
-        Returns
-        -------
-        ndarray
-            Shape ``(M,) + shape(z)``, dimensionless for a dimensionless scale.
         """
-        z = np.asarray(z, dtype=float)
-        out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 0)
-        return out.reshape((self.num_modes,) + z.shape)
+        return self._Scaled(z, 0)
 
     def dphi(self, z) -> np.ndarray:
-        """First derivatives ``phi_j'(z)`` at the points ``z``.
+        """First derivatives ``phi_j'(z)`` [1/m] at the points ``z`` [m] (shapes as :meth:`phi`).
 
         Parameters
         ----------
         z : float or array_like
-            Positions along the link [m], ``0 <= z <= l``.
-
-        Returns
-        -------
-        ndarray
-            Shape ``(M,) + shape(z)``, [1/m].
         """
-        z = np.asarray(z, dtype=float)
-        out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 1)
-        return out.reshape((self.num_modes,) + z.shape)
+        return self._Scaled(z, 1)
 
     def ddphi(self, z) -> np.ndarray:
-        """Second derivatives ``phi_j''(z)`` at the points ``z``.
+        """Second derivatives ``phi_j''(z)`` [1/m^2] at the points ``z`` [m] (shapes as
+        :meth:`phi`).
 
         Parameters
         ----------
         z : float or array_like
-            Positions along the link [m], ``0 <= z <= l``.
-
-        Returns
-        -------
-        ndarray
-            Shape ``(M,) + shape(z)``, [1/m^2].
         """
-        z = np.asarray(z, dtype=float)
-        out = self._raw_to_scaled[:, None] * self._Raw(z.reshape(-1), 2)
-        return out.reshape((self.num_modes,) + z.shape)
+        return self._Scaled(z, 2)
 
     # ---- modal integrals -------------------------------------------------------------------
 

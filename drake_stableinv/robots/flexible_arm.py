@@ -12,11 +12,9 @@ modes each:
   (``i >= 2``) is the joint rotation measured from the tangent at the tip of link ``i - 1``, so
   the hub tangent of link ``i`` has the absolute angle
   ``phi_i = phi_{i-1} + w_{i-1}'(l_{i-1}) + theta_i``;
-- a point of link ``i`` is at ``r_i(z) = r_b_i + z e_z_i + w_i(z) e_w_i`` (6.9)-(6.10) with
-  ``e_z_i = (cos phi_i, sin phi_i)``, ``e_w_i = (-sin phi_i, cos phi_i)``, ``r_b_{i+1} = r_i(l_i)``;
-- kinetic energy (6.3), (6.17)-(6.18): ``KE = sum_i 1/2 i_b_i phidot_i^2
-  + 1/2 int rho*_i |v_i(z)|^2 dz`` with ``rho*_i = rho_i + m_e_i delta(z - l_i)``; elastic energy
-  (6.4), (6.15)-(6.16): ``PE = 1/2 q^T K q``;
+- positions (6.9)-(6.10), velocities and kinetic energy (6.3), (6.17)-(6.18): the chain's inertial
+  terms of :mod:`drake_stableinv.robots.chain`; elastic energy (6.4), (6.15)-(6.16):
+  ``PE = 1/2 q^T K q``;
 - equations of motion (6.24)-(6.29) in the form ``M(q) vdot + c(q, v) = B u`` with
   ``c = H(q, v) + K q + C v`` (Coriolis/centrifugal ``H``, stiffness, Rayleigh damping
   ``C = alpha_d K`` (6.25)-(6.27)); ``B = [I_N; 0]`` (joint torques);
@@ -28,15 +26,6 @@ Kinematics.  ``kinematics="thesis"`` (default) uses the velocities (6.11)-(6.14)
 ``kinematics="exact"`` keeps them.  Both define a kinetic energy ``1/2 v^T M(q) v`` and the
 Lagrange equations of either conserve ``KE + PE`` when undamped; they agree at ``q_flex = 0``.
 (With the thesis kinematics ``M`` depends on ``q`` only through the relative link angles.)
-
-Implementation.  The velocity of a point of link ``i`` is written in the basis
-``b(z) = [1, z, phi_i1(z), ..., phi_iM(z)]``: ``v_i(z) = sum_k b_k(z) J_ik v``.  Then
-``M = sum_i (i_b_i a_i a_i^T + sum_kl Q_i,kl J_ik^T J_il)`` with the exact modal Gram matrix
-``Q_i = int rho*_i b b^T dz`` (the integrals (C.1)-(C.3) of Appendix C) and ``a_i`` the constant
-Jacobian of ``phi_i``; the velocity-product terms follow from the same basis coefficients
-(``sum Q J^T Jdot v`` plus, for the thesis's non-exact velocities, ``sum Q (Jdot - dV/dq)^T V``).
-The same code serves an arm on a moving planar base (the Chapter 7 space robot,
-:class:`FloatingBase`, :func:`ArmInertialTerms`).
 
 Coordinates: ``q = [theta_1, ..., theta_N, q_11, ..., q_1M_1, q_21, ..., q_NM_N]`` (thesis (6.19)),
 state ``x = [q, v]`` with ``v = qdot``; units rad and m (modal coordinates are tip-deflection-like
@@ -50,21 +39,21 @@ import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_stableinv.robots._plant import Equations, MechanicalPlant_
+from drake_stableinv.robots._scalar import AsVector, ObjectMath, Solve
 from drake_stableinv.robots.assumed_modes import MODE_KINDS, LinkModes
+from drake_stableinv.robots.chain import _Chain, _Inertial
 
 __all__ = [
     "FlexibleArmParams",
     "TwoLinkParams",
-    "FloatingBase",
     "FlexibleArm_",
     "FlexibleArm",
     "LinkModesOf",
     "MassMatrix",
     "BiasTerm",
-    "ArmInertialTerms",
     "InputMatrix",
     "OutputMatrix",
     "StiffnessMatrix",
@@ -79,8 +68,9 @@ __all__ = [
     "LinearizedZeroDynamicsMatrices",
 ]
 
-KINEMATICS = ("thesis", "exact")
-OUTPUTS = ("linear", "arctan")
+_KINEMATICS = ("thesis", "exact")
+_OUTPUTS = ("linear", "arctan")
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -174,10 +164,10 @@ class FlexibleArmParams:
                 raise ValueError(f"FlexibleArmParams: {name} must be >= 0: {getattr(self, name)}")
         if self.mode_kind not in MODE_KINDS:
             raise ValueError(f"FlexibleArmParams: mode_kind must be one of {MODE_KINDS}")
-        if self.kinematics not in KINEMATICS:
-            raise ValueError(f"FlexibleArmParams: kinematics must be one of {KINEMATICS}")
-        if self.output not in OUTPUTS:
-            raise ValueError(f"FlexibleArmParams: output must be one of {OUTPUTS}")
+        if self.kinematics not in _KINEMATICS:
+            raise ValueError(f"FlexibleArmParams: kinematics must be one of {_KINEMATICS}")
+        if self.output not in _OUTPUTS:
+            raise ValueError(f"FlexibleArmParams: output must be one of {_OUTPUTS}")
         if not isinstance(self.mode_scale, str):
             try:
                 object.__setattr__(self, "mode_scale", float(self.mode_scale))
@@ -293,65 +283,6 @@ class TwoLinkParams:
                    i_b1=params.i_b[0], i_b2=params.i_b[1], alpha_d=params.alpha_d[0])
 
 
-@dataclass(frozen=True)
-class FloatingBase:
-    """A planar rigid base carrying the arm (for the Chapter 7 space robot).
-
-    The base has its own coordinates ``(x0, y0, theta0)`` [m, m, rad] placed *before* the arm's,
-    ``q = [x0, y0, theta0, theta_1, ..., q_NM]``.  The hub of link 1 is at
-    ``(x0, y0) + R(theta0) offset`` and link 1's hub tangent has the absolute angle
-    ``theta0 + angle + theta_1``.  The base body's own mass and inertia are *not* included by
-    :func:`ArmInertialTerms` (add ``diag(m0, m0, I0)`` for a base whose reference point is its mass
-    centre).
-
-    Attributes
-    ----------
-    offset : tuple of float
-        Hub of link 1 in the base frame [m] (Appendix C's ``(h, d)``).
-    angle : float
-        Angle of the ``theta_1 = 0`` direction in the base frame [rad] (``pi/2`` for Fig. 7.1's
-        "from the vertical axis of the body frame").
-    """
-
-    offset: tuple[float, float] = (0.0, 0.0)
-    angle: float = 0.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "offset", tuple(float(x) for x in self.offset))
-        object.__setattr__(self, "angle", float(self.angle))
-        if len(self.offset) != 2:
-            raise ValueError("FloatingBase: offset must have two entries")
-
-
-# --------------------------------------------------------------------------------------------
-# Precomputed model data
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class _LinkData:
-    modes: LinkModes
-    theta: int          # index of theta_i in q
-    q0: int             # index of q_i1 in q
-    M: int              # number of modes
-    Q: np.ndarray       # (M+2, M+2) Gram matrix int rho* b b^T
-    b_tip: np.ndarray   # (M+2,) basis at z = l
-    slope: np.ndarray   # (M,) phi'(l)
-    i_b: float
-    alpha_d: float
-    rows: np.ndarray    # (M,) basis rows 2..M+1 of the modes
-    cols: np.ndarray    # (M,) their columns in q
-
-
-@dataclass(frozen=True, eq=False)
-class _ChainData:
-    links: tuple
-    n: int
-    nb: int             # number of base coordinates (0 or 3)
-    N: int
-    exact: bool
-
-
 def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:
     """The :class:`~drake_stableinv.robots.assumed_modes.LinkModes` of each link (cached).
 
@@ -367,181 +298,6 @@ def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:
     return tuple(link.modes for link in _Chain(params, False).links)
 
 
-@functools.lru_cache(maxsize=256)
-def _Chain(params: FlexibleArmParams, floating: bool) -> _ChainData:
-    N = len(params.l)
-    nb = 3 if floating else 0
-    links = []
-    q0 = nb + N
-    for i in range(N):
-        Mi = params.num_modes[i]
-        modes = LinkModes(kind=params.mode_kind, num_modes=Mi, l=params.l[i], rho=params.rho[i],
-                          EI=params.EI[i], scale=params.mode_scale)
-        l, me = params.l[i], params.m_e[i]
-        Q = np.zeros((Mi + 2, Mi + 2))
-        Q[0, 0] = modes.mass
-        Q[0, 1] = Q[1, 0] = modes.static_moment
-        Q[1, 1] = modes.hub_inertia
-        Q[0, 2:] = Q[2:, 0] = modes.mass_integral
-        Q[1, 2:] = Q[2:, 1] = modes.first_moment
-        Q[2:, 2:] = modes.mass_matrix
-        b_tip = np.concatenate([[1.0, l], modes.tip_value])
-        Q = Q + me * np.outer(b_tip, b_tip)
-        for arr in (Q, b_tip):
-            arr.setflags(write=False)
-        slope = modes.tip_slope.copy()
-        slope.setflags(write=False)
-        links.append(_LinkData(modes=modes, theta=nb + i, q0=q0, M=Mi, Q=Q, b_tip=b_tip,
-                               slope=slope, i_b=params.i_b[i], alpha_d=params.alpha_d[i],
-                               rows=np.arange(2, Mi + 2), cols=np.arange(q0, q0 + Mi)))
-        q0 += Mi
-    return _ChainData(links=tuple(links), n=q0, nb=nb, N=N, exact=params.kinematics == "exact")
-
-
-def _IsGeneric(*arrays) -> bool:
-    return any(np.asarray(a).dtype == object for a in arrays)
-
-
-def _ObjectMath(fn):
-    """Run ``fn`` under ``np.errstate(all="ignore")`` when an argument is an object array.
-
-    numpy reports the floating-point status after object-dtype loops; pydrake's symbolic
-    arithmetic can leave the IEEE "invalid" flag set (observed under pytest), which numpy turns
-    into a spurious RuntimeWarning.  Object arithmetic does no IEEE math of numpy's own, so the
-    check is meaningless there; the float path is unaffected.
-    """
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        if any(isinstance(x, np.ndarray | list | tuple) and _IsGeneric(x)
-               for x in (*args, *kwargs.values())):
-            with np.errstate(all="ignore"):
-                return fn(*args, **kwargs)
-        return fn(*args, **kwargs)
-
-    return wrapper
-
-
-def _AsVector(x, n, name):
-    x = np.asarray(x)
-    if x.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},), got {x.shape}")
-    if x.dtype != object:
-        x = x.astype(float, copy=False)
-    return x
-
-
-# --------------------------------------------------------------------------------------------
-# Inertial terms (the core shared by the fixed-base arm and an arm on a moving base)
-# --------------------------------------------------------------------------------------------
-
-
-def _Inertial(chain: _ChainData, q, v, base: FloatingBase | None, want_bias: bool):
-    """Mass matrix and velocity-product terms ``H(q, v)`` of the arm (base body excluded)."""
-    n = chain.n
-    dt = object if _IsGeneric(q, v) else float
-    M = np.zeros((n, n), dtype=dt)
-    h = np.zeros(n, dtype=dt)
-    a = np.zeros(n)  # Jacobian of the current hub angle (constant)
-    J_b = np.zeros((2, n), dtype=dt)  # velocity Jacobian of the current hub point
-    A_b = np.zeros(2, dtype=dt)       # its velocity-product acceleration Jdot v
-    D_b = np.zeros((2, n), dtype=dt)  # Jdot - dV/dq (nonzero only for the thesis kinematics)
-    phi0 = 0.0
-    if base is not None:
-        a[2] = 1.0
-        phi0 = base.angle
-        c0, s0 = np.cos(q[2]), np.sin(q[2])
-        ox, oy = base.offset
-        p = np.array([c0 * ox - s0 * oy, s0 * ox + c0 * oy])
-        J_b[0, 0] = 1.0
-        J_b[1, 1] = 1.0
-        J_b[0, 2] = -p[1]
-        J_b[1, 2] = p[0]
-        A_b = -(v[2] * v[2]) * p
-    exact = chain.exact
-    for link in chain.links:
-        a[link.theta] += 1.0
-        Mi, q0, K = link.M, link.q0, link.M + 2
-        sl = slice(q0, q0 + Mi)
-        rows, cols = link.rows, link.cols
-        phi = phi0 + a @ q
-        phid = a @ v
-        c, s = np.cos(phi), np.sin(phi)
-        ez = np.array([c, s])
-        ew = np.array([-s, c])
-        qi, vi = q[sl], v[sl]
-        # Basis coefficients of the point velocity Jacobian, J(z) = sum_k b_k(z) Jc[k].
-        Jc = np.zeros((K, 2, n), dtype=dt)
-        Jc[0] = J_b
-        Jc[1] = ew[:, None] * a[None, :]
-        Jc[rows, 0, cols] = ew[0]
-        Jc[rows, 1, cols] = ew[1]
-        ez_a = ez[:, None] * a[None, :]
-        if exact and Mi:
-            Jc[2:] -= qi[:, None, None] * ez_a[None]
-        Jf = Jc.reshape(K, 2 * n)
-        QJ = (link.Q @ Jf).reshape(2 * K, n)
-        M += Jc.reshape(2 * K, n).T @ QJ
-        if link.i_b:
-            M += link.i_b * (a[:, None] * a[None, :])
-        if want_bias:
-            # Velocity-product accelerations Jdot v, in the same basis.
-            Ac = np.zeros((K, 2), dtype=dt)
-            Ac[0] = A_b
-            Ac[1] = -(phid * phid) * ez
-            if Mi:
-                if exact:
-                    Ac[2:] = (-(phid * phid) * qi[:, None] * ew[None, :]
-                              - (2.0 * phid) * vi[:, None] * ez[None, :])
-                else:
-                    Ac[2:] = -phid * vi[:, None] * ez[None, :]
-            h += QJ.T @ Ac.reshape(2 * K)
-            if not exact:
-                # Thesis velocities are not exact derivatives: add (Jdot - dV/dq)^T V.
-                Dc = np.zeros((K, 2, n), dtype=dt)
-                Dc[0] = D_b
-                if Mi:
-                    Dc[2:] = vi[:, None, None] * ez_a[None]
-                    Dc[rows, 0, cols] -= phid * ez[0]
-                    Dc[rows, 1, cols] -= phid * ez[1]
-                Df = Dc.reshape(K, 2 * n)
-                Vc = (Jf.reshape(2 * K, n) @ v).reshape(K, 2)
-                h += Df.reshape(2 * K, n).T @ (link.Q @ Vc).reshape(2 * K)
-                D_b = (link.b_tip @ Df).reshape(2, n)
-            A_b = link.b_tip @ Ac
-        J_b = (link.b_tip @ Jf).reshape(2, n)
-        a[sl] += link.slope
-    return M, h
-
-
-@_ObjectMath
-def ArmInertialTerms(params: FlexibleArmParams, q, v, base: FloatingBase | None = None):
-    """Mass matrix and Coriolis/centrifugal terms of the arm, optionally on a moving base.
-
-    ``KE = 1/2 v^T M(q) v`` and ``d/dt dKE/dv - dKE/dq = M vdot + H(q, v)``.
-
-    Parameters
-    ----------
-    params : FlexibleArmParams
-    q, v : (n,) arrays of float, AutoDiffXd or Expression
-        Coordinates and velocities; without ``base`` the arm's layout (module docstring), with
-        ``base`` the base's ``(x0, y0, theta0)`` first: ``n = 3 + N + sum M_i``.
-    base : FloatingBase or None
-        ``None``: the hub of link 1 is fixed at the origin and ``theta_1`` is measured from the
-        world x axis.
-
-    Returns
-    -------
-    M : (n, n) array
-        Symmetric positive (semi)definite mass matrix of the links, hubs and tip masses
-        [kg, kg m, kg m^2] (the base body's own inertia is excluded).
-    H : (n,) array
-        Velocity-product terms (no stiffness, damping or input).
-    """
-    chain = _Chain(params, base is not None)
-    q = _AsVector(q, chain.n, "q")
-    v = _AsVector(v, chain.n, "v")
-    return _Inertial(chain, q, v, base, True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -549,7 +305,7 @@ def ArmInertialTerms(params: FlexibleArmParams, q, v, base: FloatingBase | None 
 # --------------------------------------------------------------------------------------------
 
 
-@_ObjectMath
+@ObjectMath
 def MassMatrix(params: FlexibleArmParams, q) -> np.ndarray:
     """Mass matrix ``M(q)`` (6.21), symmetric positive definite.
 
@@ -565,55 +321,54 @@ def MassMatrix(params: FlexibleArmParams, q) -> np.ndarray:
         [kg m^2 on the angles, kg on the modal coordinates, kg m mixed].
     """
     chain = _Chain(params, False)
-    q = _AsVector(q, chain.n, "q")
+    q = AsVector(q, chain.n, "q")
     return _Inertial(chain, q, np.zeros(chain.n), None, False)[0]
 
 
 @functools.lru_cache(maxsize=256)
-def _StiffnessDamping(params: FlexibleArmParams):
+def _ConstantMatrices(params: FlexibleArmParams):
+    """Read-only ``K``, ``C`` ``(n, n)``, ``B_u`` ``(n, N)`` and ``D`` ``(N, n)`` of ``params``."""
     chain = _Chain(params, False)
     K = np.zeros((chain.n, chain.n))
     C = np.zeros((chain.n, chain.n))
-    for link in chain.links:
+    B = np.zeros((chain.n, chain.N))
+    Cy = np.zeros((chain.N, chain.n))
+    for i, link in enumerate(chain.links):
         sl = slice(link.q0, link.q0 + link.M)
         K[sl, sl] = link.modes.stiffness_matrix
         C[sl, sl] = link.alpha_d * link.modes.stiffness_matrix
-    K.setflags(write=False)
-    C.setflags(write=False)
-    return K, C
+        B[link.theta, i] = 1.0
+        Cy[i, link.theta] = 1.0
+        Cy[i, sl] = link.modes.tip_value / link.modes.l
+    for a in (K, C, B, Cy):
+        a.setflags(write=False)
+    return K, C, B, Cy
 
 
 def StiffnessMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Stiffness matrix ``K`` (6.22)-(6.23): zero on the joint angles, ``K_q`` (6.15)-(6.16) blocks.
+    """Stiffness matrix ``K`` (6.22)-(6.23), ``(n, n)`` read-only [N/m on the modal coordinates]:
+    zero on the joint angles, ``K_q`` (6.15)-(6.16) blocks.
 
     Parameters
     ----------
     params : FlexibleArmParams
-
-    Returns
-    -------
-    (n, n) ndarray
-        Read-only [N/m on the modal coordinates].
     """
-    return _StiffnessDamping(params)[0]
+    return _ConstantMatrices(params)[0]
 
 
 def DampingMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Rayleigh damping matrix ``C = alpha_d K`` (6.26)-(6.27).
+    """Rayleigh damping matrix ``C = alpha_d K`` (6.26)-(6.27), ``(n, n)`` read-only [N s/m on the
+    modal coordinates].
 
     Parameters
     ----------
     params : FlexibleArmParams
-
-    Returns
-    -------
-    (n, n) ndarray
-        Read-only [N s/m on the modal coordinates].
+        Its ``alpha_d`` per link.
     """
-    return _StiffnessDamping(params)[1]
+    return _ConstantMatrices(params)[1]
 
 
-@_ObjectMath
+@ObjectMath
 def BiasTerm(params: FlexibleArmParams, q, v) -> np.ndarray:
     """``c(q, v) = H(q, v) + K q + C v`` so that ``M(q) vdot + c(q, v) = B u`` (6.29).
 
@@ -629,59 +384,36 @@ def BiasTerm(params: FlexibleArmParams, q, v) -> np.ndarray:
         [N m on the joint angles, N on the modal coordinates].
     """
     chain = _Chain(params, False)
-    q = _AsVector(q, chain.n, "q")
-    v = _AsVector(v, chain.n, "v")
-    K, C = _StiffnessDamping(params)
+    q = AsVector(q, chain.n, "q")
+    v = AsVector(v, chain.n, "v")
+    K, C = _ConstantMatrices(params)[:2]
     return _Inertial(chain, q, v, None, True)[1] + K @ q + C @ v
 
 
-@functools.lru_cache(maxsize=256)
-def _InputOutputMatrices(params: FlexibleArmParams):
-    chain = _Chain(params, False)
-    B = np.zeros((chain.n, chain.N))
-    Cy = np.zeros((chain.N, chain.n))
-    for i, link in enumerate(chain.links):
-        B[link.theta, i] = 1.0
-        Cy[i, link.theta] = 1.0
-        Cy[i, link.q0:link.q0 + link.M] = link.modes.tip_value / link.modes.l
-    B.setflags(write=False)
-    Cy.setflags(write=False)
-    return B, Cy
-
-
 def InputMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Torque distribution matrix ``B_u = [I_N; 0]`` (6.24).
+    """Torque distribution matrix ``B_u = [I_N; 0]`` (6.24), ``(n, N)`` read-only.
 
     Parameters
     ----------
     params : FlexibleArmParams
-
-    Returns
-    -------
-    (n, N) ndarray
-        Read-only.
     """
-    return _InputOutputMatrices(params)[0]
+    return _ConstantMatrices(params)[2]
 
 
 def OutputMatrix(params: FlexibleArmParams) -> np.ndarray:
-    """Output matrix ``D = [I_N, D_2]`` of the small-deflection output (6.32)-(6.33).
+    """Output matrix ``D = [I_N, D_2]`` of the small-deflection output (6.32)-(6.33), ``(N, n)``
+    read-only [1/m on the modal coordinates].
 
     ``D_2`` holds ``phi_ij(l_i) / l_i`` (the tip deflection over the link length).
 
     Parameters
     ----------
     params : FlexibleArmParams
-
-    Returns
-    -------
-    (N, n) ndarray
-        Read-only [1/m on the modal coordinates].
     """
-    return _InputOutputMatrices(params)[1]
+    return _ConstantMatrices(params)[3]
 
 
-@_ObjectMath
+@ObjectMath
 def TipAngles(params: FlexibleArmParams, q) -> np.ndarray:
     """The output ``y``: (6.32) ``theta + D_2 q`` for ``output="linear"``, (6.30) for ``"arctan"``.
 
@@ -697,7 +429,7 @@ def TipAngles(params: FlexibleArmParams, q) -> np.ndarray:
         Tip angles [rad].
     """
     chain = _Chain(params, False)
-    q = _AsVector(q, chain.n, "q")
+    q = AsVector(q, chain.n, "q")
     Cy = OutputMatrix(params)
     if params.output == "linear":
         return Cy @ q
@@ -706,21 +438,7 @@ def TipAngles(params: FlexibleArmParams, q) -> np.ndarray:
     return theta + np.arctan(ratio)
 
 
-def _SolveGeneric(A, b):
-    """Solve ``A x = b`` for object arrays by Gaussian elimination without pivoting (A SPD)."""
-    A = np.array(A, dtype=object)
-    x = np.array(b, dtype=object)
-    n = x.shape[0]
-    for k in range(n - 1):
-        f = A[k + 1:, k] / A[k, k]
-        A[k + 1:, k + 1:] -= np.outer(f, A[k, k + 1:])
-        x[k + 1:] -= f * x[k]
-    for k in range(n - 1, -1, -1):
-        x[k] = (x[k] - A[k, k + 1:] @ x[k + 1:]) / A[k, k]
-    return x
-
-
-@_ObjectMath
+@ObjectMath
 def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
     """Accelerations ``vdot = M(q)^-1 (B u - c(q, v))`` (6.29).
 
@@ -738,18 +456,16 @@ def ForwardDynamics(params: FlexibleArmParams, q, v, u) -> np.ndarray:
         [rad/s^2, m/s^2].
     """
     chain = _Chain(params, False)
-    q = _AsVector(q, chain.n, "q")
-    v = _AsVector(v, chain.n, "v")
-    u = _AsVector(u, chain.N, "u")
-    K, C = _StiffnessDamping(params)
+    q = AsVector(q, chain.n, "q")
+    v = AsVector(v, chain.n, "v")
+    u = AsVector(u, chain.N, "u")
+    K, C = _ConstantMatrices(params)[:2]
     M, h = _Inertial(chain, q, v, None, True)
     rhs = InputMatrix(params) @ u - (h + K @ q + C @ v)
-    if M.dtype == object or rhs.dtype == object:
-        return _SolveGeneric(M, rhs)
-    return np.linalg.solve(M, rhs)
+    return Solve(M, rhs)
 
 
-@_ObjectMath
+@ObjectMath
 def KineticEnergy(params: FlexibleArmParams, q, v):
     """Kinetic energy ``1/2 v^T M(q) v`` (6.21).
 
@@ -764,11 +480,11 @@ def KineticEnergy(params: FlexibleArmParams, q, v):
     scalar
         [J].
     """
-    v = _AsVector(v, _Chain(params, False).n, "v")
+    v = AsVector(v, _Chain(params, False).n, "v")
     return 0.5 * (v @ (MassMatrix(params, q) @ v))
 
 
-@_ObjectMath
+@ObjectMath
 def PotentialEnergy(params: FlexibleArmParams, q):
     """Elastic energy ``1/2 q^T K q`` (6.20); there is no gravity.
 
@@ -783,7 +499,7 @@ def PotentialEnergy(params: FlexibleArmParams, q):
     scalar
         [J].
     """
-    q = _AsVector(q, _Chain(params, False).n, "q")
+    q = AsVector(q, _Chain(params, False).n, "q")
     return 0.5 * (q @ (StiffnessMatrix(params) @ q))
 
 
@@ -795,7 +511,7 @@ def PotentialEnergy(params: FlexibleArmParams, q):
 def _Frames(params, q, base_pose):
     """Per link: hub position, hub tangent angle; the positions (6.9)-(6.10)."""
     chain = _Chain(params, False)
-    q = _AsVector(q, chain.n, "q")
+    q = AsVector(q, chain.n, "q")
     rb = np.array([base_pose[0], base_pose[1]], dtype=q.dtype if q.dtype == object else float)
     phi = base_pose[2]
     out = []
@@ -811,7 +527,7 @@ def _Frames(params, q, base_pose):
     return out, rb
 
 
-@_ObjectMath
+@ObjectMath
 def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.ndarray:
     """World positions of the link tips ``r_i(l_i)`` (6.9)-(6.10).
 
@@ -834,7 +550,7 @@ def TipPositions(params: FlexibleArmParams, q, base_pose=(0.0, 0.0, 0.0)) -> np.
     return np.array(tips)
 
 
-@_ObjectMath
+@ObjectMath
 def LinkPolylines(params: FlexibleArmParams, q, num_points: int = 21,
                   base_pose=(0.0, 0.0, 0.0)) -> list[np.ndarray]:
     """Deformed shape of each link (6.9)-(6.10), for drawing and Meshcat.
@@ -895,12 +611,12 @@ def LinearizeAtRest(params: FlexibleArmParams, q0) -> tuple[np.ndarray, np.ndarr
         Non-zero deflection coordinates in ``q0``.
     """
     chain = _Chain(params, False)
-    q0 = _AsVector(q0, chain.n, "q0")
+    q0 = AsVector(q0, chain.n, "q0")
     if np.any(q0[chain.N:] != 0):
         raise ValueError("LinearizeAtRest: q0 must have zero deflection coordinates")
     n = chain.n
     M = MassMatrix(params, q0)
-    K, C = _StiffnessDamping(params)
+    K, C = _ConstantMatrices(params)[:2]
     Minv = np.linalg.inv(M)
     A = np.block([[np.zeros((n, n)), np.eye(n)], [-Minv @ K, -Minv @ C]])
     B = np.vstack([np.zeros((n, chain.N)), Minv @ InputMatrix(params)])
@@ -927,10 +643,10 @@ def LinearizedZeroDynamicsMatrices(params: FlexibleArmParams, y):
     """
     chain = _Chain(params, False)
     N = chain.N
-    y = _AsVector(y, N, "y")
+    y = AsVector(y, N, "y")
     q = np.concatenate([y, np.zeros(chain.n - N)])
     M = MassMatrix(params, q)
-    K, C = _StiffnessDamping(params)
+    K, C = _ConstantMatrices(params)[:2]
     D2 = OutputMatrix(params)[:, N:]
     A1 = M[N:, N:] - M[N:, :N] @ D2
     return A1, C[N:, N:].copy(), K[N:, N:].copy()
@@ -941,30 +657,27 @@ def LinearizedZeroDynamicsMatrices(params: FlexibleArmParams, y):
 # --------------------------------------------------------------------------------------------
 
 
+
+
 @TemplateSystem.define("FlexibleArm_")
 def FlexibleArm_(T):
-    """Scalar-generic planar flexible arm ``M(q) vdot + c(q, v) = B u`` (thesis (6.29), (6.32)).
+    class Impl(MechanicalPlant_(T)):
+        """Planar flexible arm ``M(q) vdot + c(q, v) = B u`` (thesis (6.29), (6.32)), scalar-generic.
 
-    .. pydrake_system::
+        .. pydrake_system::
 
-        name: FlexibleArm
-        input_ports:
-        - u
-        output_ports:
-        - state
-        - y
-
-    Ports: ``u`` joint torques ``(N,)`` [N m]; ``state`` ``x = [q, v]`` ``(2n,)``; ``y`` tip angles
-    ``(N,)`` [rad] (:func:`TipAngles`).  Continuous state ``x = [q, v]``.
-    """
-
-    class Impl(LeafSystem_[T]):
-        """Planar flexible arm ``M(q) vdot + c(q, v) = B u`` (thesis (6.29), (6.32)).
+            name: FlexibleArm
+            input_ports:
+            - u
+            output_ports:
+            - state
+            - y
 
         Ports: input ``u``, joint torques ``(N,)`` [N m]; outputs ``state``, ``x = [q, v]``
         ``(2 n,)``, and ``y``, tip angles ``(N,)`` [rad] (:func:`TipAngles`).  Continuous state
-        ``x = [q, v]``.  Implements the mechanical protocol of
-        :mod:`drake_stableinv.inversion.mechanical`.
+        ``x = [q, v]``, ``q = [theta, q_flex]`` [rad, m].  Implements the mechanical protocol of
+        :mod:`drake_stableinv.inversion.mechanical` with :func:`MassMatrix`, :func:`BiasTerm`,
+        :func:`InputMatrix` and :func:`OutputMatrix`.
 
         Parameters
         ----------
@@ -978,93 +691,19 @@ def FlexibleArm_(T):
             use its ``ToArmParams()``).
         """
 
+        _EQUATIONS = Equations(mass_matrix=MassMatrix, bias_term=BiasTerm,
+                               input_matrix=InputMatrix, forward_dynamics=ForwardDynamics,
+                               output=TipAngles)
+
         def _construct(self, params: FlexibleArmParams = FlexibleArmParams(), converter=None):
-            LeafSystem_[T].__init__(self, converter)
             if not isinstance(params, FlexibleArmParams):
                 raise TypeError(
                     "FlexibleArm: params must be FlexibleArmParams (use TwoLinkParams.ToArmParams)")
-            self._params = params
-            n, N = params.num_positions, params.num_links
-            self._n, self._N = n, N
-            self.DeclareContinuousState(n, n, 0)
-            self._u_port = self.DeclareVectorInputPort("u", N)
-            state_only = {self.all_state_ticket()}
-            self._state_port = self.DeclareVectorOutputPort(
-                "state", 2 * n, self._CalcState, prerequisites_of_calc=state_only)
-            self._y_port = self.DeclareVectorOutputPort(
-                "y", N, self._CalcY, prerequisites_of_calc=state_only)
+            self._DeclarePlant(params, converter, num_positions=params.num_positions,
+                               num_inputs=params.num_links, num_outputs=params.num_links)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other._params, converter=converter)
-
-        # ---- ports ----
-        def get_u_input_port(self):
-            """The input port ``u``, joint torques ``(N,)`` [N m]."""
-            return self._u_port
-
-        def get_state_output_port(self):
-            """The output port ``state``, ``x = [q, v]`` ``(2 n,)``."""
-            return self._state_port
-
-        def get_y_output_port(self):
-            """The output port ``y``, tip angles ``(N,)`` [rad]."""
-            return self._y_port
-
-        # ---- calculations ----
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            u = self._u_port.Eval(context)
-            q, v = x[:self._n], x[self._n:]
-            vdot = ForwardDynamics(self._params, q, v, u)
-            derivatives.get_mutable_vector().SetFromVector(np.concatenate([v, vdot]))
-
-        def _CalcState(self, context, output):
-            output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
-
-        def _CalcY(self, context, output):
-            x = context.get_continuous_state_vector().CopyToVector()
-            output.SetFromVector(TipAngles(self._params, x[:self._n]))
-
-        # ---- accessors and the mechanical protocol ----
-        def params(self) -> FlexibleArmParams:
-            """The parameters (kept by scalar conversion)."""
-            return self._params
-
-        def num_positions(self) -> int:
-            """The number of generalized coordinates ``n = N + sum_i M_i``."""
-            return self._n
-
-        def MassMatrix(self, q):
-            """:func:`MassMatrix` of this arm.
-
-            Parameters
-            ----------
-            q : (n,) array_like
-                Generalized coordinates [rad, m].
-
-            Returns
-            -------
-            (n, n) ndarray
-            """
-            return MassMatrix(self._params, q)
-
-        def BiasTerm(self, q, v):
-            """:func:`BiasTerm` of this arm, ``c = H + K q + C v``.
-
-            Parameters
-            ----------
-            q, v : (n,) array_like
-                Coordinates [rad, m] and rates [rad/s, m/s].
-
-            Returns
-            -------
-            (n,) ndarray
-            """
-            return BiasTerm(self._params, q, v)
-
-        def InputMatrix(self):
-            """:func:`InputMatrix` ``B_u`` ``(n, N)`` of this arm."""
-            return InputMatrix(self._params)
 
         def OutputMatrix(self):
             """:func:`OutputMatrix` ``D`` ``(N, n)`` of this arm (the output's slope at

@@ -42,9 +42,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from pydrake.math import cos, sin
-from pydrake.systems.framework import ContinuousStateIndex, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_stableinv.robots._plant import Equations, MechanicalPlant_
+from drake_stableinv.robots._scalar import AsVector
 from drake_stableinv.trajectories import Cycloidal
 
 __all__ = [
@@ -162,13 +163,6 @@ class FlexibleJointParams:
         return self.I_l - (self.m * self.r0) ** 2 / self.M
 
 
-def _as_vector(a, size, name):
-    a = np.asarray(a)
-    if a.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {a.shape}")
-    return a
-
-
 def MassMatrix(params, q):
     """Mass matrix ``M(q)`` of (5.15).
 
@@ -183,7 +177,7 @@ def MassMatrix(params, q):
     (5, 5) ndarray [kg, kg m, kg m^2]
         Symmetric positive definite; dtype float for float ``q``, object otherwise.
     """
-    q = _as_vector(q, _NQ, "q")
+    q = AsVector(q, _NQ, "q")
     p = params
     mr = p.m * p.r0
     s, c = sin(q[2]), cos(q[2])
@@ -199,22 +193,19 @@ def MassMatrix(params, q):
 
 
 def BiasTerm(params, q, v):
-    """Bias term ``c(q, v)`` of ``M(q) vdot + c(q, v) = B u`` (the corrected (5.11)).
+    """Bias term ``c(q, v)`` ``(5,)`` [N, N, N m, N m, N m] of ``M(q) vdot + c(q, v) = B u`` (the
+    corrected (5.11)).
 
     ``c = H(q, v) + M_2 v + M_3 q`` of (5.12): centrifugal, viscous friction and spring terms.
 
     Parameters
     ----------
     params : FlexibleJointParams
-    q : (5,) array [m, m, rad, rad, rad]
-    v : (5,) array [m/s, m/s, rad/s, rad/s, rad/s]
-
-    Returns
-    -------
-    (5,) ndarray [N, N, N m, N m, N m]
+    q, v : (5,) arrays
+        Coordinates [m, m, rad, rad, rad] and their rates [m/s, m/s, rad/s, rad/s, rad/s].
     """
-    q = _as_vector(q, _NQ, "q")
-    v = _as_vector(v, _NQ, "v")
+    q = AsVector(q, _NQ, "q")
+    v = AsVector(v, _NQ, "v")
     p = params
     mr = p.m * p.r0
     s, c = sin(q[2]), cos(q[2])
@@ -265,7 +256,7 @@ def OutputMatrix(params):
 
 
 def KineticEnergy(params, q, v):
-    """Kinetic energy (5.1), corrected: ``1/2 v^T M(q) v``.
+    """Kinetic energy (5.1) [J], corrected: ``1/2 v^T M(q) v``.
 
     ``KE = 1/2 M (xp'^2 + yp'^2) + m r0 thl' (-xp' sin thl + yp' cos thl)
     + 1/2 I_l thl'^2 + 1/2 I_r thr'^2 + 1/2 I_p thp'^2``.
@@ -275,13 +266,9 @@ def KineticEnergy(params, q, v):
     params : FlexibleJointParams
     q : (5,) array [m, m, rad, rad, rad]
     v : (5,) array [m/s, m/s, rad/s, rad/s, rad/s]
-
-    Returns
-    -------
-    scalar [J]
     """
-    q = _as_vector(q, _NQ, "q")
-    v = _as_vector(v, _NQ, "v")
+    q = AsVector(q, _NQ, "q")
+    v = AsVector(v, _NQ, "v")
     p = params
     return (
         0.5 * p.M * (v[0] * v[0] + v[1] * v[1])
@@ -291,7 +278,7 @@ def KineticEnergy(params, q, v):
 
 
 def PotentialEnergy(params, q):
-    """Potential energy (5.2) stored in the three springs.
+    """Potential energy (5.2) [J] stored in the three springs.
 
     ``PE = 1/2 k1 (xp^2 + yp^2) + 1/2 k2 thp^2 + 1/2 k3 (thl - thr)^2``.
 
@@ -299,12 +286,8 @@ def PotentialEnergy(params, q):
     ----------
     params : FlexibleJointParams
     q : (5,) array [m, m, rad, rad, rad]
-
-    Returns
-    -------
-    scalar [J]
     """
-    q = _as_vector(q, _NQ, "q")
+    q = AsVector(q, _NQ, "q")
     p = params
     d = q[2] - q[3]
     return 0.5 * (p.k1 * (q[0] * q[0] + q[1] * q[1]) + p.k2 * q[4] * q[4] + p.k3 * d * d)
@@ -325,7 +308,7 @@ def DissipationPower(params, v):
     -------
     scalar [W]
     """
-    v = _as_vector(v, _NQ, "v")
+    v = AsVector(v, _NQ, "v")
     p = params
     d_lr = v[2] - v[3]
     d_rp = v[3] - v[4]
@@ -361,6 +344,16 @@ def _Accelerations(params, q, v, u):
     # Element-wise (no numpy ufunc on object arrays, see the module notes).
     r = [-c[0], -c[1], -c[2], u - c[3], -u - c[4]]
     return _SolveMassMatrix(params, q, r)
+
+
+def _ForwardDynamics(params, q, v, u):
+    """``vdot`` of ``(5,)`` ``q``, ``v`` and the ``(1,)`` input ``u``."""
+    return _Accelerations(params, q, v, u[0])
+
+
+def _Output(params, q):
+    """``y = theta_l - theta_p`` (5.14), ``(1,)``."""
+    return np.array([q[2] - q[4]])
 
 
 def CoordinateTransformation():
@@ -422,8 +415,8 @@ def ThesisReferenceDynamics(params, y, ydot, yddot, eta, etadot):
     u : scalar [N m]
         The motor torque that keeps ``y`` on the given trajectory.
     """
-    eta = _as_vector(eta, 4, "eta")
-    etadot = _as_vector(etadot, 4, "etadot")
+    eta = AsVector(eta, 4, "eta")
+    etadot = AsVector(etadot, 4, "etadot")
     p = params
     mr = p.m * p.r0
     th_l = eta[3] + y
@@ -446,7 +439,7 @@ def ThesisReferenceDynamics(params, y, ydot, yddot, eta, etadot):
 
 @TemplateSystem.define("FlexibleJointPlant_")
 def FlexibleJointPlant_(T):
-    class Impl(LeafSystem_[T]):
+    class Impl(MechanicalPlant_(T)):
         """Flexible-joint robot on a wobbly platform (thesis Ch. 5), scalar-generic.
 
         ``M(q) vdot + c(q, v) = B u`` with :func:`MassMatrix`, :func:`BiasTerm`,
@@ -478,84 +471,23 @@ def FlexibleJointPlant_(T):
         ``BiasTerm``, ``InputMatrix``, ``OutputMatrix``).
         """
 
+        _EQUATIONS = Equations(mass_matrix=MassMatrix, bias_term=BiasTerm,
+                               input_matrix=InputMatrix, forward_dynamics=_ForwardDynamics,
+                               output=_Output)
+
         def _construct(self, params=FlexibleJointParams(), converter=None):
-            LeafSystem_[T].__init__(self, converter)
             if not isinstance(params, FlexibleJointParams):
                 raise TypeError(
                     f"params must be a FlexibleJointParams, got {type(params).__name__}"
                 )
-            self._params = params
-            self.DeclareContinuousState(_NQ, _NQ, 0)
-            self._u_port = self.DeclareVectorInputPort("u", 1)
-            self._state_port = self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
-            self._y_port = self.DeclareVectorOutputPort(
-                "y", 1, self._CalcY, prerequisites_of_calc={self.all_state_ticket()}
-            )
+            self._DeclarePlant(params, converter, num_positions=_NQ, num_inputs=1, num_outputs=1)
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(self, other._params, converter=converter)
 
-        def params(self):
-            """The :class:`FlexibleJointParams` of this plant."""
-            return self._params
-
-        def get_u_input_port(self):
-            """The ``u`` input port (motor torque, size 1)."""
-            return self._u_port
-
-        def get_state_output_port(self):
-            """The ``state`` output port (``[q, v]``, size 10)."""
-            return self._state_port
-
-        def get_y_output_port(self):
-            """The ``y`` output port (``theta_l - theta_p``, size 1)."""
-            return self._y_port
-
-        # Mechanical protocol (drake_stableinv.inversion.mechanical).
-        def num_positions(self):
-            """Number of generalized coordinates, 5."""
-            return _NQ
-
-        def MassMatrix(self, q):
-            """:func:`MassMatrix` with this plant's parameters, ``(5, 5)``.
-
-            Parameters
-            ----------
-            q : (5,) array_like
-                ``[x_p, y_p, theta_l, theta_r, theta_p]`` [m, m, rad, rad, rad].
-            """
-            return MassMatrix(self._params, q)
-
-        def BiasTerm(self, q, v):
-            """:func:`BiasTerm` with this plant's parameters, ``(5,)``.
-
-            Parameters
-            ----------
-            q : (5,) array_like
-                ``[x_p, y_p, theta_l, theta_r, theta_p]`` [m, m, rad, rad, rad].
-            v : (5,) array_like
-                Their rates [m/s, rad/s].
-            """
-            return BiasTerm(self._params, q, v)
-
-        def InputMatrix(self):
-            """:func:`InputMatrix`, ``(5, 1)``."""
-            return InputMatrix(self._params)
-
         def OutputMatrix(self):
             """:func:`OutputMatrix`, ``(1, 5)``."""
             return OutputMatrix(self._params)
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            u = self._u_port.Eval(context)[0]
-            q, v = x[:_NQ], x[_NQ:]
-            vdot = _Accelerations(self._params, q, v, u)
-            derivatives.get_mutable_vector().SetFromVector(np.concatenate((v, vdot)))
-
-        def _CalcY(self, context, output):
-            x = context.get_continuous_state_vector().CopyToVector()
-            output.SetAtIndex(0, x[2] - x[4])
 
     return Impl
 

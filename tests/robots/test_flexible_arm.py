@@ -33,14 +33,13 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Integrator, Linearize, LinearSystem, Sine
 
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.robots.chain import ArmInertialTerms, FloatingBase
 from drake_stableinv.robots.flexible_arm import (
-    ArmInertialTerms,
     BiasTerm,
     DampingMatrix,
     FlexibleArm,
     FlexibleArm_,
     FlexibleArmParams,
-    FloatingBase,
     ForwardDynamics,
     InputMatrix,
     KineticEnergy,

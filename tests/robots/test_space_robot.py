@@ -24,7 +24,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput, Sine
 
 from drake_stableinv import AnalyzeZeroDynamics
-from drake_stableinv.robots.flexible_arm import ArmInertialTerms
+from drake_stableinv.robots.chain import ArmInertialTerms
 from drake_stableinv.robots.space_robot import (
     AppendixCMassMatrix,
     BiasTerm,
@@ -58,9 +58,9 @@ from drake_stableinv.robots.space_robot import (
     TipVelocityProduct,
     ZeroMomentumPlant,
     ZeroMomentumPlant_,
-    _BatchInertial,
-    _ReducedTermsBatch,
 )
+from drake_stableinv.robots.space_robot.dynamics import _BatchInertial
+from drake_stableinv.robots.space_robot.reduction import _ReducedTermsBatch
 
 P = SpaceRobotParams()
 DEG = np.pi / 180
