@@ -19,7 +19,7 @@ provided, both clamped at the hub (``phi(0) = phi'(0) = 0``):
 
 The modal integrals needed by a Lagrangian model (thesis (6.15), (7.12), (C.1)-(C.3)) are exact:
 closed form for the polynomials, Gauss-Legendre quadrature of high order for the eigenfunctions
-(entire functions; 96 nodes resolve ``b l`` up to about 40 to machine precision).
+(entire functions).
 
 Units: ``l`` [m], ``rho`` [kg/m], ``EI`` [N m^2]; ``phi`` is dimensionless when the scale is
 dimensionless, so the modal coordinates ``q_j`` are in metres.
@@ -35,7 +35,7 @@ __all__ = ["LinkModes", "ClampedFreeRoots", "MODE_KINDS"]
 
 MODE_KINDS = ("polynomial", "clamped_free")
 _SCALE_NAMES = ("tip", "mean_square")
-_NUM_GAUSS = 96
+_NUM_GAUSS = 96  # Gauss-Legendre nodes of the eigenfunctions' integrals (b l up to ~40)
 
 
 def _ReadOnly(*arrays):

@@ -30,12 +30,11 @@ Frictions (from (5.11)): ``b1`` acts on ``x_p`` and ``y_p`` (platform-base, line
 ``theta_r - theta_p`` (rotor-platform).
 
 All functions are generic over ``float``, ``AutoDiffXd`` and symbolic ``Expression`` (numpy object
-arrays).  They use scalar arithmetic and ``pydrake.math.sin`` / ``cos`` rather than numpy ufuncs:
-with drake 1.58 every numpy ufunc on an ``Expression`` object array raises the floating-point
-"invalid value" flag (a ``RuntimeWarning``, an error under the tests' ``filterwarnings = error``).
-The mass-matrix solve exploits the block structure of (5.15) (a 3x3 block of the platform
-translation and the link, and the diagonal rotor and platform inertias): it is exact, needs no
-pivoting (so it works for ``Expression``) and is faster than ``np.linalg.solve`` for ``float``.
+arrays).  They use scalar arithmetic and ``pydrake.math.sin`` / ``cos`` rather than numpy ufuncs
+(numpy ufuncs on ``Expression`` object arrays raise spurious "invalid value" warnings, see
+docs/CONVENTIONS.md).  The mass-matrix solve exploits the block structure of (5.15) (a 3x3 block
+of the platform translation and the link, and the diagonal rotor and platform inertias): it is
+exact and needs no pivoting (so it works for ``Expression``).
 """
 
 from dataclasses import dataclass, fields

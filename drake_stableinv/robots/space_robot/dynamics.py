@@ -45,7 +45,7 @@ __all__ = [
 
 
 def _GenericInertial(params, psi, v):
-    """``M``, ``H`` of arm and spacecraft through flexible_arm.ArmInertialTerms (any scalar)."""
+    """``M``, ``H`` of arm and spacecraft through chain.ArmInertialTerms (any scalar)."""
     data = _Data(params)
     s = data.scaling
     M_hat, H_hat = ArmInertialTerms(data.arm, s * psi, s * v, base=data.base)
