@@ -72,7 +72,6 @@ _KINEMATICS = ("thesis", "exact")
 _OUTPUTS = ("linear", "arctan")
 
 
-
 # --------------------------------------------------------------------------------------------
 # Parameters
 # --------------------------------------------------------------------------------------------
@@ -296,8 +295,6 @@ def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:
         Link 1 first; ``LinkModes(mode_kind, num_modes[i], l[i], rho[i], EI[i], mode_scale)``.
     """
     return tuple(link.modes for link in _Chain(params, False).links)
-
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -655,8 +652,6 @@ def LinearizedZeroDynamicsMatrices(params: FlexibleArmParams, y):
 # --------------------------------------------------------------------------------------------
 # The Drake system
 # --------------------------------------------------------------------------------------------
-
-
 
 
 @TemplateSystem.define("FlexibleArm_")

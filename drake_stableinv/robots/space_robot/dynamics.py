@@ -19,7 +19,7 @@ matrix (:func:`AppendixCMassMatrix`, transcribed with its errata: ``B3`` printed
 
 Scalar types.  Single samples of any scalar type go through ``ArmInertialTerms``; float batches
 (``(9, K)``, for simulation and inversion) through a vectorized implementation of the same
-equations, :func:`_BatchInertial`, checked against it in the tests.
+equations, checked against it in the tests.
 """
 
 import numpy as np
@@ -326,7 +326,9 @@ def PotentialEnergy(params: SpaceRobotParams, psi):
     return 0.5 * (psi @ (_Data(params).K @ psi))
 
 
+# --------------------------------------------------------------------------------------------
 # Appendix C (transcription): the thesis-kinematics mass matrix
+# --------------------------------------------------------------------------------------------
 
 
 def AppendixCMassMatrix(params: SpaceRobotParams, psi) -> np.ndarray:

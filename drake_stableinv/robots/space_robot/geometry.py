@@ -230,8 +230,9 @@ def InverseKinematics(params: SpaceRobotParams, y, q, out_of_reach: str = "raise
     return np.array([theta1, theta2])
 
 
-
+# --------------------------------------------------------------------------------------------
 # Outlines for drawing
+# --------------------------------------------------------------------------------------------
 
 
 def _BodyToWorld(psi, pts):

@@ -121,7 +121,7 @@ class SpaceRobotParams:
 
     def ArmParams(self) -> FlexibleArmParams:
         """The arm as :class:`FlexibleArmParams` with *unit* mode constants (the constants
-        ``k_j`` are applied by a change of coordinates, see :func:`_ModeScaling`)."""
+        ``k_j`` are applied by the change of coordinates ``scaling * psi`` of the model data)."""
         return FlexibleArmParams(
             l=(self.l1, self.l2), rho=(self.rho1, self.rho2), EI=(self.EI1, self.EI2),
             m_e=(self.m_e1, self.m_e2), i_b=(self.i_b1, self.i_b2), alpha_d=self.alpha_d,
@@ -135,7 +135,6 @@ class SpaceRobotParams:
     def Modes(self) -> tuple[LinkModes, LinkModes]:
         """The admissible functions (7.2) of both links, with the constants ``(k1, k2)``."""
         return _Data(self).modes
-
 
 
 @dataclass(frozen=True, eq=False)

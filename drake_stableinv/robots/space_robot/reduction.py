@@ -358,7 +358,6 @@ def _TipCoordinateDerivativesGeneric(params, x, u):
     return np.concatenate([sd, ydd, rdd[2:]])
 
 
-
 # --------------------------------------------------------------------------------------------
 # Linearizations: reduced model and the thesis's construction (7.46)-(7.51)
 # --------------------------------------------------------------------------------------------
