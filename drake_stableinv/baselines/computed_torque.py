@@ -74,7 +74,7 @@ def RigidInverseDynamics(params: FlexibleArmParams, theta, thetadot, thetaddot) 
     theta, thetadot, thetaddot = np.asarray(theta), np.asarray(thetadot), np.asarray(thetaddot)
     if object in (theta.dtype, thetadot.dtype, thetaddot.dtype):
         # numpy checks IEEE flags after object loops, which Drake's scalars may leave set
-        # (spurious "invalid value" warnings; see flexible_arm._ObjectMath).
+        # (spurious "invalid value" warnings; see robots._scalar.ObjectMath).
         with np.errstate(all="ignore"):
             return MassMatrix(rigid, theta) @ thetaddot + BiasTerm(rigid, theta, thetadot)
     return MassMatrix(rigid, theta) @ thetaddot + BiasTerm(rigid, theta, thetadot)
