@@ -56,7 +56,6 @@ beam shortens by ``~0.19 w^2 / l``, so (7.16)-(7.17) is also the closer model to
 
 import argparse
 import dataclasses
-import importlib
 import time as _time
 from dataclasses import dataclass, field
 
@@ -278,12 +277,7 @@ class SpaceRobotGains:
 
 
 def _EnsureNonlinearMethods():
-    """Import the engine's nonlinear methods (registering them) if present."""
-    if not METHODS:
-        try:
-            importlib.import_module("drake_stableinv.inversion.nonlinear")
-        except ModuleNotFoundError:
-            pass
+    """The engine's preferred nonlinear method."""
     for name in ("sweep", "min_energy"):
         if name in METHODS:
             return name

@@ -1,12 +1,20 @@
-"""Stable-inversion algorithms (robot-agnostic)."""
+"""Stable-inversion algorithms (robot-agnostic).
+
+:func:`ComputeStableInverse` is the entry point (the methods in :data:`METHODS`; the options of the
+nonlinear ones in :class:`NonlinearOptions`); :func:`AnalyzeZeroDynamics` reports the relative
+degree and the zero dynamics at an equilibrium.  A model plugs in through the
+:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`.
+"""
 
 from drake_stableinv.inversion.analysis import (
     AnalyzeZeroDynamics,
     LinearNormalForm,
     ZeroDynamicsReport,
 )
-from drake_stableinv.inversion.api import ComputeStableInverse
+from drake_stableinv.inversion.api import METHODS, ComputeStableInverse
 from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalModel
+from drake_stableinv.inversion.options import NonlinearOptions
+from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult
 
 __all__ = [
@@ -14,10 +22,11 @@ __all__ = [
     "ComputeStableInverse",
     "IsMechanicalModel",
     "LinearNormalForm",
+    "METHODS",
     "MechanicalModel",
+    "NonlinearOptions",
+    "ReferenceDynamics",
+    "ReferenceEvaluation",
     "StableInverseResult",
     "ZeroDynamicsReport",
 ]
-
-# Registers the nonlinear methods "min_energy" and "sweep" of ComputeStableInverse.
-from drake_stableinv.inversion import nonlinear  # noqa: E402, F401

@@ -29,7 +29,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
 
-from drake_stableinv.exceptions import RelativeDegreeError
+from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
 
 __all__ = [
     "AnalyzeZeroDynamics",
@@ -133,18 +133,29 @@ class Linearization:
     f0: np.ndarray
 
 
-def _PrepareContext(system, context, u_port):
-    """A context of ``system`` with the inversion input fixed (zero if it was not)."""
-    if context is None:
-        context = system.CreateDefaultContext()
-    elif not isinstance(context, Context):
-        raise ValueError(f"context must be a Drake Context, got {type(context).__name__}")
-    else:
-        context = context.Clone()
+def _NotHyperbolic(where, bad, tail=""):
+    """The ``NotHyperbolicError`` for the zero-dynamics eigenvalues ``bad`` on the imaginary axis."""
+    return NotHyperbolicError(
+        f"the zero dynamics is not hyperbolic{where}: eigenvalues "
+        + ", ".join(f"{v.real:.6g}{v.imag:+.6g}j" for v in bad)
+        + " lie on the imaginary axis" + tail, bad)
+
+
+def _ContextWithInputs(system, context):
+    """A copy of ``context`` (None: a default context) with every unset input port fixed to zero."""
+    context = system.CreateDefaultContext() if context is None else context.Clone()
     for i in range(system.num_input_ports()):
         port = system.get_input_port(i)
         if not port.HasValue(context):
             port.FixValue(context, np.zeros(port.size()))
+    return context
+
+
+def _PrepareContext(system, context, u_port):
+    """A context of ``system`` with the inversion input fixed (zero if it was not)."""
+    if context is not None and not isinstance(context, Context):
+        raise ValueError(f"context must be a Drake Context, got {type(context).__name__}")
+    context = _ContextWithInputs(system, context)
     x = context.get_continuous_state_vector().CopyToVector()
     if not np.all(np.isfinite(x)):
         raise ValueError("context: the state contains non-finite values")

@@ -1,4 +1,9 @@
-"""``ComputeStableInverse``: one entry point for every inversion method."""
+"""``ComputeStableInverse``: one entry point for every inversion method.
+
+A plain dispatch on ``method``: the exact inverse of the linearization
+(:mod:`drake_stableinv.inversion.linear`) or a nonlinear inverse
+(:mod:`drake_stableinv.inversion.nonlinear`, options in :mod:`drake_stableinv.inversion.options`).
+"""
 
 import time as _time
 
@@ -13,51 +18,31 @@ from drake_stableinv.inversion.analysis import (
 )
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
+from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
 from drake_stableinv.trajectories import AsReference
 
-__all__ = ["ComputeStableInverse", "METHODS", "RegisterMethod"]
+__all__ = ["ComputeStableInverse", "METHODS"]
 
-#: Registered inversion methods: name -> callable(system, ref, *, report, u_port, y_port, context,
-#: window, tolerance, time_step, **options) returning a StableInverseResult.
-METHODS = {}
+#: Valid values of the ``method`` argument of :func:`ComputeStableInverse`.
+METHODS = ("auto", "linear", *NONLINEAR_METHODS)
 
-
-def RegisterMethod(name):
-    """Decorator registering a nonlinear inversion method under ``name``.
-
-    The decorated function ``fn`` is stored as ``METHODS[name]`` (replacing a method registered
-    under that name before) and returned unchanged.  :func:`ComputeStableInverse` calls it for
-    ``method=name`` as ``fn(system, ref, report=..., u_port=..., y_port=..., context=...,
-    window=..., tolerance=..., time_step=..., **options)``, with ``ref`` the reference as a
-    :class:`~drake_stableinv.trajectories.Reference`, ``report`` the ``ZeroDynamicsReport`` of the
-    linearization at ``context``, the selected ports and the caller's remaining keyword
-    arguments as ``options``; ``fn`` must return a
-    :class:`~drake_stableinv.inversion.result.StableInverseResult` (whose
-    ``info["requested_method"]`` and ``runtime_s`` the caller then sets).
-
-    Parameters
-    ----------
-    name : str
-        The value of the ``method`` argument of :func:`ComputeStableInverse` that selects ``fn``
-        (:mod:`drake_stableinv.inversion.nonlinear` registers ``"min_energy"`` and ``"sweep"``).
-        ``"auto"`` and ``"linear"`` are resolved by :func:`ComputeStableInverse` itself, so a
-        method registered under either name is never called.
-
-    Returns
-    -------
-    callable
-        The decorator, ``fn -> fn``.
-    """
-
-    def deco(fn):
-        METHODS[name] = fn
-        return fn
-
-    return deco
+_LINEAR_OPTIONS = {"taylor_degree", "extend_window"}
 
 
 def _IsLinear(system):
+    """Whether ``system`` is a ``LinearSystem`` or an ``AffineSystem``."""
     return isinstance(system, LinearSystem | AffineSystem)
+
+
+def _ResolveMethod(system, method):
+    """``method`` with ``"auto"`` resolved: linear for LTI / affine systems, else the sweep for a
+    MechanicalModel, else min_energy."""
+    if method != "auto":
+        return method
+    if _IsLinear(system):
+        return "linear"
+    return "sweep" if IsMechanicalModel(system) else "min_energy"
 
 
 def ComputeStableInverse(
@@ -96,12 +81,38 @@ def ComputeStableInverse(
         methods, the convergence tolerance).
     method : {"auto", "linear", "min_energy", "sweep"}
         ``"linear"``: exact inverse of the linearization at ``context`` (exact for LTI / affine
-        systems). ``"min_energy"`` (thesis Sec. 3.2) and ``"sweep"`` (Appendix A): nonlinear.
-        ``"auto"``: ``"linear"`` for ``LinearSystem`` / ``AffineSystem``, else a nonlinear method.
+        systems). ``"min_energy"`` (thesis Sec. 3.2) and ``"sweep"`` (Appendix A): nonlinear
+        (:mod:`drake_stableinv.inversion.nonlinear`).  ``"auto"``: ``"linear"`` for
+        ``LinearSystem`` / ``AffineSystem``, else ``"sweep"`` for a system with the
+        MechanicalModel methods, else ``"min_energy"``.  The valid values are :data:`METHODS`.
     time_step : float, optional
-        Sample step [s].
+        Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
+        dynamics (see the methods).
     **options
-        Method-specific options (see the method's documentation).
+        Keyword options of the method; an unknown one is a ``ValueError`` naming the valid ones.
+        ``"linear"``: ``taylor_degree``, ``extend_window``
+        (:func:`~drake_stableinv.inversion.linear.ComputeLinearStableInverse`).  ``"min_energy"``
+        and ``"sweep"``, each documented in
+        :class:`~drake_stableinv.inversion.options.NonlinearOptions`:
+
+        - ``feedback``: pre-stabilizing feedback of Approach I (Sec. 4.1), a gain ``K`` for
+          ``gamma(x) = -K (x - x_eq,a)`` or a callable ``gamma(x)``; the inverse is the same,
+          ``"min_energy"`` then minimizes ``|nu| = |u - gamma(x)|``, ``info["nu_d"]`` drives the
+          stabilized plant;
+        - ``continuation``: steps in the amplitude of the move (None, an int or ``"auto"``:
+          retried with 4 and 16 steps after a failure);
+        - ``max_iterations``: Newton iterations per continuation step (default 30);
+        - ``reference_dynamics``: ``"auto"``, ``"mechanical"``, ``"system"`` or a hand-made
+          ``ReferenceDynamics``;
+        - ``fast_path``: ``"auto"``, ``"hooks"``, ``"symbolic"`` or ``"none"``, how the model is
+          evaluated at many samples (:mod:`drake_stableinv.inversion.evaluation`);
+        - ``decoupling_tolerance``: relative smallest singular value of the decoupling matrix
+          (2.13) below which the relative degree counts as lost (default 1e-8);
+        - ``extend_window``: lengthen a default window on which the inverse has not decayed
+          (default True);
+        - ``solve_window``: ``"min_energy"`` only, the window of the optimization;
+        - ``initial_guess``: a previous inverse as the Newton starting iterate (continuation in
+          the duration).
 
     Returns
     -------
@@ -118,7 +129,8 @@ def ComputeStableInverse(
     ConvergenceError
         A nonlinear iteration did not converge.
     ValueError
-        Bad ports, sizes, non-finite values, a reference not at rest at its ends.
+        Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
+        method or option.
     """
     start = _time.perf_counter()
     u_port, y_port = SelectPorts(system, input_port_index, output_port_index)
@@ -131,38 +143,21 @@ def ComputeStableInverse(
     lin = LinearizeAt(system, context, u_port, y_port)
     report = ReportFromLinearization(lin)
     requested = method
-    if method == "auto":
-        if _IsLinear(system):
-            method = "linear"
-        elif IsMechanicalModel(system) and "sweep" in METHODS:
-            method = "sweep"
-        elif "min_energy" in METHODS:
-            method = "min_energy"
-        else:
-            method = "linear"
+    method = _ResolveMethod(system, method)
     if method == "linear":
-        unknown = set(options) - {"taylor_degree", "extend_window"}
+        unknown = set(options) - _LINEAR_OPTIONS
         if unknown:
             raise ValueError(f"unknown options for method 'linear': {sorted(unknown)}")
         result = ComputeLinearStableInverse(
             report, ref, window=window, tolerance=tolerance, time_step=time_step, **options
         )
-    elif method in METHODS:
-        result = METHODS[method](
-            system,
-            ref,
-            report=report,
-            u_port=u_port,
-            y_port=y_port,
-            context=context,
-            window=window,
-            tolerance=tolerance,
-            time_step=time_step,
-            **options,
-        )
+    elif method in NONLINEAR_METHODS:
+        opts = NonlinearOptions.FromKeywords(method, tolerance=tolerance, window=window,
+                                             time_step=time_step, **options)
+        result = ComputeNonlinearStableInverse(system, ref, report=report, u_port=u_port,
+                                               y_port=y_port, context=context, options=opts)
     else:
-        valid = ["auto", "linear", *sorted(METHODS)]
-        raise ValueError(f"unknown method {method!r}; valid methods: {valid}")
+        raise ValueError(f"unknown method {method!r}; valid methods: {list(METHODS)}")
     result.info["requested_method"] = requested
     result.runtime_s = _time.perf_counter() - start
     if not (np.all(np.isfinite(result.u_samples)) and np.all(np.isfinite(result.x_samples))):

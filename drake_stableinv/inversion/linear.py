@@ -21,8 +21,8 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from drake_stableinv.exceptions import NotHyperbolicError, PreviewWindowError
-from drake_stableinv.inversion.analysis import ZeroDynamicsReport
+from drake_stableinv.exceptions import PreviewWindowError
+from drake_stableinv.inversion.analysis import ZeroDynamicsReport, _NotHyperbolic
 from drake_stableinv.inversion.result import HermiteFromSamples, StableInverseResult
 
 __all__ = ["ComputeLinearStableInverse", "MakeTimeGrid", "CheckRestToRest"]
@@ -231,13 +231,8 @@ def ComputeLinearStableInverse(
     nf = report.normal_form
     if not report.is_hyperbolic:
         bad = report.imaginary_axis_eigenvalues
-        raise NotHyperbolicError(
-            "the zero dynamics is not hyperbolic: eigenvalues "
-            + ", ".join(f"{v.real:.6g}{v.imag:+.6g}j" for v in bad)
-            + " lie on the imaginary axis (thesis Assumption 3). Add damping or choose another "
-            "output",
-            bad,
-        )
+        raise _NotHyperbolic(
+            "", bad, " (thesis Assumption 3). Add damping or choose another output")
     if np.linalg.norm(lin.f0) > 1e-8 * max(1.0, np.linalg.norm(lin.A @ lin.x0) + 1.0):
         raise ValueError(
             f"context is not an equilibrium: |xdot| = {np.linalg.norm(lin.f0):.3g}. The move must "

@@ -1,0 +1,169 @@
+"""Hermite-Simpson collocation of the reference dynamics, for the nonlinear inverses.
+
+The reference dynamics ``zdot = Phi(Y_d(t), z)`` (:mod:`drake_stableinv.inversion.reference_dynamics`)
+is discretized by Hermite-Simpson collocation (the 3-stage Lobatto IIIA method, order 4): per step
+``h_k = t_(k+1) - t_k`` the defect
+
+    D_k = z_(k+1) - z_k - h_k/6 (Phi_k + 4 Phi_c + Phi_(k+1)),
+    z_c = (z_k + z_(k+1))/2 + h_k/8 (Phi_k - Phi_(k+1)),
+
+vanishes, ``Phi_c`` evaluated at the midpoint ``z_c``.  The breaks of the reference are nodes, with
+one-sided values there (``Phi_k`` from the right, ``Phi_(k+1)`` from the left).  The residual is
+always the exact one; the Newton matrices ``Dm_k = dD_k/dz_k``, ``Dp_k = dD_k/dz_(k+1)`` use the
+Jacobians of ``Phi`` at the nodes and, at the midpoints, their mean (an ``O(h^2)`` approximation
+that changes the convergence rate of the iterations, never their solution).
+
+Because ``y == y_d`` (and its first ``r_i - 1`` derivatives) holds by construction in these
+coordinates and ``u`` is eliminated by (2.24), the discrete problem has exactly the ``d = n -
+sum(r)`` degrees of freedom of the continuous one.  (Collocating the full state with only ``y_k =
+y_d(t_k)`` imposed, as (3.42) does, leaves ``sum(r)`` spurious degrees of freedom whose parasitic
+solutions limit the accuracy of ``u`` to low order.)
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drake_stableinv.inversion._batch import _BLOCK
+from drake_stableinv.inversion.linear import MakeTimeGrid
+from drake_stableinv.inversion.reference_dynamics import ReferenceEvaluation
+
+__all__ = []
+
+
+@dataclass
+class _Grid:
+    """Collocation grid of a window and the reference derivatives on it."""
+
+    times: np.ndarray  # (N,)
+    h: np.ndarray  # (N-1,)
+    seg: list  # node indices of the smooth-segment boundaries
+    Yn: np.ndarray  # (p+2, m, N) reference derivatives at the nodes (right limits)
+    YL: np.ndarray  # (p+2, m, N) left limits
+    left: np.ndarray  # nodes whose left limit differs
+    tc: np.ndarray  # (N-1,) midpoints
+    Yc: np.ndarray  # (p+1, m, N-1)
+
+
+def _MakeGrid(ref, window, extra_breaks, time_step, p):
+    """The grid of ``window`` with the breaks of ``ref`` and ``extra_breaks`` as nodes."""
+    times, seg = MakeTimeGrid(window, np.concatenate([ref.breaks(), extra_breaks]), time_step)
+    Yn = ref.Derivatives(times, p + 1)
+    YL = Yn.copy()
+    for b in seg[1:]:
+        t = times[b]
+        eps = 1e-11 * max(1.0, abs(t), ref.tf - ref.t0)
+        YL[:, :, b] = ref.Derivatives(np.array([t - eps]), p + 1)[:, :, 0]
+    diff = np.abs(YL[: p + 1] - Yn[: p + 1]).max(axis=(0, 1))
+    left = np.nonzero(diff > 0.0)[0]
+    left = left[left > 0]
+    tc = 0.5 * (times[:-1] + times[1:])
+    Yc = ref.Derivatives(tc, p)
+    return _Grid(times, np.diff(times), list(seg), Yn, YL, left, tc, Yc)
+
+
+def _TrapezoidWeights(grid):
+    """Weights ``(N,)`` of the trapezoidal rule on the nodes."""
+    w = np.empty(grid.times.size)
+    w[0], w[-1] = grid.h[0] / 2, grid.h[-1] / 2
+    w[1:-1] = 0.5 * (grid.h[:-1] + grid.h[1:])
+    return w
+
+
+def _Blend(times, ref, z_a, z_b):
+    """Initial guess: ``z_a`` before the move, ``z_b`` after, a smoothstep in between."""
+    tau = np.clip((times - ref.t0) / (ref.tf - ref.t0), 0.0, 1.0)
+    s = tau * tau * (3.0 - 2.0 * tau)
+    return z_a[:, None] + s[None, :] * (z_b - z_a)[:, None]
+
+
+@dataclass
+class _Iterate:
+    """An iterate ``z (d, N)``, the reference dynamics on it and its defects ``D (d, N-1)``."""
+
+    z: np.ndarray
+    nodes: ReferenceEvaluation  # right limits at the nodes
+    left: ReferenceEvaluation  # left limits at the nodes (== nodes except at grid.left)
+    left_only: ReferenceEvaluation | None
+    mid: ReferenceEvaluation
+    D: np.ndarray
+    Dm: np.ndarray | None = None
+    Dp: np.ndarray | None = None
+
+
+def _EvaluateNodes(rd, grid, z, jacobian, u_guess):
+    """``(nodes, left_only, left)``: the reference dynamics at the nodes (right limits) and at
+    the left limits of the break nodes, in one call; ``u_guess`` None or ``(u_nodes, u_left)``."""
+    p = rd.max_order
+    K = z.shape[1]
+    idx = grid.left
+    if not idx.size:
+        nodes = rd.Evaluate(grid.Yn[: p + 1], z, jacobian=jacobian,
+                            u_guess=None if u_guess is None else u_guess[0])
+        return nodes, None, nodes
+    Y = np.concatenate([grid.Yn[: p + 1], grid.YL[: p + 1][:, :, idx]], axis=2)
+    zz = np.concatenate([z, z[:, idx]], axis=1)
+    ug = None if u_guess is None else np.concatenate([u_guess[0], u_guess[1][:, idx]], axis=1)
+    both = rd.Evaluate(Y, zz, jacobian=jacobian, u_guess=ug)
+    nodes = both.Take(slice(0, K))  # views
+    left_only = both.Take(slice(K, None))
+    return nodes, left_only, nodes.Replace(idx, left_only)
+
+
+def _Evaluate(rd, grid, z, jacobian, guess=None):
+    """Evaluate the iterate ``z``: reference dynamics at the nodes (with Jacobians if
+    ``jacobian``), at the left limits of the break nodes, at the midpoints (values only), and the
+    defects."""
+    nodes, left_only, left = _EvaluateNodes(
+        rd, grid, z, jacobian, None if guess is None else (guess.nodes.u, guess.left.u))
+    h = grid.h[None, :]
+    PhiR = nodes.zdot[:, :-1]
+    PhiL = left.zdot[:, 1:]
+    zc = 0.5 * (z[:, :-1] + z[:, 1:]) + (h / 8.0) * (PhiR - PhiL)
+    mid = rd.Evaluate(grid.Yc, zc, jacobian=False,
+                      u_guess=None if guess is None else guess.mid.u)
+    D = z[:, 1:] - z[:, :-1] - (h / 6.0) * (PhiR + 4.0 * mid.zdot + PhiL)
+    it = _Iterate(z, nodes, left, left_only, mid, D)
+    if jacobian:
+        _NewtonMatrices(it, grid)
+    return it
+
+
+def _NewtonMatrices(it, grid):
+    """``Dm``, ``Dp`` of the iterate from the node Jacobians (set in place)."""
+    d = it.z.shape[0]
+    I = np.eye(d)[None]
+    K = grid.h.size
+    it.Dm = np.empty((K, d, d))
+    it.Dp = np.empty((K, d, d))
+    # In blocks: temporaries of the full length (tens of MB at 10^4 - 10^5 samples) would be
+    # mapped and page-faulted afresh by the allocator on every call.
+    for a in range(0, K, _BLOCK):
+        b = min(K, a + _BLOCK)
+        hh = grid.h[a:b, None, None]
+        JR = it.nodes.zdot_z[a:b]
+        JL = it.left.zdot_z[a + 1 : b + 1]
+        # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
+        # Jc = (JR + JL) / 2
+        Jc2 = JR + JL  # 2 Jc
+        it.Dm[a:b] = (hh / -6.0) * (JR + Jc2 + (0.25 * hh) * (Jc2 @ JR)) - I
+        it.Dp[a:b] = (hh / -6.0) * (JL + Jc2 - (0.25 * hh) * (Jc2 @ JL)) + I
+
+
+def _WithJacobians(rd, grid, it):
+    """The iterate ``it`` (evaluated without Jacobians) with the node Jacobians and the Newton
+    matrices: only the nodes are evaluated again (the midpoints and the defects are values)."""
+    if it.nodes.zdot_z is not None:
+        return it
+    nodes, left_only, left = _EvaluateNodes(rd, grid, it.z, True, (it.nodes.u, it.left.u))
+    out = _Iterate(it.z, nodes, left, left_only, it.mid, it.D)
+    _NewtonMatrices(out, grid)
+    return out
+
+
+def _Points(it, grid):
+    """(times, evaluation) of every evaluated point of an iterate."""
+    pts = [(grid.times, it.nodes), (grid.tc, it.mid)]
+    if it.left_only is not None:
+        pts.append((grid.times[grid.left], it.left_only))
+    return pts

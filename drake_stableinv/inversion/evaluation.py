@@ -1,0 +1,593 @@
+"""Evaluation of a model at many samples, for the reference dynamics (``fast_path``).
+
+The constructions of :mod:`drake_stableinv.inversion.reference_dynamics` need, at every sample of
+an iterate, ``M(q)``, ``c(q, v)`` and their derivatives (mechanical models) or ``F(x, u) = f(x) +
+g(x) u``, ``G = dF/du`` and ``A = dF/dx`` (Drake systems).  Per-sample evaluation through a Drake
+context, with AutoDiff for the Jacobians, is slow in Python; the model is therefore evaluated, in
+this order (``fast_path="auto"``):
+
+1. ``"hooks"``: vectorized float methods of the model, with central differences for the Jacobians
+   (all samples at once):
+
+   ``CalcTimeDerivativesBatch(x, u) -> xdot``
+       ``x`` ``(n, K)``, ``u`` ``(m, K)`` float arrays, ``xdot`` ``(n, K)``: the same function as
+       ``DoCalcTimeDerivatives`` for the inversion input ``u`` (other input ports at the values of
+       the context passed to :func:`drake_stableinv.ComputeStableInverse`).  Used by
+       :class:`~drake_stableinv.inversion.reference_dynamics.SystemReferenceDynamics`.
+   ``CalcOutputBatch(x) -> y``
+       ``x`` ``(n, K)``, ``y`` ``(m, K)``: the inversion output.  Optional; used for the final
+       output check (else a subsample is checked through the output port).
+   ``MassMatrixBatch(q) -> M`` and ``BiasTermBatch(q, v) -> c``
+       ``q``, ``v`` ``(n_q, K)``; ``M`` ``(n_q, n_q, K)``, ``c`` ``(n_q, K)``.  Used by
+       :class:`~drake_stableinv.inversion.reference_dynamics.MechanicalReferenceDynamics`.
+
+2. ``"symbolic"``: the model's own equations (``MassMatrix``/``BiasTerm``, or the system's
+   ``DoCalcTimeDerivatives`` through ``ToSymbolic()``) evaluated once with symbolic arguments,
+   differentiated symbolically, and compiled by
+   :func:`~drake_stableinv.inversion.codegen.CompileExpressions` into one vectorized numpy function
+   with shared subexpressions.  Every plant of this project converts to ``Expression``, so the
+   robots need no hooks; a model that does not (or uses if-then-else) falls back to the next path.
+   The compiled functions are cached per model object (and per context values they depend on).
+   For a Drake system that provides the MechanicalModel methods, only ``M(q)`` and ``c(q, v)`` are
+   compiled and ``xdot = [v; M^-1 (B u - c)]`` and its Jacobians come from one batched numeric
+   solve with ``M`` per sample (the symbolic ``xdot`` of such a model holds the symbolic inverse of
+   ``M``, far too large to differentiate for a large model).
+3. ``"none"``: per sample, AutoDiffXd through ``MassMatrix``/``BiasTerm`` or through one
+   AutoDiffXd context of ``system.ToAutoDiffXd()``.
+
+A fast path is checked against the per-sample evaluation at two states when the reference
+dynamics is built; a mismatch of a hook is a ``ValueError``.  :class:`DrakeEvaluator` evaluates the
+system itself (batch hook, else through a context) for these checks and for the independent
+checks of an inverse.
+"""
+
+import weakref
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.symbolic import Jacobian, MakeVectorVariable
+
+from drake_stableinv.inversion._batch import _KFirst, _Lin
+from drake_stableinv.inversion.analysis import _ContextWithInputs
+from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions
+from drake_stableinv.inversion.mechanical import IsMechanicalModel
+
+__all__ = ["DrakeEvaluator", "FAST_PATHS"]
+
+#: Values of the ``fast_path`` option: ``"auto"`` (batch hooks, else the symbolic fast path,
+#: else per-sample AutoDiff), ``"hooks"``, ``"symbolic"``, ``"none"`` (per-sample AutoDiff).
+FAST_PATHS = ("auto", "hooks", "symbolic", "none")
+
+_FD_STEP = 6e-6  # central differences: truncation ~ step^2, round-off ~ eps / step
+_FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
+
+
+class DrakeEvaluator:
+    """Float evaluations of a Drake system at many ``(x, u)``: the batch hooks when present, else
+    one sample at a time through a context (other input ports at the context's values).
+
+    Parameters
+    ----------
+    system : System
+    context : Context or None
+    u_port, y_port : InputPort, OutputPort
+    """
+
+    def __init__(self, system, context, u_port, y_port):
+        self.system = system
+        self._u_index = u_port.get_index()
+        self._y_index = y_port.get_index()
+        self.context = _ContextWithInputs(system, context)
+        port = system.get_input_port(self._u_index)
+        # one fixed value, updated in place (FixValue per sample would allocate each time)
+        self._u_value = port.FixValue(self.context, port.Eval(self.context))
+        self._xdot = system.AllocateTimeDerivatives()
+        self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
+        self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
+
+    def _SetSample(self, x, u):
+        """The evaluator's context at the state ``x (n,)`` and inversion input ``u (m,)``."""
+        self.context.SetContinuousState(x)  # invalidates the state-dependent caches
+        self._u_value.GetMutableData().get_mutable_value().SetFromVector(u)
+        return self.context
+
+    def PerSampleDerivatives(self, x, u):
+        """``xdot (n, K)`` through the context.
+
+        One ``CalcTimeDerivatives`` per sample on the evaluator's own copy of the context (time,
+        parameters and other input ports as given), ignoring the batch hook.
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
+        out = np.empty_like(np.asarray(x, dtype=float))
+        for k in range(x.shape[1]):
+            self.system.CalcTimeDerivatives(self._SetSample(x[:, k], u[:, k]), self._xdot)
+            out[:, k] = self._xdot.CopyToVector()
+        return out
+
+    def Derivatives(self, x, u):
+        """``xdot (n, K)``: ``CalcTimeDerivativesBatch(x, u)`` if the system has it, else
+        :meth:`PerSampleDerivatives`.
+
+        Parameters
+        ----------
+        x, u : (n, K), (m, K) ndarray
+            Continuous states and values of the inversion input port.
+
+        Returns
+        -------
+        (n, K) ndarray
+        """
+        if self.has_batch:
+            return np.asarray(self.system.CalcTimeDerivativesBatch(x, u), dtype=float)
+        return self.PerSampleDerivatives(x, u)
+
+    def Output(self, x, u):
+        """``y`` of the inversion output (``CalcOutputBatch`` if present).
+
+        Parameters
+        ----------
+        x, u : (n, K), (m, K) ndarray
+            Continuous states and values of the inversion input port (``u`` is not passed to
+            ``CalcOutputBatch``, which takes the states only).
+
+        Returns
+        -------
+        (size of the output port, K) ndarray
+        """
+        if self.has_output_batch:
+            return np.asarray(self.system.CalcOutputBatch(x), dtype=float)
+        y_port = self.system.get_output_port(self._y_index)
+        out = np.empty((y_port.size(), x.shape[1]))
+        for k in range(x.shape[1]):
+            out[:, k] = y_port.Eval(self._SetSample(x[:, k], u[:, k]))
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# caching of compiled functions per model
+# --------------------------------------------------------------------------------------------
+
+
+def _ContextKey(system, context):
+    """What the compiled dynamics of ``system`` depends on besides ``(x, u)``: the values of the
+    fixed input ports and the numeric parameters of ``context`` (as bytes)."""
+    parts = []
+    for i in range(system.num_input_ports()):
+        port = system.get_input_port(i)
+        if port.HasValue(context):
+            try:
+                parts.append(np.asarray(port.Eval(context), dtype=float).tobytes())
+            except (TypeError, ValueError, RuntimeError):
+                parts.append(repr(port.Eval(context)).encode())
+    for i in range(context.num_numeric_parameter_groups()):
+        parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
+    return b"|".join(parts)
+
+
+_COMPILED = weakref.WeakKeyDictionary()
+
+
+def _Cached(obj, key, build):
+    """``build()`` cached per ``obj`` (weakly) and ``key``."""
+    try:
+        store = _COMPILED.setdefault(obj, {})
+    except TypeError:  # not weak-referenceable
+        return build()
+    if key not in store:
+        store[key] = build()
+    return store[key]
+
+
+# --------------------------------------------------------------------------------------------
+# mechanical models: M(q), c(q, v) and their derivatives
+# --------------------------------------------------------------------------------------------
+
+
+def _MechanicalMatrices(model):
+    """``(n_q, B, C)`` of a MechanicalModel, checked (``ValueError``)."""
+    if not IsMechanicalModel(model):
+        raise ValueError(
+            "the model does not provide the MechanicalModel methods (num_positions, "
+            "MassMatrix, BiasTerm, InputMatrix, OutputMatrix)"
+        )
+    nq = int(model.num_positions())
+    B = np.asarray(model.InputMatrix(), dtype=float)
+    C = np.asarray(model.OutputMatrix(), dtype=float)
+    if B.ndim != 2 or B.shape[0] != nq:
+        raise ValueError(f"InputMatrix() must be ({nq}, m), got {B.shape}")
+    m = B.shape[1]
+    if C.shape != (m, nq):
+        raise ValueError(
+            f"OutputMatrix() must be ({m}, {nq}) (as many outputs as inputs), got {C.shape}"
+        )
+    if np.linalg.matrix_rank(B) < m or np.linalg.matrix_rank(C) < m:
+        raise ValueError("InputMatrix() and OutputMatrix() must have full rank m")
+    return nq, B, C
+
+
+class _MechanicalTerms:
+    """``M``, ``c`` and their derivatives of a MechanicalModel at many samples, by ``fast_path``."""
+
+    def __init__(self, model, nq, B, fast_path):
+        self.model = model
+        self.num_positions = nq
+        self.B = B
+        self.fast_path = "none"
+        has_hooks = callable(getattr(model, "MassMatrixBatch", None)) and callable(
+            getattr(model, "BiasTermBatch", None))
+        if fast_path == "hooks" and not has_hooks:
+            raise ValueError("fast_path='hooks': the model has no MassMatrixBatch/BiasTermBatch")
+        if fast_path in ("auto", "hooks") and has_hooks:
+            self.fast_path = "hooks"
+            self._CheckFastPath("MassMatrixBatch/BiasTermBatch")
+            return
+        if fast_path in ("auto", "symbolic"):
+            try:
+                self._values, self._derivs = _Cached(model, ("mechanical", nq), self._Compile)
+                self.fast_path = "symbolic"
+                self._CheckFastPath("the compiled symbolic MassMatrix/BiasTerm")
+            except _FALLBACK_ERRORS as err:
+                self.fast_path = "none"
+                if fast_path == "symbolic":
+                    raise ValueError(f"fast_path='symbolic' is not available: {err}") from err
+
+    def _Compile(self):
+        """Vectorized ``(M, c)`` and ``(M, c, dM/dq, dc/dq, dc/dv)`` from the symbolic model."""
+        nq = self.num_positions
+        q = MakeVectorVariable(nq, "q")
+        v = MakeVectorVariable(nq, "v")
+        # numpy ufuncs on Expression objects set spurious floating-point flags: ignore them
+        with np.errstate(all="ignore"):
+            M = _AsExpressions(self.model.MassMatrix(q))
+            c = _AsExpressions(self.model.BiasTerm(q, v))
+        if M.size != nq * nq or c.size != nq:
+            raise ValueError("MassMatrix/BiasTerm returned the wrong size for symbolic arguments")
+        qv = list(q) + list(v)
+        values = CompileExpressions(list(M) + list(c), qv)
+        dM = Jacobian(M, q)
+        dc = Jacobian(c, np.concatenate([q, v]))
+        derivs = CompileExpressions(list(M) + list(c) + list(dM.ravel()) + list(dc.ravel()), qv)
+        return values, derivs
+
+    def _CheckFastPath(self, what):
+        """The fast path equals ``MassMatrix``/``BiasTerm`` at two random states."""
+        nq = self.num_positions
+        rng = np.random.default_rng(0)
+        q = 0.1 * rng.standard_normal((nq, 2))
+        v = 0.1 * rng.standard_normal((nq, 2))
+        Mb, cb = self.MassBias(q, v)
+        if Mb.shape != (2, nq, nq) or cb.shape != (nq, 2):
+            raise ValueError(
+                f"{what}: MassMatrixBatch must return (n_q, n_q, K) and BiasTermBatch (n_q, K)")
+        for k in range(2):
+            M = np.asarray(self.model.MassMatrix(q[:, k]), dtype=float)
+            c = np.asarray(self.model.BiasTerm(q[:, k], v[:, k]), dtype=float)
+            scale = 1.0 + np.abs(M).max() + np.abs(c).max()
+            err = max(np.abs(M - Mb[k]).max(), np.abs(c - cb[:, k]).max())
+            if err > 1e-9 * scale:
+                raise ValueError(f"{what} disagree with MassMatrix/BiasTerm by {err:.3g}")
+
+    def Terms(self, q, v, derivs):
+        """``M (nq, nq, K)``, ``c (nq, K)`` and, if ``derivs``, ``dM (nq, nq, nq, K)`` (``dM[a,
+        b, j] = dM_ab / dq_j``), ``c_q``, ``c_v`` ``(nq, nq, K)``: float, samples last."""
+        if self.fast_path == "symbolic":
+            return self._SymbolicTerms(q, v, derivs)
+        if self.fast_path == "hooks":
+            return self._HookTerms(q, v, derivs)
+        return self._AutoDiffTerms(q, v, derivs)
+
+    def _SymbolicTerms(self, q, v, derivs):
+        """:meth:`Terms` from the compiled functions."""
+        nq = self.num_positions
+        K = q.shape[1]
+        n2 = nq * nq
+        out = (self._derivs if derivs else self._values)(np.concatenate([q, v]))
+        M = out[:n2].reshape(nq, nq, K)
+        c = out[n2 : n2 + nq]
+        if not derivs:
+            return M, c
+        dM = out[n2 + nq : n2 + nq + n2 * nq].reshape(nq, nq, nq, K)
+        dc = out[n2 + nq + n2 * nq :].reshape(nq, 2 * nq, K)
+        return M, c, dM, dc[:, :nq], dc[:, nq:]
+
+    def _HookTerms(self, q, v, derivs):
+        """:meth:`Terms` from the batch hooks (derivatives by central differences)."""
+        nq = self.num_positions
+        K = q.shape[1]
+        M = np.asarray(self.model.MassMatrixBatch(q), dtype=float)
+        c = np.asarray(self.model.BiasTermBatch(q, v), dtype=float)
+        if not derivs:
+            return M, c
+        dM = np.empty((nq, nq, nq, K))
+        cq = np.empty((nq, nq, K))
+        cv = np.empty((nq, nq, K))
+        hq = _FD_STEP * (1.0 + np.abs(q))
+        hv = _FD_STEP * (1.0 + np.abs(v))
+        for j in range(nq):
+            dq = np.zeros_like(q)
+            dq[j] = hq[j]
+            Mp, cp = self.Terms(q + dq, v, False)
+            Mm, cm = self.Terms(q - dq, v, False)
+            dM[:, :, j] = (Mp - Mm) / (2.0 * hq[j])
+            cq[:, j] = (cp - cm) / (2.0 * hq[j])
+            dv = np.zeros_like(v)
+            dv[j] = hv[j]
+            cvp = np.asarray(self.model.BiasTermBatch(q, v + dv), dtype=float)
+            cvm = np.asarray(self.model.BiasTermBatch(q, v - dv), dtype=float)
+            cv[:, j] = (cvp - cvm) / (2.0 * hv[j])
+        return M, c, dM, cq, cv
+
+    def _AutoDiffTerms(self, q, v, derivs):
+        """:meth:`Terms` per sample (AutoDiffXd for the derivatives)."""
+        nq = self.num_positions
+        K = q.shape[1]
+        M = np.empty((nq, nq, K))
+        c = np.empty((nq, K))
+        if not derivs:
+            for k in range(K):
+                M[:, :, k] = self.model.MassMatrix(q[:, k])
+                c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
+            return M, c
+        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives.
+        dM = np.empty((nq, nq, nq, K))
+        cq = np.empty((nq, nq, K))
+        cv = np.empty((nq, nq, K))
+        for k in range(K):
+            qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
+            va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
+            Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
+            ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
+            M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
+            dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
+            c[:, k] = ExtractValue(ca).reshape(nq)
+            gc = ExtractGradient(ca)
+            cq[:, :, k] = gc[:, :nq]
+            cv[:, :, k] = gc[:, nq:]
+        return M, c, dM, cq, cv
+
+    def MassBias(self, q, v):
+        """``M (K, nq, nq)``, ``c (nq, K)`` (float)."""
+        M, c = self.Terms(q, v, False)
+        return _KFirst(M), c
+
+    def MassBiasDerivatives(self, q, v):
+        """``M``, ``c``, ``dM (K, nq, nq, nq)`` (``dM[k, a, b, j] = dM_ab / dq_j``),
+        ``c_q``, ``c_v`` ``(K, nq, nq)``."""
+        M, c, dM, cq, cv = self.Terms(q, v, True)
+        return (_KFirst(M), c, dM.transpose(3, 0, 1, 2), _KFirst(cq),
+                _KFirst(cv))
+
+
+# --------------------------------------------------------------------------------------------
+# Drake systems: F(x, u) = f(x) + g(x) u, G = dF/du, A = dF/dx
+# --------------------------------------------------------------------------------------------
+
+
+class _SystemLinearizer:
+    """``F(x, u)``, ``G = dF/du`` and ``A = dF/dx`` of a control-affine Drake system at many
+    samples, by ``fast_path`` (other inputs and parameters from ``context``)."""
+
+    def __init__(self, system, context, u_port, y_port, x0, u0, fast_path):
+        self.system = system
+        self.state_size, self.num_inputs = x0.size, u0.size
+        self._x0, self._u0 = x0, u0
+        self._u_index = u_port.get_index()
+        self._eval = DrakeEvaluator(system, context, u_port, y_port)
+        self._ad = None
+        self._mech = None
+        self.fast_path = "none"
+        has_hooks = self._eval.has_batch
+        if fast_path == "hooks" and not has_hooks:
+            raise ValueError("fast_path='hooks': the system has no CalcTimeDerivativesBatch")
+        if fast_path in ("auto", "hooks") and has_hooks:
+            self.fast_path = "hooks"
+        elif fast_path in ("auto", "symbolic"):
+            self._SetupSymbolic(fast_path)
+        if self.fast_path == "none":
+            self._SetupAutoDiff()
+        self._CheckAffineAndFastPath()
+
+    def _SetupSymbolic(self, fast_path):
+        """The symbolic fast path, or ``"none"`` when it is not available."""
+        system = self.system
+        try:
+            if IsMechanicalModel(system):
+                # M(q) and c(q, v) compiled (cached per model), M^-1 applied numerically per
+                # sample: the symbolic xdot of a large model contains the symbolic inverse
+                # of M, far too large to differentiate and compile
+                nq, B, _ = _MechanicalMatrices(system)
+                self._mech = _MechanicalTerms(system, nq, B, "symbolic")
+            else:
+                key = ("system", self._u_index, _ContextKey(system, self._eval.context))
+                self._fg, self._fag = _Cached(system, key, self._Compile)
+            self.fast_path = "symbolic"
+            self._CheckFastPath()
+        except _FALLBACK_ERRORS as err:
+            self.fast_path = "none"
+            self._mech = None
+            if fast_path == "symbolic":
+                raise ValueError(f"fast_path='symbolic' is not available: {err}") from err
+
+    def _SetupAutoDiff(self):
+        """One AutoDiffXd context of the system (inputs, time and parameters from the float one)."""
+        system = self.system
+        try:
+            self._ad = system.ToAutoDiffXd()
+        except RuntimeError as err:
+            raise ValueError(
+                f"system {system.get_name()!r} does not convert to AutoDiffXd ({err}); "
+                "implement CalcTimeDerivativesBatch or use a TemplateSystem plant"
+            ) from err
+        self._ctx_ad = self._ad.CreateDefaultContext()
+        self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
+        self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
+        port = self._ad.get_input_port(self._u_index)
+        self._u_ad = port.FixValue(self._ctx_ad, port.Eval(self._ctx_ad))
+        self._xdot_ad = self._ad.AllocateTimeDerivatives()
+
+    def _Compile(self):
+        """Vectorized ``(F, G)`` and ``(F, A, G)`` of ``F(x, u) = f(x) + g(x) u`` from the
+        symbolic form of the system (other inputs and parameters from the context)."""
+        n, m = self.state_size, self.num_inputs
+        sym = self.system.ToSymbolic()
+        ctx = sym.CreateDefaultContext()
+        sym.FixInputPortsFrom(self.system, self._eval.context, ctx)
+        ctx.SetTimeStateAndParametersFrom(self._eval.context)
+        x = MakeVectorVariable(n, "x")
+        u = MakeVectorVariable(m, "u")
+        ctx.SetContinuousState(_AsExpressions(x))
+        sym.get_input_port(self._u_index).FixValue(ctx, _AsExpressions(u))
+        with np.errstate(all="ignore"):  # spurious floating-point flags of ufuncs on Expression
+            F = _AsExpressions(sym.EvalTimeDerivatives(ctx).CopyToVector())
+        A = Jacobian(F, x)
+        G = Jacobian(F, u)
+        args = list(x) + list(u)
+        fg = CompileExpressions(list(F) + list(G.ravel()), args)
+        fag = CompileExpressions(list(F) + list(G.ravel()) + list(A.ravel()), args)
+        return fg, fag
+
+    def Linearize(self, x, u, with_x):
+        """``F(x, u) (n, K)``, ``A = dF/dx (K, n, n)`` if ``with_x`` (else None) and ``G (K, n,
+        m)`` (at ``u`` for the fast paths; see ``SystemReferenceDynamics.Evaluate``)."""
+        n, m = self.state_size, self.num_inputs
+        K = x.shape[1]
+        if self.fast_path == "symbolic" and self._mech is not None:
+            return self._MechanicalLinearize(x, u, with_x)
+        if self.fast_path == "symbolic":
+            out = (self._fag if with_x else self._fg)(np.concatenate([x, u]))
+            F = out[:n]
+            G = out[n : n + n * m].T.reshape(K, n, m)
+            A = out[n + n * m :].T.reshape(K, n, n) if with_x else None
+            return F, A, G
+        if self.fast_path == "hooks":
+            return self._HookLinearize(x, u, with_x)
+        return self._ADLinearize(x, u, with_x)
+
+    def _HookLinearize(self, x, u, with_x):
+        """:meth:`Linearize` by central differences of ``CalcTimeDerivativesBatch``."""
+        n, m = self.state_size, self.num_inputs
+        K = x.shape[1]
+        F = self._eval.Derivatives(x, u)
+        G = np.empty((K, n, m))
+        s = 1.0 + np.abs(u)
+        for j in range(m):
+            du = np.zeros_like(u)
+            du[j] = s[j]
+            G[:, :, j] = ((self._eval.Derivatives(x, u + du)
+                           - self._eval.Derivatives(x, u - du)) / (2.0 * s[j])).T
+        A = None
+        if with_x:
+            A = np.empty((K, n, n))
+            hx = _FD_STEP * (1.0 + np.abs(x))
+            for j in range(n):
+                dx = np.zeros_like(x)
+                dx[j] = hx[j]
+                A[:, :, j] = ((self._eval.Derivatives(x + dx, u)
+                               - self._eval.Derivatives(x - dx, u)) / (2.0 * hx[j])).T
+        return F, A, G
+
+    def _MechanicalLinearize(self, x, u, with_x):
+        """``F``, ``A``, ``G`` of ``x = [q, v]``, ``M(q) vdot + c(q, v) = B u`` from the compiled
+        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]``, ``A = [[0, I], [-M^-1 (dM/dq .
+        a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per sample."""
+        mech = self._mech
+        nq, m = mech.num_positions, self.num_inputs
+        n = 2 * nq
+        K = x.shape[1]
+        q, v = x[:nq], x[nq:]
+        if with_x:
+            M, c, dM, cq, cv = mech.MassBiasDerivatives(q, v)
+        else:
+            M, c = mech.MassBias(q, v)
+        B = mech.B
+        rhs = np.concatenate([(_Lin(B, u) - c).T[:, :, None], np.broadcast_to(B, (K, nq, m))], axis=2)
+        sol = np.linalg.solve(M, rhs)  # (K, nq, 1 + m): [a, M^-1 B]
+        a = sol[:, :, 0].T
+        F = np.concatenate([v, a])
+        G = np.zeros((K, n, m))
+        G[:, nq:, :] = sol[:, :, 1:]
+        A = None
+        if with_x:
+            Tq = np.matmul(a.T[:, None, None, :], dM)[:, :, 0, :] + cq  # d(M a + c)/dq at a
+            da = -np.linalg.solve(M, np.concatenate([Tq, cv], axis=2))  # (K, nq, 2 nq)
+            A = np.zeros((K, n, n))
+            A[:, :nq, nq:] = np.eye(nq)
+            A[:, nq:, :] = da
+        return F, A, G
+
+    def _ADLinearize(self, x, u, with_x):
+        """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``."""
+        n, m = self.state_size, self.num_inputs
+        K = x.shape[1]
+        nd = n + m if with_x else m
+        off = n if with_x else 0
+        ctx = self._ctx_ad
+        u_value = self._u_ad.GetMutableData().get_mutable_value()
+        gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
+        gu = np.eye(m, nd, off)
+        # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
+        # system's own evaluation stays per sample.
+        X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
+                               np.tile(gx, (K, 1))).reshape(K, n)
+        U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
+                               np.tile(gu, (K, 1))).reshape(K, m)
+        out = np.empty((K, n), dtype=object)
+        for k in range(K):
+            ctx.SetContinuousState(X[k])
+            u_value.SetFromVector(U[k])
+            self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
+            out[k] = self._xdot_ad.CopyToVector()
+        flat = out.reshape(-1, 1)
+        F = ExtractValue(flat).reshape(K, n).T.copy()
+        grad = ExtractGradient(flat).reshape(K, n, nd)
+        if with_x:
+            return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
+        return F, None, grad
+
+    def _TestPoints(self):
+        """Two random states near the start equilibrium and two inputs."""
+        n, m = self.state_size, self.num_inputs
+        rng = np.random.default_rng(1)
+        x = self._x0[:, None] + 0.01 * rng.standard_normal((n, 2)) * (1.0 + np.abs(self._x0))[:, None]
+        u = self._u0[:, None] + rng.standard_normal((m, 2))
+        return x, u
+
+    def _CheckFastPath(self):
+        """The fast path equals the Drake system at two states."""
+        x, u = self._TestPoints()
+        ref = self._eval.PerSampleDerivatives(x, u)
+        what = ("CalcTimeDerivativesBatch" if self.fast_path == "hooks"
+                else "the compiled symbolic dynamics")
+        fast = self.Linearize(x, u, False)[0]
+        if fast.shape != ref.shape:
+            raise ValueError(f"{what} must return (n, K), got {fast.shape}")
+        err = np.abs(fast - ref).max()
+        if err > 1e-9 * (1.0 + np.abs(ref).max()):
+            raise ValueError(f"{what} disagrees with DoCalcTimeDerivatives by {err:.3g}")
+
+    def _CheckAffineAndFastPath(self):
+        """Control-affine in ``u`` near the equilibrium; the hooks equal the Drake system."""
+        x, u = self._TestPoints()
+        if self.fast_path == "hooks":
+            self._CheckFastPath()
+        ref = self._eval.PerSampleDerivatives(x, u)
+        # affinity: F(x, u) - F(x, u0) linear in u - u0
+        F0 = self._eval.PerSampleDerivatives(x, np.repeat(self._u0[:, None], 2, axis=1))
+        F2 = self._eval.PerSampleDerivatives(x, 2.0 * u - self._u0[:, None])
+        lin = 2.0 * ref - F0
+        err = np.abs(F2 - lin).max()
+        if err > 1e-7 * (1.0 + np.abs(F2).max()):
+            raise ValueError(
+                "the system is not control-affine in the inversion input (xdot = f(x) + g(x) u "
+                f"is violated by {err:.3g}); the nonlinear inverses need a control-affine system"
+            )
