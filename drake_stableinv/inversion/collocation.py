@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_stableinv.inversion._batch import _BLOCK
-from drake_stableinv.inversion.linear import MakeTimeGrid
+from drake_stableinv.inversion.linear import _MakeTimeGrid
 from drake_stableinv.inversion.reference_dynamics import ReferenceEvaluation
 
 __all__ = []
@@ -47,7 +47,7 @@ class _Grid:
 
 def _MakeGrid(ref, window, extra_breaks, time_step, p):
     """The grid of ``window`` with the breaks of ``ref`` and ``extra_breaks`` as nodes."""
-    times, seg = MakeTimeGrid(window, np.concatenate([ref.breaks(), extra_breaks]), time_step)
+    times, seg = _MakeTimeGrid(window, np.concatenate([ref.breaks(), extra_breaks]), time_step)
     Yn = ref.Derivatives(times, p + 1)
     YL = Yn.copy()
     for b in seg[1:]:

@@ -23,30 +23,14 @@ import scipy.signal
 
 from drake_stableinv.exceptions import PreviewWindowError
 from drake_stableinv.inversion.analysis import ZeroDynamicsReport, _NotHyperbolic
-from drake_stableinv.inversion.result import HermiteFromSamples, StableInverseResult
+from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 
-__all__ = ["ComputeLinearStableInverse", "MakeTimeGrid", "CheckRestToRest"]
+__all__ = ["ComputeLinearStableInverse"]
 
 
-def CheckRestToRest(ref, max_order: int):
-    """Raise ``ValueError`` unless ``y_d^(k)`` vanishes at ``t0`` and ``tf`` for ``1 <= k <
-    max_order``.
-
-    The move's first derivative must have compact support and ``xi_d`` must be continuous.
-    ``y_d^(max_order)`` may jump (then ``u_d`` jumps).
-
-    Parameters
-    ----------
-    ref : Reference
-    max_order : int
-        The (largest) relative degree.
-
-    Raises
-    ------
-    ValueError
-        A derivative of order ``1 .. max_order - 1`` is not zero (relative to the move's
-        amplitude) at ``t0`` or ``tf``, or the reference is not finite.
-    """
+def _CheckRestToRest(ref, max_order: int):
+    """``ValueError`` unless ``y_d^(k)``, ``1 <= k < max_order``, vanishes at ``t0`` and ``tf`` (a
+    rest-to-rest move with continuous ``xi_d``; ``y_d^(max_order)`` may jump) and ``y_d`` is finite."""
     T = ref.tf - ref.t0
     amp = max(float(np.max(np.abs(ref.yf - ref.y0))), float(np.max(np.abs(ref.y0))), 1.0)
     ends = ref._inner_derivatives(np.array([ref.t0, ref.tf]), max_order)
@@ -65,24 +49,10 @@ def CheckRestToRest(ref, max_order: int):
         raise ValueError("y_d has non-finite values or derivatives")
 
 
-def MakeTimeGrid(window, breaks, time_step):
-    """Nodes on ``window`` that include every break, with steps of at most ``time_step``.
-
-    Parameters
-    ----------
-    window : (float, float)
-        ``(t_a, t_b)`` [s].
-    breaks : array_like
-        Times [s] that must be nodes (those outside the open window are ignored).
-    time_step : float
-        Largest step [s]; each segment between breaks is divided uniformly.
-
-    Returns
-    -------
-    times : (N,) ndarray
-    segment_starts : list of int
-        Node indices where a smooth segment starts (the breaks), plus ``N - 1`` at the end.
-    """
+def _MakeTimeGrid(window, breaks, time_step):
+    """``(times (N,), segment_starts)``: nodes on ``window`` that include every break inside it,
+    each segment between breaks divided uniformly with steps of at most ``time_step``;
+    ``segment_starts`` are the node indices of the breaks, plus ``N - 1``."""
     t_a, t_b = window
     pts = [t_a] + [b for b in np.unique(breaks) if t_a < b < t_b] + [t_b]
     times = [np.array([t_a])]
@@ -242,7 +212,7 @@ def ComputeLinearStableInverse(
     m = len(r)
     if ref.num_outputs != m:
         raise ValueError(f"y_d has {ref.num_outputs} outputs but the system output has {m}")
-    CheckRestToRest(ref, max(r))
+    _CheckRestToRest(ref, max(r))
     scale_y = max(1.0, float(np.max(np.abs(ref.y0))))
     if np.max(np.abs(ref.y0 - lin.y0)) > 1e-9 * scale_y:
         raise ValueError(
@@ -290,7 +260,7 @@ def ComputeLinearStableInverse(
     zu_start = -np.linalg.solve(A_u, E_u @ w_start) if k - ns else np.zeros(0)
 
     def solve_on(t_a, t_b):
-        times, seg = MakeTimeGrid((t_a, t_b), ref.breaks(), time_step)
+        times, seg = _MakeTimeGrid((t_a, t_b), ref.breaks(), time_step)
         K = times.size
         W = _WData(ref, times, r, p, lin.y0)  # (p+1, q, K)
         hs = np.diff(times)
@@ -409,8 +379,8 @@ def ComputeLinearStableInverse(
         sl = slice(a, b + 1)
         segs_x.append((times[sl], x[:, sl], xdot_l[:, sl], xdot_r[:, sl]))
         segs_u.append((times[sl], u[:, sl], udot_l[:, sl], udot_r[:, sl]))
-    x_d = HermiteFromSamples(segs_x)
-    u_d = HermiteFromSamples(segs_u)
+    x_d = _HermiteFromSamples(segs_x)
+    u_d = _HermiteFromSamples(segs_u)
 
     # Residual of the output equation on the nodes (exact up to round-off).
     y_res = lin.C @ dx - W[0, : rho, :][_OutputRows(r), :]

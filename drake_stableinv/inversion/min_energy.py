@@ -31,43 +31,20 @@ in the number of samples.
 
 import numpy as np
 
-from drake_stableinv.inversion.sweep import SweepMatrix
+from drake_stableinv.inversion.sweep import _SweepMatrix
 
-__all__ = ["SolveMinEnergyStep"]
+__all__ = []
 
 
-def SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
-    """Gauss-Newton step of the discretized minimum-energy problem (null-space method).
-
-    Parameters
-    ----------
-    J : (N, m, d) ndarray
-        Jacobians of the input deviations ``e_k`` with respect to ``z_k``.
-    w : (N,) ndarray
-        Positive quadrature weights.
-    e : (m, N) ndarray
-        Current input deviations ``nu_k - nu_ref,k``.
-    Dm, Dp : (N-1, d, d) ndarray
-        Jacobians of the collocation defects.
-    D : (d, N-1) ndarray
-        Defects.
-    C_s, C_u : (n_s, d), (n_u, d) ndarray
-        Boundary rows of the dichotomy (:func:`~drake_stableinv.inversion.sweep.SplitBoundaryRows`
-        at the start and at the end equilibrium), ``n_s + n_u = d``.
-    regularization : float
-        Relative weight of the Levenberg-Marquardt term ``|dz|^2`` (changes the step, not the
-        fixed point).
-
-    Returns
-    -------
-    dz : (d, N) ndarray or None
-        None if the problem is singular.
-    lam : (d, N-1) ndarray or None
-        Multipliers of the defects (``sum_k w_k J_k^T (J_k dz_k + e_k) + dD^T lam = 0``).
-    """
+def _SolveMinEnergyStep(J, w, e, Dm, Dp, D, C_s, C_u, regularization=1e-12):
+    """Gauss-Newton step ``(dz (d, N), lam (d, N-1))`` of the discretized minimum-energy problem
+    (module docstring), ``(None, None)`` if singular: ``J (N, m, d)`` the Jacobians of the input
+    deviations ``e (m, N)``, ``w (N,)`` the quadrature weights, ``Dm, Dp (N-1, d, d)`` and ``D (d,
+    N-1)`` the defects, ``C_s``, ``C_u`` the boundary rows of the dichotomy; ``lam`` are the
+    multipliers of the defects and ``regularization`` the relative Levenberg-Marquardt weight."""
     N, m, d = J.shape
     ns, nu = C_s.shape[0], C_u.shape[0]
-    S = SweepMatrix(Dm, Dp, C_s, C_u)
+    S = _SweepMatrix(Dm, Dp, C_s, C_u)
     if S.singular:
         return None, None
     size = N * d

@@ -28,8 +28,8 @@ import numpy as np
 
 from drake_stableinv.exceptions import ConvergenceError, RelativeDegreeError
 from drake_stableinv.inversion.collocation import _Evaluate, _Points, _WithJacobians
-from drake_stableinv.inversion.min_energy import SolveMinEnergyStep
-from drake_stableinv.inversion.sweep import SolveSweepStep
+from drake_stableinv.inversion.min_energy import _SolveMinEnergyStep
+from drake_stableinv.inversion.sweep import _SolveSweepStep
 
 __all__ = []
 
@@ -151,7 +151,7 @@ class _SweepMerit:
         if chord is not None:
             dz = chord.Solve(-np.concatenate([r_s, D.T.ravel(), r_u])).reshape(-1, it.z.shape[0]).T
         else:
-            dz, mat = SolveSweepStep(it.Dm, it.Dp, D, self.bc[0], r_s, self.bc[2], r_u)
+            dz, mat = _SolveSweepStep(it.Dm, it.Dp, D, self.bc[0], r_s, self.bc[2], r_u)
         merit0 = 0.5 * (np.sum(D * D) + r_s @ r_s + r_u @ r_u)
         return dz, mat, merit0, -2.0 * merit0
 
@@ -175,7 +175,7 @@ class _MinEnergyMerit:
         cost, D = self.cost, it.D
         e, J = cost.Terms(it, True)
         g = (cost.w[:, None, None] * np.swapaxes(J, 1, 2) @ e.T[:, :, None])[:, :, 0].T
-        dz, lam = SolveMinEnergyStep(J, cost.w, e, it.Dm, it.Dp, D, *self.bc)
+        dz, lam = _SolveMinEnergyStep(J, cost.w, e, it.Dm, it.Dp, D, *self.bc)
         if dz is None:
             return None, None, None, None
         self.mu = max(self.mu, 2.0 * float(np.abs(lam).max()) + 1e-300)

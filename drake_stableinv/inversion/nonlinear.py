@@ -67,7 +67,7 @@ from drake_stableinv.inversion.collocation import (
 )
 from drake_stableinv.inversion.equilibria import _FindEquilibrium, _Rates, _RestStack
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
-from drake_stableinv.inversion.linear import CheckRestToRest
+from drake_stableinv.inversion.linear import _CheckRestToRest
 from drake_stableinv.inversion.newton import _Cost, _Fmt, _Monitor, _Newton, _RaiseDecoupling
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import (
@@ -75,7 +75,7 @@ from drake_stableinv.inversion.reference_dynamics import (
     ReferenceDynamics,
     ReferenceEvaluation,
 )
-from drake_stableinv.inversion.result import HermiteFromSamples, StableInverseResult
+from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
 from drake_stableinv.trajectories import Reference
 
@@ -268,7 +268,7 @@ def _Setup(system, ref, report, u_port, y_port, context, options):
     lin = report.linearization
     rd = MakeReferenceDynamics(system, report, context, u_port, y_port,
                                options.reference_dynamics_kind, options.fast_path)
-    CheckRestToRest(ref, rd.max_order)
+    _CheckRestToRest(ref, rd.max_order)
     gamma, fb_info = _MakeFeedback(options.feedback, lin.x0, rd.state_size, rd.num_inputs)
     context_msg = f"method {options.method!r}"
     start, monitor = _StartEquilibrium(rd, ref, report, options.decoupling_tolerance)
@@ -677,7 +677,7 @@ def _Hermite(times, segs, values_r, values_l, dR, dL):
         v = values_r[:, a : b + 1].copy()
         v[:, -1] = values_l[:, b]
         pieces.append((times[a : b + 1], v, dL[:, a : b + 1], dR[:, a : b + 1]))
-    return HermiteFromSamples(pieces)
+    return _HermiteFromSamples(pieces)
 
 
 def _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl, x, uR, xdR):

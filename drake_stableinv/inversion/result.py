@@ -6,19 +6,12 @@ import numpy as np
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-__all__ = ["StableInverseResult", "InverseMetrics", "HermiteFromSamples"]
+__all__ = ["StableInverseResult", "InverseMetrics"]
 
 
-def HermiteFromSamples(segments) -> PiecewisePolynomial:
-    """Concatenate cubic-Hermite pieces.
-
-    Parameters
-    ----------
-    segments : list of (times (K,), values (d, K), left_derivs (d, K), right_derivs (d, K))
-        One entry per smooth segment; ``right_derivs[:, i]`` is the derivative at ``times[i]``
-        seen from the right (start of the sub-interval ``[t_i, t_{i+1}]``), ``left_derivs`` from
-        the left.  Within a smooth segment they agree except at its two ends.
-    """
+def _HermiteFromSamples(segments) -> PiecewisePolynomial:
+    """Concatenated cubic-Hermite pieces, one per smooth segment ``(times (K,), values (d, K),
+    left_derivs (d, K), right_derivs (d, K))`` (derivatives seen from the left / right)."""
     pp = None
     for times, values, left, right in segments:
         # Cubic Hermite needs one derivative per knot: use the right derivative at the first knot,

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
-__all__ = ["SplitBoundaryRows", "BandedMatrix", "SweepMatrix", "SolveSweepStep"]
+__all__ = ["SplitBoundaryRows"]
 
 
 def SplitBoundaryRows(A_zd: np.ndarray, subspace: str) -> np.ndarray:
@@ -59,80 +59,22 @@ def SplitBoundaryRows(A_zd: np.ndarray, subspace: str) -> np.ndarray:
     return Q[:, k:].T.copy()
 
 
-class BandedMatrix:
-    """A square banded matrix assembled from ``(row, col, value)`` triplets, LU-factorized once
-    (LAPACK ``gbtrf``, partial pivoting) and solved many times (``gbtrs``).
+class _BandedMatrix:
+    """A square matrix in LAPACK band storage ``ab[kl + ku + i - j, j] = A[i, j]`` (shape ``(2 kl +
+    ku + 1, size)``, Fortran order, overwritten), LU-factorized once (``gbtrf``, partial pivoting;
+    ``singular`` on an exactly zero pivot) and solved many times (``gbtrs``)."""
 
-    Parameters
-    ----------
-    size : int
-    rows, cols : int ndarrays
-    values : float ndarray
-        Triplets; the positions must be distinct.
-    """
-
-    def __init__(self, size, rows, cols, values):
-        rows = np.asarray(rows).ravel()
-        cols = np.asarray(cols).ravel()
-        values = np.asarray(values, dtype=float).ravel()
-        kl = int(max(0, np.max(rows - cols))) if rows.size else 0
-        ku = int(max(0, np.max(cols - rows))) if rows.size else 0
-        ab = np.zeros((2 * kl + ku + 1, int(size)), order="F")
-        ab[kl + ku + rows - cols, cols] = values
-        self._Factor(ab, kl, ku)
-
-    @classmethod
-    def FromBandStorage(cls, ab, kl, ku):
-        """Factorize a matrix given in LAPACK band storage with ``kl`` extra rows for the fill-in:
-        ``ab[kl + ku + i - j, j] = A[i, j]``, shape ``(2 kl + ku + 1, size)``, Fortran order
-        (overwritten).
-
-        Parameters
-        ----------
-        ab : (2 kl + ku + 1, size) ndarray
-            The band of the square matrix ``A`` (``size x size``) in rows ``kl .. 2 kl + ku``
-            (``ab[kl + ku + i - j, j] = A[i, j]``); the first ``kl`` rows are workspace for the
-            fill-in of the row interchanges.  A Fortran-ordered float64 array is overwritten by
-            the LU factors; any other array is copied by LAPACK and left unchanged.
-        kl, ku : int
-            Lower and upper bandwidths of ``A``.
-
-        Returns
-        -------
-        BandedMatrix
-            The factorization; its ``singular`` is True when ``gbtrf`` finds an exactly zero
-            pivot (then :meth:`Solve` must not be used).
-        """
-        self = cls.__new__(cls)
-        self._Factor(ab, int(kl), int(ku))
-        return self
-
-    def _Factor(self, ab, kl, ku):
+    def __init__(self, ab, kl, ku):
         self.size = ab.shape[1]
-        self.kl, self.ku = kl, ku
-        lu, ipiv, info = dgbtrf(ab, kl, ku, overwrite_ab=1)
+        self.kl, self.ku = int(kl), int(ku)
+        lu, ipiv, info = dgbtrf(ab, self.kl, self.ku, overwrite_ab=1)
         if info < 0:  # pragma: no cover - argument error
             raise ValueError(f"dgbtrf: illegal argument {-info}")
         self.singular = info > 0
         self._lu, self._ipiv = lu, ipiv
 
     def Solve(self, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
-        """``A^-1 rhs`` (or ``A^-T rhs``) for ``rhs (size,)`` or ``(size, k)`` (all columns in
-        one LAPACK call).
-
-        Parameters
-        ----------
-        rhs : (size,) or (size, k) array_like
-            Right-hand side(s), converted to float.
-        transpose : bool
-            Solve ``A^T x = rhs`` instead of ``A x = rhs`` (``gbtrs`` with ``trans=1``), with the
-            same factorization.
-
-        Returns
-        -------
-        ndarray
-            ``x``, the shape of ``rhs``.
-        """
+        """``A^-1 rhs`` (or ``A^-T rhs``) for ``rhs (size,)`` or ``(size, k)``, in one LAPACK call."""
         x, info = dgbtrs(self._lu, self.kl, self.ku, np.asarray(rhs, dtype=float), self._ipiv,
                          trans=1 if transpose else 0)
         if info != 0:  # pragma: no cover
@@ -140,30 +82,9 @@ class BandedMatrix:
         return x
 
 
-def BlockTriplets(row_start, col_start, blocks):
-    """Triplets of a stack of dense blocks ``blocks (K, a, b)`` placed at ``(row_start[k],
-    col_start[k])``."""
-    K, a, b = blocks.shape
-    i = np.asarray(row_start)[:, None, None] + np.arange(a)[None, :, None]
-    j = np.asarray(col_start)[:, None, None] + np.arange(b)[None, None, :]
-    i, j = np.broadcast_arrays(i, j)
-    return i.ravel(), j.ravel(), blocks.ravel()
-
-
-def SweepMatrix(Dm, Dp, C_s, C_u) -> "BandedMatrix":
-    """The factorized banded matrix ``[C_s; dD/dz; C_u]`` of :func:`SolveSweepStep` (rows
-    ``[C_s; D_0 .. D_(N-2); C_u]``, columns ``[z_0 .. z_(N-1)]``).
-
-    Parameters
-    ----------
-    Dm, Dp : (N-1, d, d) ndarray
-    C_s, C_u : (n_s, d), (n_u, d) ndarray
-        ``n_s + n_u = d``.
-
-    Returns
-    -------
-    BandedMatrix
-    """
+def _SweepMatrix(Dm, Dp, C_s, C_u) -> "_BandedMatrix":
+    """The factorized banded matrix ``[C_s; dD/dz; C_u]`` (rows ``[C_s; D_0 .. D_(N-2); C_u]``,
+    columns ``[z_0 .. z_(N-1)]``) of ``Dm, Dp (N-1, d, d)``, ``C_s (n_s, d)``, ``C_u (n_u, d)``."""
     K, d, _ = Dm.shape
     N = K + 1
     ns, nu = C_s.shape[0], C_u.shape[0]
@@ -183,44 +104,17 @@ def SweepMatrix(Dm, Dp, C_s, C_u) -> "BandedMatrix":
         abT[0, j, off - j : off - j + ns] = C_s[:, j]  # rows 0 .. ns - 1
         abT[K, j, off + ns - j : off + ns - j + nu] = C_u[:, j]  # rows ns + K d + i
     ab = abT.reshape(N * d, rows).T
-    mat = BandedMatrix.FromBandStorage(ab, kl, ku)
-    return mat
+    return _BandedMatrix(ab, kl, ku)
 
 
-def SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
-    """Newton step of the collocated two-point problem with split boundary conditions.
-
-    Solves the discretized linear problem (A.1), (A.6)-(A.9) of the module docstring,
-    ``[C_s; dD/dz; C_u] dz = -[r_s; vec(D^T); r_u]`` (:func:`SweepMatrix`), by one banded LU
-    factorization.
-
-    Parameters
-    ----------
-    Dm, Dp : (N-1, d, d) ndarray
-        ``dD_k/dz_k`` and ``dD_k/dz_(k+1)``.
-    D : (d, N-1) ndarray
-        Collocation defects.
-    C_s : (n_s, d) ndarray
-        Start condition rows (A.6)-(A.7): ``ker C_s`` is the unstable subspace of the zero
-        dynamics at the start equilibrium (:func:`SplitBoundaryRows`).
-    r_s : (n_s,) ndarray
-        Start residual ``C_s (z_0 - z_eq,a)`` of the current iterate.
-    C_u : (n_u, d) ndarray
-        End condition rows (A.8)-(A.9): ``ker C_u`` is the stable subspace at the end
-        equilibrium; ``n_s + n_u = d``.
-    r_u : (n_u,) ndarray
-        End residual ``C_u (z_(N-1) - z_eq,b)`` of the current iterate.
-
-    Returns
-    -------
-    dz : (d, N) ndarray or None
-        None if the banded matrix is exactly singular.
-    matrix : BandedMatrix
-        The factorization (for further right-hand sides ``[r_s; vec(D^T); r_u]``).
-    """
+def _SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
+    """Newton step ``(dz (d, N) or None if singular, factorization)`` of the collocated two-point
+    problem (A.1), (A.6)-(A.9): ``[C_s; dD/dz; C_u] dz = -[r_s; vec(D^T); r_u]``, with the defects
+    ``D (d, N-1)`` and the boundary residuals ``r_s = C_s (z_0 - z_eq,a)``, ``r_u = C_u (z_(N-1) -
+    z_eq,b)``."""
     K, d, _ = Dm.shape
     N = K + 1
-    mat = SweepMatrix(Dm, Dp, C_s, C_u)
+    mat = _SweepMatrix(Dm, Dp, C_s, C_u)
     rhs = -np.concatenate([r_s, D.T.ravel(), r_u])
     if mat.singular:
         return None, mat

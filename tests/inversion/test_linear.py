@@ -304,10 +304,10 @@ def test_time_grid_has_every_break_exactly():
     """Each segment ends exactly on its break (``t_a + (0 - t_a) k / k`` is -1.8e-15 on this
     window, and a break that is not a node loses its left limit: seen as a wrong u_d slope
     after t0 by an Approach I inverse on such a window)."""
-    from drake_stableinv.inversion.linear import MakeTimeGrid
+    from drake_stableinv.inversion.linear import _MakeTimeGrid
 
     window = (-10.254788431675646, 8.907755278982144)
-    times, seg = MakeTimeGrid(window, [0.0, 2.0], 0.025)
+    times, seg = _MakeTimeGrid(window, [0.0, 2.0], 0.025)
     assert times[0] == window[0] and times[-1] == window[1]
     assert [times[i] for i in seg] == [window[0], 0.0, 2.0, window[1]]
     assert np.all(np.diff(times) > 0) and np.diff(times).max() <= 0.025 * (1 + 1e-12)
