@@ -498,17 +498,12 @@ def ReportFromLinearization(lin: Linearization, hyperbolicity_tolerance=None) ->
     lin : Linearization
         ``(A, B, C, D)`` at an equilibrium.
     hyperbolicity_tolerance : float, optional
-        ``|Re(lambda)|`` [1/s] below which an eigenvalue counts as on the imaginary axis
-        (default ``1e-8 * max(1, ||A_zd||)``).
+        As for :func:`AnalyzeZeroDynamics`.
 
     Returns
     -------
     ZeroDynamicsReport
-
-    Raises
-    ------
-    RelativeDegreeError
-        The vector relative degree of ``(A, B, C)`` is not defined.
+        (``RelativeDegreeError`` if the vector relative degree of ``(A, B, C)`` is not defined.)
     """
     nf = MakeLinearNormalForm(lin.A, lin.B, lin.C, lin.D)
     ev = np.linalg.eigvals(nf.A_zd) if nf.A_zd.size else np.zeros(0, dtype=complex)
