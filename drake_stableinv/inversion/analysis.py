@@ -503,7 +503,11 @@ def ReportFromLinearization(lin: Linearization, hyperbolicity_tolerance=None) ->
     Returns
     -------
     ZeroDynamicsReport
-        (``RelativeDegreeError`` if the vector relative degree of ``(A, B, C)`` is not defined.)
+
+    Raises
+    ------
+    RelativeDegreeError
+        ``(A, B, C)`` has no vector relative degree.
     """
     nf = MakeLinearNormalForm(lin.A, lin.B, lin.C, lin.D)
     ev = np.linalg.eigvals(nf.A_zd) if nf.A_zd.size else np.zeros(0, dtype=complex)
