@@ -503,6 +503,7 @@ def ReportFromLinearization(lin: Linearization, hyperbolicity_tolerance=None) ->
     Returns
     -------
     ZeroDynamicsReport
+        With ``linearization = lin``.
 
     Raises
     ------
