@@ -33,7 +33,6 @@ starts at rest at pose (0, 0, 0).
 """
 
 import dataclasses
-import importlib
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -254,12 +253,7 @@ class Options:
 
 
 def _EnsureNonlinearMethods():
-    """Import the engine's nonlinear methods (registering them) if present."""
-    if not METHODS:
-        try:
-            importlib.import_module("drake_stableinv.inversion.nonlinear")
-        except ModuleNotFoundError:
-            pass
+    """The engine's preferred nonlinear method."""
     for name in ("sweep", "min_energy"):
         if name in METHODS:
             return name
