@@ -100,6 +100,7 @@ def AtomicWrite(path, mode="w"):
     fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".",
                                suffix=".tmp")
     try:
+        os.chmod(tmp, _FileMode(path))  # mkstemp's 0600 is not what a plain open() gives
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             yield f
             f.flush()
@@ -109,6 +110,16 @@ def AtomicWrite(path, mode="w"):
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def _FileMode(path):
+    """The mode of the file being replaced, or what ``open`` would create (0666 minus umask)."""
+    try:
+        return os.stat(path).st_mode & 0o7777
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 def WriteText(path, text: str) -> str:

@@ -178,7 +178,24 @@ def _ScaleShape(ref, s):
 
 
 @dataclass(frozen=True)
-class Cycloidal(Reference):
+class _Move(Reference):
+    """A rest-to-rest move ``y0 + (yf - y0) s(tau)`` of a shape ``s`` on ``[t0, tf]``."""
+
+    t0: float
+    tf: float
+    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
+
+    def __post_init__(self):
+        _FreezeMove(self)
+
+    def _inner_derivatives(self, t, order):
+        T = self.tf - self.t0
+        return _ScaleShape(self, self._Shape((t - self.t0) / T, T, order))
+
+
+@dataclass(frozen=True)
+class Cycloidal(_Move):
     """Cycloidal rest-to-rest move ``y0 + (yf - y0) (tau - sin(2 pi tau) / (2 pi))``.
 
     Parameters
@@ -189,18 +206,10 @@ class Cycloidal(Reference):
         Start and end values.
     """
 
-    t0: float
-    tf: float
-    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
     profile = "cycloidal"
 
-    def __post_init__(self):
-        _FreezeMove(self)
-
-    def _inner_derivatives(self, t, order):
-        T = self.tf - self.t0
-        tau = (t - self.t0) / T
+    @staticmethod
+    def _Shape(tau, T, order):
         w = 2.0 * np.pi
         s = np.empty((order + 1, tau.size))
         s[0] = tau - np.sin(w * tau) / w
@@ -209,11 +218,11 @@ class Cycloidal(Reference):
         for k in range(2, order + 1):
             # d^k/dtau^k (tau - sin(w tau)/w) = -w^(k-1) sin(w tau + k pi / 2)
             s[k] = -(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
-        return _ScaleShape(self, s)
+        return s
 
 
 @dataclass(frozen=True)
-class Quintic(Reference):
+class Quintic(_Move):
     """Quintic rest-to-rest move ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)`` (C^2, zero
     velocity and acceleration at both ends).
 
@@ -222,27 +231,19 @@ class Quintic(Reference):
     t0, tf : float
         Start and end [s].
     y0, yf : (m,) array_like
-        Start and end values.
+        Start and end values (as :class:`Cycloidal`).
     """
 
-    t0: float
-    tf: float
-    y0: np.ndarray = field(default_factory=lambda: np.zeros(1))
-    yf: np.ndarray = field(default_factory=lambda: np.ones(1))
     profile = "quintic"
     polynomial_degree = 5
 
-    def __post_init__(self):
-        _FreezeMove(self)
-
-    def _inner_derivatives(self, t, order):
-        T = self.tf - self.t0
-        tau = (t - self.t0) / T
+    @staticmethod
+    def _Shape(tau, T, order):
         p = np.polynomial.Polynomial([0.0, 0.0, 0.0, 10.0, -15.0, 6.0])
         s = np.empty((order + 1, tau.size))
         for k in range(order + 1):
             s[k] = p.deriv(k)(tau) / T**k if k <= 5 else 0.0
-        return _ScaleShape(self, s)
+        return s
 
 
 @dataclass(frozen=True)

@@ -83,35 +83,27 @@ class TwoLinkGains:
         S[0, 0] = S[1, 1] = 1.0
         return PdGains(S=S, Kp=np.array(self.Kp), Kd=np.array(self.Kd))
 
-    def StateGain(self, num_positions: int = 6) -> np.ndarray:
+    def StateGain(self, num_positions: int = 6, computed_torque: bool = False) -> np.ndarray:
         """The PD law (6.68) as a state gain ``K``, ``gamma(x) = -K x``.
 
         Parameters
         ----------
         num_positions : int
             ``n``, the plant's generalized coordinates.
+        computed_torque : bool
+            The gains ``ct_Kp``, ``ct_Kd`` of the tuned computed-torque PD part instead of
+            ``Kp``, ``Kd``.
 
         Returns
         -------
         (2, 2 n) ndarray
-            ``Kp`` on the joint angles, ``Kd`` on the joint rates, zero on the deflections.
+            The proportional gain on the joint angles, the derivative gain on the joint rates,
+            zero on the deflections.
         """
-        return self.PdGains(num_positions).StateGain()
-
-    def ComputedTorqueStateGain(self, num_positions: int = 6) -> np.ndarray:
-        """The state gain ``K`` of the tuned computed-torque PD part (``ct_Kp``, ``ct_Kd``).
-
-        Parameters
-        ----------
-        num_positions : int
-            ``n``, the plant's generalized coordinates.
-
-        Returns
-        -------
-        (2, 2 n) ndarray
-        """
-        return PdGains(S=self.PdGains(num_positions).S, Kp=np.array(self.ct_Kp),
-                       Kd=np.array(self.ct_Kd)).StateGain()
+        pd = self.PdGains(num_positions)
+        if computed_torque:
+            pd = PdGains(S=pd.S, Kp=np.array(self.ct_Kp), Kd=np.array(self.ct_Kd))
+        return pd.StateGain()
 
     def to_dict(self):
         """The gains as a JSON-ready dict of 2x2 lists."""

@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 
+from drake_stableinv.chapters._common import Pairs
 from drake_stableinv.robots.flexible_arm import FlexibleArmParams, LinearizeAtRest
 
 #: The equilibrium of the thesis's Tables 6.2 / 6.3 and zero-dynamics analysis, ``y = [0, 90 deg]``.
@@ -85,10 +86,6 @@ def ClosedLoopEigenvalues(params: FlexibleArmParams, y, K) -> np.ndarray:
     return _Sorted(np.linalg.eigvals(A - B @ np.asarray(K, dtype=float)))
 
 
-def _Pairs(ev):
-    return [[float(v.real), float(v.imag)] for v in np.asarray(ev, dtype=complex)]
-
-
 def _Match(ours, theirs):
     """Pair each of ``theirs`` with the nearest unused of ``ours``: ``[[theirs, ours], ...]``."""
     pool = list(np.asarray(ours, dtype=complex))
@@ -124,9 +121,9 @@ def ThesisTables(params: FlexibleArmParams, gains) -> dict:
     w = np.sort(np.abs(undamped.imag[undamped.imag > 1e-9]))
     return {
         "equilibrium_theta": list(y),
-        "table_6_2": {"thesis": _Pairs(THESIS_TABLE_6_2), "ours": _Pairs(ol),
+        "table_6_2": {"thesis": Pairs(THESIS_TABLE_6_2), "ours": Pairs(ol),
                       "undamped_frequencies": [float(v) for v in w]},
-        "table_6_3": {"thesis": _Pairs(THESIS_TABLE_6_3), "ours": _Pairs(cl),
+        "table_6_3": {"thesis": Pairs(THESIS_TABLE_6_3), "ours": Pairs(cl),
                       "gains": {"Kp": [list(r) for r in gains.Kp],
                                 "Kd": [list(r) for r in gains.Kd]}},
         "note": _TABLES_NOTE,

@@ -47,6 +47,14 @@ from drake_stableinv.baselines.io_linearization import (
     IoLinearizationGains,
     MakeIoLinearizationDiagram,
 )
+from drake_stableinv.chapters._common import (
+    CheckStable,
+    FineSamples,
+    InverseReport,
+    Pairs,
+    ResolveReference,
+    SimulatedSpan,
+)
 from drake_stableinv.control.approaches import PdGains, TrackingDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import (
@@ -56,7 +64,6 @@ from drake_stableinv.robots.flexible_joint import (
     ThesisReferenceDynamics,
 )
 from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
-from drake_stableinv.trajectories import ReferenceFromSpec
 
 __all__ = [
     "Options",
@@ -497,23 +504,8 @@ class Options:
     accuracy: float = 1e-6
 
 
-def _CheckStable(eigenvalues, gains):
-    ev = np.asarray(eigenvalues, dtype=complex)
-    if np.max(ev.real) >= 0.0:
-        bad = ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in ev[ev.real >= 0.0])
-        raise ValueError(f"the closed loop with a_p = {gains.a_p:g}, a_d = {gains.a_d:g} is not "
-                         f"stable: eigenvalues {bad}")
-
-
-def _Reference(given):
-    """``(reference, spec)``: the move and how the report names it."""
-    thesis = ThesisReference()
-    if given is None:
-        return thesis, {**thesis.to_dict(), "profile": "thesis"}
-    if isinstance(given, dict):
-        reference = ReferenceFromSpec(given, default=thesis, thesis=thesis)
-        return reference, {**reference.to_dict(), "profile": given.get("profile", "thesis")}
-    return given, given.to_dict()
+def _GainsText(gains):
+    return f"a_p = {gains.a_p:g}, a_d = {gains.a_d:g}"
 
 
 def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:  # noqa: B008
@@ -538,17 +530,10 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
     """
     progress = progress or (lambda message: None)
     params, gains, accuracy = options.params, options.gains, options.accuracy
-    reference, spec = _Reference(options.reference)
+    reference, spec = ResolveReference(options.reference, ThesisReference())
     start_time = DEFAULT_START_TIME if options.start_time is None else options.start_time
-    if reference.num_outputs != 1:
-        raise ValueError(f"the flexible-joint robot has one output; the reference has "
-                         f"{reference.num_outputs}")
-    start_time = float(start_time)
-    end_time = float(reference.tf + SIMULATION_TAIL_S)
-    if not np.isfinite(start_time) or not start_time < end_time:
-        raise ValueError(f"start_time (--start-time) must be finite and before the end of the "
-                         f"simulation ({end_time:g} s = tf + {SIMULATION_TAIL_S:g} s), got "
-                         f"{start_time}")
+    start_time, end_time = SimulatedSpan(reference, start_time, SIMULATION_TAIL_S, 1,
+                                         "flexible-joint robot")
     y0 = float(reference.y0[0])
     plant = FlexibleJointPlant(params)
     context = MakeStartContext(plant, y0)
@@ -559,7 +544,7 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
     # Fail fast on an unstable closed loop (A - B K of the plant's linearization; the diagram's own
     # linearization is computed below).
     lin = zd.linearization
-    _CheckStable(np.linalg.eigvals(lin.A - lin.B @ gains.PdGains().StateGain()), gains)
+    CheckStable(np.linalg.eigvals(lin.A - lin.B @ gains.PdGains().StateGain()), _GainsText(gains))
     inverse = ComputeStableInverse(plant, reference, context=context, output_port_index="y",
                                    method=options.method, tolerance=options.tolerance)
     progress(f"stable inverse ({inverse.method}) on [{inverse.window[0]:.3f}, "
@@ -569,7 +554,7 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
     t_rest = min(inverse.window[0], start_time) - 1.0
     x_rest = RestState(y0)
     cl_ev = ClosedLoopEigenvalues(tracking.diagram, x_rest, t_rest)
-    _CheckStable(cl_ev, gains)
+    CheckStable(cl_ev, _GainsText(gains))
     ol_ev = np.linalg.eigvals(zd.linearization.A).astype(complex)
     ol_ev = ol_ev[np.lexsort((ol_ev.imag, ol_ev.real))]
 
@@ -624,10 +609,6 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
     )
 
 
-def _Pairs(ev):
-    return [[float(v.real), float(v.imag)] for v in np.asarray(ev, dtype=complex)]
-
-
 def Report(exp: FlexibleJointExperiment) -> dict:
     """The report object of DESIGN.md section 3 (``versions`` is added by the caller).
 
@@ -647,11 +628,7 @@ def Report(exp: FlexibleJointExperiment) -> dict:
         JSON-ready.
     """
     ref = exp.reference
-    inv = exp.inverse.ReportDict()
-    fine = exp.inverse.Metrics(num_samples=_FineSamples(exp.inverse.window))
-    inv["preactuation_s"] = fine.preactuation_s
-    inv["postactuation_s"] = fine.postactuation_s
-    inv["requested_method"] = exp.inverse.info.get("requested_method")
+    inv = InverseReport(exp.inverse)
     tracking = {
         "start_time": exp.start_time,
         "end_time": exp.end_time,
@@ -670,7 +647,7 @@ def Report(exp: FlexibleJointExperiment) -> dict:
         log = exp.comparator_log
         baseline["max_error"] = MaxTrackingError(log.times, log.data["y"], ref, exp.start_time)
         baseline["u_peak"] = [float(np.max(np.abs(log.data["u"])))]
-        baseline["closed_loop_eigenvalues"] = _Pairs(exp.comparator_eigenvalues)
+        baseline["closed_loop_eigenvalues"] = Pairs(exp.comparator_eigenvalues)
         baseline["runtime_s"] = float(log.runtime_s)
     else:
         baseline["note"] = exp.comparator_note or "not run"
@@ -681,8 +658,8 @@ def Report(exp: FlexibleJointExperiment) -> dict:
         "gains": exp.gains.to_dict(),
         "relative_degree": list(exp.zero_dynamics.relative_degree),
         "zero_dynamics_eigenvalues": exp.zero_dynamics.to_list(),
-        "open_loop_eigenvalues": _Pairs(exp.open_loop_eigenvalues),
-        "closed_loop_eigenvalues": _Pairs(exp.closed_loop_eigenvalues),
+        "open_loop_eigenvalues": Pairs(exp.open_loop_eigenvalues),
+        "closed_loop_eigenvalues": Pairs(exp.closed_loop_eigenvalues),
         "inverse": inv,
         "tracking": tracking,
         "baseline": baseline,
@@ -695,11 +672,6 @@ def Report(exp: FlexibleJointExperiment) -> dict:
             "unstable_zero_rate_per_s": float(exp.zero_dynamics.slowest_unstable_rate),
         }
     return report
-
-
-def _FineSamples(window):
-    """Grid size for pre- / post-actuation to ~1e-4 s."""
-    return int(min(400001, max(20001, (window[1] - window[0]) / 1e-4 + 1)))
 
 
 def Plot(exp: FlexibleJointExperiment):
@@ -724,7 +696,7 @@ def Plot(exp: FlexibleJointExperiment):
 
     ref = exp.reference
     inv = exp.inverse
-    fine = inv.Metrics(num_samples=_FineSamples(inv.window))
+    fine = inv.Metrics(num_samples=FineSamples(inv.window))
     pre, post = fine.preactuation_s[0], fine.postactuation_s[0]
     fig = Figure(figsize=(8, 10))
     ax = fig.subplots(4, 1, sharex=True)

@@ -60,7 +60,13 @@ from drake_stableinv.chapters._ch6_tables import (
     ClosedLoopEigenvalues,
     OpenLoopEigenvalues,
     ThesisTables,
-    _Pairs,
+)
+from drake_stableinv.chapters._common import (
+    CheckStable,
+    InverseReport,
+    Pairs,
+    ResolveReference,
+    SimulatedSpan,
 )
 from drake_stableinv.control.approaches import MakeApproachIIDiagram, TrackingDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
@@ -71,7 +77,7 @@ from drake_stableinv.simulation import (
     SimulateDiagram,
     SimulationLog,
 )
-from drake_stableinv.trajectories import Cycloidal, ReferenceFromSpec
+from drake_stableinv.trajectories import Cycloidal
 from drake_stableinv.visualization import AnimateArm, TipPath
 
 __all__ = [
@@ -333,13 +339,6 @@ class TwoLinkExperiment:
     runtime_s: float
 
 
-def _CheckStable(ev, what):
-    ev = np.asarray(ev, dtype=complex)
-    if np.max(ev.real) >= 0.0:
-        bad = ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in ev[ev.real >= 0.0])
-        raise ValueError(f"the closed loop with the {what} is not stable: eigenvalues {bad}")
-
-
 def _OtherMethod(method):
     return "min_energy" if method == "sweep" else "sweep"
 
@@ -401,17 +400,6 @@ class Options:
     model_options: dict | None = None
 
 
-def _Reference(given):
-    """``(reference, spec)``: the move and how the report names it."""
-    default = DefaultReference()
-    if given is None:
-        return default, {**default.to_dict(), "profile": "thesis"}
-    if isinstance(given, dict):
-        reference = ReferenceFromSpec(given, default=default, thesis=default)
-        return reference, {**reference.to_dict(), "profile": given.get("profile", "thesis")}
-    return given, given.to_dict()
-
-
 def Run(options: Options = Options(), progress=None) -> TwoLinkExperiment:  # noqa: B008
     """Zero dynamics, stable inverse, Approach II tracking, computed-torque baseline.
 
@@ -438,17 +426,10 @@ def Run(options: Options = Options(), progress=None) -> TwoLinkExperiment:  # no
     method, tolerance, time_step = options.method, options.tolerance, options.time_step
     accuracy, log_period = options.accuracy, options.log_period
     baseline_tuned = options.baseline_tuned
-    reference, spec = _Reference(options.reference)
+    reference, spec = ResolveReference(options.reference, DefaultReference())
     start_time = DEFAULT_START_TIME if options.start_time is None else options.start_time
-    if reference.num_outputs != 2:
-        raise ValueError(f"the two-link arm has two outputs; the reference has "
-                         f"{reference.num_outputs}")
-    start_time = float(start_time)
-    end_time = float(reference.tf + SIMULATION_TAIL_S)
-    if not np.isfinite(start_time) or not start_time < end_time:
-        raise ValueError(f"start_time (--start-time) must be finite and before the end of the "
-                         f"simulation ({end_time:g} s = tf + {SIMULATION_TAIL_S:g} s), got "
-                         f"{start_time}")
+    start_time, end_time = SimulatedSpan(reference, start_time, SIMULATION_TAIL_S, 2,
+                                         "two-link arm")
     arm = params.ToArmParams(**(options.model_options or {}))
     n = arm.num_positions
     plant = FlexibleArm(arm)
@@ -463,8 +444,8 @@ def Run(options: Options = Options(), progress=None) -> TwoLinkExperiment:  # no
     ol = OpenLoopEigenvalues(arm, reference.y0)
     cl = ClosedLoopEigenvalues(arm, reference.y0, K)
     cl_end = ClosedLoopEigenvalues(arm, reference.yf, K)
-    _CheckStable(cl, "PD gains Kp, Kd at the start equilibrium")
-    _CheckStable(cl_end, "PD gains Kp, Kd at the end equilibrium")
+    CheckStable(cl, "the PD gains Kp, Kd at the start equilibrium")
+    CheckStable(cl_end, "the PD gains Kp, Kd at the end equilibrium")
 
     inverse = ComputeStableInverse(plant, reference, context=context, output_port_index="y",
                                    method=method, tolerance=tolerance, time_step=time_step)
@@ -512,10 +493,10 @@ def Run(options: Options = Options(), progress=None) -> TwoLinkExperiment:  # no
         baseline_tuned = True
     if baseline_tuned:
         tuned_gains = (np.array(gains.ct_Kp), np.array(gains.ct_Kd))
-        _CheckStable(ClosedLoopEigenvalues(arm, reference.y0, gains.ComputedTorqueStateGain(n)),
-                     "computed-torque gains ct_Kp, ct_Kd at the start equilibrium")
-        _CheckStable(ClosedLoopEigenvalues(arm, reference.yf, gains.ComputedTorqueStateGain(n)),
-                     "computed-torque gains ct_Kp, ct_Kd at the end equilibrium")
+        CheckStable(ClosedLoopEigenvalues(arm, reference.y0, gains.StateGain(n, computed_torque=True)),
+                    "the computed-torque gains ct_Kp, ct_Kd at the start equilibrium")
+        CheckStable(ClosedLoopEigenvalues(arm, reference.yf, gains.StateGain(n, computed_torque=True)),
+                    "the computed-torque gains ct_Kp, ct_Kd at the end equilibrium")
         tuned_err, tuned_log = SimulateComputedTorque(
             arm, reference, gains.ct_Kp, gains.ct_Kd, start_time=start_time, end_time=end_time,
             accuracy=accuracy, log_period=log_period, feedforward_trajectory=ff)
@@ -532,11 +513,6 @@ def Run(options: Options = Options(), progress=None) -> TwoLinkExperiment:  # no
         ct_tuning=tuning, thesis_tables=ThesisTables(arm, gains), accuracy=accuracy,
         log_period=log_period, runtime_s=_time.perf_counter() - tic,
     )
-
-
-def _FineSamples(window):
-    """Grid size for pre- / post-actuation to ~1e-4 s."""
-    return int(min(400001, max(20001, (window[1] - window[0]) / 1e-4 + 1)))
 
 
 def _MethodDifference(a, b):
@@ -593,11 +569,7 @@ def Report(exp: TwoLinkExperiment) -> dict:
     """
     ref = exp.reference
     inv_res = exp.inverse
-    inv = inv_res.ReportDict()
-    fine = inv_res.Metrics(num_samples=_FineSamples(inv_res.window))
-    inv["preactuation_s"] = fine.preactuation_s
-    inv["postactuation_s"] = fine.postactuation_s
-    inv["requested_method"] = inv_res.info.get("requested_method")
+    inv = InverseReport(inv_res)
     inv["time_step"] = inv_res.info.get("time_step")
     inv["num_samples"] = int(inv_res.times.size)
     inv["history"] = [float(h) for h in inv_res.history]
@@ -672,9 +644,9 @@ def Report(exp: TwoLinkExperiment) -> dict:
             "end_num_stable": zd_end.num_stable,
             "end_num_unstable": zd_end.num_unstable,
         },
-        "open_loop_eigenvalues": _Pairs(exp.open_loop_eigenvalues),
-        "closed_loop_eigenvalues": _Pairs(exp.closed_loop_eigenvalues),
-        "closed_loop_eigenvalues_end": _Pairs(exp.closed_loop_eigenvalues_end),
+        "open_loop_eigenvalues": Pairs(exp.open_loop_eigenvalues),
+        "closed_loop_eigenvalues": Pairs(exp.closed_loop_eigenvalues),
+        "closed_loop_eigenvalues_end": Pairs(exp.closed_loop_eigenvalues_end),
         "inverse": inv,
         "tracking": tracking,
         "baseline": baseline,

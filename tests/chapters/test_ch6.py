@@ -29,6 +29,7 @@ from drake_stableinv.baselines.computed_torque import (
     RigidModelParams,
 )
 from drake_stableinv.chapters import ch6 as tl
+from drake_stableinv.chapters._common import ResolveReference
 from drake_stableinv.exceptions import NotHyperbolicError
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.inversion.api import METHODS
@@ -311,7 +312,7 @@ def test_run_passes_the_cli_arguments(monkeypatch):
     assert options.gains.Kd == tl.THESIS_GAINS["Kd"]
     assert options.method == "min_energy" and options.compare_methods and not options.replay
     assert options.time_step == 0.01 and not options.retune
-    ref, spec = tl._Reference(options.reference)
+    ref, spec = ResolveReference(options.reference, tl.DefaultReference())
     assert type(ref).__name__ == "Quintic" and (ref.t0, ref.tf) == (1.0, 4.0)
     np.testing.assert_allclose(ref.yf, [np.pi / 4, np.pi / 6])
     assert spec["profile"] == "quintic"
@@ -319,8 +320,9 @@ def test_run_passes_the_cli_arguments(monkeypatch):
     options = seen[-1]
     assert options.start_time == 0.25 and options.method == "auto" and options.replay
     assert options.time_step == tl.INVERSE_TIME_STEP
-    assert tl._Reference(options.reference)[1] == {**tl.DefaultReference().to_dict(),
-                                                   "profile": "thesis"}
+    default = tl.DefaultReference()
+    assert ResolveReference(options.reference, default)[1] == {**default.to_dict(),
+                                                               "profile": "thesis"}
 
 
 @pytest.mark.parametrize(

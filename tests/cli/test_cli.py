@@ -12,7 +12,8 @@ import pytest
 
 from drake_stableinv import cli
 from drake_stableinv.chapters import ch5 as fj
-from drake_stableinv.robots.flexible_joint import FlexibleJointParams
+from drake_stableinv.chapters._common import ResolveReference
+from drake_stableinv.robots.flexible_joint import FlexibleJointParams, ThesisReference
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
@@ -105,7 +106,7 @@ def test_options_reach_the_experiment(monkeypatch, tmp_path):
     report = json.loads(path.read_text())
     assert report["exp"] == "experiment" and "versions" in report
     # the --reference object becomes the move and the report's spec (missing keys: (5.34))
-    ref, spec = fj._Reference(options.reference)
+    ref, spec = ResolveReference(options.reference, ThesisReference())
     assert type(ref).__name__ == "Quintic"
     assert (ref.t0, ref.tf, list(ref.y0), list(ref.yf)) == (1.0, 2.5, [0.0], [1.0])
     assert spec == {"profile": "quintic", "t0": 1.0, "tf": 2.5, "y0": [0.0], "yf": [1.0]}

@@ -1,0 +1,57 @@
+"""What the chapter experiments share: the reference option, the simulated span, report pieces."""
+
+import numpy as np
+
+from drake_stableinv.trajectories import ReferenceFromSpec
+
+
+def ResolveReference(given, default):
+    """``(reference, spec)`` of a chapter's ``reference`` option: None (``default``, profile
+    ``"thesis"``), a ``--reference`` object (missing keys from ``default``) or a Reference."""
+    if given is None:
+        return default, {**default.to_dict(), "profile": "thesis"}
+    if isinstance(given, dict):
+        reference = ReferenceFromSpec(given, default=default, thesis=default)
+        return reference, {**reference.to_dict(), "profile": given.get("profile", "thesis")}
+    return given, given.to_dict()
+
+
+def SimulatedSpan(reference, start_time, tail, num_outputs, robot):
+    """``(start_time, end_time)`` of the closed-loop runs, ``end_time = tf + tail``, checked."""
+    if reference.num_outputs != num_outputs:
+        count = {1: "one output", 2: "two outputs"}.get(num_outputs, f"{num_outputs} outputs")
+        raise ValueError(f"the {robot} has {count}; the reference has {reference.num_outputs}")
+    start_time = float(start_time)
+    end_time = float(reference.tf + tail)
+    if not np.isfinite(start_time) or not start_time < end_time:
+        raise ValueError(f"start_time (--start-time) must be finite and before the end of the "
+                         f"simulation ({end_time:g} s = tf + {tail:g} s), got {start_time}")
+    return start_time, end_time
+
+
+def CheckStable(eigenvalues, what):
+    """ValueError naming the unstable eigenvalues of a closed loop ``with {what}``."""
+    ev = np.asarray(eigenvalues, dtype=complex)
+    if np.max(ev.real) >= 0.0:
+        bad = ", ".join(f"{v.real:.4g}{v.imag:+.4g}j" for v in ev[ev.real >= 0.0])
+        raise ValueError(f"the closed loop with {what} is not stable: eigenvalues {bad}")
+
+
+def Pairs(ev):
+    """Eigenvalues as the report's ``[[re, im], ...]``."""
+    return [[float(v.real), float(v.imag)] for v in np.asarray(ev, dtype=complex)]
+
+
+def FineSamples(window):
+    """Grid size for pre- / post-actuation to ~1e-4 s."""
+    return int(min(400001, max(20001, (window[1] - window[0]) / 1e-4 + 1)))
+
+
+def InverseReport(inverse):
+    """The report's ``inverse`` object with pre- and post-actuation refined to ~1e-4 s."""
+    inv = inverse.ReportDict()
+    fine = inverse.Metrics(num_samples=FineSamples(inverse.window))
+    inv["preactuation_s"] = fine.preactuation_s
+    inv["postactuation_s"] = fine.postactuation_s
+    inv["requested_method"] = inverse.info.get("requested_method")
+    return inv
