@@ -12,7 +12,7 @@ factor when N doubles.  The summary fits ``time ~ N^p`` by least squares over th
 The goal (issue 3): ``auto`` at the default step costs no more than one such simulation
 (ratio <= 1), and the cost is linear in N (fitted exponent p <= 1.2).
 
-Systems (written here, as in ``tests/test_nonlinear_inverse.py``): a 2-DOF mass-spring chain with
+Systems (``tests/systems.py``, shared with the tests): a 2-DOF mass-spring chain with
 configuration-dependent inertia (mechanical; both methods apply; batch hooks), a cart-pole with the
 output ``x + L theta`` (generic, open-loop unstable; with the ``CalcTimeDerivativesBatch`` hook and,
 as ``cart-pole/autodiff``, per-sample AutoDiff: ``fast_path="none"``), and (unless ``--no-robots``)
@@ -31,157 +31,21 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
 from pydrake.systems.controllers import LinearQuadraticRegulator
-from pydrake.systems.framework import ContinuousStateIndex, DiagramBuilder, LeafSystem_
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, Linearize, MatrixGain, TrajectorySource
-from pydrake.systems.scalar_conversion import TemplateSystem
 
-import drake_stableinv as dsi
-from drake_stableinv.robots.flexible_joint import ThesisReference
-from drake_stableinv.trajectories import Cycloidal
+if __package__ in (None, ""):  # run as a script: the repository root holds tests/ and benchmarks/
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-# ------------------------------------------------------------------------------------------
-# benchmark systems
-# ------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TwoMassParams:
-    m1: float = 1.0
-    m2: float = 1.0
-    k1: float = 2.0
-    k12: float = 4.0
-    k3: float = 1.0
-    b1: float = 0.3
-    b2: float = 0.2
-    kappa: float = 0.25
-    c: float = 2.0
-
-
-def _TwoMassM(p, q):
-    mu = -p.kappa * (q[0] - 2.0 * q[1])
-    one = q[0] * 0.0 + 1.0
-    return np.array([[p.m1 * one, mu], [mu, p.m2 * one]])
-
-
-def _TwoMassC(p, q, v):
-    mud = -p.kappa * (v[0] - 2.0 * v[1])
-    d = q[0] - q[1]
-    s = p.k12 * d + p.k3 * d * d * d
-    return np.array([mud * v[1] + p.kappa * v[0] * v[1] + p.k1 * q[0] + s + p.b1 * v[0],
-                     mud * v[0] - 2.0 * p.kappa * v[0] * v[1] - s + p.b2 * v[1]])
-
-
-def _TwoMassAcc(p, q, v, u):
-    M, c = _TwoMassM(p, q), _TwoMassC(p, q, v)
-    r1, r2 = u - c[0], -c[1]
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    return np.array([(M[1, 1] * r1 - M[0, 1] * r2) / det, (-M[1, 0] * r1 + M[0, 0] * r2) / det])
-
-
-@TemplateSystem.define("BenchTwoMass_")
-def BenchTwoMass_(T):
-    class Impl(LeafSystem_[T]):
-        def _construct(self, params=TwoMassParams(), converter=None):  # noqa: B008
-            LeafSystem_[T].__init__(self, converter)
-            self._p = params
-            self.DeclareContinuousState(2, 2, 0)
-            self.DeclareVectorInputPort("u", 1)
-            self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
-            self.DeclareVectorOutputPort("y", 1, self._Y, {self.all_state_ticket()})
-
-        def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other._p, converter=converter)
-
-        def num_positions(self):
-            return 2
-
-        def MassMatrix(self, q):
-            return _TwoMassM(self._p, q)
-
-        def BiasTerm(self, q, v):
-            return _TwoMassC(self._p, q, v)
-
-        def InputMatrix(self):
-            return np.array([[1.0], [0.0]])
-
-        def OutputMatrix(self):
-            return np.array([[1.0, -self._p.c]])
-
-        def MassMatrixBatch(self, q):
-            return _TwoMassM(self._p, q)
-
-        def BiasTermBatch(self, q, v):
-            return _TwoMassC(self._p, q, v)
-
-        def CalcTimeDerivativesBatch(self, x, u):
-            return np.concatenate([x[2:], _TwoMassAcc(self._p, x[:2], x[2:], u[0])])
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            a = _TwoMassAcc(self._p, x[:2], x[2:], self.get_input_port(0).Eval(context)[0])
-            derivatives.get_mutable_vector().SetFromVector(np.array([x[2], x[3], a[0], a[1]]))
-
-        def _Y(self, context, out):
-            x = context.get_continuous_state_vector().CopyToVector()
-            out.SetAtIndex(0, x[0] - self._p.c * x[1])
-
-    return Impl
-
-
-@dataclass(frozen=True)
-class CartPoleParams:
-    mc: float = 1.0
-    mp: float = 0.5
-    l: float = 0.5
-    L: float = 0.25
-    g: float = 9.81
-    bc: float = 0.1
-
-
-def _CartPoleAcc(p, q, v, u):
-    s, c = np.sin(q[1]), np.cos(q[1])
-    M11, M12, M22 = p.mc + p.mp, p.mp * p.l * c, p.mp * p.l * p.l
-    r1 = u + p.mp * p.l * v[1] * v[1] * s - p.bc * v[0]
-    r2 = p.mp * p.g * p.l * s
-    det = M11 * M22 - M12 * M12
-    return np.array([(M22 * r1 - M12 * r2) / det, (-M12 * r1 + M11 * r2) / det])
-
-
-@TemplateSystem.define("BenchCartPole_")
-def BenchCartPole_(T):
-    class Impl(LeafSystem_[T]):
-        def _construct(self, params=CartPoleParams(), hooks=True, converter=None):  # noqa: B008
-            LeafSystem_[T].__init__(self, converter)
-            self._p, self._hooks = params, hooks
-            self.DeclareContinuousState(2, 2, 0)
-            self.DeclareVectorInputPort("u", 1)
-            self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
-            self.DeclareVectorOutputPort("y", 1, self._Y, {self.all_state_ticket()})
-            if hooks:
-                self.CalcTimeDerivativesBatch = self._Batch
-
-        def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other._p, other._hooks, converter=converter)
-
-        def _Batch(self, x, u):
-            return np.concatenate([x[2:], _CartPoleAcc(self._p, x[:2], x[2:], u[0])])
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            a = _CartPoleAcc(self._p, x[:2], x[2:], self.get_input_port(0).Eval(context)[0])
-            derivatives.get_mutable_vector().SetFromVector(np.array([x[2], x[3], a[0], a[1]]))
-
-        def _Y(self, context, out):
-            x = context.get_continuous_state_vector().CopyToVector()
-            out.SetAtIndex(0, x[0] + self._p.L * x[1])
-
-    return Impl
-
+import drake_stableinv as dsi  # noqa: E402
+from drake_stableinv.robots.flexible_joint import ThesisReference  # noqa: E402
+from drake_stableinv.trajectories import Cycloidal  # noqa: E402
+from tests.systems import CartPole, CartPoleParams, TwoMassPlant  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
 # measurement
@@ -237,11 +101,11 @@ class ClosedLoop:
 def Cases(robots):
     """``(name, make_plant, reference, methods, options)`` of the benchmark systems."""
     cases = [
-        ("two-mass", lambda: BenchTwoMass_[None](), Cycloidal(0.0, 2.0, [0.0], [1.0]),
+        ("two-mass", lambda: TwoMassPlant(), Cycloidal(0.0, 2.0, [0.0], [1.0]),
          ["auto", "sweep", "min_energy"], {}),
-        ("cart-pole", lambda: BenchCartPole_[None](CartPoleParams(), True),
+        ("cart-pole", lambda: CartPole(CartPoleParams(), True),
          Cycloidal(0.0, 1.5, [0.0], [1.0]), ["auto", "min_energy"], {}),
-        ("cart-pole/autodiff", lambda: BenchCartPole_[None](CartPoleParams(), False),
+        ("cart-pole/autodiff", lambda: CartPole(CartPoleParams(), False),
          Cycloidal(0.0, 1.5, [0.0], [1.0]), ["auto"], {"fast_path": "none"}),
     ]
     if robots:

@@ -9,7 +9,8 @@ import pytest
 import drake_stableinv as dsi
 from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.trajectories import Cycloidal
-from tests.inversion.nonlinear_systems import MASS_REF, CartPole, CartPoleParams, TwoMassParams, TwoMassPlant
+from tests.inversion.nonlinear_systems import MASS_REF
+from tests.systems import CartPole, CartPoleParams, TwoMassParams, TwoMassPlant
 
 
 def test_methods_are_a_plain_dispatch():

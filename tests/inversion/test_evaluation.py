@@ -6,15 +6,8 @@ import numpy as np
 
 import drake_stableinv as dsi
 from drake_stableinv.trajectories import Cycloidal
-from tests.inversion.nonlinear_systems import (
-    MASS_REF,
-    CartPole,
-    CartPoleParams,
-    Grid,
-    RelDiff,
-    TwoMassParams,
-    TwoMassPlant,
-)
+from tests.inversion.nonlinear_systems import MASS_REF, Grid, RelDiff
+from tests.systems import CartPole, CartPoleParams, TwoMassParams, TwoMassPlant
 
 
 def test_min_energy_evaluation_paths_agree():

@@ -13,17 +13,13 @@ from drake_stableinv.trajectories import Cycloidal, Quintic
 from tests.inversion.nonlinear_systems import (
     CART_REF,
     MASS_REF,
-    CartPole,
     CartPoleGain,
-    CartPoleParams,
     Grid,
-    Pendulum_,
     PredictedError,
     RelDiff,
     Replay,
-    TwoMassParams,
-    TwoMassPlant,
 )
+from tests.systems import CartPole, CartPoleParams, Pendulum_, TwoMassParams, TwoMassPlant
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from drake_stableinv.inversion.reference_dynamics import (
     SystemReferenceDynamics,
 )
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
-from tests.inversion.nonlinear_systems import TwoMassParams, TwoMassPlant
+from tests.systems import TwoMassParams, TwoMassPlant
 
 
 def test_reference_dynamics_constructions_agree():
