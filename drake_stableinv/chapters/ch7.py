@@ -67,7 +67,6 @@ from drake_stableinv.chapters._ch7_tracking import (
 )
 from drake_stableinv.exceptions import RelativeDegreeError, StableInversionError
 from drake_stableinv.inversion import ComputeStableInverse
-from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.planning import (
     THESIS_P_STAR,
     THESIS_TF_STAR_MINUS_T0,
@@ -252,14 +251,6 @@ class Options:
 # --------------------------------------------------------------------------------------------
 
 
-def _EnsureNonlinearMethods():
-    """The engine's preferred nonlinear method."""
-    for name in ("sweep", "min_energy"):
-        if name in METHODS:
-            return name
-    return None
-
-
 def NonlinearInverse(robot: SpaceRobotParams, reference, *, method: str | None = None,
                      tolerance: float = 1e-5, time_step: float = 0.05, **options):
     """Stable inverse of ``reference`` (tip positions) on the exact zero-momentum reduction.
@@ -288,14 +279,12 @@ def NonlinearInverse(robot: SpaceRobotParams, reference, *, method: str | None =
     Raises
     ------
     StableInversionError
-        No nonlinear method is registered, or the inversion fails (its subclasses
+        The inversion fails (its subclasses
         :class:`ConvergenceError`, :class:`RelativeDegreeError`; the latter with the arm
         configuration where the relative degree was lost in its message).
     """
     if method is None:
-        method = _EnsureNonlinearMethods()
-        if method is None:
-            raise StableInversionError("no nonlinear inversion method is registered")
+        method = "sweep"
     plant = TipCoordinatePlant(robot)
     ctx = plant.CreateDefaultContext()
     x0 = np.zeros(12)

@@ -38,11 +38,6 @@ ROBOT = PARAMS.Robot()
 PROBLEM = PARAMS.Problem()
 
 
-def _methods():
-    if exp_mod._EnsureNonlinearMethods() is None:
-        pytest.skip("no nonlinear inversion method ('sweep' / 'min_energy') is registered")
-
-
 @pytest.fixture(scope="module")
 def plan():
     for name in ("snopt", "ipopt"):
@@ -109,7 +104,6 @@ def test_exact_tip_output_makes_the_reference_dynamics_velocity_dependent():
 
 
 def test_planned_move_loses_relative_degree_with_time_and_configuration(plan):
-    _methods()
     ref = PROBLEM.Reference(ROBOT, plan.tf_minus_t0, plan.p)
     with pytest.raises(RelativeDegreeError) as info:
         exp_mod.NonlinearInverse(ROBOT, ref, **exp_mod.INVERSE_OPTIONS)
@@ -197,7 +191,6 @@ LONG = 25.0  # [s], a move with an inverse (the planned shape p)
 
 @pytest.fixture(scope="module")
 def long_inverse(plan):
-    _methods()
     ref = PROBLEM.Reference(ROBOT, LONG, plan.p)
     return exp_mod.NonlinearInverse(ROBOT, ref, **exp_mod.INVERSE_OPTIONS), ref
 

@@ -359,20 +359,12 @@ def test_gains_take_a_number_or_a_pair_per_joint():
 # ---- 6. nonlinear inverse and tracking (slow) ---------------------------------------------------------
 
 
-def _nonlinear_method():
-    from drake_stableinv.chapters.ch7 import _EnsureNonlinearMethods
-
-    return _EnsureNonlinearMethods()
-
-
 @pytest.mark.slow
 @pytest.mark.solver
 def test_full_run_inverse_and_tracking(tmp_path):
     """The whole experiment: planning, nonlinear inverse on the exact reduced model (continued in
     the duration when the planned move has none), tracking on the free-floating plant."""
     _skip_unless("snopt")
-    if _nonlinear_method() is None:
-        pytest.skip("no nonlinear inversion method ('sweep' / 'min_energy') is registered")
     import json
 
     from drake_stableinv.cli import main
