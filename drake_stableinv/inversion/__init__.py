@@ -1,9 +1,11 @@
 """Stable-inversion algorithms (robot-agnostic).
 
 :func:`ComputeStableInverse` is the entry point (the methods in :data:`METHODS`; the options of the
-nonlinear ones in :class:`NonlinearOptions`); :func:`AnalyzeZeroDynamics` reports the relative
-degree and the zero dynamics at an equilibrium.  A model plugs in through the
-:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`.
+nonlinear ones in :class:`NonlinearOptions`; discrete-time systems and sampled data,
+``sample_period=T``, in :data:`DISCRETE_METHODS`, a :class:`DiscreteStableInverseResult`);
+:func:`AnalyzeZeroDynamics` reports the relative degree and the zero dynamics at an equilibrium.
+A model plugs in through the :class:`MechanicalModel` methods or a hand-made
+:class:`ReferenceDynamics`.
 """
 
 from drake_stableinv.inversion.analysis import (
@@ -12,6 +14,17 @@ from drake_stableinv.inversion.analysis import (
     ZeroDynamicsReport,
 )
 from drake_stableinv.inversion.api import METHODS, ComputeStableInverse
+from drake_stableinv.inversion.discrete import (
+    DISCRETE_METHODS,
+    DiscreteStableInverseResult,
+    SimulateHeldInput,
+)
+from drake_stableinv.inversion.discrete_analysis import (
+    DiscreteZeroDynamicsReport,
+    GetDiscreteStateVector,
+    InvariantZeros,
+    SetDiscreteStateVector,
+)
 from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalModel
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
@@ -20,6 +33,11 @@ from drake_stableinv.inversion.result import StableInverseResult
 __all__ = [
     "AnalyzeZeroDynamics",
     "ComputeStableInverse",
+    "DISCRETE_METHODS",
+    "DiscreteStableInverseResult",
+    "DiscreteZeroDynamicsReport",
+    "GetDiscreteStateVector",
+    "InvariantZeros",
     "IsMechanicalModel",
     "LinearNormalForm",
     "METHODS",
@@ -27,6 +45,8 @@ __all__ = [
     "NonlinearOptions",
     "ReferenceDynamics",
     "ReferenceEvaluation",
+    "SetDiscreteStateVector",
+    "SimulateHeldInput",
     "StableInverseResult",
     "ZeroDynamicsReport",
 ]

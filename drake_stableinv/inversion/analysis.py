@@ -538,6 +538,7 @@ def AnalyzeZeroDynamics(
     output_port_index=None,
     *,
     hyperbolicity_tolerance: float | None = None,
+    sample_period: float | None = None,
 ) -> ZeroDynamicsReport:
     """Relative degree and linearized zero dynamics of ``system`` at ``context``.
 
@@ -553,6 +554,10 @@ def AnalyzeZeroDynamics(
     hyperbolicity_tolerance : float, optional
         ``|Re(lambda)|`` [1/s] below which an eigenvalue counts as on the imaginary axis
         (default ``1e-8 * max(1, ||A_zd||)``).
+    sample_period : float, optional
+        ``T`` [s]: the zeros of the plant behind a zero-order hold.  With it, or for a system with
+        discrete state, the result is a ``DiscreteZeroDynamicsReport``
+        (:func:`~drake_stableinv.inversion.discrete_analysis.AnalyzeDiscreteZeroDynamics`).
 
     Returns
     -------
@@ -565,6 +570,12 @@ def AnalyzeZeroDynamics(
     ValueError
         Bad ports or non-finite context values.
     """
+    from drake_stableinv.inversion import discrete_analysis  # imports this module
+
+    if sample_period is not None or discrete_analysis.IsDiscreteTimeSystem(system):
+        return discrete_analysis.AnalyzeDiscreteZeroDynamics(
+            system, context, input_port_index, output_port_index, sample_period=sample_period,
+            hyperbolicity_tolerance=hyperbolicity_tolerance)
     u_port, y_port = SelectPorts(system, input_port_index, output_port_index)
     lin = LinearizeAt(system, context, u_port, y_port)
     for name, M in (("A", lin.A), ("B", lin.B), ("C", lin.C)):

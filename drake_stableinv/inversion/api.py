@@ -16,6 +16,8 @@ from drake_stableinv.inversion.analysis import (
     ReportFromLinearization,
     SelectPorts,
 )
+from drake_stableinv.inversion.discrete import ComputeDiscreteStableInverse
+from drake_stableinv.inversion.discrete_analysis import IsDiscreteTimeSystem
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
@@ -56,6 +58,7 @@ def ComputeStableInverse(
     tolerance: float = 1e-8,
     method: str = "auto",
     time_step: float | None = None,
+    sample_period: float | None = None,
     **options,
 ):
     """Stable inverse ``(x_d, u_d)`` of ``system`` for the reference output ``y_d``.
@@ -65,6 +68,8 @@ def ComputeStableInverse(
     system : pydrake.systems.framework.System
         A continuous-time system ``xdot = f(x) + g(x) u``, ``y = h(x)`` that converts to
         AutoDiffXd (``LinearSystem``, ``AffineSystem``, ``TemplateSystem`` plant, ``Diagram``).
+        A system with discrete state (``x[k+1] = f(x[k], u[k])``) is inverted on its sample
+        grid (:func:`~drake_stableinv.inversion.discrete.ComputeDiscreteStableInverse`).
     y_d : pydrake.trajectories.Trajectory or drake_stableinv.trajectories.Reference
         Reference output, a rest-to-rest move: its first derivative has compact support
         ``[t0, tf]`` (a ``Trajectory`` is held at its end values outside its time range).
@@ -88,6 +93,11 @@ def ComputeStableInverse(
     time_step : float, optional
         Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
         dynamics (see the methods).
+    sample_period : float, optional
+        ``T`` [s]: invert the continuous plant behind a zero-order hold of period ``T`` (exact
+        tracking at the samples ``k T``), see
+        :func:`~drake_stableinv.inversion.discrete.ComputeDiscreteStableInverse` (its methods
+        and options apply then, and to discrete-time systems).
     **options
         Keyword options of the method; an unknown one is a ``ValueError`` naming the valid ones.
         ``"linear"``: ``taylor_degree``, ``extend_window``
@@ -132,6 +142,11 @@ def ComputeStableInverse(
         Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
         method or option.
     """
+    if sample_period is not None or IsDiscreteTimeSystem(system):
+        return ComputeDiscreteStableInverse(
+            system, y_d, context=context, input_port_index=input_port_index,
+            output_port_index=output_port_index, window=window, tolerance=tolerance,
+            method=method, sample_period=sample_period, time_step=time_step, **options)
     start = _time.perf_counter()
     u_port, y_port = SelectPorts(system, input_port_index, output_port_index)
     ref = AsReference(y_d)
