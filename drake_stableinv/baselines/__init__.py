@@ -5,6 +5,8 @@ against (they know their robot's model; :mod:`drake_stableinv.control` does not)
   flexible arm (thesis (6.71), Ch. 6).
 - :mod:`~drake_stableinv.baselines.io_linearization`: input/output linearization of the
   flexible-joint robot's reduced model (thesis Fig. 5.3, Ch. 5).
+- :mod:`~drake_stableinv.baselines.zpetc`: Tomizuka's zero phase error tracking controller (1987),
+  the comparator of discrete-time stable inversion.
 """
 
 from drake_stableinv.baselines.computed_torque import (
@@ -24,6 +26,7 @@ from drake_stableinv.baselines.io_linearization import (
     ReducedModelOutputDerivatives,
     ReducedModelState,
 )
+from drake_stableinv.baselines.zpetc import MakeZpetc, ZpetcFilter, ZpetcInverse, ZpetcResult
 
 __all__ = [
     "ComputedTorqueController",
@@ -32,6 +35,7 @@ __all__ = [
     "MakeComputedTorqueDiagram",
     "MakeFeedforwardTrajectory",
     "MakeIoLinearizationDiagram",
+    "MakeZpetc",
     "ReducedModelAccelerations",
     "ReducedModelIoLinearization",
     "ReducedModelIoLinearization_",
@@ -39,4 +43,7 @@ __all__ = [
     "ReducedModelState",
     "RigidInverseDynamics",
     "RigidModelParams",
+    "ZpetcFilter",
+    "ZpetcInverse",
+    "ZpetcResult",
 ]

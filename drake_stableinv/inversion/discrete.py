@@ -476,6 +476,52 @@ def _UserWindow(window, T, offset, k_lo, k_hi):
     return int(k_a), int(k_b)
 
 
+class _LinearDiscreteSolver:
+    """The recursions of the linear discrete inverse for the normal form of ``report``."""
+
+    def __init__(self, report):
+        nf = report.normal_form
+        self.nf = nf
+        self.r = nf.relative_degree
+        self.rmax = max(self.r)
+        self.rho = nf.Xi.shape[0]
+        self.V, Vinv, self.A_s, A_u = report.split()
+        self.ns = self.A_s.shape[0]
+        self.nz = nf.A_zd.shape[0]
+        Ez = Vinv @ nf.E
+        self.E_s, self.E_u = Ez[:self.ns], Ez[self.ns:]
+        self.A_u = A_u
+        self.A_u_inv = np.linalg.inv(A_u) if self.nz - self.ns else np.zeros((0, 0))
+
+    def EndEquilibrium(self, dy_end):
+        """``(z_s, z_u, dx, du)`` of the rest at the output deviation ``dy_end (m,)``."""
+        ns, nz, nf, rho = self.ns, self.nz, self.nf, self.rho
+        w_end = _WMatrix(np.repeat(np.asarray(dy_end, float)[:, None], self.rmax + 1, axis=1),
+                         self.r, 1)[:, 0]
+        zs = np.linalg.solve(np.eye(ns) - self.A_s, self.E_s @ w_end) if ns else np.zeros(0)
+        zu = (np.linalg.solve(np.eye(nz - ns) - self.A_u, self.E_u @ w_end) if nz - ns
+              else np.zeros(0))
+        dx = nf.P @ w_end[:rho] + nf.N @ (self.V @ np.concatenate([zs, zu]))
+        du = nf.Input(dx[:, None], w_end[rho:, None])[:, 0]
+        return zs, zu, dx, du
+
+    def Solve(self, Y, zu_end):
+        """``(z, dx, du)`` on the ``K = Y.shape[1] - max(r)`` samples of the output deviations
+        ``Y``, which rest at 0 at the start; ``z_s`` starts at 0, ``z_u`` ends at ``zu_end``."""
+        ns, nz, nf = self.ns, self.nz, self.nf
+        K = Y.shape[1] - self.rmax
+        W = _WMatrix(Y, self.r, K)
+        z = np.zeros((nz, K))
+        if ns:
+            z[:ns] = _Recursion(self.A_s, self.E_s @ W[:, :K - 1], np.zeros(ns))
+        if nz - ns:
+            F = -(self.A_u_inv @ (self.E_u @ W[:, :K - 1]))[:, ::-1]
+            z[ns:] = _Recursion(self.A_u_inv, F, zu_end)[:, ::-1]
+        dx = nf.P @ W[:self.rho] + nf.N @ (self.V @ z)
+        du = nf.Input(dx, W[self.rho:])
+        return z, dx, du
+
+
 def ComputeLinearDiscreteStableInverse(
     report: DiscreteZeroDynamicsReport,
     ref,
@@ -536,36 +582,18 @@ def ComputeLinearDiscreteStableInverse(
     _CheckReferenceStart(ref, lin, m)
     T, offset = report.sample_period, report.sample_offset
     rmax = max(r)
-    rho = nf.Xi.shape[0]
     k0, kf = _SampleBounds(ref, T, offset)
     k_lo = k0 - rmax  # w[k] = 0 (rest at the start) for k <= k_lo; w[k] = w_end for k >= kf
 
-    V, Vinv, A_s, A_u = report.split()
-    ns = A_s.shape[0]
-    nz = nf.A_zd.shape[0]
-    Ez = Vinv @ nf.E
-    E_s, E_u = Ez[:ns], Ez[ns:]
-    A_u_inv = np.linalg.inv(A_u) if nz - ns else np.zeros((0, 0))
-    dy_end = ref.yf - lin.y0
-    w_end = _WMatrix(np.repeat(dy_end[:, None], rmax + 1, axis=1), r, 1)[:, 0]
-    zs_end = np.linalg.solve(np.eye(ns) - A_s, E_s @ w_end) if ns else np.zeros(0)
-    zu_end = np.linalg.solve(np.eye(nz - ns) - A_u, E_u @ w_end) if nz - ns else np.zeros(0)
-    dx_end = nf.P @ w_end[:rho] + nf.N @ (V @ np.concatenate([zs_end, zu_end]))
-    du_end = nf.Input(dx_end[:, None], w_end[rho:, None])[:, 0]
+    solver = _LinearDiscreteSolver(report)
+    V, ns, nz, A_s = solver.V, solver.ns, solver.nz, solver.A_s
+    zs_end, zu_end, dx_end, du_end = solver.EndEquilibrium(ref.yf - lin.y0)
 
     def solve_on(k_a, k_b):
         K = k_b - k_a + 1
         ks = np.arange(k_a, k_b + rmax + 1)
         Y = ref.Derivatives(offset + ks.astype(float) * T, 0)[0] - lin.y0[:, None]
-        W = _WMatrix(Y, r, K)
-        z = np.zeros((nz, K))
-        if ns:
-            z[:ns] = _Recursion(A_s, E_s @ W[:, :K - 1], np.zeros(ns))
-        if nz - ns:
-            F = -(A_u_inv @ (E_u @ W[:, :K - 1]))[:, ::-1]
-            z[ns:] = _Recursion(A_u_inv, F, zu_end)[:, ::-1]
-        dx = nf.P @ W[:rho] + nf.N @ (V @ z)
-        du = nf.Input(dx, W[rho:])
+        z, dx, du = solver.Solve(Y, zu_end)
         return Y[:, :K], z, dx, du
 
     def decay(dx, du):
@@ -588,7 +616,7 @@ def ComputeLinearDiscreteStableInverse(
                 du = -np.linalg.solve(nf.beta, nf.L @ dx)
                 return max(np.max(np.abs(dx)) / sx, np.max(np.abs(du)) / su)
 
-            J = _PowerSamples(A_u_inv, z[ns:, k_lo - k_a], measure_a, 0.5 * tolerance)
+            J = _PowerSamples(solver.A_u_inv, z[ns:, k_lo - k_a], measure_a, 0.5 * tolerance)
             new_a = k_lo - J if J is not None else None
         if dev_b > tolerance and ns:
             Ns = nf.N @ V[:, :ns]
