@@ -16,6 +16,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_stableinv.inversion.analysis import SelectPorts
+from drake_stableinv.inversion.discrete_analysis import SetDiscreteStateVector
 
 __all__ = ["MakeFeedforwardDiagram", "SimulateDiagram", "SimulationLog", "MaxTrackingError"]
 
@@ -106,8 +107,8 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     start_time, end_time : float
         Simulated interval [s].
     initial_state : (n,) ndarray, optional
-        Continuous state of the subsystem ``plant_name`` at ``start_time`` (default: its default
-        context state).
+        Continuous state of the subsystem ``plant_name`` at ``start_time`` (its discrete state,
+        groups concatenated, for a discrete-time plant; default: its default context state).
     plant_name : str
         Name of the subsystem whose state ``initial_state`` sets.
     accuracy : float
@@ -143,8 +144,11 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     ctx = sim.get_mutable_context()
     ctx.SetTime(start_time)
     if initial_state is not None:
-        plant = diagram.GetSubsystemByName(plant_name)
-        plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(np.asarray(initial_state, float))
+        plant_context = diagram.GetSubsystemByName(plant_name).GetMyMutableContextFromRoot(ctx)
+        if plant_context.num_continuous_states() == 0 and plant_context.num_discrete_state_groups():
+            SetDiscreteStateVector(plant_context, initial_state)  # a discrete-time plant
+        else:
+            plant_context.SetContinuousState(np.asarray(initial_state, float))
     if integrator is not None:
         integ = ResetIntegratorFromFlags(sim, integrator, 0.01 if max_step is None else max_step)
     else:

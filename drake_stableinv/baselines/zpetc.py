@@ -167,11 +167,8 @@ def MakeZpetc(system: System, *, context: Context | None = None, input_port_inde
     nf = MakeDiscreteNormalForm(lin.A, lin.B, lin.C, lin.D)
     d = nf.relative_degree[0]
     b0 = float(nf.beta[0, 0])  # C A^(d-1) B (D for d = 0): the leading coefficient of B(z^-1)
-    zeros = InvariantZeros(lin.A, lin.B, lin.C, lin.D)
     n = lin.A.shape[0]
-    if zeros.size != n - d:
-        raise ValueError(f"expected {n - d} zeros for relative degree {d}, the pencil gave "
-                         f"{zeros.size}: {zeros}")
+    zeros = InvariantZeros(lin.A, lin.B, lin.C, lin.D, num_zeros=n - d)
     acceptable = zeros[np.abs(zeros) < acceptable_radius]
     bad = zeros[np.abs(zeros) >= acceptable_radius]
     b_u = np.real(np.poly(bad)) if bad.size else np.array([1.0])

@@ -150,12 +150,17 @@ def DiscretizeZeroOrderHold(A, B, sample_period: float):
     return F[:n, :n], F[:n, n:]
 
 
-def InvariantZeros(A, B, C, D=None) -> np.ndarray:
+def InvariantZeros(A, B, C, D=None, *, num_zeros: int | None = None) -> np.ndarray:
     """Invariant zeros of ``(A, B, C, D)``: the finite generalized eigenvalues of the Rosenbrock
     system pencil ``[[A, B], [C, D]] - z [[I, 0], [0, 0]]`` (QZ, ``scipy.linalg.eig``).
 
     An independent computation of the zeros (the normal form gives them as the eigenvalues of
-    ``A_zd``); the same for continuous and discrete time.
+    ``A_zd``); the same for continuous and discrete time.  The pencil's infinite eigenvalues of
+    a chain of length ``k`` (relative degree ``k``) are perturbed by round-off to finite values
+    of size about ``eps^(-1/k)``: when the number of finite zeros is known (``n - sum(r)`` for a
+    square system with vector relative degree ``r``), pass it as ``num_zeros`` and the
+    ``num_zeros`` eigenvalues of smallest modulus are returned; otherwise eigenvalues with
+    ``|beta| <= 1e-10 |alpha| / ||S||`` count as infinite.
 
     Parameters
     ----------
@@ -164,6 +169,8 @@ def InvariantZeros(A, B, C, D=None) -> np.ndarray:
     C : (m, n) array_like
     D : (m, m) array_like, optional
         Default zero.
+    num_zeros : int, optional
+        The number of finite zeros.
 
     Returns
     -------
@@ -180,9 +187,15 @@ def InvariantZeros(A, B, C, D=None) -> np.ndarray:
     E = np.zeros_like(S)
     E[:n, :n] = np.eye(n)
     alpha, beta = scipy.linalg.eig(S, E, right=False, homogeneous_eigvals=True)
-    scale = max(1.0, np.linalg.norm(S, 2))
-    finite = np.abs(beta) > 1e-10 * np.abs(alpha) / scale
-    z = (alpha[finite] / beta[finite]).astype(complex)
+    if num_zeros is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            size = np.where(np.abs(beta) > 0, np.abs(alpha) / np.abs(beta), np.inf)
+        keep = np.argsort(size, kind="stable")[:int(num_zeros)]
+        z = (alpha[keep] / beta[keep]).astype(complex)
+    else:
+        scale = max(1.0, np.linalg.norm(S, 2))
+        finite = np.abs(beta) > 1e-10 * np.abs(alpha) / scale
+        z = (alpha[finite] / beta[finite]).astype(complex)
     return z[np.lexsort((z.imag, z.real))]
 
 
