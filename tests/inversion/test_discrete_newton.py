@@ -70,7 +70,7 @@ def test_nonlinear_discrete_plant_tracks_every_sample_in_drake():
     assert u_b[0] == pytest.approx(np.sin(th), abs=1e-12)
 
 
-def test_small_moves_agree_with_the_linear_inverse_to_second_order():
+def test_small_moves_agree_with_the_linear_inverse():
     plant = EulerPendulum(h=0.05, b=0.5, c=-0.5, a=0.2)
     diffs = []
     for amp in (0.1, 0.05):
@@ -78,9 +78,9 @@ def test_small_moves_agree_with_the_linear_inverse_to_second_order():
         nonlinear = dsi.ComputeStableInverse(plant, ref)
         linear = dsi.ComputeStableInverse(plant, ref, method="linear", window=nonlinear.window)
         diffs.append(np.max(np.abs(nonlinear.u_samples - linear.u_samples)) / amp)
-    # the relative difference is O(amplitude) (the output's cubic term makes it O(amp^2))
-    assert diffs[0] / diffs[1] > 1.8
-    assert diffs[1] < 0.05
+    # the nonlinearities are odd (sin th, th^3): the relative difference is O(amplitude^2)
+    assert 3.6 < diffs[0] / diffs[1] < 4.4
+    assert diffs[1] < 2e-3
 
 
 def test_discrete_time_approximation_of_a_nonlinear_plant():
