@@ -14,17 +14,14 @@ from drake_stableinv.inversion.analysis import (
     ZeroDynamicsReport,
 )
 from drake_stableinv.inversion.api import METHODS, ComputeStableInverse
-from drake_stableinv.inversion.discrete import (
-    DISCRETE_METHODS,
-    DiscreteStableInverseResult,
-    SimulateHeldInput,
-)
+from drake_stableinv.inversion.discrete import DISCRETE_METHODS
 from drake_stableinv.inversion.discrete_analysis import (
     DiscreteZeroDynamicsReport,
     GetDiscreteStateVector,
     InvariantZeros,
     SetDiscreteStateVector,
 )
+from drake_stableinv.inversion.discrete_result import DiscreteStableInverseResult, SimulateHeldInput
 from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalModel
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation

@@ -33,7 +33,6 @@ from drake_stableinv.exceptions import (
 )
 from drake_stableinv.inversion.analysis import _ContextWithInputs
 from drake_stableinv.inversion.discrete import (
-    _BuildResult,
     _CheckEquilibrium,
     _CheckReferenceStart,
     _LinearDiscreteSolver,
@@ -45,6 +44,7 @@ from drake_stableinv.inversion.discrete_analysis import (
     DiscreteLinearization,
     DiscreteReportFromLinearization,
 )
+from drake_stableinv.inversion.discrete_result import _BuildResult
 
 __all__ = ["ComputeNewtonDiscreteStableInverse"]
 

@@ -12,8 +12,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 import drake_stableinv as dsi
-from drake_stableinv.inversion.discrete import DiscreteStableInverseResult, SimulateHeldInput
 from drake_stableinv.inversion.discrete_analysis import DiscretizeZeroOrderHold, InvariantZeros
+from drake_stableinv.inversion.discrete_result import DiscreteStableInverseResult, SimulateHeldInput
 from drake_stableinv.simulation import MakeFeedforwardDiagram, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal, SmoothPolynomial
 from tests.inversion.discrete_systems import RandomDiscreteLti, Recursion, TipPendulum
