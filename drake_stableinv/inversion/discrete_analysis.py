@@ -286,10 +286,14 @@ def _LinearizeDiscreteSystem(system, context, u_port, y_port):
         xu = InitializeAutoDiff(np.concatenate([x0, u0]))[:, 0]
         _SetDiscreteStateAutoDiff(ad_context, xu[:n])
         ad.get_input_port(u_port.get_index()).FixValue(ad_context, xu[n:])
-        values = ad.EvalUniquePeriodicDiscreteUpdate(ad_context)
+        try:
+            values = ad.EvalUniquePeriodicDiscreteUpdate(ad_context)
+            y = ad.get_output_port(y_port.get_index()).Eval(ad_context)
+        except RuntimeError as err:
+            raise ValueError(f"cannot evaluate the discrete update of {system.get_name()!r} in "
+                             f"AutoDiffXd: {err}") from err
         nxt = np.concatenate([values.get_vector(i).CopyToVector()
                               for i in range(values.num_groups())])
-        y = ad.get_output_port(y_port.get_index()).Eval(ad_context)
         J = _Gradient(nxt, n + m)
         A, B = J[:, :n], J[:, n:]
         Jy = _Gradient(y, n + m)
