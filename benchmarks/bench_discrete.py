@@ -9,8 +9,10 @@ controller holds the end).  On the same samples, the lifted inverse is what a us
 would write: the ``N x N`` lower-triangular Toeplitz matrix of the Markov parameters
 ``C A^(i-j-1) B`` (the plant at rest at ``t_a``) and ``numpy.linalg.lstsq(G, y_d)``.  Both inputs
 are replayed by the plant's own recursion from their start state and the largest output error at
-the samples is reported, with the peak input.  Times are the best of 3 (1 for a lifted solve over
-2 s, and in the ``--tiny`` smoke run).
+the samples is reported, with the peak input, the largest difference of the two inputs up to
+the hold (``|du| move``) and how far the lifted input ends from the rest input of the end
+(``lifted end``: the internal state is then not at rest, and diverges after the window).  Times
+are the best of 3 (1 for a lifted solve over 2 s, and in the ``--tiny`` smoke run).
 
 Run: ``python benchmarks/bench_discrete.py [--quick | --tiny] [--json PATH]``.
 """
@@ -97,7 +99,10 @@ def Measure(target_samples, repeats=3):
             "lifted_s": t_lifted, "lifted_over_ours": t_lifted / t_ours,
             "ours_max_error": err_ours, "lifted_max_error": err_lifted,
             "ours_peak_u": float(np.max(np.abs(ours.u_samples))),
-            "lifted_peak_u": float(np.max(np.abs(u_lifted)))}
+            "lifted_peak_u": float(np.max(np.abs(u_lifted))),
+            "u_difference_to_hold": float(np.max(np.abs(u_lifted - ours.u_samples[:, :-1])[
+                :, :-HOLD])),
+            "lifted_end_deviation": float(abs(u_lifted[0, -1] - ours.u_samples[0, -1]))}
 
 
 def _Exponent(rows, key):
@@ -116,11 +121,13 @@ def main():
     mode = "tiny" if args.tiny else "quick" if args.quick else "full"
     rows = [Measure(n, repeats=1 if mode == "tiny" else 3) for n in SIZES[mode]]
     print(f"{'N':>6} {'ours [s]':>9} {'lifted [s]':>11} {'lifted/ours':>12} {'ours err':>9} "
-          f"{'lifted err':>10} {'ours |u|':>9} {'lifted |u|':>10}")
+          f"{'lifted err':>10} {'ours |u|':>9} {'lifted |u|':>10} {'|du| move':>9} "
+          f"{'lifted end':>10}")
     for r in rows:
         print(f"{r['N']:>6d} {r['ours_s']:>9.4f} {r['lifted_s']:>11.4f} "
               f"{r['lifted_over_ours']:>12.1f} {r['ours_max_error']:>9.1e} "
-              f"{r['lifted_max_error']:>10.1e} {r['ours_peak_u']:>9.3g} {r['lifted_peak_u']:>10.3g}")
+              f"{r['lifted_max_error']:>10.1e} {r['ours_peak_u']:>9.3g} {r['lifted_peak_u']:>10.3g} "
+              f"{r['u_difference_to_hold']:>9.1e} {r['lifted_end_deviation']:>10.3g}")
     exponents = {"ours": _Exponent(rows, "ours_s"), "lifted": _Exponent(rows, "lifted_s")}
     print(f"scaling exponent (time ~ N^p): ours {exponents['ours']:.2f}, lifted "
           f"{exponents['lifted']:.2f}")

@@ -31,7 +31,9 @@ def test_tiny_benchmark_runs_both_inverses(tmp_path, monkeypatch, capsys):
         assert case["N"] >= 500
         assert case["ours_s"] > 0 and case["lifted_s"] > 0
         assert case["ours_max_error"] <= 1e-12  # exact at the samples
-        assert np.isfinite(case["lifted_max_error"]) and np.isfinite(case["lifted_peak_u"])
+        for key in ("lifted_max_error", "lifted_peak_u", "u_difference_to_hold",
+                    "lifted_end_deviation"):
+            assert np.isfinite(case[key]), key
         assert case["ours_peak_u"] < 2.0  # bounded, at rest after the move
     assert set(data["scaling_exponent"]) == {"ours", "lifted"}
     assert "lifted/ours" in capsys.readouterr().out
