@@ -1,0 +1,285 @@
+"""The CasADi peer of issue 17: the same minimum-energy exact-tracking program as
+:mod:`benchmarks.collocation`, posed with CasADi (SX expressions, exact Hessian) and solved by
+IPOPT with MUMPS, as a controls researcher would write it.
+
+On a window ``[t_a, t_b]`` with ``N`` uniform knots (thesis (OCP I) (3.23)-(3.24)):
+
+    minimize    sum_k w_k |u_k|^2 / (t_b - t_a)      (trapezoidal rule of int |u|^2 dt)
+    subject to  Hermite-Simpson collocation of xdot = f(x, u) between the knots (compressed form,
+                first-order-hold input, as Drake's DirectCollocation),
+                x(t_a) = x_eq,
+                C q_k = y_d(t_k)                      for every knot with t_k >= t_a + T_free.
+
+The plant's equations come from the plant itself: its ``MassMatrix(q)``, ``BiasTerm(q, v)`` and
+``InputMatrix()`` evaluated on Drake ``Expression`` s (the plants are scalar-generic) and
+translated to CasADi ``SX`` node by node (:func:`ToCasadi`), so that
+``xdot = [v; M(q)^-1 (B u - c(q, v))]`` is the plant's to round-off (checked by
+:func:`CheckDynamics`).  The solve time is that of a second call of the already built IPOPT
+solver from the same (rigid) initial guess: building the expressions, their derivatives and the
+solver (``setup_s``) is excluded, as a user solving the same problem repeatedly would amortize it.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.symbolic import Expression, MakeVectorVariable
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_stableinv.inversion.codegen import _Emit
+
+__all__ = ["CasadiAvailable", "CasadiResult", "SolveMinEnergyCasadi", "ToCasadi", "CheckDynamics"]
+
+
+def CasadiAvailable() -> bool:
+    """Whether the optional ``casadi`` package (the ``bench`` extra) is installed."""
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _CasadiMath:
+    """The ``math`` functions of a generated straight-line program, on CasADi SX."""
+
+    def __init__(self, ca):
+        self.sin, self.cos, self.tan = ca.sin, ca.cos, ca.tan
+        self.asin, self.acos, self.atan, self.atan2 = ca.asin, ca.acos, ca.atan, ca.atan2
+        self.exp, self.log, self.sqrt = ca.exp, ca.log, ca.sqrt
+        self.sinh, self.cosh, self.tanh = ca.sinh, ca.cosh, ca.tanh
+        self.pow = ca.power
+        self.ceil, self.floor = ca.ceil, ca.floor
+
+
+def ToCasadi(expressions, variables, symbols):
+    """Drake ``Expression`` s as CasADi ``SX``, common subexpressions shared.
+
+    Parameters
+    ----------
+    expressions : sequence of Expression or float
+    variables : sequence of pydrake.symbolic.Variable
+        The free variables of ``expressions``.
+    symbols : casadi.SX
+        Column of the same length: what each variable becomes.
+
+    Returns
+    -------
+    list of casadi.SX
+    """
+    import casadi as ca
+
+    from drake_stableinv.inversion.codegen import _ToScalar
+
+    index = {v.get_id(): i for i, v in enumerate(variables)}
+    lines, outs = _Emit([e if isinstance(e, Expression) else Expression(e) for e in expressions],
+                        index)
+    body = "\n".join(f"    {name} = {_ToScalar(code)}" for name, code in lines)
+    src = f"def _f(X):\n{body}\n    return [{', '.join(_ToScalar(o) for o in outs)}]\n"
+    namespace = {"math": _CasadiMath(ca), "abs": ca.fabs, "_fmin": ca.fmin, "_fmax": ca.fmax}
+    exec(compile(src, "<casadi program>", "exec"), namespace)  # noqa: S102
+    return namespace["_f"]([symbols[i] for i in range(symbols.shape[0])])
+
+
+def _Dynamics(plant):
+    """CasADi ``Function`` ``f(x, u) -> xdot`` of a mechanical plant (``[q, v]`` state)."""
+    import casadi as ca
+
+    nq = plant.num_positions()
+    sym = plant.ToSymbolic()
+    q, v = MakeVectorVariable(nq, "q"), MakeVectorVariable(nq, "v")
+    M = np.asarray(sym.MassMatrix(np.array([Expression(a) for a in q])), dtype=object)
+    c = np.asarray(sym.BiasTerm(np.array([Expression(a) for a in q]),
+                                np.array([Expression(a) for a in v])), dtype=object)
+    B = np.asarray(plant.InputMatrix(), dtype=float)
+    m = B.shape[1]
+    x = ca.SX.sym("x", 2 * nq)
+    u = ca.SX.sym("u", m)
+    vals = ToCasadi(list(M.ravel()) + list(c.ravel()), list(q) + list(v), x)
+    M_sx = ca.reshape(ca.vertcat(*vals[: nq * nq]), nq, nq).T  # row-major -> CasADi's columns
+    c_sx = ca.vertcat(*vals[nq * nq:])
+    acc = ca.solve(M_sx, ca.mtimes(ca.DM(B), u) - c_sx)
+    return ca.Function("f", [x, u], [ca.vertcat(x[nq:], acc)]), nq, m
+
+
+def CheckDynamics(plant, context, num_points: int = 20, seed: int = 0) -> float:
+    """Largest relative difference of the CasADi dynamics from the plant's own
+    (``EvalTimeDerivatives``) at random states and inputs near the context's state."""
+    f, nq, m = _Dynamics(plant)
+    rng = np.random.default_rng(seed)
+    ctx = context.Clone()
+    x0 = context.get_continuous_state_vector().CopyToVector()
+    worst = 0.0
+    for _ in range(num_points):
+        x = x0 + 0.3 * rng.standard_normal(2 * nq)
+        u = rng.standard_normal(m)
+        ctx.SetContinuousState(x)
+        plant.GetInputPort("u").FixValue(ctx, u)
+        ref = plant.EvalTimeDerivatives(ctx).CopyToVector()
+        ours = np.asarray(f(x, u)).ravel()
+        worst = max(worst, float(np.abs(ours - ref).max() / (1.0 + np.abs(ref).max())))
+    return worst
+
+
+@dataclass
+class CasadiResult:
+    """Solution of the CasADi program (duck-types the ``u_d`` / ``x_d`` of a stable inverse).
+
+    Attributes
+    ----------
+    num_knots : int
+    success : bool
+        IPOPT's ``success`` (``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``).
+    converged : bool
+        ``Solve_Succeeded``.
+    status : str
+    time_s, cpu_s : float
+        Wall and process CPU time of the timed (second) solve [s].
+    first_solve_s : float
+        The first solve [s] (IPOPT's own set-up on first use).
+    setup_s : float
+        Building the expressions, the NLP and the solver [s].
+    iterations : int
+    times : (N,) ndarray
+    x : (n, N) ndarray
+    u : (m, N) ndarray
+    u_d, x_d : PiecewisePolynomial
+        First-order-hold input, cubic-Hermite state (the knot derivatives from the dynamics).
+    max_output_residual : float
+    info : dict
+    """
+
+    num_knots: int
+    success: bool
+    converged: bool
+    status: str
+    time_s: float
+    cpu_s: float
+    first_solve_s: float
+    setup_s: float
+    iterations: int
+    times: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    u_d: PiecewisePolynomial
+    x_d: PiecewisePolynomial
+    max_output_residual: float
+    info: dict = field(default_factory=dict)
+
+
+def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_map,
+                         output_matrix=None, free_time=1.0, tolerance=1e-6,
+                         max_iterations=3000, time_limit=60.0) -> CasadiResult:
+    """Minimum-energy exact tracking of ``reference`` with CasADi + IPOPT (module docstring).
+
+    Parameters
+    ----------
+    plant : System
+        A mechanical plant (``num_positions``, ``MassMatrix``, ``BiasTerm``, ``InputMatrix``,
+        ``OutputMatrix``; state ``[q, v]``) that converts to ``Expression``.
+    context : Context
+        At the start equilibrium: its state is ``x(t_a)``.
+    reference : drake_stableinv.trajectories.Reference
+    window : (t_a, t_b)
+        [s].
+    num_knots : int
+        ``N >= 3``.
+    rest_map : (n_q, n_y) ndarray
+        ``q = rest_map @ y`` at rest (the rigid initial guess).
+    output_matrix : (n_y, n_q) ndarray, optional
+        ``C`` of ``y = C q``; default ``plant.OutputMatrix()``.
+    free_time : float
+        ``T_free`` [s]: no output constraint on ``[t_a, t_a + T_free)``.
+    tolerance : float
+        IPOPT's ``tol`` and ``constr_viol_tol``.
+    max_iterations : int
+    time_limit : float
+        IPOPT's ``max_wall_time`` [s].
+
+    Returns
+    -------
+    CasadiResult
+    """
+    import casadi as ca
+
+    if num_knots < 3:
+        raise ValueError(f"num_knots must be >= 3, got {num_knots}")
+    tic = time.perf_counter()
+    t_a, t_b = float(window[0]), float(window[1])
+    N = int(num_knots)
+    h = (t_b - t_a) / (N - 1)
+    times = t_a + h * np.arange(N)
+    f, nq, m = _Dynamics(plant)
+    n = 2 * nq
+    C = np.atleast_2d(plant.OutputMatrix() if output_matrix is None else output_matrix)
+    G = np.asarray(rest_map, dtype=float).reshape(nq, C.shape[0])
+    X = ca.SX.sym("X", n, N)
+    U = ca.SX.sym("U", m, N)
+    F = f.map(N)(X, U)
+    Xk, Xk1, Fk, Fk1 = X[:, :-1], X[:, 1:], F[:, :-1], F[:, 1:]
+    Xc = 0.5 * (Xk + Xk1) + (h / 8.0) * (Fk - Fk1)
+    Uc = 0.5 * (U[:, :-1] + U[:, 1:])
+    Fc = f.map(N - 1)(Xc, Uc)
+    defects = Xk1 - Xk - (h / 6.0) * (Fk + 4.0 * Fc + Fk1)
+    x_eq = context.get_continuous_state_vector().CopyToVector()
+    first = int(np.searchsorted(times, t_a + free_time - 1e-9 * h))
+    Y = reference.Derivatives(times, 1)
+    outputs = ca.mtimes(ca.DM(C), X[:nq, first:]) - ca.DM(Y[0][:, first:])
+    w = np.full(N, h)
+    w[0] = w[-1] = h / 2
+    w = w / (t_b - t_a)
+    cost = ca.sum2(ca.DM(w[None, :]) * ca.sum1(U * U))
+    g = ca.vertcat(ca.vec(defects), X[:, 0] - ca.DM(x_eq), ca.vec(outputs))
+    nlp = {"x": ca.vertcat(ca.vec(X), ca.vec(U)), "f": cost, "g": g}
+    solver = ca.nlpsol("solver", "ipopt", nlp, {
+        "ipopt.tol": tolerance, "ipopt.constr_viol_tol": tolerance,
+        "ipopt.max_iter": int(max_iterations), "ipopt.max_wall_time": float(time_limit),
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.linear_solver": "mumps"})
+    setup = time.perf_counter() - tic
+    x0 = np.concatenate([np.vstack([G @ Y[0], G @ Y[1]]).ravel(order="F"), np.zeros(m * N)])
+    zeros = np.zeros(g.shape[0])
+    tic = time.perf_counter()
+    solver(x0=x0, lbg=zeros, ubg=zeros)
+    first_solve = time.perf_counter() - tic
+    tic, cpu = time.perf_counter(), time.process_time()
+    sol = solver(x0=x0, lbg=zeros, ubg=zeros)
+    elapsed, cpu = time.perf_counter() - tic, time.process_time() - cpu
+    stats = solver.stats()
+    z = np.asarray(sol["x"]).ravel()
+    x = z[: n * N].reshape(N, n).T
+    u = z[n * N:].reshape(N, m).T
+    xdot = np.asarray(f.map(N)(x, u))
+    residual = float(np.abs(C @ x[:nq, first:] - Y[0][:, first:]).max())
+    status = str(stats.get("return_status"))
+    return CasadiResult(
+        num_knots=N, success=bool(stats.get("success")),
+        converged=status == "Solve_Succeeded", status=status, time_s=elapsed, cpu_s=cpu,
+        first_solve_s=first_solve, setup_s=setup, iterations=int(stats.get("iter_count", -1)),
+        times=times, x=x, u=u, u_d=PiecewisePolynomial.FirstOrderHold(times, u),
+        x_d=PiecewisePolynomial.CubicHermite(times, x, xdot),
+        max_output_residual=residual,
+        info={"num_vars": int(nlp["x"].shape[0]), "time_step": h,
+              "free_time": float(free_time) if first else 0.0,
+              "cost": float(sol["f"]), "n": n, "transcription": "hermite-simpson",
+              "expressions": "SX", "hessian": "exact"})
+
+
+if __name__ == "__main__":  # pragma: no cover - a quick look: the flexible joint at a few sizes
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent.parent))
+    from benchmarks.run import MakeRobot, Replay
+
+    robot = MakeRobot("flexible-joint")
+    r0 = __import__("drake_stableinv").ComputeStableInverse(
+        robot.plant, robot.reference, context=robot.context, output_port_index="y")
+    print("dynamics vs plant:", CheckDynamics(robot.plant, robot.context))
+    for N in (100, 400):
+        res = SolveMinEnergyCasadi(robot.plant, robot.context, robot.reference, r0.window, N,
+                                   rest_map=robot.rest_map)
+        err, _ = Replay(robot, res.u_d, res.x[:, 0], r0.window)
+        print(N, res.status, f"solve {res.time_s:.3f} s (first {res.first_solve_s:.3f}, setup "
+              f"{res.setup_s:.2f}) iterations {res.iterations} replay {err:.2e}"
+              f" {math.isfinite(err)}")
