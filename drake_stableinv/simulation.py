@@ -38,7 +38,7 @@ def MakeFeedforwardDiagram(plant, result, *, input_port=None, output_port=None, 
     Returns
     -------
     (diagram, loggers) : (Diagram, dict)
-        ``loggers`` maps ``"y"`` and ``"x"`` to ``VectorLogSink``s.
+        ``loggers`` maps ``"y"`` and ``"x"`` to ``VectorLogSink`` objects.
     """
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant)

@@ -48,8 +48,9 @@ SHORT = os.environ.get("STABLEINV_SHORT") == "1"
 
 
 def show(fig):
-    """Display a figure interactively; close it in the short (test) mode."""
-    plt.close(fig) if SHORT else plt.show()
+    """Display a figure (inline in Jupyter and in the rendered notebook; nothing under Agg)."""
+    plt.show()
+    plt.close(fig)
 
 
 # %% [markdown]

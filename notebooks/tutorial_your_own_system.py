@@ -146,4 +146,4 @@ ax[1].plot(tt, result.u_d.vector_values(np.clip(tt, *result.window))[0], label="
 ax[1].plot(t, np.clip(u_causal, -20, 20), ":", label="causal inverse (clipped)")
 ax[1].set_xlabel("t [s]")
 ax[1].legend()
-plt.close(fig) if SHORT else plt.show()
+plt.show()

@@ -6,7 +6,7 @@ The thesis minimizes ``sum |u_k|^2`` subject to the linearized, discretized dyna
 dense ``(n_1 m) x (n_0 m)`` matrix, i.e. ``O(N^3)`` work.  In the coordinates of
 :mod:`drake_stableinv.inversion.reference_dynamics` (where ``y == y_d`` holds by construction and the
 input is a function ``u_k = U(Y_k, z_k)`` of the internal state) one Gauss-Newton (SQP) iteration
-solves the same problem,
+solves the same problem::
 
     min  1/2 sum_k w_k |J_k dz_k + e_k|^2     s.t.   Dm_k dz_k + Dp_k dz_(k+1) = -D_k,
 
@@ -15,7 +15,7 @@ exactly by the null-space method, with the null space parameterized by the expon
 of the zero dynamics: with the boundary rows ``C_s`` (kernel: the unstable subspace at the start,
 (A.7)) and ``C_u`` (kernel: the stable subspace at the end, (A.9)) the square banded matrix
 ``S = [C_s; dD/dz; C_u]`` of the sweep (:mod:`drake_stableinv.inversion.sweep`) is factorized once,
-and every solution of the constraints is
+and every solution of the constraints is::
 
     dz = dz_p + Z zeta,     S dz_p = [0; -D; 0],     S Z = [I; 0; 0] (first n_s columns), [0; 0; I],
 
