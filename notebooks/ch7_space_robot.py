@@ -25,6 +25,7 @@
 # short mode of the tests (`STABLEINV_SHORT=1`) stops before the nonlinear inverse.
 
 # %%
+# %matplotlib inline
 import os
 
 import numpy as np

@@ -47,8 +47,13 @@ def test_api_pages_document_every_checked_public_name_once(pages):
     for key in CollectProblems():
         mod, qualname = key.split(":")
         top = qualname.split(".")[0]
-        if top.endswith("[None]"):
-            top = top[: -len("[None]")]  # a TemplateSystem: documented as itself (py:data)
+        if top.endswith("[None]"):  # a TemplateSystem: as itself (py:data) and its default
+            top = top[: -len("[None]")]  # instantiation (a class, with the docstring checked)
+            module = sys.modules[mod]
+            default = [n for n in apipages.PublicNames(module)
+                       if getattr(module, n) is getattr(module, top)[None]]
+            assert len(default) == 1, key
+            assert f"{mod}.{default[0]}" in documented, key
         assert f"{mod}.{top}" in documented, key
         assert f":: {mod}.{top}" in pages[mod], key  # on its own module's page
     # the walk agrees with the test's: every public module has a page, private ones do not
