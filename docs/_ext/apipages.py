@@ -207,11 +207,14 @@ def ModulePage(mod, canonical):
     name = mod.__name__
     parts = [_Title(f"``{name}``"), f".. automodule:: {name}\n   :no-members:\n"]
     rows, entries = [], []
+    children = _Children(mod)
     for attr in PublicNames(mod):
         obj = getattr(mod, attr, None)
         if obj is None:
             continue
         kind = _Kind(obj)
+        if kind == "module" and obj.__name__ in children:
+            continue  # listed under "Modules"
         if kind == "module":
             target = f":py:mod:`{attr} <{obj.__name__}>`"
             rows.append((target, _Summary(obj)))
@@ -221,8 +224,8 @@ def ModulePage(mod, canonical):
         ref = f"{name}.{attr}" if here else home
         role = {"class": "class", "exception": "exc", "function": "func"}.get(kind, "data")
         if ref is None:  # a foreign object (e.g. a Drake class) re-exported: no page of ours
-            rows.append((f"``{attr}``", "re-exported from ``"
-                         f"{getattr(obj, '__module__', '?')}``"))
+            home = getattr(obj, "__module__", None)
+            rows.append((f"``{attr}``", f"re-exported from ``{home}``" if home else "re-exported"))
             continue
         label = f":py:{role}:`{attr} <{ref}>`"
         summary = _Summary(obj)
@@ -238,7 +241,6 @@ def ModulePage(mod, canonical):
         for label, summary in rows:
             parts.append(f"   * - {label}\n     - {summary or ' '}")
         parts.append("")
-    children = _Children(mod)
     if children:
         parts.append(_Title("Modules", "-"))
         parts.append(".. toctree::\n   :maxdepth: 1\n")

@@ -72,18 +72,20 @@ def test_the_wheel_holds_the_package_and_its_metadata(wheel):
 
 def test_a_clean_venv_installs_the_wheel_and_runs_the_main_job(wheel, tmp_path):
     venv = tmp_path / "venv"
+    work = tmp_path / "empty"
+    work.mkdir()
+    # A user's shell: no PYTHONPATH into the checkout (pip would take the checkout's
+    # drake_stableinv.egg-info for an installed copy), the venv first on PATH.
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "STABLEINV_SHORT",
+                                                             "PYTHONHOME", "VIRTUAL_ENV")}
+    env.update(MPLBACKEND="Agg", PATH=f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}")
     base = getattr(sys, "_base_executable", sys.executable)  # the interpreter behind any venv
-    _Run([base, "-m", "venv", str(venv)], timeout=300)
+    _Run([base, "-m", "venv", str(venv)], cwd=work, env=env, timeout=300)
     cfg = (venv / "pyvenv.cfg").read_text(encoding="utf-8")
     assert "include-system-site-packages = false" in cfg
     python = venv / "bin" / "python"
     _Run([str(python), "-m", "pip", "install", "--disable-pip-version-check", str(wheel)],
-         timeout=1500)
-    work = tmp_path / "empty"
-    work.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "STABLEINV_SHORT",
-                                                             "PYTHONHOME", "VIRTUAL_ENV")}
-    env.update(MPLBACKEND="Agg", PATH=f"{venv / 'bin'}{os.pathsep}{env.get('PATH', '')}")
+         cwd=work, env=env, timeout=1500)
     where = _Run([str(python), "-c", "import sys, drake_stableinv; "
                   "print(drake_stableinv.__file__); print(sys.path)"],
                  cwd=work, env=env, timeout=300).splitlines()
