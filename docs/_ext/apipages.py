@@ -244,7 +244,7 @@ def ModulePage(mod, canonical):
     if children:
         parts.append(_Title("Modules", "-"))
         parts.append(".. toctree::\n   :maxdepth: 1\n")
-        parts.extend(f"   {child}" for child in children)
+        parts.extend(f"   {child.rsplit('.', 1)[1]} <{child}>" for child in children)
         parts.append("")
     if entries:
         parts.append(_Title("Reference", "-"))
@@ -278,9 +278,10 @@ def _Entry(mod, attr, obj, kind):
     if kind == "template":
         default = [n for n in PublicNames(mod) if getattr(mod, n, None) is obj[None]]
         what = f":py:class:`{default[0]}`" if default else f"``{attr}[None]``"
-        return (f".. py:data:: {full}\n\n   The scalar-type template (a pydrake ``TemplateSystem``) "
-                f"of {what}: ``{attr}[T]`` for ``T`` in ``float``, ``AutoDiffXd``, "
-                f"``Expression``; ``{attr}[None]`` is the ``float`` instantiation.\n")
+        return (f".. py:data:: {attr}\n   :module: {mod.__name__}\n\n"
+                f"   The scalar-type template (a pydrake ``TemplateSystem``) of {what}: "
+                f"``{attr}[T]`` for ``T`` in ``float``, ``AutoDiffXd``, ``Expression``; "
+                f"``{attr}[None]`` is the ``float`` instantiation.\n")
     if kind == "class" and _IsInstantiation(obj):
         # pydrake names an instantiation ``Name_𝓣float𝓤``: autodoc would call it an alias and
         # drop its docstring.  The docs process gives it its public name (a label only).
@@ -294,7 +295,7 @@ def _Entry(mod, attr, obj, kind):
     if kind == "function":
         return f".. autofunction:: {full}\n"
     text = repr(obj)
-    head = f".. py:data:: {full}\n"
+    head = f".. py:data:: {attr}\n   :module: {mod.__name__}\n"
     if len(text) > 200 or "\n" in text:
         head += f"   :type: {type(obj).__name__}\n"
     else:
@@ -391,11 +392,86 @@ def _PydrakeSystemDirective():
     return PydrakeSystem
 
 
+def Aliases(canonical):
+    """Every public name under which a documented object is reachable, mapped to its entry.
+
+    Parameters
+    ----------
+    canonical : dict
+        :func:`Canonical`'s map.
+
+    Returns
+    -------
+    dict
+        ``{"module.name": "home.module.name"}`` for every public name of every public module
+        (re-exports included), plus ``{"name": entry}`` for each short name that only one
+        documented object has.
+    """
+    out, short = {}, {}
+    for mod in PublicModules():
+        for name in PublicNames(mod):
+            obj = getattr(mod, name, None)
+            home = canonical.get(_Key(obj, name))
+            if home is not None:
+                out[f"{mod.__name__}.{name}"] = home
+    for home in set(out.values()):
+        short.setdefault(home.rsplit(".", 1)[1], set()).add(home)
+    out.update({name: next(iter(homes)) for name, homes in short.items() if len(homes) == 1})
+    return out
+
+
+_ALIASES = {}
+
+
+def ResolveAlias(target, module, aliases):
+    """The documented full name that a cross-reference ``target`` written in ``module`` means.
+
+    ``Foo`` in ``drake_stableinv.simulation`` means ``drake_stableinv.Foo`` if the package
+    re-exports it, else the one documented object named ``Foo``; ``Foo.Method`` maps ``Foo``.
+
+    Parameters
+    ----------
+    target : str
+    module : str or None
+    aliases : dict
+        :func:`Aliases`'s map.
+
+    Returns
+    -------
+    str or None
+    """
+    scopes = []
+    while module:
+        scopes.append(module)
+        module = module.rpartition(".")[0]
+    for scope in scopes + [""]:
+        full = f"{scope}.{target}" if scope else target
+        names = full.split(".")
+        for k in range(len(names), 0, -1):
+            head = ".".join(names[:k])
+            if head in aliases:
+                return ".".join([aliases[head]] + names[k:])
+    return None
+
+
+def _OnMissingReference(app, env, node, contnode):
+    if node.get("refdomain") != "py" or not _ALIASES:
+        return None
+    target = ResolveAlias(node["reftarget"], node.get("py:module"), _ALIASES)
+    if target is None or target == node["reftarget"]:
+        return None
+    return env.get_domain("py").resolve_xref(env, node.get("refdoc", ""), app.builder,
+                                             node["reftype"], target, node, contnode)
+
+
 def _OnBuilderInited(app):
     WritePages(app.srcdir)
+    _ALIASES.clear()
+    _ALIASES.update(Aliases(Canonical()))
 
 
 def setup(app):
     app.add_directive("pydrake_system", _PydrakeSystemDirective())
     app.connect("builder-inited", _OnBuilderInited)
+    app.connect("missing-reference", _OnMissingReference)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

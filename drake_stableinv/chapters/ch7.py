@@ -7,8 +7,9 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
    (:mod:`drake_stableinv.planning`); the thesis's ``p*``, ``tf*`` (7.64) and the sinusoid (7.70)
    are evaluated on the same model (Table 7.1 analog).
 2. The nonlinear stable inverse of the planned move on the *exact* zero-momentum reduction, in
-   the tip coordinates ``s = [y, q]`` (:class:`~drake_stableinv.robots.space_robot.
-   TipCoordinatePlant`), by :func:`drake_stableinv.ComputeStableInverse` (a registered nonlinear
+   the tip coordinates ``s = [y, q]``
+   (:class:`~drake_stableinv.robots.space_robot.TipCoordinatePlant`), by
+   :func:`drake_stableinv.ComputeStableInverse` (a registered nonlinear
    method: ``"sweep"``, else ``"min_energy"``).  The engine monitors the decoupling matrix
    (relative degree).  When the planned move has no inverse, the duration is continued with the
    same shape ``p`` to the shortest move that has one (``min_feasible_tf_minus_t0``, bracket

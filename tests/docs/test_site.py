@@ -242,6 +242,8 @@ def test_api_page_lists_ComputeStableInverse(browsed, tmp_path):
     target = "drake_stableinv.inversion.api.html#drake_stableinv.inversion.api.ComputeStableInverse"
     assert ["ComputeStableInverse", target] in out["links"], \
         [link for link in out["links"] if "Compute" in link[0]]
+    # the package docstring's :func:`ComputeStableInverse` (a re-export) links there too
+    assert ["ComputeStableInverse()", target] in out["links"]
     entry = _Probe(tmp_path, browsed / "api" / "generated" / "drake_stableinv.inversion.api.html")
     ids = dict(entry["ids"])
     sig = ids["drake_stableinv.inversion.api.ComputeStableInverse"]

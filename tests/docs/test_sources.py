@@ -36,8 +36,9 @@ def pages():
 
 def _Documented(page):
     """Full names with an object description on a page: ``auto*`` and ``py:data`` entries."""
-    return re.findall(r"^\.\. (?:autoclass|autofunction|autoexception|py:data):: ([\w.]+)",
-                      page, re.M)
+    auto = re.findall(r"^\.\. (?:autoclass|autofunction|autoexception):: ([\w.]+)", page, re.M)
+    data = re.findall(r"^\.\. py:data:: (\w+)\n   :module: ([\w.]+)$", page, re.M)
+    return auto + [f"{mod}.{name}" for name, mod in data]
 
 
 def test_api_pages_document_every_checked_public_name_once(pages):
@@ -55,7 +56,7 @@ def test_api_pages_document_every_checked_public_name_once(pages):
             assert len(default) == 1, key
             assert f"{mod}.{default[0]}" in documented, key
         assert f"{mod}.{top}" in documented, key
-        assert f":: {mod}.{top}" in pages[mod], key  # on its own module's page
+        assert f"{mod}.{top}" in _Documented(pages[mod]), key  # on its own module's page
     # the walk agrees with the test's: every public module has a page, private ones do not
     assert "drake_stableinv.inversion.api" in pages and "drake_stableinv.chapters.ch7" in pages
     assert not [m for m in pages if any(p.startswith("_") for p in m.split("."))]
@@ -68,7 +69,7 @@ def test_api_pages_document_every_checked_public_name_once(pages):
 
 def test_template_systems_are_documented_under_their_public_names(pages):
     page = pages["drake_stableinv.robots.flexible_joint"]
-    assert ".. py:data:: drake_stableinv.robots.flexible_joint.FlexibleJointPlant_" in page
+    assert "drake_stableinv.robots.flexible_joint.FlexibleJointPlant_" in _Documented(page)
     # the default instantiation as a class with its _construct signature (not "alias of")
     assert re.search(r"^\.\. autoclass:: drake_stableinv\.robots\.flexible_joint\."
                      r"FlexibleJointPlant\(params=FlexibleJointParams\(M=5\.0, ", page, re.M)
@@ -76,7 +77,8 @@ def test_template_systems_are_documented_under_their_public_names(pages):
 
 def test_data_reexported_from_private_modules_keep_their_comments(pages):
     page = pages["drake_stableinv.chapters.ch6"]
-    entry = page.split(".. py:data:: drake_stableinv.chapters.ch6.THESIS_GAINS\n", 1)[1]
+    entry = page.split(".. py:data:: THESIS_GAINS\n   :module: drake_stableinv.chapters.ch6\n",
+                       1)[1]
     assert entry.lstrip().startswith(":value: {'Kp': ((0.5, 0.0), (0.0, 0.375))")
     assert "The thesis's joint PD gains (6.70)" in entry.split(".. ", 1)[0]
     assert apipages.DataOrigin("drake_stableinv.chapters.ch6", "THESIS_GAINS") == \
@@ -178,3 +180,22 @@ def test_readme_headline_numbers_are_on_the_chapter_pages():
         missing = [n for n in numbers if not re.search(rf"(?<![\w.]){re.escape(n)}(?![\d])", text)]
         assert not missing, f"{page}: {missing} of the README's headline are not on the page"
         assert command.split()[-1] in text, f"{page} does not name the command {command}"
+
+
+def test_cross_references_to_reexported_names_resolve():
+    aliases = apipages.Aliases(apipages.Canonical())
+    api = "drake_stableinv.inversion.api.ComputeStableInverse"
+    result = "drake_stableinv.inversion.result.StableInverseResult"
+    assert apipages.ResolveAlias("drake_stableinv.ComputeStableInverse", None, aliases) == api
+    # written in the package's docstring, a module of it, or anywhere: the re-export, then the
+    # one object of that name; a member maps its class
+    assert apipages.ResolveAlias("ComputeStableInverse", "drake_stableinv", aliases) == api
+    assert apipages.ResolveAlias("StableInverseResult", "drake_stableinv.simulation",
+                                 aliases) == result
+    assert apipages.ResolveAlias("StableInverseResult.Metrics", "drake_stableinv.report",
+                                 aliases) == result + ".Metrics"
+    # a name several modules define (each chapter has a Run) is not guessed outside them
+    assert apipages.ResolveAlias("Run", "drake_stableinv.studies.cases", aliases) is None
+    assert apipages.ResolveAlias("Run", "drake_stableinv.chapters.ch6", aliases) == \
+        "drake_stableinv.chapters.ch6.Run"
+    assert apipages.ResolveAlias("NoSuchName", "drake_stableinv", aliases) is None
