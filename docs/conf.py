@@ -26,6 +26,7 @@ os.environ["PYTHONPATH"] = os.pathsep.join(
 
 def _ConvertNotebooks():
     """``notebooks/NAME.py`` -> ``docs/notebooks/NAME.ipynb`` (rewritten only when changed)."""
+    import apipages
     import jupytext
 
     out = DOCS / "notebooks"
@@ -38,9 +39,9 @@ def _ConvertNotebooks():
         dst = out / (src.stem + ".ipynb")
         wanted.add(dst.name)
         if not dst.exists() or dst.read_text(encoding="utf-8") != text:
-            dst.write_text(text, encoding="utf-8")
+            apipages.WriteAtomically(str(dst), text)
     for stale in {p.name for p in out.glob("*.ipynb")} - wanted:
-        (out / stale).unlink()
+        (out / stale).unlink(missing_ok=True)
 
 
 _ConvertNotebooks()

@@ -306,6 +306,27 @@ def _Entry(mod, attr, obj, kind):
     return head
 
 
+def WriteAtomically(path, text):
+    """Write ``text`` to ``path`` through a temporary file and a rename, so that a build running
+    at the same time (two test workers) reads either the old or the new file, never a part.
+
+    Parameters
+    ----------
+    path : str
+    text : str
+    """
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path), prefix=".tmp-", suffix=".part")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
 def WritePages(srcdir):
     """Write the API pages under ``srcdir/api/generated`` (only those whose text changed).
 
@@ -332,10 +353,13 @@ def WritePages(srcdir):
             with open(path, encoding="utf-8") as f:
                 old = f.read()
         if old != text:
-            with open(path, "w", encoding="utf-8") as f:
-                f.write(text)
+            WriteAtomically(path, text)
     for stale in set(os.listdir(out_dir)) - written:  # a module that was removed or renamed
-        os.remove(os.path.join(out_dir, stale))
+        if stale.endswith(".rst"):
+            try:
+                os.remove(os.path.join(out_dir, stale))
+            except FileNotFoundError:  # another build removed it
+                pass
     return sorted(n[:-4] for n in written)
 
 
