@@ -25,6 +25,7 @@ from pydrake.systems.framework import (
     Context,
     InputPortIndex,
     OutputPortIndex,
+    PortDataType,
     System,
 )
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
@@ -143,13 +144,33 @@ def _NotHyperbolic(where, bad, tail=""):
 
 
 def _ContextWithInputs(system, context):
-    """A copy of ``context`` (None: a default context) with every unset input port fixed to zero."""
+    """A copy of ``context`` (None: a default context) with every unset vector-valued input port
+    fixed to zero; abstract-valued ones (a MultibodyPlant's ``geometry_query``) are left alone."""
     context = system.CreateDefaultContext() if context is None else context.Clone()
     for i in range(system.num_input_ports()):
         port = system.get_input_port(i)
+        if port.get_data_type() != PortDataType.kVectorValued:
+            continue
         if not port.HasValue(context):
             port.FixValue(context, np.zeros(port.size()))
     return context
+
+
+def _UnconnectedPortError(system, err):
+    """A ``ValueError`` for a Drake evaluation error ``err`` that names an unconnected
+    abstract-valued input port of ``system`` (or None when ``err`` is about something else)."""
+    text = str(err)
+    for i in range(system.num_input_ports()):
+        port = system.get_input_port(i)
+        if port.get_data_type() == PortDataType.kVectorValued:
+            continue
+        if port.get_name() in text:
+            return ValueError(
+                f"evaluating system {system.get_name()!r} needs its abstract input port "
+                f"{port.get_name()!r}, which is not connected ({text.strip()}). Fix a value of "
+                "that port in the context, or invert the Diagram that connects it (e.g. a "
+                "MultibodyPlant with its SceneGraph)")
+    return None
 
 
 def _PrepareContext(system, context, u_port):
@@ -160,6 +181,8 @@ def _PrepareContext(system, context, u_port):
     x = context.get_continuous_state_vector().CopyToVector()
     if not np.all(np.isfinite(x)):
         raise ValueError("context: the state contains non-finite values")
+    if u_port.get_data_type() != PortDataType.kVectorValued:
+        raise ValueError(f"the inversion input {u_port.get_name()!r} must be vector-valued")
     u = u_port.Eval(context)
     if not np.all(np.isfinite(u)):
         raise ValueError("context: the input value contains non-finite values")
@@ -194,6 +217,9 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
             output_port_index=OutputPortIndex(y_port.get_index()),
         )
     except RuntimeError as err:
+        port_error = _UnconnectedPortError(system, err)
+        if port_error is not None:
+            raise port_error from err
         raise ValueError(
             f"cannot linearize system {system.get_name()!r}: {err}. The system must convert to "
             "AutoDiffXd (e.g. a TemplateSystem plant) and be continuous-time"

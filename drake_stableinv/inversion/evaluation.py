@@ -78,9 +78,8 @@ class DrakeEvaluator:
         self._u_index = u_port.get_index()
         self._y_index = y_port.get_index()
         self.context = _ContextWithInputs(system, context)
-        port = system.get_input_port(self._u_index)
-        # one fixed value, updated in place (FixValue per sample would allocate each time)
-        self._u_value = port.FixValue(self.context, port.Eval(self.context))
+        self._u_port = system.get_input_port(self._u_index)
+        self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
         self._xdot = system.AllocateTimeDerivatives()
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
@@ -88,7 +87,9 @@ class DrakeEvaluator:
     def _SetSample(self, x, u):
         """The evaluator's context at the state ``x (n,)`` and inversion input ``u (m,)``."""
         self.context.SetContinuousState(x)  # invalidates the state-dependent caches
-        self._u_value.GetMutableData().get_mutable_value().SetFromVector(u)
+        # A fresh fixed value per sample: an edit of the held value in place is not seen by
+        # systems that cache what depends on their input (MultibodyPlant).
+        self._u_port.FixValue(self.context, u)
         return self.context
 
     def PerSampleDerivatives(self, x, u):
@@ -431,8 +432,7 @@ class _SystemLinearizer:
         self._ctx_ad = self._ad.CreateDefaultContext()
         self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
         self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
-        port = self._ad.get_input_port(self._u_index)
-        self._u_ad = port.FixValue(self._ctx_ad, port.Eval(self._ctx_ad))
+        self._u_port_ad = self._ad.get_input_port(self._u_index)
         self._xdot_ad = self._ad.AllocateTimeDerivatives()
 
     def _Compile(self):
@@ -532,7 +532,7 @@ class _SystemLinearizer:
         nd = n + m if with_x else m
         off = n if with_x else 0
         ctx = self._ctx_ad
-        u_value = self._u_ad.GetMutableData().get_mutable_value()
+        port = self._u_port_ad
         gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
         gu = np.eye(m, nd, off)
         # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
@@ -544,7 +544,7 @@ class _SystemLinearizer:
         out = np.empty((K, n), dtype=object)
         for k in range(K):
             ctx.SetContinuousState(X[k])
-            u_value.SetFromVector(U[k])
+            port.FixValue(ctx, U[k])  # a fresh value: never an edit in place (caching systems)
             self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
             out[k] = self._xdot_ad.CopyToVector()
         flat = out.reshape(-1, 1)
