@@ -11,6 +11,7 @@ __all__ = [
     "PreviewWindowError",
     "ConvergenceError",
     "SolverUnavailableError",
+    "ReferenceSmoothnessError",
 ]
 
 
@@ -118,3 +119,34 @@ class ConvergenceError(StableInversionError):
 
 class SolverUnavailableError(StableInversionError):
     """A requested optimization solver (SNOPT, IPOPT) is not available in this Drake build."""
+
+
+class ReferenceSmoothnessError(StableInversionError, ValueError):
+    """The reference ``y_d`` cannot be tracked exactly: one of its derivatives of order below the
+    relative degree jumps at a break (or does not vanish at an end of the move).
+
+    Also a ``ValueError``: it is a fault of the argument ``y_d``.
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    time : float
+        The break [s].
+    order : int
+        The order ``k`` of the derivative ``y_d^(k)`` that jumps.
+    jump : float
+        ``max |y_d^(k)(t+) - y_d^(k)(t-)|`` over the outputs (units of ``y`` / s^k).
+
+    Attributes
+    ----------
+    time : float
+    order : int
+    jump : float
+    """
+
+    def __init__(self, message, time=None, order=None, jump=None):
+        super().__init__(message)
+        self.time = time
+        self.order = order
+        self.jump = jump

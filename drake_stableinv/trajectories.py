@@ -12,8 +12,13 @@ Profiles (``tau = (t - t0) / (tf - t0)``):
   (``drake_stableinv.robots.flexible_joint.ThesisReference``).  It is only C^2 at ``t0`` and
   ``tf`` (the jerk jumps).
 - :class:`Quintic`: ``y0 + (yf - y0) (10 tau^3 - 15 tau^4 + 6 tau^5)``.
-- :class:`TrajectoryReference`: any pydrake ``Trajectory`` (e.g. a ``PiecewisePolynomial``), held
-  constant outside its time range.
+- :class:`TrajectoryReference`: any pydrake ``Trajectory`` with derivatives (e.g. a
+  ``PiecewisePolynomial``), held constant outside its time range.
+- :func:`SmoothReference`: a rest-to-rest interpolating spline of waypoints or samples
+  (:class:`SplineReference`), smooth to the order a relative degree needs.
+
+:func:`CheckReferenceSmoothness` checks a reference against a relative degree: at rest at both
+ends, and no jump below the relative degree at any break (``ReferenceSmoothnessError``).
 
 :func:`MakeReferenceDerivativeTrajectory` samples a reference and its derivatives into a
 ``PiecewisePolynomial`` (for a ``TrajectorySource`` feeding a controller).
@@ -22,7 +27,12 @@ Profiles (``tau = (t - t0) / (tf - t0)``):
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.trajectories import PiecewisePolynomial, Trajectory
+from pydrake.trajectories import (
+    BsplineTrajectory,
+    PiecewisePolynomial,
+    PiecewiseTrajectory,
+    Trajectory,
+)
 
 __all__ = [
     "Reference",
@@ -30,6 +40,9 @@ __all__ = [
     "Quintic",
     "SmoothPolynomial",
     "TrajectoryReference",
+    "SplineReference",
+    "SmoothReference",
+    "CheckReferenceSmoothness",
     "AsReference",
     "ReferenceFromSpec",
     "PROFILES",
@@ -302,12 +315,25 @@ class TrajectoryReference(Reference):
 
     The trajectory's time range is the move ``[t0, tf]``; before and after it the reference is
     held at its end values.  Its derivatives up to the order needed must vanish at both ends
-    (checked by :func:`drake_stableinv.ComputeStableInverse`).
+    and be continuous at its breaks below the relative degree (checked by
+    :func:`drake_stableinv.ComputeStableInverse` with :func:`CheckReferenceSmoothness`).
+
+    Derivatives come from the trajectory itself: ``MakeDerivative`` for a
+    ``PiecewisePolynomial`` (vectorized), ``EvalDerivative`` for any other trajectory with
+    ``has_derivative()``.  A trajectory without derivatives (a ``FunctionHandleTrajectory``
+    without ``set_derivative``) is refused with a ``ValueError`` when a derivative is first
+    needed (Drake itself would abort the process).
 
     Parameters
     ----------
     trajectory : pydrake.trajectories.Trajectory
-        E.g. a ``PiecewisePolynomial`` with ``cols() == 1``.
+        E.g. a ``PiecewisePolynomial``, ``BsplineTrajectory``, ``CompositeTrajectory`` or a
+        ``FunctionHandleTrajectory`` with ``set_derivative``; ``cols() == 1``.
+
+    Raises
+    ------
+    ValueError
+        Not a column vector, or an empty time range.
     """
 
     profile = "trajectory"
@@ -323,21 +349,27 @@ class TrajectoryReference(Reference):
         self.y0 = np.asarray(trajectory.value(self.t0), dtype=float).reshape(-1)
         self.yf = np.asarray(trajectory.value(self.tf), dtype=float).reshape(-1)
         self._derivs = [trajectory]
-        if isinstance(trajectory, PiecewisePolynomial):
+        self._is_pp = isinstance(trajectory, PiecewisePolynomial)
+        if self._is_pp:
             self.polynomial_degree = max(
                 trajectory.getSegmentPolynomialDegree(i)
                 for i in range(trajectory.get_number_of_segments())
             )
-            self._breaks = np.asarray(trajectory.get_segment_times())
-        else:
-            self._breaks = np.array([self.t0, self.tf])
+        self._breaks = _TrajectoryBreaks(trajectory, self.t0, self.tf)
 
     def breaks(self):
-        """Times [s] where the reference may lose smoothness (the segment times of a
-        ``PiecewisePolynomial``, else ``t0`` and ``tf``)."""
+        """Times [s] where the reference may lose smoothness: the segment times of a
+        ``PiecewiseTrajectory`` (``PiecewisePolynomial``, ``CompositeTrajectory``), the distinct
+        knots of a ``BsplineTrajectory``, else ``t0`` and ``tf``."""
         return self._breaks
 
     def _derivative(self, k):
+        if k > 0 and not self.trajectory.has_derivative():
+            raise ValueError(
+                f"y_d is a {type(self.trajectory).__name__} without derivatives (has_derivative() "
+                f"is False), but stable inversion needs y_d^({k}). Give it derivatives (e.g. "
+                "FunctionHandleTrajectory.set_derivative), or use a PiecewisePolynomial or "
+                "drake_stableinv.trajectories.SmoothReference")
         while len(self._derivs) <= k:
             self._derivs.append(self.trajectory.MakeDerivative(len(self._derivs)))
         return self._derivs[k]
@@ -345,12 +377,211 @@ class TrajectoryReference(Reference):
     def _inner_derivatives(self, t, order):
         out = np.empty((order + 1, self.num_outputs, t.size))
         for k in range(order + 1):
-            traj = self._derivative(k)
-            if hasattr(traj, "vector_values"):
-                out[k] = traj.vector_values(t)
-            else:
-                out[k] = np.column_stack([traj.value(ti).reshape(-1) for ti in t])
+            if k == 0 or self._is_pp:
+                out[k] = self._derivative(k).vector_values(t)
+                continue
+            self._derivative(k)  # the has_derivative() check
+            try:
+                out[k] = np.column_stack([
+                    np.asarray(self.trajectory.EvalDerivative(ti, k), dtype=float).reshape(-1)
+                    for ti in t])
+            except (RuntimeError, ValueError, TypeError, ArithmeticError) as err:
+                raise ValueError(
+                    f"y_d: its derivative of order {k} cannot be evaluated ({err}); stable "
+                    f"inversion needs the derivatives up to the relative degree") from err
         return out
+
+
+def _TrajectoryBreaks(trajectory, t0, tf):
+    """The possible breaks of a Drake trajectory in ``[t0, tf]`` (both ends included)."""
+    if isinstance(trajectory, PiecewiseTrajectory):
+        times = np.asarray(trajectory.get_segment_times(), dtype=float)
+    elif isinstance(trajectory, BsplineTrajectory):
+        times = np.asarray(trajectory.basis().knots(), dtype=float)
+    else:
+        times = np.zeros(0)
+    times = times[(times > t0) & (times < tf)]
+    return np.unique(np.concatenate([[t0], times, [tf]]))
+
+
+def _LeftEpsilon(ref, t):
+    """The offset [s] before a break ``t`` at which the left limits of ``ref`` are evaluated
+    (``1e-11`` relative: the error of the limit is that times the next derivative)."""
+    return 1e-11 * max(1.0, abs(t), ref.tf - ref.t0)
+
+
+def CheckReferenceSmoothness(ref: Reference, order: int, rtol: float = 1e-6) -> None:
+    """Check that ``ref`` can be tracked exactly by a system of relative degree ``order``.
+
+    Exact tracking needs ``xi_d = (y_d, .., y_d^(r - 1))`` continuous: the derivatives of orders
+    ``1 .. r - 1`` must vanish at both ends ``t0``, ``tf`` of the move (a rest-to-rest move) and
+    the derivatives of orders ``0 .. r - 1`` must be continuous at every interior break
+    (:meth:`Reference.breaks`).  ``y_d^(r)`` may jump at a break (the inverse input jumps there;
+    the inverses evaluate both one-sided limits).
+
+    Parameters
+    ----------
+    ref : Reference
+    order : int
+        The relative degree ``r`` (the largest one of a vector relative degree), ``>= 1``.
+    rtol : float
+        A jump counts when it exceeds ``rtol`` times the scale of that derivative, ``max(|y_d^(k)|
+        over the move, amp / T^k)`` (``amp = max(|yf - y0|, |y0|, 1)``, ``T = tf - t0``); the end
+        values of orders ``1 .. r - 1`` when they exceed ``1e-9 amp / T^k``.
+
+    Raises
+    ------
+    ReferenceSmoothnessError
+        A derivative that does not vanish at an end, or that jumps at an interior break (with the
+        ``time``, the ``order`` and the ``jump``); also a ``ValueError``.
+    ValueError
+        Non-finite values or derivatives, or a trajectory without derivatives.
+    """
+    from drake_stableinv.exceptions import ReferenceSmoothnessError
+
+    order = int(order)
+    T = ref.tf - ref.t0
+    amp = max(float(np.max(np.abs(ref.yf - ref.y0))), float(np.max(np.abs(ref.y0))), 1.0)
+    ends = ref._inner_derivatives(np.array([ref.t0, ref.tf]), order)
+    for col, label, t in ((0, "t0", ref.t0), (1, "tf", ref.tf)):
+        for k in range(1, order):
+            val = float(np.max(np.abs(ends[k, :, col])))
+            if val > 1e-9 * amp / T**k:
+                raise ReferenceSmoothnessError(
+                    f"y_d must be at rest at both ends of its time range: |y_d^({k})({label})| = "
+                    f"{val:.3g}. Stable inversion with relative degree {order} needs y_d and its "
+                    f"first {order - 1} derivatives to be continuous and at rest outside "
+                    "[t0, tf] (a rest-to-rest move; drake_stableinv.trajectories.SmoothReference "
+                    "makes one from waypoints or samples)", time=t, order=k, jump=val)
+    grid = np.linspace(ref.t0, ref.tf, 257)
+    values = ref.Derivatives(grid, order)
+    if not np.all(np.isfinite(values)):
+        raise ValueError("y_d has non-finite values or derivatives")
+    inner = [float(b) for b in np.unique(ref.breaks()) if ref.t0 < b < ref.tf]
+    if not inner:
+        return
+    scale = [max(float(np.max(np.abs(values[k]))), amp / T**k) for k in range(order)]
+    scale[0] = amp
+    times = np.array(inner)
+    eps = np.array([_LeftEpsilon(ref, t) for t in inner])
+    right = ref.Derivatives(times, order - 1)
+    left = ref.Derivatives(times - eps, order - 1)
+    jumps = np.abs(right - left).max(axis=1)  # (order, breaks)
+    for j, t in enumerate(inner):  # the earliest break first, the lowest order first
+        for k in range(order):
+            if jumps[k, j] > rtol * scale[k]:
+                raise ReferenceSmoothnessError(
+                    f"y_d^({k}) jumps by {jumps[k, j]:.3g} at the break t = {t:.9g} s: exact "
+                    f"tracking needs y_d and its derivatives below the relative degree {order} to "
+                    f"be continuous (only y_d^({order}) may jump). Use a reference of class "
+                    f"C^{order - 1} (e.g. drake_stableinv.trajectories.SmoothReference of the "
+                    "samples, or a PiecewisePolynomial spline of degree >= "
+                    f"{order})", time=t, order=k, jump=float(jumps[k, j]))
+
+
+def _EndJumps(ref, relative_degree):
+    """``(at_t0, at_tf)``: whether some ``y_d,i^(r_i)`` jumps at the start / end of the move (it is
+    zero outside it), beyond ``1e-9 amp / T^r_i``."""
+    r = [int(k) for k in relative_degree]
+    T = ref.tf - ref.t0
+    amp = max(float(np.max(np.abs(ref.yf - ref.y0))), float(np.max(np.abs(ref.y0))), 1.0)
+    ends = ref._inner_derivatives(np.array([ref.t0, ref.tf - _LeftEpsilon(ref, ref.tf)]), max(r))
+    out = []
+    for col in (0, 1):
+        out.append(any(abs(float(ends[ri, i, col])) > 1e-9 * amp / T**ri for i, ri in enumerate(r)))
+    return tuple(out)
+
+
+class SplineReference(Reference):
+    """A rest-to-rest interpolating spline of odd degree (made by :func:`SmoothReference`).
+
+    Parameters
+    ----------
+    spline : scipy.interpolate.BSpline
+        Vector valued ``(m,)``, on ``[t0, tf]`` (its first and last knots).
+    y0, yf : (m,) ndarray
+        Its values at ``t0`` and ``tf``.
+
+    Attributes
+    ----------
+    spline : scipy.interpolate.BSpline
+    degree : int
+        The spline's degree ``k`` (derivatives up to ``k - 1`` are continuous).
+    """
+
+    profile = "spline"
+
+    def __init__(self, spline, y0, yf):
+        self.spline = spline
+        self.degree = int(spline.k)
+        self.polynomial_degree = self.degree
+        knots = np.asarray(spline.t, dtype=float)
+        self.t0, self.tf, self.y0, self.yf = _check_move(knots[0], knots[-1], y0, yf)
+        self._breaks = np.unique(knots)
+
+    def breaks(self):
+        """The distinct knots [s] (``y_d^(degree)`` jumps there)."""
+        return self._breaks
+
+    def _inner_derivatives(self, t, order):
+        out = np.zeros((order + 1, self.num_outputs, t.size))
+        for k in range(min(order, self.degree) + 1):
+            out[k] = np.asarray(self.spline(t, nu=k), dtype=float).reshape(t.size, -1).T
+        return out
+
+
+def SmoothReference(times, values, order: int = 2, degree: int | None = None) -> SplineReference:
+    """A smooth rest-to-rest reference through waypoints or samples, for relative degree ``order``.
+
+    The interpolating spline of odd degree ``k`` (default ``max(3, 2 order - 1)``) through
+    ``(times[j], values[:, j])`` whose derivatives of orders ``1 .. (k - 1) / 2`` vanish at the
+    first and last time (so that ``y_d^(1..order-1)`` are zero there, a rest-to-rest move) and
+    whose derivatives up to ``k - 1 >= order - 1`` are continuous at the samples: the inverse is
+    exact, and ``u_d`` is continuous inside the move when ``k > order``.  Built with
+    ``scipy.interpolate.make_interp_spline``.
+
+    Parameters
+    ----------
+    times : (N,) array_like
+        Strictly increasing sample times [s], ``N >= 2``; the move is ``[times[0], times[-1]]``.
+    values : (N,) or (m, N) array_like
+        The output at the sample times (the first and last are the rest values).
+    order : int
+        The relative degree ``r`` the reference must serve (``>= 1``).
+    degree : int, optional
+        The spline degree: odd, ``>= 2 order - 1`` (default ``max(3, 2 order - 1)``).
+
+    Returns
+    -------
+    SplineReference
+
+    Raises
+    ------
+    ValueError
+        Non-increasing or non-finite times, values of the wrong shape, too few samples for the
+        degree, an even or too small degree.
+    """
+    import scipy.interpolate
+
+    t = np.asarray(times, dtype=float).reshape(-1)
+    y = np.asarray(values, dtype=float)
+    y = y.reshape(1, -1) if y.ndim == 1 else y
+    if y.ndim != 2 or y.shape[1] != t.size:
+        raise ValueError(f"values must be (N,) or (m, N) with N = {t.size} samples, got "
+                         f"{np.shape(values)}")
+    if t.size < 2 or not (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)):
+        raise ValueError("times must be finite and strictly increasing, with at least 2 samples")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("values must be finite")
+    order = int(order)
+    if order < 1:
+        raise ValueError(f"order must be >= 1, got {order}")
+    k = max(3, 2 * order - 1) if degree is None else int(degree)
+    if k % 2 == 0 or k < 2 * order - 1:
+        raise ValueError(f"degree must be odd and >= 2 order - 1 = {2 * order - 1}, got {k}")
+    rest = [(j, np.zeros(y.shape[0])) for j in range(1, (k - 1) // 2 + 1)]
+    spline = scipy.interpolate.make_interp_spline(t, y.T, k=k, bc_type=(rest, rest))
+    return SplineReference(spline, y[:, 0], y[:, -1])
 
 
 PROFILES = {"cycloidal": Cycloidal, "quintic": Quintic}

@@ -24,29 +24,17 @@ import scipy.signal
 from drake_stableinv.exceptions import PreviewWindowError
 from drake_stableinv.inversion.analysis import ZeroDynamicsReport, _NotHyperbolic
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
+from drake_stableinv.trajectories import CheckReferenceSmoothness, _EndJumps, _LeftEpsilon
 
 __all__ = ["ComputeLinearStableInverse"]
 
 
 def _CheckRestToRest(ref, max_order: int):
-    """``ValueError`` unless ``y_d^(k)``, ``1 <= k < max_order``, vanishes at ``t0`` and ``tf`` (a
-    rest-to-rest move with continuous ``xi_d``; ``y_d^(max_order)`` may jump) and ``y_d`` is finite."""
-    T = ref.tf - ref.t0
-    amp = max(float(np.max(np.abs(ref.yf - ref.y0))), float(np.max(np.abs(ref.y0))), 1.0)
-    ends = ref._inner_derivatives(np.array([ref.t0, ref.tf]), max_order)
-    for col, label in ((0, "t0"), (1, "tf")):
-        for k in range(1, max_order):
-            val = float(np.max(np.abs(ends[k, :, col])))
-            if val > 1e-9 * amp / T**k:
-                raise ValueError(
-                    f"y_d must be at rest at both ends of its time range: |y_d^({k})({label})| = "
-                    f"{val:.3g}. Stable inversion with relative degree {max_order} needs y_d and its "
-                    f"first {max_order - 1} derivatives to be continuous and at rest outside "
-                    "[t0, tf] (a rest-to-rest move)"
-                )
-    values = ref.Derivatives(np.linspace(ref.t0, ref.tf, 64), max_order)
-    if not np.all(np.isfinite(values)):
-        raise ValueError("y_d has non-finite values or derivatives")
+    """``ReferenceSmoothnessError`` (a ``ValueError``) unless ``y_d^(k)``, ``1 <= k < max_order``,
+    vanishes at ``t0`` and ``tf`` and ``y_d^(k)``, ``k < max_order``, is continuous at every break (a
+    rest-to-rest move with continuous ``xi_d``; ``y_d^(max_order)`` may jump), ``ValueError``
+    unless ``y_d`` is finite (:func:`drake_stableinv.trajectories.CheckReferenceSmoothness`)."""
+    CheckReferenceSmoothness(ref, max_order)
 
 
 def _MakeTimeGrid(window, breaks, time_step):
@@ -246,6 +234,12 @@ def ComputeLinearStableInverse(
         time_step = min(0.02 / max(speeds), (ref.tf - ref.t0) / 200.0)
     if not (np.isfinite(time_step) and time_step > 0):
         raise ValueError(f"time_step must be positive, got {time_step}")
+    if not user_window:
+        # u_d jumps at an end of the move without preview there: one step at rest beyond it, so
+        # that the value held outside the window is the equilibrium input, not the limit inside
+        jump_0, jump_f = _EndJumps(ref, r)
+        t_a = ref.t0 - time_step if T_pre == 0 and jump_0 else t_a
+        t_b = ref.tf + time_step if T_post == 0 and jump_f else t_b
     p = taylor_degree
     if p is None:
         p = ref.polynomial_degree if ref.polynomial_degree is not None else 5
@@ -372,13 +366,23 @@ def ComputeLinearStableInverse(
     xdot_r = A @ dx + B @ du
     udot_r = np.linalg.solve(nf.beta, W[1, rho:, :] - nf.L @ xdot_r) if p >= 1 else 0 * du
     W_left = np.concatenate([W[:, :, :1], _Taylor(W[:, :, :-1], hs)], axis=2)
-    xdot_l = xdot_r
+    # At the end node of each smooth segment the left limits: x is continuous there, but
+    # y_d^(r) (so u and xdot) may jump at a break; the left segment ends on its own limit.
+    ends = np.asarray(seg[1:], dtype=int)
+    t_left = times[ends] - np.array([_LeftEpsilon(ref, t) for t in times[ends]])
+    W_left[:, :, ends] = _WData(ref, t_left, r, p, lin.y0)
+    u_l = u.copy()
+    u_l[:, ends] = lin.u0[:, None] + nf.Input(dx[:, ends], W_left[0, rho:][:, ends])
+    xdot_l = xdot_r.copy()
+    xdot_l[:, ends] = A @ dx[:, ends] + B @ (u_l[:, ends] - lin.u0[:, None])
     udot_l = np.linalg.solve(nf.beta, W_left[1, rho:, :] - nf.L @ xdot_l) if p >= 1 else 0 * du
     segs_x, segs_u = [], []
     for a, b in zip(seg[:-1], seg[1:], strict=True):
         sl = slice(a, b + 1)
         segs_x.append((times[sl], x[:, sl], xdot_l[:, sl], xdot_r[:, sl]))
-        segs_u.append((times[sl], u[:, sl], udot_l[:, sl], udot_r[:, sl]))
+        u_seg = u[:, sl].copy()
+        u_seg[:, -1] = u_l[:, b]
+        segs_u.append((times[sl], u_seg, udot_l[:, sl], udot_r[:, sl]))
     x_d = _HermiteFromSamples(segs_x)
     u_d = _HermiteFromSamples(segs_u)
 
