@@ -12,6 +12,7 @@ robots are in :mod:`drake_stableinv.robots`, the tracking controllers in
 from drake_stableinv import trajectories
 from drake_stableinv.exceptions import (
     ConvergenceError,
+    CoordinateChartError,
     NotHyperbolicError,
     PreviewWindowError,
     ReferenceSmoothnessError,
@@ -41,6 +42,7 @@ __all__ = [
     "SimulateDiagram",
     "MaxTrackingError",
     "ConvergenceError",
+    "CoordinateChartError",
     "NotHyperbolicError",
     "PreviewWindowError",
     "ReferenceSmoothnessError",

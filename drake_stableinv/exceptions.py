@@ -12,6 +12,7 @@ __all__ = [
     "ConvergenceError",
     "SolverUnavailableError",
     "ReferenceSmoothnessError",
+    "CoordinateChartError",
 ]
 
 
@@ -150,3 +151,29 @@ class ReferenceSmoothnessError(StableInversionError, ValueError):
         self.time = time
         self.order = order
         self.jump = jump
+
+
+class CoordinateChartError(StableInversionError):
+    """The normal-form coordinates ``(xi, z)`` of a nonlinear output do not parameterize the state
+    along the move: the map ``x = X(xi, z)`` is not a local diffeomorphism (or has no solution)
+    there.
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    time : float, optional
+        Time [s] of the first such point.
+    state : ndarray, optional
+        The state there (the last one found).
+
+    Attributes
+    ----------
+    time : float or None
+    state : ndarray or None
+    """
+
+    def __init__(self, message, time=None, state=None):
+        super().__init__(message)
+        self.time = time
+        self.state = state

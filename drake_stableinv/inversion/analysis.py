@@ -177,6 +177,9 @@ def _PrepareContext(system, context, u_port):
     """A context of ``system`` with the inversion input fixed (zero if it was not)."""
     if context is not None and not isinstance(context, Context):
         raise ValueError(f"context must be a Drake Context, got {type(context).__name__}")
+    from drake_stableinv.inversion.mechanical_view import CheckMultibodyPlants
+
+    CheckMultibodyPlants(system)
     context = _ContextWithInputs(system, context)
     x = context.get_continuous_state_vector().CopyToVector()
     if not np.all(np.isfinite(x)):

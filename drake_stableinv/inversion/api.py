@@ -8,6 +8,7 @@ A plain dispatch on ``method``: the exact inverse of the linearization
 import time as _time
 
 import numpy as np
+from pydrake.symbolic import MakeVectorVariable, Polynomial, Variables
 from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
@@ -15,11 +16,15 @@ from drake_stableinv.inversion.analysis import (
     LinearizeAt,
     ReportFromLinearization,
     SelectPorts,
+    _ContextWithInputs,
 )
+from drake_stableinv.inversion.codegen import _AsExpressions
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
 from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
+from drake_stableinv.inversion.symbolic_model import SymbolicModelOf
 from drake_stableinv.trajectories import AsReference
 
 __all__ = ["ComputeStableInverse", "METHODS"]
@@ -35,14 +40,43 @@ def _IsLinear(system):
     return isinstance(system, LinearSystem | AffineSystem)
 
 
-def _ResolveMethod(system, method):
-    """``method`` with ``"auto"`` resolved: linear for LTI / affine systems, else the sweep for a
-    MechanicalModel, else min_energy."""
+def _ResolveMethod(system, method, context, u_port, y_port, lin):
+    """``method`` with ``"auto"`` resolved: linear for LTI / affine systems (also Diagrams and
+    MultibodyPlants whose dynamics and output are exactly affine in ``(x, u)``, decided
+    symbolically), else the sweep for a mechanical system, else min_energy."""
     if method != "auto":
         return method
     if _IsLinear(system):
         return "linear"
-    return "sweep" if IsMechanicalModel(system) else "min_energy"
+    if IsMechanicalModel(system):
+        return "sweep"
+    full = _ContextWithInputs(system, context)
+    view = MechanicalViewOf(system, full, u_port, y_port, lin)
+    if view is not None:
+        return "linear" if _IsAffineMechanics(view) else "sweep"
+    model = SymbolicModelOf(system, full, u_port, y_port)
+    if model is not None and model.IsAffine():
+        return "linear"
+    return "min_energy"
+
+
+def _IsAffineMechanics(view):
+    """Whether ``M(q)`` is constant, ``c(q, v)`` affine and the output linear (symbolically)."""
+    if not view.linear_output:
+        return False
+    nq = view.num_positions()
+    q = MakeVectorVariable(nq, "q")
+    v = MakeVectorVariable(nq, "v")
+    try:
+        with np.errstate(all="ignore"):
+            M = _AsExpressions(view.MassMatrix(q))
+            c = _AsExpressions(view.BiasTerm(q, v))
+    except (RuntimeError, ValueError, TypeError):
+        return False
+    variables = Variables(np.concatenate([q, v]))
+    if any(not e.is_polynomial() or Polynomial(e, variables).TotalDegree() > 0 for e in M):
+        return False
+    return all(e.is_polynomial() and Polynomial(e, variables).TotalDegree() <= 1 for e in c)
 
 
 def ComputeStableInverse(
@@ -143,7 +177,7 @@ def ComputeStableInverse(
     lin = LinearizeAt(system, context, u_port, y_port)
     report = ReportFromLinearization(lin)
     requested = method
-    method = _ResolveMethod(system, method)
+    method = _ResolveMethod(system, method, context, u_port, y_port, lin)
     if method == "linear":
         unknown = set(options) - _LINEAR_OPTIONS
         if unknown:

@@ -378,8 +378,9 @@ class _SystemLinearizer:
     """``F(x, u)``, ``G = dF/du`` and ``A = dF/dx`` of a control-affine Drake system at many
     samples, by ``fast_path`` (other inputs and parameters from ``context``)."""
 
-    def __init__(self, system, context, u_port, y_port, x0, u0, fast_path):
+    def __init__(self, system, context, u_port, y_port, x0, u0, fast_path, view=None):
         self.system = system
+        self._view = view
         self.state_size, self.num_inputs = x0.size, u0.size
         self._x0, self._u0 = x0, u0
         self._u_index = u_port.get_index()
@@ -408,6 +409,10 @@ class _SystemLinearizer:
                 # of M, far too large to differentiate and compile
                 nq, B, _ = _MechanicalMatrices(system)
                 self._mech = _MechanicalTerms(system, nq, B, "symbolic")
+            elif self._view is not None:  # a MultibodyPlant, or a model with a nonlinear output
+                view = self._view
+                self._mech = _MechanicalTerms(view.model, view.num_positions(),
+                                              view.InputMatrix(), "symbolic")
             else:
                 key = ("system", self._u_index, _ContextKey(system, self._eval.context))
                 self._fg, self._fag = _Cached(system, key, self._Compile)

@@ -26,7 +26,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_stableinv.exceptions import ConvergenceError, RelativeDegreeError
+from drake_stableinv.exceptions import (
+    ConvergenceError,
+    CoordinateChartError,
+    RelativeDegreeError,
+)
 from drake_stableinv.inversion.collocation import _Evaluate, _Points, _WithJacobians
 from drake_stableinv.inversion.min_energy import _SolveMinEnergyStep
 from drake_stableinv.inversion.sweep import _SolveSweepStep
@@ -75,12 +79,31 @@ class _Monitor:
                     first = (float(times[k]), ev.x[:, k].copy())
         return first
 
+    def Chart(self, it, grid):
+        """``(t, x, ratio)`` of the earliest point where a nonlinear map ``x = X(Y, z)`` is not a
+        local diffeomorphism (``chart`` NaN, negative or below the tolerance), or None."""
+        first = None
+        for times, ev in _Points(it, grid):
+            if ev.chart is None:
+                continue
+            bad = ~(ev.chart >= self.tol)
+            if np.any(bad):
+                k = int(np.nonzero(bad)[0][np.argmin(times[bad])])
+                if first is None or times[k] < first[0]:
+                    first = (float(times[k]), ev.x[:, k].copy(), float(ev.chart[k]))
+        return first
+
     def Bad(self, it, grid):
-        """Whether the iterate has a non-finite point or a singular decoupling matrix."""
-        return self.Finite(it, grid) is not None or self.Decoupling(it, grid)[0] is not None
+        """Whether the iterate has a non-finite point, a singular decoupling matrix or a failed
+        coordinate map."""
+        return (self.Finite(it, grid) is not None or self.Decoupling(it, grid)[0] is not None
+                or self.Chart(it, grid) is not None)
 
     def Raise(self, it, grid, context):
         """Raise for a bad accepted iterate."""
+        chart = self.Chart(it, grid)
+        if chart is not None:
+            _RaiseChart(chart, context)
         fin = self.Finite(it, grid)
         dec, _ = self.Decoupling(it, grid)
         if dec is not None and (fin is None or dec[0] <= fin[0]):
@@ -90,6 +113,21 @@ class _Monitor:
             raise ConvergenceError(
                 f"{context}: the iterate has non-finite values at t = {t:.6g} s, state x = "
                 f"{_Fmt(x)}", time=t, state=x)
+
+
+def _RaiseChart(chart, context):
+    """Raise ``CoordinateChartError`` for the point ``chart = (t, x, ratio)``."""
+    t, x, ratio = chart
+    why = ("the solve for x failed (no state with these outputs and internal coordinates near "
+           "the start's chart)" if not np.isfinite(ratio) else
+           "its Jacobian changes orientation" if ratio < 0 else
+           f"the smallest singular value of its Jacobian is {ratio:.3g} of the value at the start")
+    raise CoordinateChartError(
+        f"{context}: the map x = X(xi, z) of the normal-form coordinates is not a local "
+        f"diffeomorphism at t = {t:.6g} s ({why}), state x = {_Fmt(x)}. The internal coordinates "
+        "z chosen at the start equilibrium do not reach this part of the move: reduce its "
+        "amplitude, or choose outputs that stay away from singular configurations",
+        time=t, state=x)
 
 
 def _RaiseDecoupling(dec, context):
@@ -123,7 +161,8 @@ class _Cost:
         if jacobian:
             J = it.nodes.u_z
             if self.gamma is not None:
-                J = J - self.gamma[1](x) @ self.Xz
+                Xz = self.Xz if it.nodes.x_z is None else it.nodes.x_z  # nonlinear X: per sample
+                J = J - self.gamma[1](x) @ Xz
         return e, J
 
     def Value(self, it):
@@ -277,6 +316,9 @@ def _FailNewton(it, trial, dz, grid, monitor, history, context, what):
     for cand in (trial, it):
         if cand is None:
             continue
+        chart = monitor.Chart(cand, grid)
+        if chart is not None:
+            _RaiseChart(chart, context)
         dec, smallest = monitor.Decoupling(cand, grid)
         if dec is not None:
             _RaiseDecoupling(dec, context)

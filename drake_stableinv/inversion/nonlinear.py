@@ -662,8 +662,12 @@ def _SampleRates(rd, ev, Y, sl):
     p, m = rd.max_order, rd.num_inputs
     Yd = Y[1:, :, sl]  # orders 1..p+1 in slots 0..p
     K = Yd.shape[2]
-    xdot = rd.StateRate(Yd, ev.zdot[:, sl])
     flat = Yd.reshape((p + 1) * m, K)
+    if ev.x_Y is not None:  # a nonlinear map x = X(Y, z): its per-sample Jacobians
+        xdot = (np.einsum("kab,bk->ak", ev.x_Y[sl], flat)
+                + np.einsum("kab,bk->ak", ev.x_z[sl], ev.zdot[:, sl]))
+    else:
+        xdot = rd.StateRate(Yd, ev.zdot[:, sl])
     udot = (np.einsum("kab,bk->ak", ev.u_Y[sl], flat)
             + np.einsum("kab,bk->ak", ev.u_z[sl], ev.zdot[:, sl]))
     return xdot, udot

@@ -69,14 +69,18 @@ class NonlinearOptions:
     max_iterations : int
         Positive; the most Newton (Gauss-Newton) iterations per continuation step (default 30);
         ``ConvergenceError`` when they do not reach ``tolerance``.
-    reference_dynamics : {"auto", "mechanical", "system"}, ReferenceDynamics or None
+    reference_dynamics : {"auto", "mechanical", "system", "normal_form"}, ReferenceDynamics or None
         Construction of the reference dynamics
         (:func:`~drake_stableinv.inversion.reference_dynamics.MakeReferenceDynamics`):
-        ``"mechanical"`` (``MechanicalReferenceDynamics``: the system must provide the
-        MechanicalModel methods), ``"system"`` (``SystemReferenceDynamics``, through the Drake
-        system itself), ``"auto"`` (mechanical when available, else system), or a hand-made
-        ``ReferenceDynamics`` used as is.  ``None`` (default): ``"system"`` for ``"min_energy"``,
-        ``"auto"`` for ``"sweep"``.  Its ``name`` is recorded as ``info["reference_dynamics"]``.
+        ``"mechanical"`` (``M(q) vdot + c = B u`` with ``y = C q + d`` or a nonlinear ``y = h(q)``:
+        a system with the MechanicalModel methods or a ``MultibodyPlant``), ``"system"``
+        (``SystemReferenceDynamics``, through the Drake system itself, for outputs whose first
+        ``r_i - 1`` derivatives are affine in the state), ``"normal_form"`` (the nonlinear normal
+        form from the symbolic Lie derivatives of any output), ``"auto"`` (mechanical when
+        available, else system where it applies, else normal_form), or a hand-made
+        ``ReferenceDynamics`` used as is.  ``None`` (default): for ``"min_energy"`` ``"system"``
+        where it applies, else ``"auto"``; ``"auto"`` for ``"sweep"``.  Its ``name`` is recorded
+        as ``info["reference_dynamics"]``.
     decoupling_tolerance : float
         In ``(0, 1)`` (default 1e-8).  A point of an iterate where the smallest singular value of
         the decoupling matrix ``beta`` (2.13) is below ``decoupling_tolerance`` times its value at
@@ -203,5 +207,7 @@ class NonlinearOptions:
     def reference_dynamics_kind(self):
         """``reference_dynamics`` with its default for ``method`` resolved."""
         if self.reference_dynamics is None:
-            return "system" if self.method == "min_energy" else "auto"
+            # min_energy: the system's own construction where xi is affine in x (as before
+            # nonlinear outputs were supported), else the mechanical or normal-form one
+            return "system-if-affine" if self.method == "min_energy" else "auto"
         return self.reference_dynamics

@@ -75,6 +75,8 @@ __all__ = [
     "MechanicalReferenceDynamics",
     "SystemReferenceDynamics",
     "MakeReferenceDynamics",
+    "KINDS",
+    "SYSTEM_IF_AFFINE",
 ]
 
 
@@ -101,6 +103,13 @@ class ReferenceEvaluation:
     consistency : (K,) ndarray
         Residual of the assumptions of the construction at each point (0 when exact), e.g. for
         :class:`SystemReferenceDynamics` ``|Xi_k (f + g u) - xi_d^(k+1)|`` of the non-top rows.
+    chart : (K,) ndarray or None
+        For a nonlinear map ``x = X(Y, z)``: ``sigma_min`` of its Jacobian relative to the start
+        (negative where its determinant changed sign, NaN where ``X`` could not be solved); None
+        for an affine map.
+    x_z, x_Y : (K, n, d), (K, n, (p+1) m) ndarray or None
+        Jacobians of ``X`` with respect to ``z`` and ``Y`` for a nonlinear map (with
+        ``jacobian=True``); None for an affine map (``StateJacobian`` and ``StateRate``).
     """
 
     zdot: np.ndarray
@@ -113,6 +122,9 @@ class ReferenceEvaluation:
     zdot_Y: np.ndarray | None = None
     u_Y: np.ndarray | None = None
     consistency: np.ndarray | None = None
+    chart: np.ndarray | None = None
+    x_z: np.ndarray | None = None
+    x_Y: np.ndarray | None = None
 
     def Take(self, idx) -> "ReferenceEvaluation":
         """The evaluation at the points ``idx`` (an index array).
@@ -147,6 +159,9 @@ class ReferenceEvaluation:
             zdot_Y=mats(self.zdot_Y),
             u_Y=mats(self.u_Y),
             consistency=None if self.consistency is None else self.consistency[idx],
+            chart=None if self.chart is None else self.chart[idx],
+            x_z=mats(self.x_z),
+            x_Y=mats(self.x_Y),
         )
 
     def Replace(self, idx, other: "ReferenceEvaluation") -> "ReferenceEvaluation":
@@ -171,11 +186,12 @@ class ReferenceEvaluation:
             getattr(out, name)[..., idx] = getattr(other, name)
         for name in ("sigma", "det_sign"):
             getattr(out, name)[idx] = getattr(other, name)
-        for name in ("zdot_z", "u_z", "zdot_Y", "u_Y"):
+        for name in ("zdot_z", "u_z", "zdot_Y", "u_Y", "x_z", "x_Y"):
             if getattr(out, name) is not None:
                 getattr(out, name)[idx] = getattr(other, name)
-        if out.consistency is not None:
-            out.consistency[idx] = other.consistency
+        for name in ("consistency", "chart"):
+            if getattr(out, name) is not None:
+                getattr(out, name)[idx] = getattr(other, name)
         return out
 
 
@@ -353,6 +369,14 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         self._E = np.hstack([self._N, self._Cp])  # (nq, nq): q = E [eta; y]
         self._terms = _MechanicalTerms(model, nq, B, fast_path)
         self.fast_path = self._terms.fast_path
+        # y = C q + d (a MechanicalView of a MultibodyPlant may have an offset d)
+        offset = getattr(model, "OutputOffset", None)
+        d = None if offset is None else np.asarray(offset(), dtype=float).reshape(-1)
+        self._d = None if d is None or not np.any(d) else d
+
+    def _Y0(self, Y):
+        """``y_d - d``: the part ``C q`` of the output."""
+        return Y[0] if self._d is None else Y[0] - self._d[:, None]
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):
@@ -376,9 +400,12 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         -------
         (2 n_q, K) ndarray
         """
+        return self._StateOf(self._Y0(Y), Y[1], z)
+
+    def _StateOf(self, y, yd, z):
         ne = self._ne
-        q = _Lin(self._Cp, Y[0]) + _Lin(self._N, z[:ne])
-        v = _Lin(self._Cp, Y[1]) + _Lin(self._N, z[ne:])
+        q = _Lin(self._Cp, y) + _Lin(self._N, z[:ne])
+        v = _Lin(self._Cp, yd) + _Lin(self._N, z[ne:])
         return np.concatenate([q, v])
 
     def StateRate(self, Ydot, zdot):
@@ -396,7 +423,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         -------
         (2 n_q, K) ndarray
         """
-        return self.State(Ydot, zdot)
+        return self._StateOf(Ydot[0], Ydot[1], zdot)
 
     def Coordinates(self, x):
         """``z = [N^T q; N^T v]`` of states ``x = [q; v]`` (exact on states of the form ``X(Y,
@@ -451,7 +478,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         K = z.shape[1]
         # Samples on the last axis and explicit sums over the small dimensions: no BLAS call
         # (whose threads only add overhead for matrices this small), no transposes.
-        q = _Lin(Cp, Y[0]) + _Lin(N, z[:ne])
+        q = _Lin(Cp, self._Y0(Y)) + _Lin(N, z[:ne])
         v = _Lin(Cp, Y[1]) + _Lin(N, z[ne:])
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
@@ -544,7 +571,7 @@ class SystemReferenceDynamics(ReferenceDynamics):
         """Per-sample AutoDiff linearizes at ``u_guess``; the fast paths at the computed input."""
         return self.fast_path == "none"
 
-    def __init__(self, system, context, u_port, y_port, report, fast_path="auto"):
+    def __init__(self, system, context, u_port, y_port, report, fast_path="auto", view=None):
         nf = report.normal_form
         lin = report.linearization
         n = lin.x0.size
@@ -565,7 +592,7 @@ class SystemReferenceDynamics(ReferenceDynamics):
         self._low = np.array([j for j in range(len(rows)) if j not in set(top)], dtype=int)
         self._xi0 = np.array([lin.y0[i] if k == 0 else 0.0 for i, k in rows])
         self._lin = _SystemLinearizer(system, context, u_port, y_port, self._x0, self._u0,
-                                      fast_path)
+                                      fast_path, view=view)
         self.fast_path = self._lin.fast_path
 
     # --- protocol ----------------------------------------------------------------------------
@@ -709,6 +736,13 @@ class SystemReferenceDynamics(ReferenceDynamics):
         return ev
 
 
+#: The default of ``"min_energy"``: ``"system"`` where ``xi`` is affine in ``x``, else ``"auto"``.
+SYSTEM_IF_AFFINE = "system-if-affine"
+
+#: The named constructions of :func:`MakeReferenceDynamics`.
+KINDS = ("auto", "mechanical", "system", "normal_form")
+
+
 def MakeReferenceDynamics(system, report, context, u_port, y_port, kind="auto", fast_path="auto"):
     """The reference dynamics used by the nonlinear inverses.
 
@@ -719,38 +753,103 @@ def MakeReferenceDynamics(system, report, context, u_port, y_port, kind="auto", 
         At the start equilibrium.
     context : Context or None
     u_port, y_port : InputPort, OutputPort
-    kind : {"auto", "mechanical", "system"} or ReferenceDynamics
-        ``"mechanical"``: :class:`MechanicalReferenceDynamics` (the system must provide the
-        MechanicalModel methods); ``"system"``: :class:`SystemReferenceDynamics`; ``"auto"``:
-        mechanical when available; an object implementing :class:`ReferenceDynamics` is used as is.
+    kind : {"auto", "mechanical", "system", "normal_form"} or ReferenceDynamics
+        ``"mechanical"``: :class:`MechanicalReferenceDynamics` for ``y = C q + d``, or
+        :class:`~drake_stableinv.inversion.normal_form.MechanicalOutputReferenceDynamics` for a
+        nonlinear ``y = h(q)``, of a system with the MechanicalModel methods or a
+        ``MultibodyPlant`` (:func:`~drake_stableinv.inversion.mechanical_view.MechanicalViewOf`);
+        ``"system"``: :class:`SystemReferenceDynamics` (outputs whose first ``r_i - 1``
+        derivatives are affine in ``x``); ``"normal_form"``:
+        :class:`~drake_stableinv.inversion.normal_form.NormalFormReferenceDynamics` (symbolic Lie
+        derivatives, any output); ``"auto"``: mechanical when available, else system where
+        ``xi`` is affine in ``x``, else normal_form; an object implementing
+        :class:`ReferenceDynamics` is used as is.
     fast_path : {"auto", "hooks", "symbolic", "none"}
         See :data:`FAST_PATHS`.
 
     Returns
     -------
     ReferenceDynamics
+
+    Raises
+    ------
+    ValueError
+        A construction that does not apply to the system (e.g. ``"system"`` for an output that is
+        nonlinear in the state, ``"normal_form"`` for a system that does not convert to
+        ``Expression``), or an unknown ``kind``.
+    RelativeDegreeError
+        The construction's relative degree differs from the linearization's.
     """
+    from drake_stableinv.inversion.analysis import _ContextWithInputs
+    from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
+    from drake_stableinv.inversion.normal_form import (
+        MechanicalOutputReferenceDynamics,
+        NormalFormReferenceDynamics,
+    )
+    from drake_stableinv.inversion.symbolic_model import SymbolicModelOf
+
     if fast_path not in FAST_PATHS:
         raise ValueError(f"fast_path must be one of {FAST_PATHS}, got {fast_path!r}")
+    lin = report.linearization
     if isinstance(kind, ReferenceDynamics):
         rd = kind
-    elif kind == "mechanical" or (kind == "auto" and IsMechanicalModel(system)):
-        if not IsMechanicalModel(system):
-            raise ValueError(
-                "reference_dynamics='mechanical' needs a system with the MechanicalModel methods "
-                "(num_positions, MassMatrix, BiasTerm, InputMatrix, OutputMatrix)"
-            )
-        rd = MechanicalReferenceDynamics(system, fast_path)
-        if rd.state_size != report.linearization.x0.size:
-            raise ValueError(
-                f"the mechanical model has 2 n_q = {rd.state_size} states but the system has "
-                f"{report.linearization.x0.size}; the state must be [q, v]"
-            )
-    elif kind in ("system", "auto"):
-        rd = SystemReferenceDynamics(system, context, u_port, y_port, report, fast_path)
+    elif kind in KINDS or kind == SYSTEM_IF_AFFINE:
+        full = _ContextWithInputs(system, context)
+        view = MechanicalViewOf(system, full, u_port, y_port, lin)
+
+        def symbolic():
+            return SymbolicModelOf(system, full, u_port, y_port)
+
+        if kind == SYSTEM_IF_AFFINE:
+            if view is not None:
+                affine = view.linear_output
+            else:
+                model = symbolic()
+                affine = model is None or model.XiIsAffine(report.relative_degree)
+            kind = "system" if affine else "auto"
+        if kind == "auto":
+            if view is not None:
+                kind = "mechanical"
+            else:
+                model = symbolic()
+                xi_affine = model is None or model.XiIsAffine(report.relative_degree)
+                kind = "system" if xi_affine else "normal_form"
+        if kind == "mechanical":
+            if view is None:
+                raise ValueError(
+                    "reference_dynamics='mechanical' needs a system with the MechanicalModel "
+                    "methods (num_positions, MassMatrix, BiasTerm, InputMatrix, OutputMatrix) or a "
+                    "continuous MultibodyPlant whose state is the system's, with an output of the "
+                    "positions only")
+            if not view.linear_output:
+                rd = MechanicalOutputReferenceDynamics(view, report, fast_path)
+            else:
+                rd = MechanicalReferenceDynamics(system if IsMechanicalModel(system) else view,
+                                                 fast_path)
+            if rd.state_size != lin.x0.size:
+                raise ValueError(
+                    f"the mechanical model has 2 n_q = {rd.state_size} states but the system has "
+                    f"{lin.x0.size}; the state must be [q, v]")
+        elif kind == "system":
+            if view is not None and not view.linear_output:
+                raise ValueError(
+                    "reference_dynamics='system' needs outputs that are affine in the state; this "
+                    "output is a nonlinear function of the positions: use "
+                    "reference_dynamics='auto' (or 'mechanical' / 'normal_form')")
+            rd = SystemReferenceDynamics(system, context, u_port, y_port, report, fast_path,
+                                         view=view)
+        else:  # normal_form
+            model = symbolic()
+            if model is None:
+                raise ValueError(
+                    "reference_dynamics='normal_form' needs a system that converts to symbolic "
+                    "Expression (ToSymbolic) for the Lie derivatives of its output; this one does "
+                    "not (use a TemplateSystem plant, or a MultibodyPlant with an output of the "
+                    "positions: reference_dynamics='mechanical')")
+            rd = NormalFormReferenceDynamics(system, model, full, report)
     else:
         raise ValueError(
-            f"reference_dynamics must be 'auto', 'mechanical', 'system' or a ReferenceDynamics, "
+            f"reference_dynamics must be one of {list(KINDS)} or a ReferenceDynamics, "
             f"got {kind!r}"
         )
     if tuple(rd.relative_degree) != tuple(report.relative_degree):
@@ -759,6 +858,6 @@ def MakeReferenceDynamics(system, report, context, u_port, y_port, kind="auto", 
             f"linearization at the start equilibrium has {tuple(report.relative_degree)} (for a "
             "mechanical model the decoupling matrix C M^-1 B must be invertible)"
         )
-    if rd.num_inputs != report.linearization.u0.size:
+    if rd.num_inputs != lin.u0.size:
         raise ValueError("the reference dynamics and the system have different input sizes")
     return rd
