@@ -25,8 +25,11 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.multibody.plant import MultibodyPlant_
 from pydrake.multibody.tree import MultibodyForces_
+from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, DiagramBuilder, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
+
+from drake_stableinv.inversion.mechanical_view import FixMasslessBodies
 
 __all__ = [
     "JointOutput",
@@ -174,6 +177,8 @@ def MultibodyOutput_(T):
             else:
                 self._plant_T = plant.ToSymbolic()
             self._ctx_T = self._plant_T.CreateDefaultContext()
+            if T is Expression:
+                FixMasslessBodies(plant, plant.CreateDefaultContext(), self._plant_T, self._ctx_T)
             self.DeclareVectorInputPort("state", 2 * self._nq)
             self.DeclareVectorOutputPort("y", BasicVector_[T](len(self._spec)), self._CalcY)
 

@@ -206,6 +206,30 @@ def _FMax(a, b):
     return a if (a >= b or a != a) else b
 
 
+#: Most nodes of the expression trees (shared subexpressions counted each time) a symbolic
+#: fast path differentiates: Drake's symbolic differentiation and the code generation walk the
+#: tree, so expressions built by numeric code with heavy sharing (a Schur complement of a
+#: symbolic matrix) can be exponentially larger than their DAG.
+_MAX_TREE = 300_000
+
+
+def _CheckTreeSize(expressions, limit=_MAX_TREE):
+    """``ValueError`` when the expression trees of ``expressions`` have more than ``limit`` nodes
+    (counted with an early exit)."""
+    stack = [e for e in expressions if isinstance(e, Expression)]
+    count = 0
+    while stack:
+        e = stack.pop()
+        count += 1
+        if count > limit:
+            raise ValueError(
+                f"symbolic expressions too large to differentiate and compile (more than {limit} "
+                "tree nodes)")
+        if e.get_kind() in (ExpressionKind.Constant, ExpressionKind.Var):
+            continue
+        stack.extend(a for a in e.Unapply()[1] if isinstance(a, Expression))
+
+
 def _AsExpressions(values):
     """A flat object array of ``Expression`` (floats and variables converted)."""
     out = []

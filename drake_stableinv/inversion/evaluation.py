@@ -49,7 +49,7 @@ from pydrake.symbolic import Jacobian, MakeVectorVariable
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion.analysis import _ContextWithInputs
-from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions
+from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
@@ -253,6 +253,7 @@ class _MechanicalTerms:
             c = _AsExpressions(self.model.BiasTerm(q, v))
         if M.size != nq * nq or c.size != nq:
             raise ValueError("MassMatrix/BiasTerm returned the wrong size for symbolic arguments")
+        _CheckTreeSize(list(M) + list(c))
         qv = list(q) + list(v)
         values = CompileExpressions(list(M) + list(c), qv)
         dM = Jacobian(M, q)
@@ -454,6 +455,7 @@ class _SystemLinearizer:
         sym.get_input_port(self._u_index).FixValue(ctx, _AsExpressions(u))
         with np.errstate(all="ignore"):  # spurious floating-point flags of ufuncs on Expression
             F = _AsExpressions(sym.EvalTimeDerivatives(ctx).CopyToVector())
+        _CheckTreeSize(F)
         A = Jacobian(F, x)
         G = Jacobian(F, u)
         args = list(x) + list(u)

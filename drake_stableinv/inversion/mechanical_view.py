@@ -32,7 +32,14 @@ from pydrake.systems.framework import Diagram_
 
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
-__all__ = ["MechanicalView", "MechanicalViewOf", "FindMultibodyPlants", "CheckMultibodyPlants"]
+__all__ = [
+    "MechanicalView",
+    "MechanicalViewOf",
+    "FindMultibodyPlants",
+    "CheckMultibodyPlants",
+    "FixMasslessBodies",
+    "MultibodyMechanics",
+]
 
 _MASSLESS = 1e-30  # [kg] mass of a massless body in the symbolic copy of a plant
 _VIEW_TOL = 1e-8  # relative agreement of the view's xdot with the system's
@@ -88,6 +95,32 @@ def CheckMultibodyPlants(system) -> None:
                 "position per velocity (e.g. RpyFloatingJoint, or prismatic and revolute joints)")
 
 
+def FixMasslessBodies(plant, plant_context, symbolic_plant, symbolic_context):
+    """Give every massless body of a symbolic copy of ``plant`` a mass of ``1e-30`` kg (and unit
+    inertia ``I``) in ``symbolic_context``: Drake's symbolic multibody algorithms divide by the
+    mass.  The float plant and its context are unchanged.
+
+    Parameters
+    ----------
+    plant : MultibodyPlant
+    plant_context : Context
+        A context of ``plant`` (the masses).
+    symbolic_plant : MultibodyPlant_[Expression]
+        ``plant.ToSymbolic()``.
+    symbolic_context : Context_[Expression]
+        Its context, changed in place.
+    """
+    E = Expression
+    for i in range(1, plant.num_bodies()):
+        body = plant.get_body(BodyIndex(i))
+        if body.get_mass(plant_context) == 0.0:
+            si = SpatialInertia_[Expression](
+                E(_MASSLESS), np.array([E(0.0), E(0.0), E(0.0)]),
+                UnitInertia_[Expression](E(1.0), E(1.0), E(1.0)))
+            symbolic_plant.get_body(BodyIndex(i)).SetSpatialInertiaInBodyFrame(
+                symbolic_context, si)
+
+
 class MultibodyMechanics:
     """``M(q)``, ``c(q, v)`` and ``B`` of a continuous ``MultibodyPlant`` (the MechanicalModel
     methods without ``OutputMatrix``), for float, AutoDiffXd and Expression arguments.
@@ -137,14 +170,7 @@ class MultibodyMechanics:
 
     def _FixMassless(self, plant, ctx):
         """Give the massless bodies of the symbolic copy a tiny mass (module docstring)."""
-        E = Expression
-        for i in range(1, self._plant.num_bodies()):
-            body = self._plant.get_body(BodyIndex(i))
-            if body.get_mass(self._float_context) == 0.0:
-                si = SpatialInertia_[Expression](
-                    E(_MASSLESS), np.array([E(0.0), E(0.0), E(0.0)]),
-                    UnitInertia_[Expression](E(1.0), E(1.0), E(1.0)))
-                plant.get_body(BodyIndex(i)).SetSpatialInertiaInBodyFrame(ctx, si)
+        FixMasslessBodies(self._plant, self._float_context, plant, ctx)
 
     def num_positions(self):
         """``n_q``."""

@@ -33,7 +33,7 @@ import scipy.linalg
 from pydrake.symbolic import Jacobian, MakeVectorVariable
 
 from drake_stableinv.inversion._batch import _BatchSigma, _BatchSigmaOfInverse, _InBlocks
-from drake_stableinv.inversion.codegen import CompileExpressions
+from drake_stableinv.inversion.codegen import CompileExpressions, _CheckTreeSize
 from drake_stableinv.inversion.evaluation import _Cached, _ContextKey, _MechanicalTerms
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 
@@ -43,12 +43,9 @@ _CHART_TOL = 1e-12  # relative residual of the Newton solve for X
 _CHART_ITERATIONS = 40
 
 
-def _SolveChart(fn, target, z, N, w0, guess):
-    """Newton for ``w`` with ``phi(w) = target`` and ``N^T (w - w0) = z``, all samples at once.
-
-    ``fn(w) -> (phi (rho, K), dphi (K, rho, n))``.  Returns ``(w, phi, dphi, T, ok)``: the
-    solution, its values and Jacobians, ``T = [dphi; N^T]`` and the mask of the converged samples.
-    """
+def _NewtonChart(fn, target, z, N, w0, w):
+    """Damped Newton for ``phi(w) = target``, ``N^T (w - w0) = z`` from ``w`` (all samples at
+    once): ``(w, phi, dphi, T, converged)``."""
     K = target.shape[1]
     Nt = np.broadcast_to(N.T, (K,) + N.T.shape)
 
@@ -56,7 +53,6 @@ def _SolveChart(fn, target, z, N, w0, guess):
         return np.concatenate([phi - target, N.T @ (w - w0[:, None]) - z])
 
     scale = 1.0 + np.abs(target).max(axis=0) + np.abs(z).max(axis=0, initial=0.0)
-    w = guess.copy()
     phi, dphi = fn(w)
     R = residual(w, phi)
     nr = np.abs(R).max(axis=0)
@@ -66,15 +62,12 @@ def _SolveChart(fn, target, z, N, w0, guess):
             break
         T = np.concatenate([dphi, Nt], axis=1)
         with np.errstate(all="ignore"):
-            try:
-                step = np.linalg.solve(T, R.T[:, :, None])[:, :, 0].T
-            except np.linalg.LinAlgError:
-                step = np.stack([np.linalg.lstsq(T[k], R[:, k], rcond=None)[0]
-                                 for k in range(K)], axis=1)
+            step = np.linalg.solve(_Regular(T), R.T[:, :, None])[:, :, 0].T
         alpha = np.where(ok, 0.0, 1.0)
         for _ in range(12):
             wt = w - alpha[None, :] * step
-            phit, dphit = fn(wt)
+            with np.errstate(all="ignore"):
+                phit, dphit = fn(wt)
             Rt = residual(wt, phit)
             nrt = np.abs(Rt).max(axis=0)
             better = ok | (np.isfinite(nrt) & (nrt < nr))
@@ -82,14 +75,62 @@ def _SolveChart(fn, target, z, N, w0, guess):
                 break
             alpha = np.where(better, alpha, 0.5 * alpha)
         take = better & ~ok
+        if not np.any(take):
+            break
         w = np.where(take[None, :], wt, w)
         phi = np.where(take[None, :], phit, phi)
         dphi = np.where(take[:, None, None], dphit, dphi)
         R = np.where(take[None, :], Rt, R)
         nr = np.where(take, nrt, nr)
         ok = ok | (nr <= _CHART_TOL * scale)
-    T = np.concatenate([dphi, Nt], axis=1)
+    return w, phi, dphi, np.concatenate([dphi, Nt], axis=1), ok
+
+
+def _Regular(T):
+    """``T`` with its singular or non-finite matrices replaced by the identity."""
+    bad = ~np.all(np.isfinite(T), axis=(1, 2))
+    sign, logdet = np.linalg.slogdet(np.where(bad[:, None, None], 0.0, T))
+    bad |= ~np.isfinite(logdet)
+    if np.any(bad):
+        T = T.copy()
+        T[bad] = np.eye(T.shape[1])
+    return T
+
+
+_HOMOTOPY_STEPS = 16
+
+
+def _SolveChart(fn, target, z, N, w0, guess, sign0, base):
+    """``x = X(xi, z)``: the solution of ``phi(w) = target``, ``N^T (w - w0) = z`` on the branch of
+    the start ``w0``.
+
+    Newton from ``guess`` (the linear approximation); where that fails or lands where ``det T``
+    has another sign than at the start (another branch, e.g. the other elbow of an arm), along the
+    straight segment from the start's ``(base, 0)`` to ``(target, z)`` in ``_HOMOTOPY_STEPS``
+    steps.  Returns ``(w, phi, dphi, T, ok)`` (``ok``: converged on the start's branch).
+    """
+    w, phi, dphi, T, ok = _NewtonChart(fn, target, z, N, w0, guess)
+    ok &= _Orientation(T) == sign0
+    bad = np.nonzero(~ok)[0]
+    if bad.size:
+        tb, zb = target[:, bad], z[:, bad]
+        wb = np.repeat(w0[:, None], bad.size, axis=1)
+        good = np.ones(bad.size, dtype=bool)
+        for j in range(1, _HOMOTOPY_STEPS + 1):
+            s = j / _HOMOTOPY_STEPS
+            wb, pb, db, Tb, okb = _NewtonChart(fn, base[:, None] + s * (tb - base[:, None]),
+                                               s * zb, N, w0, wb)
+            good &= okb & (_Orientation(Tb) == sign0)
+        w[:, bad], phi[:, bad], dphi[bad], T[bad] = wb, pb, db, Tb
+        ok[bad] = good
     return w, phi, dphi, T, ok
+
+
+def _Orientation(T):
+    """The signs of ``det T`` of a stack (0 where not finite)."""
+    finite = np.all(np.isfinite(T), axis=(1, 2))
+    sign, _ = np.linalg.slogdet(np.where(finite[:, None, None], T, 0.0))
+    return np.where(finite, sign, 0.0)
 
 
 def _ChartRatio(T, sigma0, sign0, ok):
@@ -197,7 +238,9 @@ class NormalFormReferenceDynamics(_NonlinearMap):
         self._sigma0, self._sign0 = float(s0[0]), float(g0[0])
 
     def _Compile(self, model, r):
+        _CheckTreeSize(model.F)
         xi, psi = model.LieDerivatives(r)
+        _CheckTreeSize(list(xi) + list(psi))
         x, u = model.x, model.u
         dxi = Jacobian(xi, x)
         chart = CompileExpressions(list(xi) + list(dxi.ravel()), list(x))
@@ -264,7 +307,7 @@ class NormalFormReferenceDynamics(_NonlinearMap):
     def _Solve(self, Y, z):
         xi = np.stack([Y[k, i] for i, k in self._rows])
         guess = self._x0[:, None] + self._T0inv @ np.concatenate([xi - self._xi0[:, None], z])
-        return _SolveChart(self._Chart, xi, z, self._N, self._x0, guess)
+        return _SolveChart(self._Chart, xi, z, self._N, self._x0, guess, self._sign0, self._xi0)
 
     def Evaluate(self, Y, z, *, jacobian=False, u_guess=None):
         """``Phi``, ``U`` (and the Jacobians) at ``Y (p+1, m, K)``, ``z (d, K)`` (module docstring).
@@ -310,6 +353,8 @@ class NormalFormReferenceDynamics(_NonlinearMap):
         else:
             F = F + (G @ (u - ug).T[:, :, None])[:, :, 0].T
         zdot = self._N.T @ F
+        zdot[:, ~ok] = np.nan  # no state on the start's branch: the point is not usable
+        u[:, ~ok] = np.nan
         if self._low.size:
             cons = np.abs(dxi[:, self._low] @ G).max(axis=(1, 2))
         else:
@@ -398,6 +443,7 @@ class MechanicalOutputReferenceDynamics(_NonlinearMap):
     def _Compile(view):
         h = view.output_expressions
         q = view.output_variables
+        _CheckTreeSize(h)
         nq = q.size
         v = MakeVectorVariable(nq, "v")
         with np.errstate(all="ignore"):
@@ -452,7 +498,8 @@ class MechanicalOutputReferenceDynamics(_NonlinearMap):
         ne = self._ne
         guess = self._q0[:, None] + self._T0inv @ np.concatenate([Y[0] - self._y0[:, None],
                                                                   z[:ne]])
-        return _SolveChart(self._Chart, Y[0], z[:ne], self._N, self._q0, guess)
+        return _SolveChart(self._Chart, Y[0], z[:ne], self._N, self._q0, guess, self._sign0,
+                           self._y0)
 
     def State(self, Y, z):
         """``x = [q; v]`` with ``h(q) = y_d``, ``N^T (q - q0) = eta``, ``J v = ydot_d``, ``N^T v =
@@ -521,6 +568,8 @@ class MechanicalOutputReferenceDynamics(_NonlinearMap):
         sigma, sign = _BatchSigmaOfInverse(Kinv[:, nq:, nq:])
         sigma = np.where(np.isfinite(sigma), sigma, 0.0)
         zdot = np.concatenate([z[ne:], self._N.T @ vd])
+        zdot[:, ~ok] = np.nan  # no state on the start's branch: the point is not usable
+        u = np.where(ok[None, :], u, np.nan)
         cons = np.maximum(np.abs(h - Y[0]).max(axis=0),
                           np.abs((J @ v.T[:, :, None])[:, :, 0].T - Y[1]).max(axis=0))
         ev = ReferenceEvaluation(zdot=zdot, u=u, x=np.concatenate([q, v]), sigma=sigma,

@@ -594,6 +594,27 @@ class SystemReferenceDynamics(ReferenceDynamics):
         self._lin = _SystemLinearizer(system, context, u_port, y_port, self._x0, self._u0,
                                       fast_path, view=view)
         self.fast_path = self._lin.fast_path
+        self._CheckLinearOutput(lin)
+
+    def _CheckLinearOutput(self, lin):
+        """``ValueError`` unless ``y = y0 + C (x - x0)`` at random states near the start."""
+        n = lin.x0.size
+        rng = np.random.default_rng(5)
+        x = lin.x0[:, None] + 0.2 * rng.standard_normal((n, 3)) * (1.0 + np.abs(lin.x0))[:, None]
+        u = np.repeat(lin.u0[:, None], 3, axis=1)
+        try:
+            y = self._lin._eval.Output(x, u)
+        except (RuntimeError, ValueError, TypeError):
+            return  # not evaluable there: the checks along the inverse decide
+        pred = lin.y0[:, None] + lin.C @ (x - lin.x0[:, None])
+        err = np.abs(y - pred)
+        scale = 1.0 + np.abs(lin.y0).max() + np.abs(pred - lin.y0[:, None]).max()
+        if np.any(np.isfinite(err)) and np.nanmax(err) > 1e-9 * scale:
+            raise ValueError(
+                "reference_dynamics='system' needs outputs that are linear in the state (and "
+                f"so their first r_i - 1 derivatives); this output deviates from its "
+                f"linearization by {np.nanmax(err):.3g} near the start. Use "
+                "reference_dynamics='auto' or 'normal_form' (the nonlinear normal form)")
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):

@@ -250,7 +250,7 @@ def test_errors():
     cp = CartPole(CartPoleParams(sin_output=True), True)
     with pytest.raises(ValueError, match="linear in the state"):
         dsi.ComputeStableInverse(cp, Cycloidal(0.0, 1.5, [0.0], [1.0]), method="min_energy",
-                                 time_step=1e-2)
+                                 time_step=1e-2, reference_dynamics="system")
     with pytest.raises(ValueError, match="MechanicalModel"):
         dsi.ComputeStableInverse(CartPole(CartPoleParams(), True), CART_REF, method="sweep",
                                  reference_dynamics="mechanical")
