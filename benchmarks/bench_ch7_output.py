@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 from pydrake.symbolic import MakeVectorVariable
+from pydrake.trajectories import PiecewisePolynomial
 
 import drake_stableinv as dsi
 from drake_stableinv.chapters import ch7
@@ -81,6 +82,17 @@ def GenericInverse(robot, reference, problem, **options):
                                     reference_dynamics=rd, **options)
 
 
+def _InArmCoordinates(robot, result):
+    """``result`` (tip coordinates ``[y, q, ydot, qdot]``) with ``x_d`` in the arm coordinates
+    ``[r, rdot]`` of ``ZeroMomentumPlant``, as an ``initial_guess``."""
+    X = result.x_samples
+    r, rd = ReducedFromTipCoordinates(robot, X[:6], X[6:])
+    x = np.concatenate([r, rd])
+    xdot = np.gradient(x, result.times, axis=1)
+    x_d = PiecewisePolynomial.CubicHermite(result.times, x, xdot)
+    return dataclasses.replace(result, x_d=x_d, x_samples=x)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=30.0)
@@ -96,7 +108,16 @@ def main(argv=None):
         a = ch7.NonlinearInverse(robot, ref, **ch7.INVERSE_OPTIONS)
         ta = time.perf_counter() - t
         t = time.perf_counter()
-        b = GenericInverse(robot, ref, problem, **ch7.INVERSE_OPTIONS)
+        try:
+            b = GenericInverse(robot, ref, problem, **ch7.INVERSE_OPTIONS)
+            how = "from scratch"
+        except dsi.StableInversionError as err:
+            print(f"output={output}: the generic path from scratch failed: {type(err).__name__}: "
+                  f"{str(err)[:160]}...")
+            # warm start from the model-specific inverse, mapped to the arm coordinates
+            b = GenericInverse(robot, ref, problem, initial_guess=_InArmCoordinates(robot, a),
+                               **ch7.INVERSE_OPTIONS)
+            how = "warm-started from the TipCoordinatePlant inverse"
         tb = time.perf_counter() - t
         t_a = max(a.window[0], b.window[0])
         t_b = min(a.window[1], b.window[1])
@@ -108,7 +129,8 @@ def main(argv=None):
         print(f"output={output}: TipCoordinatePlant {ta:.2f} s ({a.iterations} iterations, "
               f"{a.times.size} samples, window {a.window[0]:.3f}..{a.window[1]:.3f}); generic "
               f"{tb:.2f} s ({b.iterations} iterations, {b.times.size} samples, "
-              f"{b.info['reference_dynamics']}, {b.info['fast_path']}); max |u_a - u_b| / max |u_a| "
+              f"{b.info['reference_dynamics']}, {b.info['fast_path']}, {how}); max |u_a - u_b| / "
+              "max |u_a| "
               f"= {np.abs(ua - ub).max() / np.abs(ua).max():.2e}; max |theta_a - theta_b| = "
               f"{dr:.2e} rad; peak |u_d| {np.abs(ua).max(axis=1).round(4).tolist()} vs "
               f"{np.abs(ub).max(axis=1).round(4).tolist()} N m")

@@ -3,13 +3,14 @@
 The core API: :func:`AnalyzeZeroDynamics` (relative degree and zero dynamics at an equilibrium),
 :func:`ComputeStableInverse` (the bounded, non-causal inverse ``(x_d, u_d)`` of a reference
 output, a :class:`StableInverseResult`), references (:class:`Cycloidal`, :class:`Quintic`, any
-Drake ``Trajectory``), the feedforward diagram and the simulation runner
+Drake ``Trajectory``, :func:`drake_stableinv.trajectories.SmoothReference` of samples), outputs of a
+``MultibodyPlant`` (:mod:`drake_stableinv.multibody`), the feedforward diagram and the simulation runner
 (:func:`MakeFeedforwardDiagram`, :func:`SimulateDiagram`), and the exceptions.  The thesis's
 robots are in :mod:`drake_stableinv.robots`, the tracking controllers in
 :mod:`drake_stableinv.control`, the chapters' experiments in :mod:`drake_stableinv.chapters`.
 """
 
-from drake_stableinv import trajectories
+from drake_stableinv import multibody, trajectories
 from drake_stableinv.exceptions import (
     ConvergenceError,
     CoordinateChartError,
@@ -49,6 +50,7 @@ __all__ = [
     "RelativeDegreeError",
     "SolverUnavailableError",
     "StableInversionError",
+    "multibody",
     "trajectories",
     "__version__",
 ]

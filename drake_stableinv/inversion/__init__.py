@@ -3,7 +3,9 @@
 :func:`ComputeStableInverse` is the entry point (the methods in :data:`METHODS`; the options of the
 nonlinear ones in :class:`NonlinearOptions`); :func:`AnalyzeZeroDynamics` reports the relative
 degree and the zero dynamics at an equilibrium.  A model plugs in through the
-:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`.
+:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`; a ``MultibodyPlant`` and
+outputs nonlinear in the state are recognized (:class:`MechanicalOutputReferenceDynamics`,
+:class:`NormalFormReferenceDynamics`).
 """
 
 from drake_stableinv.inversion.analysis import (
@@ -13,6 +15,10 @@ from drake_stableinv.inversion.analysis import (
 )
 from drake_stableinv.inversion.api import METHODS, ComputeStableInverse
 from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalModel
+from drake_stableinv.inversion.normal_form import (
+    MechanicalOutputReferenceDynamics,
+    NormalFormReferenceDynamics,
+)
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult
@@ -24,7 +30,9 @@ __all__ = [
     "LinearNormalForm",
     "METHODS",
     "MechanicalModel",
+    "MechanicalOutputReferenceDynamics",
     "NonlinearOptions",
+    "NormalFormReferenceDynamics",
     "ReferenceDynamics",
     "ReferenceEvaluation",
     "StableInverseResult",

@@ -177,14 +177,36 @@ class MultibodyMechanics:
         return self._nq
 
     def MassMatrix(self, q):
-        """``M(q)`` ``(n_q, n_q)`` from ``CalcMassMatrix``."""
+        """``M(q)`` ``(n_q, n_q)`` from ``CalcMassMatrix``.
+
+        Parameters
+        ----------
+        q : (n_q,) ndarray
+            Positions [rad, m] (float, AutoDiffXd or Expression).
+
+        Returns
+        -------
+        (n_q, n_q) ndarray
+            Of the scalar type of ``q``.
+        """
         plant, ctx, _ = self._For([q])
         plant.SetPositions(ctx, np.asarray(q).reshape(-1))
         return plant.CalcMassMatrix(ctx)
 
     def BiasTerm(self, q, v):
         """``c(q, v)`` ``(n_q,)``: ``C(q, v) v`` minus the force elements' generalized forces
-        (gravity, springs, joint damping) minus the constant ``tau_ext``."""
+        (gravity, springs, joint damping) minus the constant ``tau_ext``.
+
+        Parameters
+        ----------
+        q, v : (n_q,) ndarray
+            Positions and velocities (float, AutoDiffXd or Expression).
+
+        Returns
+        -------
+        (n_q,) ndarray
+            [N m, N], of the scalar type of the arguments.
+        """
         plant, ctx, T = self._For([q, v])
         plant.SetPositions(ctx, np.asarray(q).reshape(-1))
         plant.SetVelocities(ctx, np.asarray(v).reshape(-1))
@@ -203,6 +225,22 @@ class MultibodyMechanics:
 
 class MechanicalView:
     """``M(q) vdot + c(q, v) = B u`` and ``y = h(q)`` of a system (the MechanicalModel methods).
+
+    Parameters
+    ----------
+    model : object
+        Provides ``num_positions()``, ``MassMatrix(q)``, ``BiasTerm(q, v)`` (float, AutoDiffXd and,
+        for the symbolic fast path, Expression arguments).
+    B : (n_q, m) array_like
+        Constant input matrix.
+    kind : {"model", "multibody"}
+        Where the equations come from.
+    C, d : (m, n_q), (m,) ndarray, optional
+        A linear output ``y = C q + d``.
+    h : (m,) ndarray of Expression, optional
+        A nonlinear output ``y = h(q)`` (instead of ``C``, ``d``).
+    q_vars : (n_q,) ndarray of Variable, optional
+        The variables of ``h``.
 
     Attributes
     ----------
@@ -231,11 +269,31 @@ class MechanicalView:
         return int(self.model.num_positions())
 
     def MassMatrix(self, q):
-        """``M(q)`` of the model."""
+        """``M(q)`` of the model.
+
+        Parameters
+        ----------
+        q : (n_q,) ndarray
+            Positions.
+
+        Returns
+        -------
+        (n_q, n_q) ndarray
+        """
         return self.model.MassMatrix(q)
 
     def BiasTerm(self, q, v):
-        """``c(q, v)`` of the model."""
+        """``c(q, v)`` of the model.
+
+        Parameters
+        ----------
+        q, v : (n_q,) ndarray
+            Positions and velocities.
+
+        Returns
+        -------
+        (n_q,) ndarray
+        """
         return self.model.BiasTerm(q, v)
 
     def InputMatrix(self):

@@ -65,19 +65,16 @@ from drake_stableinv.inversion.collocation import (
     _MakeGrid,
     _TrapezoidWeights,
 )
+from drake_stableinv.inversion.construction import MakeReferenceDynamics
 from drake_stableinv.inversion.equilibria import _FindEquilibrium, _Rates, _RestStack
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.linear import _CheckRestToRest
 from drake_stableinv.inversion.newton import _Cost, _Fmt, _Monitor, _Newton, _RaiseDecoupling
 from drake_stableinv.inversion.options import NonlinearOptions
-from drake_stableinv.inversion.reference_dynamics import (
-    MakeReferenceDynamics,
-    ReferenceDynamics,
-    ReferenceEvaluation,
-)
+from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
-from drake_stableinv.trajectories import Reference
+from drake_stableinv.trajectories import Reference, _EndJumps
 
 __all__ = ["ComputeNonlinearStableInverse", "ScaledReference"]
 
@@ -414,6 +411,13 @@ def _ReturnedWindow(problem):
             raise ValueError(f"window {window} must contain the move [t0, tf] = [{ref.t0}, {ref.tf}]")
     else:
         t_a, t_b = ref.t0 - T_pre, ref.tf + T_post
+        # u_d jumps at an end of the move without preview there: one step at rest beyond it (the
+        # value held outside the window is then the equilibrium input, not the limit inside)
+        jump_0, jump_f = _EndJumps(ref, problem.rd.relative_degree)
+        if (T_pre == 0 and jump_0) or (T_post == 0 and jump_f):
+            h = _TimeStep(problem)
+            t_a = ref.t0 - h if T_pre == 0 and jump_0 else t_a
+            t_b = ref.tf + h if T_post == 0 and jump_f else t_b
     return (t_a, t_b), (T_pre, T_post)
 
 

@@ -10,9 +10,10 @@ with the decoupling matrix ``beta = L_g L_f^(r-1) h`` (2.13), and ``zdot`` is th
 - :class:`NormalFormReferenceDynamics`, for any system that converts to ``Expression``: the Lie
   derivatives are computed symbolically from the system itself
   (:mod:`~drake_stableinv.inversion.symbolic_model`), ``z = N^T (x - x0)`` with ``N`` an orthonormal
-  basis of the complement ``ker dxi/dx (x0)`` at the start equilibrium, and ``x = X(xi, z)`` is the
-  solution of ``[xi(x) - xi_d; N^T (x - x0) - z] = 0`` by Newton's method (from the linear
-  approximation at ``x0``).
+  basis of ``ker dxi/dx (x0)`` at the start equilibrium (a complement of the output
+  directions), and ``x = X(xi, z)`` is the solution of ``[xi(x) - xi_d; N^T (x - x0) - z] = 0`` on
+  the start's branch: by Newton's method along the straight segment from the start's ``(xi0, 0)``
+  (continuation, so that the solution is the one connected to ``x0``).
 - :class:`MechanicalOutputReferenceDynamics`, for ``M(q) vdot + c(q, v) = B u``, ``y = h(q)`` (a
   :class:`~drake_stableinv.inversion.mechanical_view.MechanicalView`: the robots' models,
   ``MultibodyPlant``): ``r = 2``, ``eta = N^T (q - q0)`` with ``N`` a basis of ``ker J(q0)``, ``q`` from
@@ -43,9 +44,10 @@ _CHART_TOL = 1e-12  # relative residual of the Newton solve for X
 _CHART_ITERATIONS = 40
 
 
-def _NewtonChart(fn, target, z, N, w0, w):
+def _NewtonChart(fn, target, z, N, w0, w, final=True):
     """Damped Newton for ``phi(w) = target``, ``N^T (w - w0) = z`` from ``w`` (all samples at
-    once): ``(w, phi, dphi, T, converged)``."""
+    once; to ``1e-12`` relative, ``1e-8`` at an intermediate point of a continuation with
+    ``final=False``): ``(w, phi, dphi, T, converged)``."""
     K = target.shape[1]
     Nt = np.broadcast_to(N.T, (K,) + N.T.shape)
 
@@ -53,10 +55,11 @@ def _NewtonChart(fn, target, z, N, w0, w):
         return np.concatenate([phi - target, N.T @ (w - w0[:, None]) - z])
 
     scale = 1.0 + np.abs(target).max(axis=0) + np.abs(z).max(axis=0, initial=0.0)
+    tol = (_CHART_TOL if final else 1e-8) * scale
     phi, dphi = fn(w)
     R = residual(w, phi)
     nr = np.abs(R).max(axis=0)
-    ok = nr <= _CHART_TOL * scale
+    ok = nr <= tol
     for _ in range(_CHART_ITERATIONS):
         if np.all(ok):
             break
@@ -82,7 +85,7 @@ def _NewtonChart(fn, target, z, N, w0, w):
         dphi = np.where(take[:, None, None], dphit, dphi)
         R = np.where(take[None, :], Rt, R)
         nr = np.where(take, nrt, nr)
-        ok = ok | (nr <= _CHART_TOL * scale)
+        ok = ok | (nr <= tol)
     return w, phi, dphi, np.concatenate([dphi, Nt], axis=1), ok
 
 
@@ -97,32 +100,39 @@ def _Regular(T):
     return T
 
 
-_HOMOTOPY_STEPS = 16
+_HOMOTOPY_STEPS = (8, 64)
 
 
-def _SolveChart(fn, target, z, N, w0, guess, sign0, base):
-    """``x = X(xi, z)``: the solution of ``phi(w) = target``, ``N^T (w - w0) = z`` on the branch of
-    the start ``w0``.
+def _SolveChart(fn, target, z, N, w0, sign0, base):
+    """``x = X(xi, z)``: the solution of ``phi(w) = target``, ``N^T (w - w0) = z`` on the start's
+    branch.
 
-    Newton from ``guess`` (the linear approximation); where that fails or lands where ``det T``
-    has another sign than at the start (another branch, e.g. the other elbow of an arm), along the
-    straight segment from the start's ``(base, 0)`` to ``(target, z)`` in ``_HOMOTOPY_STEPS``
-    steps.  Returns ``(w, phi, dphi, T, ok)`` (``ok``: converged on the start's branch).
+    ``X`` is defined by continuation from the start ``(base, 0) -> w0`` along the straight
+    segment to ``(target, z)``: Newton from the previous point at each of 8 steps (64 where that
+    fails), with ``det T`` keeping the start's sign ``sign0`` (a direct Newton solve from a linear
+    guess can land on another branch, e.g. the other elbow of an arm).  Returns ``(w, phi,
+    dphi, T, ok)`` (``ok``: reached on the start's branch).
     """
-    w, phi, dphi, T, ok = _NewtonChart(fn, target, z, N, w0, guess)
-    ok &= _Orientation(T) == sign0
-    bad = np.nonzero(~ok)[0]
-    if bad.size:
-        tb, zb = target[:, bad], z[:, bad]
-        wb = np.repeat(w0[:, None], bad.size, axis=1)
-        good = np.ones(bad.size, dtype=bool)
-        for j in range(1, _HOMOTOPY_STEPS + 1):
-            s = j / _HOMOTOPY_STEPS
+    K = target.shape[1]
+    w, phi, dphi, T, ok = None, None, None, None, np.zeros(K, dtype=bool)
+    todo = np.arange(K)
+    for steps in _HOMOTOPY_STEPS:
+        tb, zb = target[:, todo], z[:, todo]
+        wb = np.repeat(w0[:, None], todo.size, axis=1)
+        good = np.ones(todo.size, dtype=bool)
+        for j in range(1, steps + 1):
+            s = j / steps
             wb, pb, db, Tb, okb = _NewtonChart(fn, base[:, None] + s * (tb - base[:, None]),
-                                               s * zb, N, w0, wb)
+                                               s * zb, N, w0, wb, final=j == steps)
             good &= okb & (_Orientation(Tb) == sign0)
-        w[:, bad], phi[:, bad], dphi[bad], T[bad] = wb, pb, db, Tb
-        ok[bad] = good
+        if w is None:
+            w, phi, dphi, T = wb, pb, db, Tb
+        else:
+            w[:, todo], phi[:, todo], dphi[todo], T[todo] = wb, pb, db, Tb
+        ok[todo] = good
+        todo = np.nonzero(~ok)[0]
+        if not todo.size:
+            break
     return w, phi, dphi, T, ok
 
 
@@ -306,8 +316,7 @@ class NormalFormReferenceDynamics(_NonlinearMap):
 
     def _Solve(self, Y, z):
         xi = np.stack([Y[k, i] for i, k in self._rows])
-        guess = self._x0[:, None] + self._T0inv @ np.concatenate([xi - self._xi0[:, None], z])
-        return _SolveChart(self._Chart, xi, z, self._N, self._x0, guess, self._sign0, self._xi0)
+        return _SolveChart(self._Chart, xi, z, self._N, self._x0, self._sign0, self._xi0)
 
     def Evaluate(self, Y, z, *, jacobian=False, u_guess=None):
         """``Phi``, ``U`` (and the Jacobians) at ``Y (p+1, m, K)``, ``z (d, K)`` (module docstring).
@@ -495,10 +504,7 @@ class MechanicalOutputReferenceDynamics(_NonlinearMap):
         return np.concatenate([self._N.T @ (x[:nq] - q0), self._N.T @ x[nq:]])
 
     def _Solve(self, Y, z):
-        ne = self._ne
-        guess = self._q0[:, None] + self._T0inv @ np.concatenate([Y[0] - self._y0[:, None],
-                                                                  z[:ne]])
-        return _SolveChart(self._Chart, Y[0], z[:ne], self._N, self._q0, guess, self._sign0,
+        return _SolveChart(self._Chart, Y[0], z[: self._ne], self._N, self._q0, self._sign0,
                            self._y0)
 
     def State(self, Y, z):

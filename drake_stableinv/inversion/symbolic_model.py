@@ -26,6 +26,15 @@ __all__ = ["SymbolicModel", "SymbolicModelOf"]
 class SymbolicModel:
     """``F(x, u)`` and ``h(x, u)`` of a system as Expressions.
 
+    Parameters
+    ----------
+    x, u : ndarray of pydrake.symbolic.Variable
+        The state and the inversion input.
+    F : (n,) ndarray of Expression
+        ``xdot``.
+    h : (p,) ndarray of Expression
+        The output.
+
     Attributes
     ----------
     x, u : (n,), (m,) ndarray of pydrake.symbolic.Variable
