@@ -370,7 +370,11 @@ def ComputeLinearStableInverse(
     # y_d^(r) (so u and xdot) may jump at a break; the left segment ends on its own limit.
     ends = np.asarray(seg[1:], dtype=int)
     t_left = times[ends] - np.array([_LeftEpsilon(ref, t) for t in times[ends]])
-    W_left[:, :, ends] = _WData(ref, t_left, r, p, lin.y0)
+    W_end = _WData(ref, t_left, r, p, lin.y0)
+    v_scale = 1.0 + np.abs(W[0, rho:]).max()
+    jumps = np.abs(W_end[0, rho:] - W[0, rho:, ends].T).max(axis=0) > 1e-9 * v_scale
+    ends = ends[jumps]  # where y_d^(r) jumps (elsewhere both limits are the node's values)
+    W_left[:, :, ends] = W_end[:, :, jumps]
     u_l = u.copy()
     u_l[:, ends] = lin.u0[:, None] + nf.Input(dx[:, ends], W_left[0, rho:][:, ends])
     xdot_l = xdot_r.copy()
