@@ -363,13 +363,18 @@ class TrajectoryReference(Reference):
         knots of a ``BsplineTrajectory``, else ``t0`` and ``tf``."""
         return self._breaks
 
-    def _derivative(self, k):
+    def _CheckDerivative(self, k):
+        """``ValueError`` (instead of Drake's abort) for a trajectory without derivatives."""
         if k > 0 and not self.trajectory.has_derivative():
             raise ValueError(
                 f"y_d is a {type(self.trajectory).__name__} without derivatives (has_derivative() "
                 f"is False), but stable inversion needs y_d^({k}). Give it derivatives (e.g. "
                 "FunctionHandleTrajectory.set_derivative), or use a PiecewisePolynomial or "
                 "drake_stableinv.trajectories.SmoothReference")
+
+    def _derivative(self, k):
+        """The ``k``-th derivative of a ``PiecewisePolynomial`` (cached ``MakeDerivative``)."""
+        self._CheckDerivative(k)
         while len(self._derivs) <= k:
             self._derivs.append(self.trajectory.MakeDerivative(len(self._derivs)))
         return self._derivs[k]
@@ -380,7 +385,7 @@ class TrajectoryReference(Reference):
             if k == 0 or self._is_pp:
                 out[k] = self._derivative(k).vector_values(t)
                 continue
-            self._derivative(k)  # the has_derivative() check
+            self._CheckDerivative(k)
             try:
                 out[k] = np.column_stack([
                     np.asarray(self.trajectory.EvalDerivative(ti, k), dtype=float).reshape(-1)

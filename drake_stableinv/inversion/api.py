@@ -18,9 +18,8 @@ from drake_stableinv.inversion.analysis import (
     SelectPorts,
     _ContextWithInputs,
 )
-from drake_stableinv.inversion.codegen import _AsExpressions
+from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
-from drake_stableinv.inversion.mechanical import IsMechanicalModel
 from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
 from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
@@ -46,22 +45,31 @@ def _ResolveMethod(system, method, context, u_port, y_port, lin):
     symbolically), else the sweep for a mechanical system, else min_energy."""
     if method != "auto":
         return method
-    if _IsLinear(system):
+    affine, view = _IsAffineSystem(system, context, u_port, y_port, lin)
+    if affine:
         return "linear"
-    if IsMechanicalModel(system):
-        return "sweep"
+    return "sweep" if view is not None else "min_energy"
+
+
+def _IsAffineSystem(system, context, u_port, y_port, lin):
+    """``(affine, view)``: whether the dynamics and the output are exactly affine in ``(x, u)``
+    (True, False, or None when it cannot be decided symbolically) and the mechanical view of the
+    system (or None)."""
+    if _IsLinear(system):
+        return True, None
     full = _ContextWithInputs(system, context)
     view = MechanicalViewOf(system, full, u_port, y_port, lin)
     if view is not None:
-        return "linear" if _IsAffineMechanics(view) else "sweep"
+        return _IsAffineMechanics(view), view
     model = SymbolicModelOf(system, full, u_port, y_port)
-    if model is not None and model.IsAffine():
-        return "linear"
-    return "min_energy"
+    if model is None:
+        return None, None
+    return model.IsAffine(), None
 
 
 def _IsAffineMechanics(view):
-    """Whether ``M(q)`` is constant, ``c(q, v)`` affine and the output linear (symbolically)."""
+    """Whether ``M(q)`` is constant, ``c(q, v)`` affine and the output linear (symbolically; None
+    when the model does not convert or is too large to decide)."""
     if not view.linear_output:
         return False
     nq = view.num_positions()
@@ -71,8 +79,9 @@ def _IsAffineMechanics(view):
         with np.errstate(all="ignore"):
             M = _AsExpressions(view.MassMatrix(q))
             c = _AsExpressions(view.BiasTerm(q, v))
+        _CheckTreeSize(list(M) + list(c))
     except (RuntimeError, ValueError, TypeError):
-        return False
+        return None
     variables = Variables(np.concatenate([q, v]))
     if any(not e.is_polynomial() or Polynomial(e, variables).TotalDegree() > 0 for e in M):
         return False
@@ -115,10 +124,14 @@ def ComputeStableInverse(
         methods, the convergence tolerance).
     method : {"auto", "linear", "min_energy", "sweep"}
         ``"linear"``: exact inverse of the linearization at ``context`` (exact for LTI / affine
-        systems). ``"min_energy"`` (thesis Sec. 3.2) and ``"sweep"`` (Appendix A): nonlinear
-        (:mod:`drake_stableinv.inversion.nonlinear`).  ``"auto"``: ``"linear"`` for
-        ``LinearSystem`` / ``AffineSystem``, else ``"sweep"`` for a system with the
-        MechanicalModel methods, else ``"min_energy"``.  The valid values are :data:`METHODS`.
+        systems; ``info["exact"]`` records whether the system is exactly affine: True, False, or
+        None when that cannot be decided symbolically).  ``"min_energy"`` (thesis Sec. 3.2) and
+        ``"sweep"`` (Appendix A): nonlinear (:mod:`drake_stableinv.inversion.nonlinear`).
+        ``"auto"``: ``"linear"`` for ``LinearSystem`` / ``AffineSystem`` and any system whose
+        dynamics and output are affine in ``(x, u)`` (decided symbolically: Diagrams,
+        MultibodyPlants), else ``"sweep"`` for a
+        mechanical system (the MechanicalModel methods, or a ``MultibodyPlant`` inside a
+        Diagram), else ``"min_energy"``.  The valid values are :data:`METHODS`.
     time_step : float, optional
         Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
         dynamics (see the methods).
@@ -185,6 +198,8 @@ def ComputeStableInverse(
         result = ComputeLinearStableInverse(
             report, ref, window=window, tolerance=tolerance, time_step=time_step, **options
         )
+        # exact only for an affine system; else the inverse of the linearization at the start
+        result.info["exact"] = _IsAffineSystem(system, context, u_port, y_port, lin)[0]
     elif method in NONLINEAR_METHODS:
         opts = NonlinearOptions.FromKeywords(method, tolerance=tolerance, window=window,
                                              time_step=time_step, **options)

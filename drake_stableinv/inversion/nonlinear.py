@@ -264,7 +264,7 @@ def _Setup(system, ref, report, u_port, y_port, context, options):
     _CheckStart(report, ref)
     lin = report.linearization
     rd = MakeReferenceDynamics(system, report, context, u_port, y_port,
-                               options.reference_dynamics_kind, options.fast_path)
+                               options.reference_dynamics_request, options.fast_path)
     _CheckRestToRest(ref, rd.max_order)
     gamma, fb_info = _MakeFeedback(options.feedback, lin.x0, rd.state_size, rd.num_inputs)
     context_msg = f"method {options.method!r}"

@@ -207,7 +207,16 @@ class NonlinearOptions:
     def reference_dynamics_kind(self):
         """``reference_dynamics`` with its default for ``method`` resolved."""
         if self.reference_dynamics is None:
-            # min_energy: the system's own construction where xi is affine in x (as before
-            # nonlinear outputs were supported), else the mechanical or normal-form one
-            return "system-if-affine" if self.method == "min_energy" else "auto"
+            return "system" if self.method == "min_energy" else "auto"
         return self.reference_dynamics
+
+    @property
+    def reference_dynamics_request(self):
+        """What :func:`~drake_stableinv.inversion.construction.MakeReferenceDynamics` is asked
+        for: :attr:`reference_dynamics_kind`, except that the default of ``"min_energy"`` is
+        ``"system"`` only where it applies (outputs whose first ``r_i - 1`` derivatives are affine
+        in the state), else ``"auto"`` (a nonlinear output: the mechanical or normal-form
+        construction)."""
+        if self.reference_dynamics is None and self.method == "min_energy":
+            return "system-if-affine"
+        return self.reference_dynamics_kind

@@ -104,3 +104,10 @@ def test_auto_takes_the_linear_inverse_for_an_affine_multibody_plant():
     assert r.method == "linear" and r.zero_dynamics.relative_degree == (3,)  # damping: not 4
     # the tolerance 1e-8 of the decay at the window end (0.4 m move): measured 2.0e-9 m
     assert _Replay(MakeMultibodyInversionDiagram(Load(), far), r) < 1e-8
+
+
+def test_the_linear_method_records_whether_it_is_exact():
+    ref = Cycloidal(0.0, 1.0, [0.0], [0.2])
+    assert dsi.ComputeStableInverse(_GainDiagram(), ref, method="linear").info["exact"] is True
+    r = dsi.ComputeStableInverse(CartPole(CartPoleParams(), True), ref, method="linear")
+    assert r.info["exact"] is False  # the inverse of the linearization at the start

@@ -140,7 +140,6 @@ def ChainProblem():
     return Problem(LoadChain, ["joint1", "joint2"], {"joint0": np.pi})
 
 
-@pytest.mark.slow
 def test_three_link_chain_lqr_replay():
     d, _, ctx = ChainProblem()
     ref = Cycloidal(0.0, 2.0, [0.0, 0.0], [0.2, -0.1])

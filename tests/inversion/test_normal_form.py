@@ -143,7 +143,7 @@ def test_lie_derivatives_are_those_of_the_closed_form():
 @TemplateSystem.define("SineOutput_")
 def SineOutput_(T):
     class Impl(LeafSystem_[T]):
-        """x1'' = u, x3' = -x3 + x1 (stable internal state), y = sin(x1): the coordinates do not
+        """x1'' = u, x3' = -4 x3 + x1 (stable internal state), y = sin(x1): the coordinates do not
         reach |y| >= 1."""
 
         def _construct(self, converter=None):
@@ -161,7 +161,7 @@ def SineOutput_(T):
         def DoCalcTimeDerivatives(self, context, derivatives):
             x = context.get_continuous_state_vector().CopyToVector()
             u = self.get_input_port(0).Eval(context)[0]
-            derivatives.get_mutable_vector().SetFromVector(np.array([x[1], u, -x[2] + x[0]]))
+            derivatives.get_mutable_vector().SetFromVector(np.array([x[1], u, -4.0 * x[2] + x[0]]))
 
     return Impl
 
