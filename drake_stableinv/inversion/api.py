@@ -67,12 +67,31 @@ def _IsAffineSystem(system, context, u_port, y_port, lin):
     return model.IsAffine(), None
 
 
+def _LooksAffine(view, nq):
+    """Whether ``M`` is equal at two random configurations and ``c`` affine along a random segment
+    (float evaluations: a necessary condition, decided before the symbolic test)."""
+    rng = np.random.default_rng(2)
+    q, v = rng.standard_normal((3, nq)), rng.standard_normal((3, nq))
+    try:
+        M = [np.asarray(view.MassMatrix(q[k]), dtype=float) for k in range(2)]
+        c = [np.asarray(view.BiasTerm(q[k], v[k]), dtype=float) for k in range(2)]
+        mid = np.asarray(view.BiasTerm(0.5 * (q[0] + q[1]), 0.5 * (v[0] + v[1])), dtype=float)
+    except (RuntimeError, ValueError, TypeError, np.linalg.LinAlgError):
+        return True  # not decidable numerically: the symbolic test decides
+    scale_m = 1.0 + np.abs(M[0]).max()
+    scale_c = 1.0 + np.abs(c[0]).max() + np.abs(c[1]).max()
+    return bool(np.abs(M[0] - M[1]).max() <= 1e-12 * scale_m
+                and np.abs(c[0] + c[1] - 2.0 * mid).max() <= 1e-12 * scale_c)
+
+
 def _IsAffineMechanics(view):
     """Whether ``M(q)`` is constant, ``c(q, v)`` affine and the output linear (symbolically; None
     when the model does not convert or is too large to decide)."""
     if not view.linear_output:
         return False
     nq = view.num_positions()
+    if not _LooksAffine(view, nq):
+        return False  # decided numerically (cheap): M varies or c is not affine
     q = MakeVectorVariable(nq, "q")
     v = MakeVectorVariable(nq, "v")
     try:
@@ -107,10 +126,18 @@ def ComputeStableInverse(
     ----------
     system : pydrake.systems.framework.System
         A continuous-time system ``xdot = f(x) + g(x) u``, ``y = h(x)`` that converts to
-        AutoDiffXd (``LinearSystem``, ``AffineSystem``, ``TemplateSystem`` plant, ``Diagram``).
+        AutoDiffXd (``LinearSystem``, ``AffineSystem``, ``TemplateSystem`` plant, ``Diagram``; a
+        continuous ``MultibodyPlant`` in a Diagram with an output, e.g. from
+        :func:`drake_stableinv.multibody.MakeMultibodyInversionDiagram`).  The output may be
+        nonlinear in the state (the nonlinear normal form; it needs the system to convert to
+        ``Expression`` for the Lie derivatives).
     y_d : pydrake.trajectories.Trajectory or drake_stableinv.trajectories.Reference
         Reference output, a rest-to-rest move: its first derivative has compact support
-        ``[t0, tf]`` (a ``Trajectory`` is held at its end values outside its time range).
+        ``[t0, tf]`` (a ``Trajectory`` is held at its end values outside its time range; it must
+        have derivatives).  Its derivatives below the relative degree must be continuous
+        (``y_d^(r)`` may jump at a break: ``u_d`` jumps there); see
+        :func:`drake_stableinv.trajectories.CheckReferenceSmoothness` and
+        :func:`~drake_stableinv.trajectories.SmoothReference`.
     context : Context, optional
         The equilibrium the move starts from (state and input); default: zero state and input.
     input_port_index, output_port_index : int, str or None
@@ -175,6 +202,11 @@ def ComputeStableInverse(
         A user-given window is too short for the tolerance.
     ConvergenceError
         A nonlinear iteration did not converge.
+    CoordinateChartError
+        The normal-form coordinates of a nonlinear output do not reach part of the move.
+    ReferenceSmoothnessError
+        ``y_d`` is not at rest at its ends, or a derivative below the relative degree jumps (also a
+        ``ValueError``).
     ValueError
         Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
         method or option.
