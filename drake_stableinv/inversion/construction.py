@@ -121,7 +121,7 @@ def MakeReferenceDynamics(system, report, context, u_port, y_port, kind="auto", 
             rd = SystemReferenceDynamics(system, context, u_port, y_port, report, fast_path,
                                          view=view)
         else:  # normal_form
-            model = symbolic()
+            model = SymbolicModelOf(system, full, u_port, y_port, allow_multibody=True)
             if model is None:
                 raise ValueError(
                     "reference_dynamics='normal_form' needs a system that converts to symbolic "

@@ -18,7 +18,7 @@ import weakref
 import numpy as np
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable, Polynomial, Variables
 
-from drake_stableinv.inversion.codegen import _AsExpressions
+from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 
 __all__ = ["SymbolicModel", "SymbolicModelOf"]
 
@@ -133,9 +133,9 @@ def _Dot(a, b):
 _MODELS = weakref.WeakKeyDictionary()
 
 
-def SymbolicModelOf(system, context, u_port, y_port):
+def SymbolicModelOf(system, context, u_port, y_port, allow_multibody=False):
     """The :class:`SymbolicModel` of ``system`` (cached per system, ports and context values), or
-    None when it does not convert to Expression.
+    None when it does not convert to Expression or its expressions are too large.
 
     Parameters
     ----------
@@ -143,13 +143,20 @@ def SymbolicModelOf(system, context, u_port, y_port):
     context : Context
         Parameters and the values of the other inputs (with every vector input fixed).
     u_port, y_port : InputPort, OutputPort
+    allow_multibody : bool
+        Also convert a system that contains a ``MultibodyPlant`` (default False: its symbolic
+        forward dynamics holds the inverse of the mass matrix and can take very long to build;
+        the mechanical constructions handle such plants).
 
     Returns
     -------
     SymbolicModel or None
     """
     from drake_stableinv.inversion.evaluation import _ContextKey
+    from drake_stableinv.inversion.mechanical_view import FindMultibodyPlants
 
+    if not allow_multibody and FindMultibodyPlants(system):
+        return None
     key = (u_port.get_index(), y_port.get_index(), _ContextKey(system, context))
     try:
         store = _MODELS.setdefault(system, {})
@@ -175,6 +182,7 @@ def _Build(system, context, u_port, y_port):
         with np.errstate(all="ignore"):
             F = _AsExpressions(sym.EvalTimeDerivatives(ctx).CopyToVector())
             h = _AsExpressions(sym.get_output_port(y_port.get_index()).Eval(ctx))
+        _CheckTreeSize(np.concatenate([F, h]))
     except (RuntimeError, ValueError, TypeError):
         return None
     allowed = {var.get_id() for var in np.concatenate([x, u])}
