@@ -5,7 +5,8 @@ nonlinear ones in :class:`NonlinearOptions`; discrete-time systems and sampled d
 ``sample_period=T``, in :data:`DISCRETE_METHODS`, a :class:`DiscreteStableInverseResult`);
 :func:`AnalyzeZeroDynamics` reports the relative degree and the zero dynamics at an equilibrium.
 A model plugs in through the :class:`MechanicalModel` methods or a hand-made
-:class:`ReferenceDynamics`.
+:class:`ReferenceDynamics`; a ``MultibodyPlant`` and outputs nonlinear in the state are recognized
+(:class:`MechanicalOutputReferenceDynamics`, :class:`NormalFormReferenceDynamics`).
 """
 
 from drake_stableinv.inversion.analysis import (
@@ -23,6 +24,10 @@ from drake_stableinv.inversion.discrete_analysis import (
 )
 from drake_stableinv.inversion.discrete_result import DiscreteStableInverseResult, SimulateHeldInput
 from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalModel
+from drake_stableinv.inversion.normal_form import (
+    MechanicalOutputReferenceDynamics,
+    NormalFormReferenceDynamics,
+)
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult
@@ -39,7 +44,9 @@ __all__ = [
     "LinearNormalForm",
     "METHODS",
     "MechanicalModel",
+    "MechanicalOutputReferenceDynamics",
     "NonlinearOptions",
+    "NormalFormReferenceDynamics",
     "ReferenceDynamics",
     "ReferenceEvaluation",
     "SetDiscreteStateVector",

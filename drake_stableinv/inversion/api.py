@@ -8,6 +8,7 @@ A plain dispatch on ``method``: the exact inverse of the linearization
 import time as _time
 
 import numpy as np
+from pydrake.symbolic import MakeVectorVariable, Polynomial, Variables
 from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
@@ -15,13 +16,16 @@ from drake_stableinv.inversion.analysis import (
     LinearizeAt,
     ReportFromLinearization,
     SelectPorts,
+    _ContextWithInputs,
 )
+from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.discrete import ComputeDiscreteStableInverse
 from drake_stableinv.inversion.discrete_analysis import IsDiscreteTimeSystem
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
-from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
 from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
+from drake_stableinv.inversion.symbolic_model import SymbolicModelOf
 from drake_stableinv.trajectories import AsReference
 
 __all__ = ["ComputeStableInverse", "METHODS"]
@@ -37,14 +41,72 @@ def _IsLinear(system):
     return isinstance(system, LinearSystem | AffineSystem)
 
 
-def _ResolveMethod(system, method):
-    """``method`` with ``"auto"`` resolved: linear for LTI / affine systems, else the sweep for a
-    MechanicalModel, else min_energy."""
+def _ResolveMethod(system, method, context, u_port, y_port, lin):
+    """``method`` with ``"auto"`` resolved: linear for LTI / affine systems (also Diagrams and
+    MultibodyPlants whose dynamics and output are exactly affine in ``(x, u)``, decided
+    symbolically), else the sweep for a mechanical system, else min_energy."""
     if method != "auto":
         return method
-    if _IsLinear(system):
+    affine, view = _IsAffineSystem(system, context, u_port, y_port, lin)
+    if affine:
         return "linear"
-    return "sweep" if IsMechanicalModel(system) else "min_energy"
+    return "sweep" if view is not None else "min_energy"
+
+
+def _IsAffineSystem(system, context, u_port, y_port, lin):
+    """``(affine, view)``: whether the dynamics and the output are exactly affine in ``(x, u)``
+    (True, False, or None when it cannot be decided symbolically) and the mechanical view of the
+    system (or None)."""
+    if _IsLinear(system):
+        return True, None
+    full = _ContextWithInputs(system, context)
+    view = MechanicalViewOf(system, full, u_port, y_port, lin)
+    if view is not None:
+        return _IsAffineMechanics(view), view
+    model = SymbolicModelOf(system, full, u_port, y_port)
+    if model is None:
+        return None, None
+    return model.IsAffine(), None
+
+
+def _LooksAffine(view, nq):
+    """Whether ``M`` is equal at two random configurations and ``c`` affine along a random segment
+    (float evaluations: a necessary condition, decided before the symbolic test)."""
+    rng = np.random.default_rng(2)
+    q, v = rng.standard_normal((3, nq)), rng.standard_normal((3, nq))
+    try:
+        M = [np.asarray(view.MassMatrix(q[k]), dtype=float) for k in range(2)]
+        c = [np.asarray(view.BiasTerm(q[k], v[k]), dtype=float) for k in range(2)]
+        mid = np.asarray(view.BiasTerm(0.5 * (q[0] + q[1]), 0.5 * (v[0] + v[1])), dtype=float)
+    except (RuntimeError, ValueError, TypeError, np.linalg.LinAlgError):
+        return True  # not decidable numerically: the symbolic test decides
+    scale_m = 1.0 + np.abs(M[0]).max()
+    scale_c = 1.0 + np.abs(c[0]).max() + np.abs(c[1]).max()
+    return bool(np.abs(M[0] - M[1]).max() <= 1e-12 * scale_m
+                and np.abs(c[0] + c[1] - 2.0 * mid).max() <= 1e-12 * scale_c)
+
+
+def _IsAffineMechanics(view):
+    """Whether ``M(q)`` is constant, ``c(q, v)`` affine and the output linear (symbolically; None
+    when the model does not convert or is too large to decide)."""
+    if not view.linear_output:
+        return False
+    nq = view.num_positions()
+    if not _LooksAffine(view, nq):
+        return False  # decided numerically (cheap): M varies or c is not affine
+    q = MakeVectorVariable(nq, "q")
+    v = MakeVectorVariable(nq, "v")
+    try:
+        with np.errstate(all="ignore"):
+            M = _AsExpressions(view.MassMatrix(q))
+            c = _AsExpressions(view.BiasTerm(q, v))
+        _CheckTreeSize(list(M) + list(c))
+    except (RuntimeError, ValueError, TypeError):
+        return None
+    variables = Variables(np.concatenate([q, v]))
+    if any(not e.is_polynomial() or Polynomial(e, variables).TotalDegree() > 0 for e in M):
+        return False
+    return all(e.is_polynomial() and Polynomial(e, variables).TotalDegree() <= 1 for e in c)
 
 
 def ComputeStableInverse(
@@ -67,12 +129,20 @@ def ComputeStableInverse(
     ----------
     system : pydrake.systems.framework.System
         A continuous-time system ``xdot = f(x) + g(x) u``, ``y = h(x)`` that converts to
-        AutoDiffXd (``LinearSystem``, ``AffineSystem``, ``TemplateSystem`` plant, ``Diagram``).
-        A system with discrete state (``x[k+1] = f(x[k], u[k])``) is inverted on its sample
-        grid (:func:`~drake_stableinv.inversion.discrete.ComputeDiscreteStableInverse`).
+        AutoDiffXd (``LinearSystem``, ``AffineSystem``, ``TemplateSystem`` plant, ``Diagram``; a
+        continuous ``MultibodyPlant`` in a Diagram with an output, e.g. from
+        :func:`drake_stableinv.multibody.MakeMultibodyInversionDiagram`).  The output may be
+        nonlinear in the state (the nonlinear normal form; it needs the system to convert to
+        ``Expression`` for the Lie derivatives).  A system with discrete state
+        (``x[k+1] = f(x[k], u[k])``) is inverted on its sample grid
+        (:func:`~drake_stableinv.inversion.discrete.ComputeDiscreteStableInverse`).
     y_d : pydrake.trajectories.Trajectory or drake_stableinv.trajectories.Reference
         Reference output, a rest-to-rest move: its first derivative has compact support
-        ``[t0, tf]`` (a ``Trajectory`` is held at its end values outside its time range).
+        ``[t0, tf]`` (a ``Trajectory`` is held at its end values outside its time range; it must
+        have derivatives).  Its derivatives below the relative degree must be continuous
+        (``y_d^(r)`` may jump at a break: ``u_d`` jumps there); see
+        :func:`drake_stableinv.trajectories.CheckReferenceSmoothness` and
+        :func:`~drake_stableinv.trajectories.SmoothReference`.
     context : Context, optional
         The equilibrium the move starts from (state and input); default: zero state and input.
     input_port_index, output_port_index : int, str or None
@@ -86,10 +156,14 @@ def ComputeStableInverse(
         methods, the convergence tolerance).
     method : {"auto", "linear", "min_energy", "sweep"}
         ``"linear"``: exact inverse of the linearization at ``context`` (exact for LTI / affine
-        systems). ``"min_energy"`` (thesis Sec. 3.2) and ``"sweep"`` (Appendix A): nonlinear
-        (:mod:`drake_stableinv.inversion.nonlinear`).  ``"auto"``: ``"linear"`` for
-        ``LinearSystem`` / ``AffineSystem``, else ``"sweep"`` for a system with the
-        MechanicalModel methods, else ``"min_energy"``.  The valid values are :data:`METHODS`.
+        systems; ``info["exact"]`` records whether the system is exactly affine: True, False, or
+        None when that cannot be decided symbolically).  ``"min_energy"`` (thesis Sec. 3.2) and
+        ``"sweep"`` (Appendix A): nonlinear (:mod:`drake_stableinv.inversion.nonlinear`).
+        ``"auto"``: ``"linear"`` for ``LinearSystem`` / ``AffineSystem`` and any system whose
+        dynamics and output are affine in ``(x, u)`` (decided symbolically: Diagrams,
+        MultibodyPlants), else ``"sweep"`` for a
+        mechanical system (the MechanicalModel methods, or a ``MultibodyPlant`` inside a
+        Diagram), else ``"min_energy"``.  The valid values are :data:`METHODS`.
     time_step : float, optional
         Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
         dynamics (see the methods).
@@ -138,6 +212,11 @@ def ComputeStableInverse(
         A user-given window is too short for the tolerance.
     ConvergenceError
         A nonlinear iteration did not converge.
+    CoordinateChartError
+        The normal-form coordinates of a nonlinear output do not reach part of the move.
+    ReferenceSmoothnessError
+        ``y_d`` is not at rest at its ends, or a derivative below the relative degree jumps (also a
+        ``ValueError``).
     ValueError
         Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
         method or option.
@@ -158,7 +237,7 @@ def ComputeStableInverse(
     lin = LinearizeAt(system, context, u_port, y_port)
     report = ReportFromLinearization(lin)
     requested = method
-    method = _ResolveMethod(system, method)
+    method = _ResolveMethod(system, method, context, u_port, y_port, lin)
     if method == "linear":
         unknown = set(options) - _LINEAR_OPTIONS
         if unknown:
@@ -166,6 +245,8 @@ def ComputeStableInverse(
         result = ComputeLinearStableInverse(
             report, ref, window=window, tolerance=tolerance, time_step=time_step, **options
         )
+        # exact only for an affine system; else the inverse of the linearization at the start
+        result.info["exact"] = _IsAffineSystem(system, context, u_port, y_port, lin)[0]
     elif method in NONLINEAR_METHODS:
         opts = NonlinearOptions.FromKeywords(method, tolerance=tolerance, window=window,
                                              time_step=time_step, **options)

@@ -49,7 +49,7 @@ from pydrake.symbolic import Jacobian, MakeVectorVariable
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion.analysis import _ContextWithInputs
-from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions
+from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
@@ -78,9 +78,8 @@ class DrakeEvaluator:
         self._u_index = u_port.get_index()
         self._y_index = y_port.get_index()
         self.context = _ContextWithInputs(system, context)
-        port = system.get_input_port(self._u_index)
-        # one fixed value, updated in place (FixValue per sample would allocate each time)
-        self._u_value = port.FixValue(self.context, port.Eval(self.context))
+        self._u_port = system.get_input_port(self._u_index)
+        self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
         self._xdot = system.AllocateTimeDerivatives()
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
@@ -88,7 +87,9 @@ class DrakeEvaluator:
     def _SetSample(self, x, u):
         """The evaluator's context at the state ``x (n,)`` and inversion input ``u (m,)``."""
         self.context.SetContinuousState(x)  # invalidates the state-dependent caches
-        self._u_value.GetMutableData().get_mutable_value().SetFromVector(u)
+        # A fresh fixed value per sample: an edit of the held value in place is not seen by
+        # systems that cache what depends on their input (MultibodyPlant).
+        self._u_port.FixValue(self.context, u)
         return self.context
 
     def PerSampleDerivatives(self, x, u):
@@ -252,6 +253,7 @@ class _MechanicalTerms:
             c = _AsExpressions(self.model.BiasTerm(q, v))
         if M.size != nq * nq or c.size != nq:
             raise ValueError("MassMatrix/BiasTerm returned the wrong size for symbolic arguments")
+        _CheckTreeSize(list(M) + list(c))
         qv = list(q) + list(v)
         values = CompileExpressions(list(M) + list(c), qv)
         dM = Jacobian(M, q)
@@ -377,8 +379,9 @@ class _SystemLinearizer:
     """``F(x, u)``, ``G = dF/du`` and ``A = dF/dx`` of a control-affine Drake system at many
     samples, by ``fast_path`` (other inputs and parameters from ``context``)."""
 
-    def __init__(self, system, context, u_port, y_port, x0, u0, fast_path):
+    def __init__(self, system, context, u_port, y_port, x0, u0, fast_path, view=None):
         self.system = system
+        self._view = view
         self.state_size, self.num_inputs = x0.size, u0.size
         self._x0, self._u0 = x0, u0
         self._u_index = u_port.get_index()
@@ -407,6 +410,10 @@ class _SystemLinearizer:
                 # of M, far too large to differentiate and compile
                 nq, B, _ = _MechanicalMatrices(system)
                 self._mech = _MechanicalTerms(system, nq, B, "symbolic")
+            elif self._view is not None:  # a MultibodyPlant, or a model with a nonlinear output
+                view = self._view
+                self._mech = _MechanicalTerms(view.model, view.num_positions(),
+                                              view.InputMatrix(), "symbolic")
             else:
                 key = ("system", self._u_index, _ContextKey(system, self._eval.context))
                 self._fg, self._fag = _Cached(system, key, self._Compile)
@@ -431,8 +438,7 @@ class _SystemLinearizer:
         self._ctx_ad = self._ad.CreateDefaultContext()
         self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
         self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
-        port = self._ad.get_input_port(self._u_index)
-        self._u_ad = port.FixValue(self._ctx_ad, port.Eval(self._ctx_ad))
+        self._u_port_ad = self._ad.get_input_port(self._u_index)
         self._xdot_ad = self._ad.AllocateTimeDerivatives()
 
     def _Compile(self):
@@ -449,6 +455,7 @@ class _SystemLinearizer:
         sym.get_input_port(self._u_index).FixValue(ctx, _AsExpressions(u))
         with np.errstate(all="ignore"):  # spurious floating-point flags of ufuncs on Expression
             F = _AsExpressions(sym.EvalTimeDerivatives(ctx).CopyToVector())
+        _CheckTreeSize(F)
         A = Jacobian(F, x)
         G = Jacobian(F, u)
         args = list(x) + list(u)
@@ -532,7 +539,7 @@ class _SystemLinearizer:
         nd = n + m if with_x else m
         off = n if with_x else 0
         ctx = self._ctx_ad
-        u_value = self._u_ad.GetMutableData().get_mutable_value()
+        port = self._u_port_ad
         gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
         gu = np.eye(m, nd, off)
         # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
@@ -544,7 +551,7 @@ class _SystemLinearizer:
         out = np.empty((K, n), dtype=object)
         for k in range(K):
             ctx.SetContinuousState(X[k])
-            u_value.SetFromVector(U[k])
+            port.FixValue(ctx, U[k])  # a fresh value: never an edit in place (caching systems)
             self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
             out[k] = self._xdot_ad.CopyToVector()
         flat = out.reshape(-1, 1)

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from drake_stableinv.exceptions import RelativeDegreeError
 from drake_stableinv.inversion._batch import (
     _BatchSigma,
     _BatchSigmaOfInverse,
@@ -62,19 +61,16 @@ from drake_stableinv.inversion._batch import (
     _Singular,
 )
 from drake_stableinv.inversion.evaluation import (
-    FAST_PATHS,
     _MechanicalMatrices,
     _MechanicalTerms,
     _SystemLinearizer,
 )
-from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
 __all__ = [
     "ReferenceDynamics",
     "ReferenceEvaluation",
     "MechanicalReferenceDynamics",
     "SystemReferenceDynamics",
-    "MakeReferenceDynamics",
 ]
 
 
@@ -101,6 +97,13 @@ class ReferenceEvaluation:
     consistency : (K,) ndarray
         Residual of the assumptions of the construction at each point (0 when exact), e.g. for
         :class:`SystemReferenceDynamics` ``|Xi_k (f + g u) - xi_d^(k+1)|`` of the non-top rows.
+    chart : (K,) ndarray or None
+        For a nonlinear map ``x = X(Y, z)``: ``sigma_min`` of its Jacobian relative to the start
+        (negative where its determinant changed sign, NaN where ``X`` could not be solved); None
+        for an affine map.
+    x_z, x_Y : (K, n, d), (K, n, (p+1) m) ndarray or None
+        Jacobians of ``X`` with respect to ``z`` and ``Y`` for a nonlinear map (with
+        ``jacobian=True``); None for an affine map (``StateJacobian`` and ``StateRate``).
     """
 
     zdot: np.ndarray
@@ -113,6 +116,9 @@ class ReferenceEvaluation:
     zdot_Y: np.ndarray | None = None
     u_Y: np.ndarray | None = None
     consistency: np.ndarray | None = None
+    chart: np.ndarray | None = None
+    x_z: np.ndarray | None = None
+    x_Y: np.ndarray | None = None
 
     def Take(self, idx) -> "ReferenceEvaluation":
         """The evaluation at the points ``idx`` (an index array).
@@ -147,6 +153,9 @@ class ReferenceEvaluation:
             zdot_Y=mats(self.zdot_Y),
             u_Y=mats(self.u_Y),
             consistency=None if self.consistency is None else self.consistency[idx],
+            chart=None if self.chart is None else self.chart[idx],
+            x_z=mats(self.x_z),
+            x_Y=mats(self.x_Y),
         )
 
     def Replace(self, idx, other: "ReferenceEvaluation") -> "ReferenceEvaluation":
@@ -171,11 +180,12 @@ class ReferenceEvaluation:
             getattr(out, name)[..., idx] = getattr(other, name)
         for name in ("sigma", "det_sign"):
             getattr(out, name)[idx] = getattr(other, name)
-        for name in ("zdot_z", "u_z", "zdot_Y", "u_Y"):
+        for name in ("zdot_z", "u_z", "zdot_Y", "u_Y", "x_z", "x_Y"):
             if getattr(out, name) is not None:
                 getattr(out, name)[idx] = getattr(other, name)
-        if out.consistency is not None:
-            out.consistency[idx] = other.consistency
+        for name in ("consistency", "chart"):
+            if getattr(out, name) is not None:
+                getattr(out, name)[idx] = getattr(other, name)
         return out
 
 
@@ -353,6 +363,14 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         self._E = np.hstack([self._N, self._Cp])  # (nq, nq): q = E [eta; y]
         self._terms = _MechanicalTerms(model, nq, B, fast_path)
         self.fast_path = self._terms.fast_path
+        # y = C q + d (a MechanicalView of a MultibodyPlant may have an offset d)
+        offset = getattr(model, "OutputOffset", None)
+        d = None if offset is None else np.asarray(offset(), dtype=float).reshape(-1)
+        self._d = None if d is None or not np.any(d) else d
+
+    def _Y0(self, Y):
+        """``y_d - d``: the part ``C q`` of the output."""
+        return Y[0] if self._d is None else Y[0] - self._d[:, None]
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):
@@ -376,9 +394,12 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         -------
         (2 n_q, K) ndarray
         """
+        return self._StateOf(self._Y0(Y), Y[1], z)
+
+    def _StateOf(self, y, yd, z):
         ne = self._ne
-        q = _Lin(self._Cp, Y[0]) + _Lin(self._N, z[:ne])
-        v = _Lin(self._Cp, Y[1]) + _Lin(self._N, z[ne:])
+        q = _Lin(self._Cp, y) + _Lin(self._N, z[:ne])
+        v = _Lin(self._Cp, yd) + _Lin(self._N, z[ne:])
         return np.concatenate([q, v])
 
     def StateRate(self, Ydot, zdot):
@@ -396,7 +417,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         -------
         (2 n_q, K) ndarray
         """
-        return self.State(Ydot, zdot)
+        return self._StateOf(Ydot[0], Ydot[1], zdot)
 
     def Coordinates(self, x):
         """``z = [N^T q; N^T v]`` of states ``x = [q; v]`` (exact on states of the form ``X(Y,
@@ -451,7 +472,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         K = z.shape[1]
         # Samples on the last axis and explicit sums over the small dimensions: no BLAS call
         # (whose threads only add overhead for matrices this small), no transposes.
-        q = _Lin(Cp, Y[0]) + _Lin(N, z[:ne])
+        q = _Lin(Cp, self._Y0(Y)) + _Lin(N, z[:ne])
         v = _Lin(Cp, Y[1]) + _Lin(N, z[ne:])
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
@@ -529,12 +550,16 @@ class SystemReferenceDynamics(ReferenceDynamics):
     fast_path : {"auto", "hooks", "symbolic", "none"}
         How ``f``, ``g`` and ``df/dx`` are evaluated at many samples
         (:mod:`~drake_stableinv.inversion.evaluation`).
+    view : MechanicalView or None
+        The mechanical structure of the system, if any
+        (:func:`~drake_stableinv.inversion.mechanical_view.MechanicalViewOf`): its compiled
+        ``M(q)``, ``c(q, v)`` serve the symbolic fast path (a ``MultibodyPlant``).
 
     Raises
     ------
     ValueError
-        The system is not control-affine in ``u``, cannot be converted to AutoDiffXd, or a batch
-        hook disagrees with the Drake system.
+        The system is not control-affine in ``u``, cannot be converted to AutoDiffXd, a batch
+        hook disagrees with the Drake system, or the output is not linear in the state.
     """
 
     name = "system"
@@ -544,7 +569,7 @@ class SystemReferenceDynamics(ReferenceDynamics):
         """Per-sample AutoDiff linearizes at ``u_guess``; the fast paths at the computed input."""
         return self.fast_path == "none"
 
-    def __init__(self, system, context, u_port, y_port, report, fast_path="auto"):
+    def __init__(self, system, context, u_port, y_port, report, fast_path="auto", view=None):
         nf = report.normal_form
         lin = report.linearization
         n = lin.x0.size
@@ -565,8 +590,29 @@ class SystemReferenceDynamics(ReferenceDynamics):
         self._low = np.array([j for j in range(len(rows)) if j not in set(top)], dtype=int)
         self._xi0 = np.array([lin.y0[i] if k == 0 else 0.0 for i, k in rows])
         self._lin = _SystemLinearizer(system, context, u_port, y_port, self._x0, self._u0,
-                                      fast_path)
+                                      fast_path, view=view)
         self.fast_path = self._lin.fast_path
+        self._CheckLinearOutput(lin)
+
+    def _CheckLinearOutput(self, lin):
+        """``ValueError`` unless ``y = y0 + C (x - x0)`` at random states near the start."""
+        n = lin.x0.size
+        rng = np.random.default_rng(5)
+        x = lin.x0[:, None] + 0.2 * rng.standard_normal((n, 3)) * (1.0 + np.abs(lin.x0))[:, None]
+        u = np.repeat(lin.u0[:, None], 3, axis=1)
+        try:
+            y = self._lin._eval.Output(x, u)
+        except (RuntimeError, ValueError, TypeError):
+            return  # not evaluable there: the checks along the inverse decide
+        pred = lin.y0[:, None] + lin.C @ (x - lin.x0[:, None])
+        err = np.abs(y - pred)
+        scale = 1.0 + np.abs(lin.y0).max() + np.abs(pred - lin.y0[:, None]).max()
+        if np.any(np.isfinite(err)) and np.nanmax(err) > 1e-9 * scale:
+            raise ValueError(
+                "reference_dynamics='system' needs outputs that are linear in the state (and "
+                f"so their first r_i - 1 derivatives); this output deviates from its "
+                f"linearization by {np.nanmax(err):.3g} near the start. Use "
+                "reference_dynamics='auto' or 'normal_form' (the nonlinear normal form)")
 
     # --- protocol ----------------------------------------------------------------------------
     def StateJacobian(self):
@@ -709,56 +755,11 @@ class SystemReferenceDynamics(ReferenceDynamics):
         return ev
 
 
-def MakeReferenceDynamics(system, report, context, u_port, y_port, kind="auto", fast_path="auto"):
-    """The reference dynamics used by the nonlinear inverses.
+def __getattr__(name):
+    """The construction of a reference dynamics lives in
+    :mod:`drake_stableinv.inversion.construction` (imported lazily: it imports this module)."""
+    if name in ("MakeReferenceDynamics", "KINDS", "SYSTEM_IF_AFFINE"):
+        from drake_stableinv.inversion import construction
 
-    Parameters
-    ----------
-    system : System
-    report : ZeroDynamicsReport
-        At the start equilibrium.
-    context : Context or None
-    u_port, y_port : InputPort, OutputPort
-    kind : {"auto", "mechanical", "system"} or ReferenceDynamics
-        ``"mechanical"``: :class:`MechanicalReferenceDynamics` (the system must provide the
-        MechanicalModel methods); ``"system"``: :class:`SystemReferenceDynamics`; ``"auto"``:
-        mechanical when available; an object implementing :class:`ReferenceDynamics` is used as is.
-    fast_path : {"auto", "hooks", "symbolic", "none"}
-        See :data:`FAST_PATHS`.
-
-    Returns
-    -------
-    ReferenceDynamics
-    """
-    if fast_path not in FAST_PATHS:
-        raise ValueError(f"fast_path must be one of {FAST_PATHS}, got {fast_path!r}")
-    if isinstance(kind, ReferenceDynamics):
-        rd = kind
-    elif kind == "mechanical" or (kind == "auto" and IsMechanicalModel(system)):
-        if not IsMechanicalModel(system):
-            raise ValueError(
-                "reference_dynamics='mechanical' needs a system with the MechanicalModel methods "
-                "(num_positions, MassMatrix, BiasTerm, InputMatrix, OutputMatrix)"
-            )
-        rd = MechanicalReferenceDynamics(system, fast_path)
-        if rd.state_size != report.linearization.x0.size:
-            raise ValueError(
-                f"the mechanical model has 2 n_q = {rd.state_size} states but the system has "
-                f"{report.linearization.x0.size}; the state must be [q, v]"
-            )
-    elif kind in ("system", "auto"):
-        rd = SystemReferenceDynamics(system, context, u_port, y_port, report, fast_path)
-    else:
-        raise ValueError(
-            f"reference_dynamics must be 'auto', 'mechanical', 'system' or a ReferenceDynamics, "
-            f"got {kind!r}"
-        )
-    if tuple(rd.relative_degree) != tuple(report.relative_degree):
-        raise RelativeDegreeError(
-            f"the {rd.name} reference dynamics has relative degree {rd.relative_degree} but the "
-            f"linearization at the start equilibrium has {tuple(report.relative_degree)} (for a "
-            "mechanical model the decoupling matrix C M^-1 B must be invertible)"
-        )
-    if rd.num_inputs != report.linearization.u0.size:
-        raise ValueError("the reference dynamics and the system have different input sizes")
-    return rd
+        return getattr(construction, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
