@@ -380,8 +380,9 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     Appends one row per (method, size) to ``cases``; returns the timing record of the robot.
     """
     probe_tic = time.perf_counter()
+    # the uniform grid's default step: the base of the scaling study in N
     probe = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
-                                     output_port_index="y", method="auto")
+                                     output_port_index="y", method="auto", mesh="uniform")
     cold = time.perf_counter() - probe_tic  # includes compiling the model's symbolic equations
     window = tuple(float(t) for t in probe.window)
     h0 = float(probe.info["time_step"])

@@ -6,7 +6,12 @@
 - a 2-DOF mass-spring chain with a configuration-dependent inertia coupling ``mu(q)``, a cubic
   spring, a constant load ``G`` (drift) and the non-collocated output ``y = q1 - 2 q2``: both
   nonlinear methods apply, and the decoupling matrix is singular at ``y = 2``;
-- a fully actuated pendulum (no zero dynamics).
+- a fully actuated pendulum (no zero dynamics);
+- an LTI plant with a lightly damped stable zero pair ``-0.05 +- 2j`` and an unstable zero ``+1``
+  (a window of hundreds of seconds);
+- the move of the three-link flexible arm (``robots.flexible_arm.ThreeLinkArmParams``) of the
+  long-window benchmark: the three tip angles from ``(0, pi/2, 0)`` by ``(0.5, -0.5, 0.5)`` rad in
+  1.5 s (the zero dynamics keeps three unstable zeros along it).
 """
 
 from dataclasses import dataclass
@@ -16,6 +21,8 @@ import scipy.linalg
 import scipy.signal
 from pydrake.systems.framework import ContinuousStateIndex, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
+
+from drake_stableinv.trajectories import Cycloidal
 
 
 def RandomSisoBlock(rng, order, rel_degree, num_unstable):
@@ -302,3 +309,43 @@ def Pendulum_(T):
                 np.array([x[1], u - np.sin(x[0]) - 0.1 * x[1]]))
 
     return Impl
+
+
+# ---------------------------------------------------------------------------------------------
+# A long window: lightly damped stable zeros
+# ---------------------------------------------------------------------------------------------
+
+
+def LightlyDampedZerosPlant():
+    """``(A, B, C)`` of ``G(s) = 9/4 (s - 1)(s^2 + 0.1 s + 4) / ((s + 1)(s + 2)(s + 3)(s^2 + s +
+    9))`` (relative degree 2, unit DC gain magnitude): zeros ``1`` and ``-0.05 +- 2j``."""
+    num = np.polymul([1.0, -1.0], [1.0, 0.1, 4.0])
+    den = np.polymul(np.polymul([1.0, 1.0], [1.0, 2.0]), np.polymul([1.0, 3.0], [1.0, 1.0, 9.0]))
+    A, B, C, _ = scipy.signal.tf2ss(9.0 * num / 4.0, den)
+    return A, B, C
+
+
+#: A unit move in 1 s for :func:`LightlyDampedZerosPlant`.
+LIGHTLY_DAMPED_REF = Cycloidal(0.0, 1.0, np.array([0.0]), np.array([1.0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# The three-link arm's move (benchmarks/bench_long_windows.py)
+# ---------------------------------------------------------------------------------------------
+
+
+#: The three tip angles from (0, pi/2, 0) by (0.5, -0.5, 0.5) rad on [0, 1.5] s.
+THREE_LINK_MOVE = Cycloidal(0.0, 1.5, np.array([0.0, np.pi / 2, 0.0]),
+                            np.array([0.5, np.pi / 2 - 0.5, 0.5]))
+
+
+def ThreeLinkStartContext(plant, y0=None):
+    """A context of a :class:`~drake_stableinv.robots.FlexibleArm` at rest with the tip angles
+    ``y0`` (default: the start of :data:`THREE_LINK_MOVE`), undeflected, zero torque."""
+    y0 = THREE_LINK_MOVE.y0 if y0 is None else np.asarray(y0, dtype=float)
+    N = y0.size
+    n = plant.num_continuous_states() // 2
+    context = plant.CreateDefaultContext()
+    context.SetContinuousState(np.r_[y0, np.zeros(n - N), np.zeros(n)])
+    plant.GetInputPort("u").FixValue(context, np.zeros(N))
+    return context

@@ -48,10 +48,13 @@ def FineSamples(window):
 
 
 def InverseReport(inverse):
-    """The report's ``inverse`` object with pre- and post-actuation refined to ~1e-4 s."""
+    """The report's ``inverse`` object with pre- and post-actuation refined to ~1e-4 s and the
+    zeros that set them (``preview_zeros``: ``[re, im]`` of the slowest unstable zero at the start
+    and of the slowest stable one at the end)."""
     inv = inverse.ReportDict()
     fine = inverse.Metrics(num_samples=FineSamples(inverse.window))
     inv["preactuation_s"] = fine.preactuation_s
     inv["postactuation_s"] = fine.postactuation_s
     inv["requested_method"] = inverse.info.get("requested_method")
+    inv["preview_zeros"] = inverse.info.get("preview_zeros")
     return inv

@@ -30,6 +30,7 @@ from pydrake.systems.framework import (
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
 
 from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
+from drake_stableinv.inversion.windows import TOLERANCES, _PreviewTable
 
 __all__ = [
     "AnalyzeZeroDynamics",
@@ -465,6 +466,23 @@ class ZeroDynamicsReport:
             float(decades / su) if np.isfinite(su) else 0.0,
             float(decades / ss) if np.isfinite(ss) else 0.0,
         )
+
+    def preview_table(self, tolerances=TOLERANCES) -> list:
+        """Pre- and post-actuation times for a few tolerances, and the zeros that set them.
+
+        Parameters
+        ----------
+        tolerances : sequence of float
+            Relative decays, each in ``(0, 1)`` (default 1e-3, 1e-4, ..., 1e-8).
+
+        Returns
+        -------
+        list of dict
+            Per tolerance: ``tolerance``, ``preactuation_s`` and ``postactuation_s`` [s] of
+            :meth:`preview_time`, and ``preview_zeros`` (``{"preactuation": [re, im],
+            "postactuation": [re, im]}``, None without such zeros).
+        """
+        return _PreviewTable(self, tolerances)
 
     def split(self):
         """Block-diagonal stable / unstable split of the zero dynamics.

@@ -46,8 +46,14 @@ class _Grid:
 
 
 def _MakeGrid(ref, window, extra_breaks, time_step, p):
-    """The grid of ``window`` with the breaks of ``ref`` and ``extra_breaks`` as nodes."""
+    """The uniform grid of ``window`` with the breaks of ``ref`` and ``extra_breaks`` as nodes."""
     times, seg = _MakeTimeGrid(window, np.concatenate([ref.breaks(), extra_breaks]), time_step)
+    return _GridOn(ref, times, seg, p)
+
+
+def _GridOn(ref, times, seg, p):
+    """The grid of the nodes ``times`` (increasing; the breaks of ``ref`` inside among them) with
+    the smooth-segment boundaries ``seg`` (node indices, first 0 and last ``N - 1``)."""
     Yn = ref.Derivatives(times, p + 1)
     YL = Yn.copy()
     for b in seg[1:]:
@@ -167,3 +173,16 @@ def _Points(it, grid):
     if it.left_only is not None:
         pts.append((grid.times[grid.left], it.left_only))
     return pts
+
+
+def _SampleRates(rd, ev, Y, sl):
+    """``(xdot, udot)`` at the samples ``sl`` of an evaluation ``ev`` (with Jacobians) at the stack
+    ``Y`` (orders ``0 .. p+1``)."""
+    p, m = rd.max_order, rd.num_inputs
+    Yd = Y[1:, :, sl]  # orders 1..p+1 in slots 0..p
+    K = Yd.shape[2]
+    xdot = rd.StateRate(Yd, ev.zdot[:, sl])
+    flat = Yd.reshape((p + 1) * m, K)
+    udot = (np.einsum("kab,bk->ak", ev.u_Y[sl], flat)
+            + np.einsum("kab,bk->ak", ev.u_z[sl], ev.zdot[:, sl]))
+    return xdot, udot

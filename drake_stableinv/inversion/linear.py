@@ -24,6 +24,7 @@ import scipy.signal
 from drake_stableinv.exceptions import PreviewWindowError
 from drake_stableinv.inversion.analysis import ZeroDynamicsReport, _NotHyperbolic
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
+from drake_stableinv.inversion.windows import _PreviewZerosOf, _UniformTable
 
 __all__ = ["ComputeLinearStableInverse"]
 
@@ -403,6 +404,9 @@ def ComputeLinearStableInverse(
             "time_step": float(time_step),
             "taylor_degree": p,
             "preview_time": (T_pre, T_post),
+            "preview_zeros": _PreviewZerosOf(report.eigenvalues, report.eigenvalues),
+            "tolerance_table": _UniformTable(ref, report.slowest_unstable_rate,
+                                             report.slowest_stable_rate, time_step),
             "decay": (float(dev_a), float(dev_b)),
         },
     )

@@ -41,11 +41,12 @@ class NonlinearOptions:
         equilibrium (a side without such modes gets no preview; see ``extend_window``).  A user
         window on which the inverse has not decayed to ``tolerance`` raises ``PreviewWindowError``.
     time_step : float or None
-        Largest sample step [s] (each smooth segment of the reference is divided uniformly).
-        ``None``: ``0.1 / max(2 pi / (tf - t0), |lambda|)`` over the eigenvalues ``lambda`` of
-        the zero dynamics at both equilibria (at most ``(tf - t0) / 50``): the error of
-        Hermite-Simpson collocation grows like ``(h |lambda|)^4``; the cost is linear in the number
-        of samples.  Recorded as ``info["time_step"]``.
+        A uniform grid: the largest sample step [s] (each smooth segment of the reference is
+        divided uniformly).  ``None`` (default): an error-controlled grid (``mesh``), or with
+        ``mesh="uniform"`` the step ``0.1 / max(2 pi / (tf - t0), |lambda|)`` over the eigenvalues
+        ``lambda`` of the zero dynamics at both equilibria (at most ``(tf - t0) / 50``): the error
+        of Hermite-Simpson collocation grows like ``(h |lambda|)^4``; the cost is linear in the
+        number of samples.  Recorded as ``info["time_step"]`` (the largest step of the grid).
     feedback : (m, n) array_like, callable or None
         Pre-stabilizing feedback ``gamma(x)`` of Approach I (Sec. 4.1): a gain ``K`` for
         ``gamma(x) = -K (x - x_eq,a)``, or a callable of one state ``(n,)`` returning ``(m,)``
@@ -117,6 +118,24 @@ class NonlinearOptions:
         ``N`` sample times, non-finite values, a reference without ``tf > t0``): ``ValueError``.
         Recorded as ``info["initial_guess"]`` (the old ``[t0', tf']`` [s], or None).  Default
         None.
+    mesh : {"auto", "adaptive", "uniform"}
+        The sample grid (:mod:`~drake_stableinv.inversion.mesh`).  ``"adaptive"``: nodes placed
+        by a local error estimate of the Hermite-Simpson collocation and of the returned
+        trajectories, refined until the estimated relative error of ``(x_d, u_d)`` (the global
+        error at the nodes and the interpolation error between them) is below ``tolerance``;
+        the number of samples follows the accuracy and the excited time scales, not the window
+        length.  ``"uniform"``: the steps of ``time_step``.  ``"auto"`` (default): uniform when a
+        ``time_step`` is given, else adaptive.  ``"adaptive"`` with a ``time_step`` is a
+        ``ValueError``.  Recorded as ``info["mesh"]`` (kind, passes, estimated error, nodes).
+    tails : {"auto", "exact", "collocated"}
+        ``"exact"`` (``"sweep"`` only, else ``ValueError``): where the reference rests, the
+        inverse is the decaying solution of the zero dynamics linearized at the start / end
+        equilibrium, in closed form from the junctions where the nonlinear part is below the
+        tolerance (:mod:`~drake_stableinv.inversion.tails`); only the part between them is
+        collocated and the window costs no samples.  ``"collocated"``: the whole window is
+        collocated.  ``"auto"`` (default): exact for ``"sweep"`` with an adaptive mesh, else
+        collocated.  Recorded as ``info["tails"]`` (junctions, pieces) and
+        ``info["collocated_window"]``.
 
     Raises
     ------
@@ -138,6 +157,8 @@ class NonlinearOptions:
     solve_window: tuple | None = None
     fast_path: str = "auto"
     initial_guess: object = None
+    mesh: str = "auto"
+    tails: str = "auto"
 
     def __post_init__(self):
         if self.method not in NONLINEAR_METHODS:
@@ -156,6 +177,16 @@ class NonlinearOptions:
             raise ValueError(f"continuation must be None, 'auto' or a positive int, got {c!r}")
         if self.solve_window is not None and self.method != "min_energy":
             raise ValueError("solve_window is an option of method 'min_energy' only")
+        if self.mesh not in ("auto", "adaptive", "uniform"):
+            raise ValueError(f"mesh must be 'auto', 'adaptive' or 'uniform', got {self.mesh!r}")
+        if self.mesh == "adaptive" and self.time_step is not None:
+            raise ValueError("mesh='adaptive' places its own nodes; a time_step sets a uniform grid "
+                             "(give one of them)")
+        if self.tails not in ("auto", "exact", "collocated"):
+            raise ValueError(f"tails must be 'auto', 'exact' or 'collocated', got {self.tails!r}")
+        if self.tails == "exact" and self.method != "sweep":
+            raise ValueError("tails='exact' is an option of method 'sweep' (the minimum-energy "
+                             "problem is posed on its solve window)")
         if self.initial_guess is not None and not isinstance(self.initial_guess,
                                                              StableInverseResult):
             raise ValueError("initial_guess must be a StableInverseResult (a previous inverse of "
@@ -198,6 +229,17 @@ class NonlinearOptions:
         if self.continuation == "auto":
             return [1, 4, 16]
         return [self.continuation]
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the grid is error-controlled (``mesh`` resolved)."""
+        return self.mesh == "adaptive" or (self.mesh == "auto" and self.time_step is None)
+
+    @property
+    def exact_tails(self) -> bool:
+        """Whether the tails are in closed form (``tails`` resolved)."""
+        return self.tails == "exact" or (self.tails == "auto" and self.method == "sweep"
+                                         and self.adaptive)
 
     @property
     def reference_dynamics_kind(self):

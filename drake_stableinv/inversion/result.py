@@ -42,12 +42,22 @@ class InverseMetrics:
     postactuation_s : list of float
         Per input, the last time ``|u_d - u_d(t_b)|`` is at least ``threshold`` times its peak,
         minus ``tf``.
+    num_samples : int
+        Sample times of the result (``times``); the collocated nodes of a nonlinear inverse are
+        ``info["mesh"]["nodes"]``.
+    tolerance_table : list of dict
+        For the tolerances 1e-3 .. 1e-8: ``tolerance``, the default ``window`` [s], the
+        ``collocated_window`` [s] and the ``samples`` an inverse for that tolerance would need
+        (predicted from this result, :mod:`drake_stableinv.inversion.tradeoff`); empty if not
+        recorded.
     """
 
     u_d_peak: list
     u_d_l2: float
     preactuation_s: list
     postactuation_s: list
+    num_samples: int = 0
+    tolerance_table: list = field(default_factory=list)
 
 
 @dataclass
@@ -156,7 +166,8 @@ class StableInverseResult:
             # a duration: zero when the input settles inside the move
             pre.append(max(0.0, float(t0 - first)))
             post.append(max(0.0, float(last - tf)))
-        return InverseMetrics([float(p) for p in peak], l2, pre, post)
+        return InverseMetrics([float(p) for p in peak], l2, pre, post, int(np.size(self.times)),
+                              list(self.info.get("tolerance_table", [])))
 
     def ReportDict(self) -> dict:
         """The report's ``inverse`` object (DESIGN.md section 3)."""

@@ -10,7 +10,12 @@ functions of ``(params, q, v)`` and the plants; the main names are re-exported h
 """
 
 from drake_stableinv.robots.assumed_modes import LinkModes
-from drake_stableinv.robots.flexible_arm import FlexibleArm, FlexibleArmParams, TwoLinkParams
+from drake_stableinv.robots.flexible_arm import (
+    FlexibleArm,
+    FlexibleArmParams,
+    ThreeLinkArmParams,
+    TwoLinkParams,
+)
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
 from drake_stableinv.robots.space_robot import (
     SpaceRobotParams,
@@ -27,6 +32,7 @@ __all__ = [
     "LinkModes",
     "SpaceRobotParams",
     "SpaceRobotPlant",
+    "ThreeLinkArmParams",
     "TipCoordinatePlant",
     "TwoLinkParams",
     "ZeroMomentumPlant",

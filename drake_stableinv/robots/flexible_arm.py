@@ -49,6 +49,7 @@ from drake_stableinv.robots.chain import _Chain, _Inertial
 __all__ = [
     "FlexibleArmParams",
     "TwoLinkParams",
+    "ThreeLinkArmParams",
     "FlexibleArm_",
     "FlexibleArm",
     "LinkModesOf",
@@ -280,6 +281,38 @@ class TwoLinkParams:
         return cls(l1=params.l[0], l2=params.l[1], rho1=params.rho[0], rho2=params.rho[1],
                    EI1=params.EI[0], EI2=params.EI[1], m_e1=params.m_e[0], m_e2=params.m_e[1],
                    i_b1=params.i_b[0], i_b2=params.i_b[1], alpha_d=params.alpha_d[0])
+
+
+def ThreeLinkArmParams(*, alpha_d: float = 0.01, num_modes: int | tuple[int, ...] = 2,
+                       **options) -> FlexibleArmParams:
+    """A three-link arm with parameters in the range of Table 6.1 (two modes per link: 18 states).
+
+    Links 1 and 3 are those of Table 6.1's links 1 and 2 (link 3 shortened to 0.8 m); the middle
+    link is heavier and stiffer: ``l = (1, 1, 0.8)`` m, ``rho = (0.3, 0.5, 0.1)`` kg/m, ``EI =
+    (3.9375, 1.25, 0.4375)`` N m^2, ``m_e = (0.15, 0.15, 0.1)`` kg, ``i_b = (0.2, 0.05, 0.067)``
+    kg m^2.  Bent at ``theta = (0, pi/2, 0)`` its zero dynamics (tip-angle outputs) has a lightly
+    damped stable pair (with ``C = alpha_d K`` every damped pair has ``Re = -alpha_d |lambda|^2 /
+    2``), fast stable modes and three unstable zeros: a long post-actuation and a stiff
+    collocation, the case of the error-controlled grids and closed-form tails of the nonlinear
+    inverse.
+
+    Parameters
+    ----------
+    alpha_d : float
+        Structural damping ratio of all links [s] (default 0.01, Sec. 6.4.1).
+    num_modes : int or tuple of int
+        Assumed modes per link (default 2).
+    **options
+        Other :class:`FlexibleArmParams` fields (``mode_kind``, ``mode_scale``, ``kinematics``,
+        ``output``).
+
+    Returns
+    -------
+    FlexibleArmParams
+    """
+    return FlexibleArmParams(l=(1.0, 1.0, 0.8), rho=(0.3, 0.5, 0.1), EI=(3.9375, 1.25, 0.4375),
+                             m_e=(0.15, 0.15, 0.1), i_b=(0.2, 0.05, 0.067), alpha_d=alpha_d,
+                             num_modes=num_modes, **options)
 
 
 def LinkModesOf(params: FlexibleArmParams) -> tuple[LinkModes, ...]:

@@ -225,10 +225,12 @@ def test_approaches_I_and_II_same_trajectory_two_link_sweep_nonlinear_gamma():
     plant = FlexibleArm(ARM)
     ctx = StartContext(plant)
     gamma = CubicPd(K, 0.2)
+    # the uniform grid: nu_d = u_d - gamma(x_d) of Approach I is a cubic Hermite on the knots
+    # of u_d, as dense as the experiment's (an error-controlled grid at 1e-6 is coarser)
     inv_II = ComputeStableInverse(plant, REF, context=ctx, method="sweep", tolerance=1e-6,
-                                  output_port_index="y")
+                                  output_port_index="y", mesh="uniform")
     inv_I = ComputeApproachIInverse(plant, gamma, REF, context=ctx, method="sweep",
-                                    tolerance=1e-6, output_port="y")
+                                    tolerance=1e-6, output_port="y", mesh="uniform")
     assert inv_I.info["approach"] == "I" and inv_I.info["plant_u_d"] is not None
     t = inv_II.times
     nu = inv_II.u_d.vector_values(t) - EvalFeedback(gamma, inv_II.x_d.vector_values(t))

@@ -25,7 +25,7 @@ def test_methods_are_a_plain_dispatch():
     with pytest.raises(ValueError, match=re.escape(
             "unknown options ['tolerence']; valid options of the nonlinear methods: ['continuation', "
             "'decoupling_tolerance', 'extend_window', 'fast_path', 'feedback', 'initial_guess', "
-            "'max_iterations', 'reference_dynamics', 'solve_window']")):
+            "'max_iterations', 'mesh', 'reference_dynamics', 'solve_window', 'tails']")):
         dsi.ComputeStableInverse(plant, MASS_REF, method="min_energy", tolerence=1e-3)
     with pytest.raises(ValueError, match=re.escape("unknown options for method 'linear': ['feedback']")):
         dsi.ComputeStableInverse(plant, MASS_REF, method="linear", feedback=np.ones((1, 4)))

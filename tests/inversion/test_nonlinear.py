@@ -268,10 +268,10 @@ def test_no_zero_dynamics_is_computed_torque(method):
 
 
 def test_default_time_step_is_accurate():
-    """The default step h = 0.1 / max(2 pi / (tf - t0), |eig|) gives u_d to 1e-6 relative of
-    an inverse on a four times finer grid, and is recorded."""
+    """The default step of the uniform grid, h = 0.1 / max(2 pi / (tf - t0), |eig|), gives u_d to
+    1e-6 relative of an inverse on a four times finer grid, and is recorded."""
     plant = TwoMassPlant(TwoMassParams(), True)
-    r = dsi.ComputeStableInverse(plant, MASS_REF, method="sweep")
+    r = dsi.ComputeStableInverse(plant, MASS_REF, method="sweep", mesh="uniform")
     eig = np.abs(r.zero_dynamics.eigenvalues).max()
     speed = max(2.0 * np.pi / (MASS_REF.tf - MASS_REF.t0), eig)
     assert r.info["time_step"] == pytest.approx(0.1 / speed, rel=1e-12)

@@ -1,0 +1,206 @@
+"""Benchmark: long windows and a large model, the three-link flexible arm (issue 21).
+
+The arm of ``robots.flexible_arm.ThreeLinkArmParams`` (two modes per link, 18 states, parameters
+in the range of Table 6.1) moves its three tip angles from ``(0, pi/2, 0)`` by ``(0.5, -0.5,
+0.5)`` rad in 1.5 s (``tests.systems.THREE_LINK_MOVE``).  Its zero dynamics has a lightly damped
+stable pair: at the default tolerance the window is hundreds of seconds long.  Measured side by
+side in one run:
+
+- the stable inverse (``ComputeStableInverse`` defaults: error-controlled grid, closed-form tails)
+  at the tolerances 1e-3 .. 1e-8: time (the first call of the plant object, which compiles its
+  equations, is a separate warm-up), samples, collocated span, and the samples the 1e-8 result
+  predicts for each tolerance (``info["tolerance_table"]``);
+- one closed-loop simulation of the window of the default inverse: Approach II with a gentle LQR
+  on the linearization at the start (``Q = I``, ``R = 10 I``), ``runge_kutta3`` at accuracy 1e-6,
+  output logged at 100 Hz, from ``x_d(t_a)``; its largest tip-angle error is the replay error;
+- optionally (``--uniform TOL``) the engine with the uniform default step and collocated tails
+  (``mesh="uniform", tails="collocated"``), as before issue 21, at that tolerance (at 1e-8 it
+  needs about 10 GB of memory and minutes).
+
+::
+
+    python benchmarks/bench_long_windows.py [--tolerances 1e-3 ... 1e-8] [--repeat N]
+                                            [--no-simulation] [--uniform TOL] [--json PATH|-]
+
+The goals (issue 21): the default inverse costs at most 0.2 of the simulation, the replay tracks
+to 1e-6 rad, and the samples grow slowly with the accuracy, not with the window.
+"""
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drake_stableinv.control.approaches import MakeApproachIIDiagram  # noqa: E402
+from drake_stableinv.inversion import ComputeStableInverse  # noqa: E402
+from drake_stableinv.inversion.analysis import LinearizeAt, SelectPorts  # noqa: E402
+from drake_stableinv.robots.flexible_arm import FlexibleArm, ThreeLinkArmParams  # noqa: E402
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram  # noqa: E402
+from tests.systems import THREE_LINK_MOVE, ThreeLinkStartContext  # noqa: E402
+
+TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+RATIO_GOAL = 0.2
+REPLAY_GOAL = 1e-6
+
+
+def LqrGain(plant, context):
+    """A gentle LQR gain ``(3, 18)`` on the linearization at ``context``."""
+    u_port, y_port = SelectPorts(plant, None, "y")
+    lin = LinearizeAt(plant, context, u_port, y_port)
+    A, B = lin.A, lin.B
+    Q, R = np.eye(A.shape[0]), 10.0 * np.eye(B.shape[1])
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    return np.linalg.solve(R, B.T @ P)
+
+
+def Inverse(plant, context, tol, **options):
+    """``(result, seconds)`` of one inverse."""
+    tic = time.perf_counter()
+    result = ComputeStableInverse(plant, THREE_LINK_MOVE, context=context,
+                                  output_port_index="y", tolerance=tol, **options)
+    return result, time.perf_counter() - tic
+
+
+def Record(result, seconds):
+    """The benchmark record of one inverse."""
+    info = result.info
+    return {"seconds": seconds, "samples": int(result.times.size),
+            "collocation_nodes": int(info["mesh"]["nodes"]), "iterations": int(result.iterations),
+            "window": [float(v) for v in result.window],
+            "collocated_window": [float(v) for v in info["collocated_window"]],
+            "mesh": info["mesh"], "tails": info["tails"]}
+
+
+def Simulate(plant_params, result, K):
+    """``(seconds, max tip error [rad])`` of the closed-loop replay over the window."""
+    td = MakeApproachIIDiagram(FlexibleArm(plant_params), K, result, output_port="y",
+                               log_period=0.01)
+    t_a, t_b = result.window
+    tic = time.perf_counter()
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=t_a, end_time=t_b,
+                          initial_state=np.asarray(result.x_d.value(t_a)).ravel(),
+                          accuracy=1e-6, integrator="runge_kutta3", max_step=0.1)
+    seconds = time.perf_counter() - tic
+    err = MaxTrackingError(log.times, log.data["y"], result.reference, t_a)
+    return seconds, float(max(err))
+
+
+def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None) -> dict:
+    """Run the benchmark; returns its record."""
+    params = ThreeLinkArmParams()
+    plant = FlexibleArm(params)
+    context = ThreeLinkStartContext(plant)
+    load0 = list(os.getloadavg())
+    _, warmup = Inverse(plant, context, 1e-3)  # compiles the model's equations for this plant
+    rows = {}
+    results = {}
+    for tol in tolerances:
+        best = None
+        for _ in range(repeat):
+            result, seconds = Inverse(plant, context, tol)
+            if best is None or seconds < best[1]:
+                best = (result, seconds)
+        results[tol] = best[0]
+        rows[tol] = Record(*best)
+    default = results[min(tolerances)]
+    table = default.info["tolerance_table"]
+    for row in table:
+        if row["tolerance"] in rows:
+            rows[row["tolerance"]]["predicted_samples"] = row["samples"]
+    rec = {
+        "benchmark": "three-link flexible arm, long windows (issue 21)",
+        "states": int(plant.num_continuous_states()),
+        "zero_dynamics_eigenvalues": [[float(v.real), float(v.imag)] for v in
+                                      np.sort_complex(default.zero_dynamics.eigenvalues)],
+        "preview_zeros": default.info["preview_zeros"],
+        "warmup_seconds": warmup,
+        "inverse": {f"{tol:g}": rows[tol] for tol in tolerances},
+        "tolerance_table": table,
+    }
+    counts = [rows[t]["collocation_nodes"] for t in tolerances]
+    if len(tolerances) >= 2:
+        logs = [math.log(1.0 / t) for t in tolerances]
+        rec["samples_fit"] = {
+            "exponent_in_log_1_over_tol": float(np.polyfit(np.log(logs), np.log(counts), 1)[0]),
+            "exponent_in_1_over_tol": float(np.polyfit(np.log(1.0 / np.array(tolerances)),
+                                                       np.log(counts), 1)[0]),
+            "window_lengths": [rows[t]["window"][1] - rows[t]["window"][0] for t in tolerances],
+        }
+    if simulate:
+        K = LqrGain(plant, context)
+        sim_s, err = Simulate(params, default, K)
+        inv_s = rows[min(tolerances)]["seconds"]
+        rec["simulation"] = {"seconds": sim_s, "integrator": "runge_kutta3", "accuracy": 1e-6,
+                             "log_period": 0.01, "span": list(default.window),
+                             "feedback": "LQR Q = I, R = 10 I"}
+        rec["replay_max_error_rad"] = err
+        rec["ratio_inverse_to_simulation"] = inv_s / sim_s
+        rec["goals"] = {"ratio_at_most_0_2": inv_s / sim_s <= RATIO_GOAL,
+                        "replay_within_1e-6_rad": err <= REPLAY_GOAL}
+    if uniform is not None:
+        result, seconds = Inverse(plant, context, uniform, mesh="uniform", tails="collocated")
+        rec["uniform"] = {"tolerance": uniform, **Record(result, seconds)}
+    rec.update({"python": platform.python_version(), "machine": platform.machine(),
+                "cpus": os.cpu_count(), "load_average_start": load0,
+                "load_average_end": list(os.getloadavg())})
+    return rec
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tolerances", type=float, nargs="+", default=list(TOLERANCES))
+    parser.add_argument("--repeat", type=int, default=1, help="inverses per tolerance (best)")
+    parser.add_argument("--no-simulation", action="store_true", help="skip the simulation")
+    parser.add_argument("--uniform", type=float, metavar="TOL",
+                        help="also the uniform default step with collocated tails at TOL")
+    parser.add_argument("--json", metavar="PATH", help="write the record (- for stdout)")
+    args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    if any(not 0 < t < 1 for t in args.tolerances):
+        parser.error("--tolerances must be in (0, 1)")
+    rec = Measure(tuple(sorted(args.tolerances, reverse=True)), args.repeat,
+                  not args.no_simulation, args.uniform)
+    print(f"three-link arm ({rec['states']} states); preview zeros {rec['preview_zeros']}")
+    print(f"{'tol':>8} {'inverse [s]':>11} {'samples':>8} {'nodes':>7} {'predicted':>9} "
+          f"{'window [s]':>18} {'collocated [s]':>18}")
+    for tol, r in rec["inverse"].items():
+        w, c = r["window"], r["collocated_window"]
+        print(f"{tol:>8} {r['seconds']:>11.2f} {r['samples']:>8} {r['collocation_nodes']:>7} "
+              f"{r.get('predicted_samples', '-'):>9} {f'[{w[0]:.1f}, {w[1]:.1f}]':>18} "
+              f"{f'[{c[0]:.1f}, {c[1]:.1f}]':>18}")
+    if "samples_fit" in rec:
+        f = rec["samples_fit"]
+        print(f"nodes ~ log(1/tol)^{f['exponent_in_log_1_over_tol']:.2f} ~ "
+              f"(1/tol)^{f['exponent_in_1_over_tol']:.3f}")
+    if "simulation" in rec:
+        print(f"closed-loop simulation of the window: {rec['simulation']['seconds']:.1f} s; "
+              f"replay max tip error {rec['replay_max_error_rad']:.3g} rad")
+        print(f"inverse / simulation: {rec['ratio_inverse_to_simulation']:.3f} "
+              f"(goal <= {RATIO_GOAL}); goals {rec['goals']}")
+    if "uniform" in rec:
+        u = rec["uniform"]
+        print(f"uniform step, collocated tails at {u['tolerance']:g}: {u['seconds']:.1f} s, "
+              f"{u['samples']} samples")
+    print(f"load average {rec['load_average_start']} -> {rec['load_average_end']} "
+          f"({rec['cpus']} cpus)")
+    if args.json:
+        text = json.dumps(rec, indent=2)
+        if args.json == "-":
+            sys.stdout.write(text + "\n")
+        else:
+            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

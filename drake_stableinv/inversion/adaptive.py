@@ -1,0 +1,259 @@
+"""The grids of the nonlinear inverses and the solve with closed-form tails.
+
+:func:`_SolveOn` solves the collocated reference dynamics on a window: on a uniform grid (a
+``time_step``, or ``mesh="uniform"`` with the default step of :func:`_TimeStep`), or on an
+error-controlled one (:mod:`drake_stableinv.inversion.mesh`): the first grid from the excited time
+scales, solved with continuation in the amplitude (:mod:`drake_stableinv.inversion.continuation`),
+then remeshed from the error estimates and solved again from the interpolated solution (one Newton
+solve of a few iterations each) until the estimated relative error is below the tolerance.
+
+:func:`_SolveWithTails` (``tails="exact"``) collocates only around the move
+(:mod:`drake_stableinv.inversion.tails`): first ``[t0, tf]`` alone, with the boundary conditions
+(A.6)-(A.9) at its ends; then, where the remainder of the linearization along the closed-form
+continuation is not below the tolerance, the collocated span is lengthened to the junctions it
+predicts and solved again from the previous solution continued by the closed form, until the
+junction criterion holds at both ends.  The window ends are checked on the closed form.
+"""
+
+import numpy as np
+
+from drake_stableinv.exceptions import ConvergenceError, PreviewWindowError
+from drake_stableinv.inversion.collocation import _GridOn, _MakeGrid
+from drake_stableinv.inversion.continuation import (
+    _GuessMap,
+    _Indices,
+    _Solution,
+    _SolveAttempt,
+    _SolveStep,
+)
+from drake_stableinv.inversion.mesh import (
+    _Errors,
+    _InitialFactor,
+    _InitialTimes,
+    _InterpolateZ,
+    _PriorDensity,
+    _Remesh,
+    _Scales,
+)
+from drake_stableinv.inversion.sweep import SplitBoundaryRows
+from drake_stableinv.inversion.tails import (
+    _DecayedDistance,
+    _Deviation,
+    _JunctionDistance,
+    _MakeTail,
+)
+
+__all__ = []
+
+#: Default uniform step: ``_STEP_FACTOR / max(2 pi / (tf - t0), |eigenvalues of the zero dynamics|)``.
+_STEP_FACTOR = 0.1
+#: Remeshing passes of an error-controlled grid (after the first solve).
+_MAX_PASSES = 6
+#: Lengthenings of the collocated span of the exact tails.
+_MAX_EXTENSIONS = 4
+
+
+def _TimeStep(problem):
+    """The ``time_step`` option, or its default (the uniform grid)."""
+    ref, time_step = problem.ref, problem.options.time_step
+    speeds = [2.0 * np.pi / (ref.tf - ref.t0)]
+    if problem.rd.num_states:
+        speeds += [float(np.abs(problem.start.eig).max()), float(np.abs(problem.end.eig).max())]
+    if time_step is None:
+        # Hermite-Simpson: the error grows like (h * speed)^4, the cost like 1 / h
+        time_step = min(_STEP_FACTOR / max(speeds), (ref.tf - ref.t0) / 50.0)
+    if not (np.isfinite(time_step) and time_step > 0):
+        raise ValueError(f"time_step must be positive, got {time_step}")
+    return time_step
+
+
+def _WindowError(tolerance, window, dev, needed):
+    """The ``PreviewWindowError`` of a window on which the inverse has not decayed."""
+    (t_a, t_b), (dev_a, dev_b), (new_a, new_b) = window, dev, needed
+    return PreviewWindowError(
+        f"the stable inverse has not decayed to the tolerance {tolerance:g} at the window "
+        f"ends: relative deviation {dev_a:.3g} at t_a = {t_a:g} s and {dev_b:.3g} at "
+        f"t_b = {t_b:g} s. A window of at least [{new_a:.6g}, {new_b:.6g}] s is needed",
+        (new_a, new_b))
+
+
+def _ScalesOf(problem, sol):
+    """The excursions ``(s_z, s_u, s_x)`` of a solution (:func:`mesh._Scales`)."""
+    start = problem.start
+    return _Scales(sol.it, sol.grid, start.z, problem.end.z, start.ev.x[:, 0], sol.x_b,
+                   start.ev.u[:, 0], sol.u_b)
+
+
+def _SolveOn(problem, solve_win, ret_win, guess=None, keep=None, tails=None):
+    """The solution on ``solve_win`` (``ret_win`` inside it returned), on a uniform or an
+    error-controlled grid (module docstring); ``guess`` a function ``times -> z`` (default: the
+    ``initial_guess`` option, if any), ``keep`` a previous grid whose nodes are kept inside its
+    span on the first error-controlled grid, ``tails = (pre, post, scales)`` the closed forms
+    that set its density outside that span."""
+    opts, ref, rd = problem.options, problem.ref, problem.rd
+    p = rd.max_order
+    extra = np.array(ret_win) if opts.method == "min_energy" else np.zeros(0)
+    if guess is None and opts.initial_guess is not None:
+        guess = _GuessMap(opts.initial_guess, rd, ref, ret_win)
+    if not opts.adaptive:
+        step = _TimeStep(problem)
+        sol = _SolveAttempt(problem, solve_win, ret_win,
+                            lambda r: _MakeGrid(r, solve_win, extra, step, p), guess)
+        sol.mesh = {"kind": "uniform", "time_step": float(step), "passes": 0,
+                    "nodes": int(sol.grid.times.size)}
+        return sol
+    times, seg = _FirstTimes(problem, solve_win, extra, keep, tails)
+    sol = _SolveAttempt(problem, solve_win, ret_win, lambda r: _GridOn(r, times, seg, p), guess)
+    return _Refine(problem, sol, ret_win)
+
+
+def _FirstTimes(problem, span, extra, keep, tails=None):
+    """``(times, seg)`` of the first error-controlled grid on ``span``: the excited time scales
+    (:func:`mesh._PriorDensity`), or the nodes of ``keep`` inside its span and outside it the
+    density the closed forms ``tails = (pre, post, scales)`` need (:meth:`tails._Tail.Density`)."""
+    ref, tol = problem.ref, problem.options.tolerance
+    factor = _InitialFactor(tol)
+
+    def density(t):
+        return _PriorDensity(t, ref, problem.start.eig, problem.end.eig, factor)
+
+    breaks = np.concatenate([ref.breaks(), extra])
+    if keep is None:
+        return _InitialTimes(span, breaks, density)
+    lo, hi = float(keep.times[0]), float(keep.times[-1])
+    pre_density, post_density = density, density
+    if tails is not None:
+        pre, post, (_, s_u, s_x) = tails
+
+        def pre_density(t):
+            return pre.Density(lo - t, s_x, s_u, 0.25 * tol)
+
+        def post_density(t):
+            return post.Density(t - hi, s_x, s_u, 0.25 * tol)
+
+    parts = [(keep.times, keep.seg)]
+    if span[0] < lo:
+        parts.insert(0, _InitialTimes((span[0], lo), breaks, pre_density))
+    if hi < span[1]:
+        parts.append(_InitialTimes((hi, span[1]), breaks, post_density))
+    times, seg = parts[0][0], list(parts[0][1])
+    for t, sg in parts[1:]:
+        offset = times.size - 1
+        times = np.concatenate([times, t[1:]])
+        seg += [offset + k for k in sg[1:]]
+    return times, seg
+
+
+def _Refine(problem, sol, ret_win):
+    """Remesh and solve again until the estimated error is below the tolerance (at most
+    ``_MAX_PASSES`` times); the solution with ``sol.mesh`` recording the passes."""
+    opts, ref, rd = problem.options, problem.ref, problem.rd
+    tol = opts.tolerance
+    C_u = SplitBoundaryRows(problem.end.ev.zdot_z[0], "stable")
+    per_pass = []
+    err = None
+    for _pass in range(_MAX_PASSES + 1):
+        if rd.num_states == 0:
+            break
+        err = _Errors(rd, ref, sol.grid, sol.it, (problem.C_s, C_u), _ScalesOf(problem, sol),
+                      tol)
+        if err.value <= tol or _pass == _MAX_PASSES:
+            break
+        times, seg = _Remesh(sol.grid, err, tol)
+        grid = _GridOn(ref, times, seg, rd.max_order)
+        z0 = _InterpolateZ(sol.grid, sol.it, times)
+        try:
+            it, k, hist, dfs = _SolveStep(problem, grid, z0, problem.end.ev, problem.end.z,
+                                          sol.x_b, sol.u_b, 1, 1)
+        except ConvergenceError:
+            break  # keep the last solution (its error estimate is recorded)
+        per_pass.append(k)
+        ia, ib = _Indices(grid, ret_win)
+        sol = _Solution(grid, it, sol.iterations + k, sol.history + hist, sol.defects + dfs,
+                        sol.per_step, sol.x_b, sol.u_b, ia, ib)
+    h = sol.grid.h
+    sol.mesh = {
+        "kind": "adaptive",
+        "passes": len(per_pass),
+        "iterations_per_pass": per_pass,
+        "estimated_error": None if err is None else float(err.value),
+        "nodes": int(sol.grid.times.size),
+        "min_step": float(h.min()),
+        "max_step": float(h.max()),
+    }
+    sol.errors = err
+    return sol
+
+
+# --------------------------------------------------------------------------------------------
+# exact tails
+# --------------------------------------------------------------------------------------------
+
+
+def _Tails(problem, sol):
+    """``(pre, post)``: the closed forms from the ends of the collocated span."""
+    rd, grid, it = problem.rd, sol.grid, sol.it
+    start, end = problem.start, problem.end
+    ref = problem.ref
+    pre = _MakeTail("pre", grid.times[0], it.z[:, 0], start, rd, start.ev.x[:, 0],
+                    start.ev.u[:, 0], ref.y0)
+    post = _MakeTail("post", grid.times[-1], it.z[:, -1], end, rd, sol.x_b, sol.u_b, ref.yf)
+    return pre, post
+
+
+def _Continued(sol, pre, post):
+    """``times -> z``: the solution, continued by the closed forms outside its span."""
+    grid = sol.grid
+
+    def z_of(times):
+        times = np.asarray(times, dtype=float)
+        z = _InterpolateZ(grid, sol.it, np.clip(times, grid.times[0], grid.times[-1]))
+        before, after = times < grid.times[0], times > grid.times[-1]
+        if np.any(before):
+            z[:, before] = pre.z_eq[:, None] + pre.Z(pre.t_join - times[before])
+        if np.any(after):
+            z[:, after] = post.z_eq[:, None] + post.Z(times[after] - post.t_join)
+        return z
+
+    return z_of
+
+
+def _SolveWithTails(problem, t_a, t_b):
+    """Collocate around the move, closed-form tails outside (module docstring).  Returns
+    ``(solution, (pre, post), (t_a, t_b), decay)`` with the window lengthened if needed."""
+    opts, ref = problem.options, problem.ref
+    tol = opts.tolerance
+    span = (ref.t0, ref.tf)
+    try:
+        sol = _SolveOn(problem, span, span)
+    except ConvergenceError:  # the move alone does not converge: the whole window, as before
+        span = (t_a, t_b)
+        sol = _SolveOn(problem, span, span)
+    for _ in range(_MAX_EXTENSIONS):
+        pre, post = _Tails(problem, sol)
+        scales = _ScalesOf(problem, sol)
+        d_pre = _JunctionDistance(pre, span[0] - t_a, problem.start, scales, tol)
+        d_post = _JunctionDistance(post, t_b - span[1], problem.end, scales, tol)
+        slack = 0.05 * (span[1] - span[0])
+        if d_pre <= slack and d_post <= slack:
+            break
+        new = (max(t_a, span[0] - 1.2 * d_pre) if d_pre > slack else span[0],
+               min(t_b, span[1] + 1.2 * d_post) if d_post > slack else span[1])
+        sol = _SolveOn(problem, new, new, guess=_Continued(sol, pre, post), keep=sol.grid,
+                       tails=(pre, post, scales))
+        span = new
+    pre, post = _Tails(problem, sol)
+    _, s_u, s_x = _ScalesOf(problem, sol)
+    dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
+           float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    if dev[0] > tol or dev[1] > tol:
+        needed = (pre.t_join - _DecayedDistance(pre, s_x, s_u, tol, pre.t_join - t_a),
+                  post.t_join + _DecayedDistance(post, s_x, s_u, tol, t_b - post.t_join))
+        needed = (min(needed[0], t_a), max(needed[1], t_b))
+        if opts.window is not None or not opts.extend_window:
+            raise _WindowError(tol, (t_a, t_b), dev, needed)
+        t_a = needed[0] if dev[0] > tol else t_a
+        t_b = needed[1] if dev[1] > tol else t_b
+        dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
+               float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    return sol, (pre, post), (t_a, t_b), dev

@@ -1,0 +1,355 @@
+"""Exact tails of the nonlinear stable inverse: the closed-form solution where the reference rests.
+
+Before the move the reference rests at ``y0`` and the solution of the reference dynamics lies on
+the unstable manifold of the start equilibrium ``z_a`` (it tends to ``z_a`` backward in time);
+after the move it lies on the stable manifold of the end equilibrium ``z_b``.  Near an equilibrium
+the zero dynamics is linear to first order, so there the solution is the decaying solution of the
+zero dynamics linearized at the equilibrium, in closed form as in the exact linear inverse
+(:mod:`drake_stableinv.inversion.linear`):
+
+    z(t) = z_a + Q_u exp(T_u (t - t_1)) w_1  (t <= t_1),
+    z(t) = z_b + Q_s exp(T_s (t - t_2)) w_2  (t >= t_2),
+
+with ``Q_u, T_u`` (``Q_s, T_s``) the invariant-subspace part of an ordered real Schur decomposition
+of the linearized zero dynamics (the same subspaces as the boundary conditions (A.6)-(A.9)), and
+``x = x_eq + X_z (z - z_eq)``, ``u = u_eq + U_z (z - z_eq)``.  Only the part ``[t_1, t_2]``
+around the move is collocated, with the boundary conditions at the junctions ``t_1, t_2``.
+
+The junctions are where the nonlinear part is below the tolerance (:func:`_JunctionDistance`): along
+the closed form the remainders ``R_z = Phi(z) - A (z - z_eq)``, ``R_u = U(z) - u_eq - U_z (z -
+z_eq)`` (``O(|z - z_eq|^2)``, the curvature of the reference dynamics) are evaluated, and the error
+of the linear tail is estimated as ``|R_z| / rho`` in ``z`` and ``|R_u| + |U_z| |R_z| / rho`` in
+``u`` (``rho``: the smallest ``|lambda|`` of the zero dynamics there, the slowest response of the
+linearized dynamics to the forcing ``R``); the junction is the innermost point from which on both
+stay below ``0.1`` times the tolerance relative to the excursions of ``z`` and ``u``.  The
+collocated solution starts on ``[t0, tf]`` and is lengthened to the junctions the closed form
+predicts.
+
+The tails are returned as polynomial pieces in the same ``PiecewisePolynomial`` as the collocated
+part (:func:`_TailPieces`): Lagrange interpolation at the 8 Chebyshev-Lobatto points of each piece,
+with the piece lengths chosen from the bound ``|f^(8)| (H/2)^8 / (2^7 8!)`` (twice that for the
+Lobatto points) of the interpolation error, the eighth derivative bounded by the modes' amplitudes,
+so that the pieces reproduce the closed form to ``0.01`` times the tolerance.  (Drake's
+``ExponentialPlusPiecewisePolynomial`` evaluates the closed form itself but has no derivatives or
+slices, which Approach I and the Chapter 7 tracking use; a Python ``Trajectory`` subclass would
+call back into Python at every evaluation of a ``TrajectorySource``.)  The pieces grow as the
+tails decay, so a tail of hundreds of seconds costs tens of pieces.  The window ends are checked
+on the closed form: a default window on which the tails have not decayed to the tolerance is
+lengthened without solving again.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_stableinv.inversion.equilibria import _RestStack
+
+__all__ = []
+
+#: The linear tail's error is kept below this fraction of the tolerance.
+_JUNCTION_MARGIN = 0.1
+#: The cubic-Hermite pieces reproduce the closed form to this fraction of the tolerance.
+_PIECE_MARGIN = 0.1
+
+
+@dataclass
+class _Tail:
+    """The closed form on one side of the move: ``z(t) = z_eq + Q exp(T (t - t_join)) w``."""
+
+    side: str  # "pre" (before the move, t <= t_join) or "post" (t >= t_join)
+    t_join: float
+    z_eq: np.ndarray  # (d,)
+    x_eq: np.ndarray  # (n,)
+    u_eq: np.ndarray  # (m,)
+    Q: np.ndarray  # (d, k) orthonormal basis of the invariant subspace
+    T: np.ndarray  # (k, k)
+    w: np.ndarray  # (k,)
+    Xz: np.ndarray  # (n, d)
+    Uz: np.ndarray  # (m, d) at the equilibrium
+    rd: object  # the ReferenceDynamics: u = U(rest at y_eq, z)
+    y_eq: np.ndarray  # (m,) the output at rest
+
+    @property
+    def sign(self) -> float:
+        """``+1`` after the move (time runs away from the junction), ``-1`` before it."""
+        return 1.0 if self.side == "post" else -1.0
+
+    def Z(self, s) -> np.ndarray:
+        """``z - z_eq`` at the distances ``s >= 0`` from the junction, ``(d, K)``."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if not self.w.size:
+            return np.zeros((self.z_eq.size, s.size))
+        lam, V, c = self._Modes()
+        if lam is not None:
+            W = np.real(V @ (c[:, None] * np.exp(np.outer(lam, self.sign * s))))
+        else:
+            W = np.column_stack([scipy.linalg.expm(self.T * (self.sign * si)) @ self.w
+                                 for si in s])
+        return self.Q @ W
+
+    def XU(self, s, rates=False):
+        """``(x (n, K), u (m, K))`` at the distances ``s`` from the junction (with ``rates`` also
+        ``(xdot, udot)``): ``x`` affine in ``z``, ``u = U(rest, z)`` of the reference dynamics."""
+        dz = self.Z(s)
+        x = self.x_eq[:, None] + self.Xz @ dz
+        K = dz.shape[1]
+        ev = self.rd.Evaluate(np.repeat(_RestStack(self.rd, self.y_eq), K, axis=2),
+                              self.z_eq[:, None] + dz, jacobian=rates,
+                              u_guess=self.u_eq[:, None] + self.Uz @ dz)
+        if not rates:
+            return x, ev.u
+        zdot = self.Q @ (self.T @ (self.Q.T @ dz))
+        return x, ev.u, self.Xz @ zdot, np.einsum("kab,bk->ak", ev.u_z, zdot)
+
+    def XRate(self, s) -> np.ndarray:
+        """``xdot (n, K)`` of the closed form at the distances ``s`` (``zdot = Q T Q^T (z -
+        z_eq)``)."""
+        return self.Xz @ self._ZRate(s)
+
+    def _ZRate(self, s):
+        """``zdot (d, K)``."""
+        return self.Q @ (self.T @ (self.Q.T @ self.Z(s)))
+
+    def _Modes(self):
+        """``(lambda, V, c)`` with ``T = V diag(lambda) V^-1``, ``c = V^-1 w`` (None when ``V`` is
+        ill conditioned: then ``Z`` uses matrix exponentials)."""
+        if not hasattr(self, "_modes"):
+            lam, V = np.linalg.eig(self.T)
+            ok = np.linalg.cond(V) < 1e8
+            self._modes = (lam, V, np.linalg.solve(V, self.w.astype(complex))) if ok else \
+                (None, None, None)
+        return self._modes
+
+    def Density(self, s, sx, su, tol) -> np.ndarray:
+        """Nodes per second ``(K,)`` that collocation needs at the distances ``s`` to follow this
+        closed form to ``tol`` relative to ``(sx, su)``: for each mode of amplitude ``a``, the
+        phase error of Hermite-Simpson ``a (h |lambda|)^4 |lambda| / (720 |Re lambda|)``
+        accumulated over its decay time (the error constant of the (2, 2) Pade approximant)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if not self.w.size:
+            return np.zeros(s.size)
+        lam, V, c = self._Modes()
+        if lam is None:
+            lam = np.linalg.eigvals(self.T)
+            amp = np.full(lam.size, np.linalg.norm(self.w))
+        else:
+            modes = self.Q @ (V * c[None, :])
+            amp = np.maximum(np.abs(self.Xz @ modes).max(axis=0) / sx,
+                             np.abs(self.Uz @ modes).max(axis=0) / su)
+        mag = np.maximum(np.abs(lam), 1e-300)
+        damp = np.maximum(np.abs(lam.real), 1e-6 * mag)
+        a = amp[:, None] * np.exp(np.outer(lam.real * self.sign, s))  # (k, K)
+        rho = mag[:, None] * (a * mag[:, None] / (720.0 * damp[:, None] * tol)) ** 0.25
+        return rho.max(axis=0)
+
+    def Envelope(self, s, K, order=0) -> np.ndarray:
+        """A bound ``(K_rows,)`` per row of ``|d^order/ds^order K (z - z_eq)|`` at the distances ``s``
+        on (mode by mode, for each row: ``sum_j |K Q v_j c_j| |lambda_j|^order exp(Re(lambda_j)
+        sign s)``)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if not self.w.size:
+            return np.zeros((K.shape[0], s.size))
+        lam, V, c = self._Modes()
+        if lam is None:  # a crude bound through the norm of the exponential
+            rate = float(np.max(np.real(np.linalg.eigvals(self.T)) * self.sign))
+            nrm = np.abs(K @ self.Q).sum(axis=1)[:, None] * np.linalg.norm(self.w)
+            return nrm * (np.linalg.norm(self.T, 2) ** order) * 10.0 * np.exp(rate * s)[None, :]
+        G = np.abs((K @ self.Q) @ (V * c[None, :]))  # (rows, k)
+        decay = np.exp(np.outer(np.real(lam) * self.sign, s))  # (k, K)
+        return G @ ((np.abs(lam) ** order)[:, None] * decay)
+
+
+def _SchurPart(A, side):
+    """``(Q (d, k), T (k, k))``: the unstable (``"pre"``) or stable (``"post"``) invariant subspace
+    of ``A`` from an ordered real Schur decomposition."""
+    d = A.shape[0]
+    if d == 0:
+        return np.zeros((0, 0)), np.zeros((0, 0))
+    Tfull, Q, k = scipy.linalg.schur(A, output="real", sort="rhp" if side == "pre" else "lhp")
+    return Q[:, :k].copy(), Tfull[:k, :k].copy()
+
+
+def _MakeTail(side, t_join, z_join, eq, rd, x_eq, u_eq, y_eq):
+    """The closed form through ``z_join`` at ``t_join``, projected on the invariant subspace of
+    the equilibrium ``eq`` (an ``_Equilibrium`` at rest at ``y_eq``)."""
+    A = eq.ev.zdot_z[0]
+    Q, T = _SchurPart(A, side)
+    w = Q.T @ (np.asarray(z_join, dtype=float) - eq.z)
+    Uz = eq.ev.u_z[0] if eq.ev.u_z is not None else np.zeros((u_eq.size, eq.z.size))
+    return _Tail(side, float(t_join), eq.z.copy(), np.asarray(x_eq, float).copy(),
+                 np.asarray(u_eq, float).copy(), Q, T, w, rd.StateJacobian(), Uz, rd,
+                 np.asarray(y_eq, dtype=float).copy())
+
+
+def _Remainder(dz, tail, eq):
+    """``R = Phi(rest, z_eq + dz) - Phi(rest, z_eq) - A dz`` ``(d, K)``: the nonlinear part."""
+    K = dz.shape[1]
+    ev = tail.rd.Evaluate(np.repeat(_RestStack(tail.rd, tail.y_eq), K, axis=2),
+                          eq.z[:, None] + dz, jacobian=False,
+                          u_guess=tail.u_eq[:, None] + tail.Uz @ dz)
+    return ev.zdot - eq.ev.zdot[:, :1] - eq.ev.zdot_z[0] @ dz
+
+
+def _Offsets(side, s, R, eq):
+    """The error ``(d, K)`` of a linear tail from each distance ``s_j`` (increasing) on, for the
+    remainders ``R (d, K)`` at the distances ``s``: in the modes the junction's boundary condition
+    fixes (before the move the stable ones, after it the unstable ones) the response of the
+    linearized zero dynamics to ``R`` from beyond ``s_j``, ``int_(s_j)^inf exp(mu (s - s_j)) R
+    ds`` (``mu = lambda`` forward from the past, ``-lambda`` backward from the future; ``R``
+    piecewise linear), which the boundary condition leaves out; in the other modes the
+    quasi-static response ``R / lambda``.  Ill-conditioned eigenvectors: ``|R| / min |lambda|``
+    in every component."""
+    A = eq.ev.zdot_z[0]
+    lam, V = np.linalg.eig(A)
+    if np.linalg.cond(V) > 1e8:
+        return np.abs(R) / max(float(np.min(np.abs(lam))), 1e-12)
+    g = np.linalg.solve(V, R.astype(complex))  # modal remainders
+    pick = lam.real < 0 if side == "pre" else lam.real > 0
+    mu = np.where(side == "pre", lam, -lam)[pick][:, None]
+    c = -g / lam[:, None]
+    gp = g[pick]
+    if gp.size:
+        cp = np.empty_like(gp)
+        cp[:, -1] = gp[:, -1] / -mu[:, 0]  # beyond the profile: a constant remainder
+        D = np.diff(s)[None, :]
+        z = mu * D
+        E = np.exp(z)
+        small = np.abs(z) < 1e-4
+        zs = np.where(small, 1.0, z)
+        I0 = np.where(small, D * (1 + z / 2), D * np.expm1(zs) / zs)  # int_0^D e^(mu t) dt / 1
+        I1 = np.where(small, D * D * (0.5 + z / 3), D * D * (E * (zs - 1) + 1) / (zs * zs))
+        slope = (gp[:, 1:] - gp[:, :-1]) / D
+        inc = gp[:, :-1] * I0 + slope * I1
+        for j in range(gp.shape[1] - 2, -1, -1):
+            cp[:, j] = E[:, j] * cp[:, j + 1] + inc[:, j]
+        c[pick] = cp
+    return np.real(V @ c)
+
+
+def _Criterion(tail, s, eq, scales):
+    """Estimated relative error ``(K,)`` of the closed form from the distances ``s``
+    (increasing) on (module docstring)."""
+    return _CriterionAt(tail.side, s, tail.Z(s), tail, eq, scales)
+
+
+def _CriterionAt(side, s, dz, tail, eq, scales):
+    """The same for the deviations ``dz (d, K)`` from the equilibrium ``eq`` at the distances
+    ``s`` from the move (increasing): ``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` of the
+    offsets ``q`` (:func:`_Offsets`)."""
+    s_z, s_u, s_x = scales
+    q = _Offsets(side, np.asarray(s, dtype=float), _Remainder(dz, tail, eq), eq)
+    out = np.maximum(np.abs(q).max(axis=0) / s_z, np.abs(tail.Uz @ q).max(axis=0) / s_u)
+    out = np.maximum(out, np.abs(tail.Xz @ q).max(axis=0) / s_x)
+    return np.where(np.isfinite(out), out, np.inf)
+
+
+def _ProfileGrid(tail, length, max_points=8000):
+    """Distances ``0 .. length`` that resolve the excited modes' oscillations (and their
+    quadratic products): steps ``0.25 / (2 max |lambda|)`` over the modes within 1e-6 of the
+    largest amplitude there, at most ``length / 400``."""
+    lam, V, c = tail._Modes()
+    if lam is None or not tail.w.size:
+        return np.linspace(0.0, length, 401)
+    amp = np.abs(tail.Q @ (V * c[None, :])).max(axis=0)
+    rate = np.real(lam) * tail.sign
+    out, s = [0.0], 0.0
+    while s < length and len(out) < max_points:
+        a = amp * np.exp(rate * s)
+        om = 2.0 * float(np.abs(lam)[a >= 1e-6 * a.max()].max())
+        s = min(length, s + min(length / 400.0, 0.25 / om))
+        out.append(s)
+    if s < length:
+        return np.linspace(0.0, length, max_points)
+    return np.array(out)
+
+
+def _CriterionProfile(tail, length, eq, scales):
+    """``(s, c)``: the estimated relative error ``c`` of the linear tail from the distances ``s``
+    from ``tail.t_join`` (up to ``length``) on, on the closed form."""
+    s = _ProfileGrid(tail, length)
+    return s, _Criterion(tail, s, eq, scales)
+
+
+def _DistanceOf(s, c, tol):
+    """The distance beyond which ``c <= _JUNCTION_MARGIN tol`` on the profile ``(s, c)``: 0 when
+    it holds everywhere, ``s[-1]`` when it fails at the end."""
+    bad = np.nonzero(c > _JUNCTION_MARGIN * tol)[0]
+    if not bad.size:
+        return 0.0
+    j = bad[-1]
+    return float(s[j + 1]) if j + 1 < s.size else float(s[-1])
+
+
+def _JunctionDistance(tail, length, eq, scales, tol):
+    """The distance from ``tail.t_join`` (at most ``length``) beyond which the linear tail's
+    estimated error stays below ``_JUNCTION_MARGIN tol`` on the closed form: 0 when it holds
+    from the junction on, ``length`` when it never does."""
+    if length <= 0 or not tail.w.size:
+        return 0.0
+    return _DistanceOf(*_CriterionProfile(tail, length, eq, scales), tol)
+
+
+def _Deviation(tail, s, sx, su):
+    """Relative deviation ``(K,)`` of the tail from its equilibrium at the distances ``s``."""
+    x, u = tail.XU(s)
+    return np.maximum(np.abs(x - tail.x_eq[:, None]).max(axis=0) / sx,
+                      np.abs(u - tail.u_eq[:, None]).max(axis=0) / su)
+
+
+def _DecayedDistance(tail, sx, su, tol, start):
+    """A distance from the junction (at least ``start``) where the tail's envelope has decayed to
+    half of ``tol`` relative to ``(sx, su)`` and stays there: the exact window needed."""
+    if not tail.w.size:
+        return start
+    s = max(start, 1e-3) * 1.05 ** np.arange(600)  # up to 5e12 times start
+    env = np.maximum(tail.Envelope(s, tail.Xz).max(axis=0) / sx,
+                     tail.Envelope(s, tail.Uz).max(axis=0) / su)
+    bad = np.nonzero(env > 0.5 * tol)[0]
+    if not bad.size:
+        return float(max(start, 1e-3)) if start > 0 else 0.0
+    return float(s[min(bad[-1] + 1, s.size - 1)])
+
+
+def _PieceLengths(tail, length, sx, su, tol):
+    """Increasing distances ``0 = s_0 < ... < s_P = length`` of the cubic-Hermite pieces (module
+    docstring): ``H^4 / 384 max |f^(4)| <= _PIECE_MARGIN tol`` relative to ``(sx, su)``, the
+    fourth derivative bounded at the piece's end nearer to the junction."""
+    target = _PIECE_MARGIN * tol
+    s = 0.0
+    out = [0.0]
+    while s < length * (1 - 1e-12):
+        B = max(float(tail.Envelope(s, tail.Xz, 4).max()) / sx,
+                float(tail.Envelope(s, tail.Uz, 4).max()) / su, 1e-300)
+        H = (384.0 * target / B) ** 0.25
+        s = min(length, s + max(H, 1e-9 * max(1.0, length)))
+        out.append(s)
+    return np.array(out)
+
+
+def _TailPieces(tail, t_end, sx, su, tol, gamma=None):
+    """``(x_pp, u_pp, nu_pp or None, times, x, u)``: cubic-Hermite ``PiecewisePolynomial`` of the
+    tail between the junction and the window end ``t_end``, with the closed form's values and
+    derivatives at the ``times`` (increasing); None for an empty tail.  ``nu = u - gamma(x)`` with
+    a feedback ``gamma = (gamma(x), gamma_x(x))``."""
+    length = abs(t_end - tail.t_join)
+    if length <= 0:
+        return None
+    s = _PieceLengths(tail, length, sx, su, tol)
+    if tail.side == "pre":
+        s = s[::-1]
+    times = tail.t_join + tail.sign * s
+    if tail.side == "post":
+        times[0], times[-1] = tail.t_join, t_end  # exactly: the pieces are concatenated
+    else:
+        times[0], times[-1] = t_end, tail.t_join
+    x, u, xdot, udot = tail.XU(s, rates=True)
+    x_pp = PiecewisePolynomial.CubicHermite(times, x, xdot)
+    u_pp = PiecewisePolynomial.CubicHermite(times, u, udot)
+    nu_pp = None
+    if gamma is not None:
+        nu = u - gamma[0](x)
+        nudot = udot - np.einsum("kab,bk->ak", gamma[1](x), xdot)
+        nu_pp = PiecewisePolynomial.CubicHermite(times, nu, nudot)
+    return x_pp, u_pp, nu_pp, times, x, u

@@ -1,0 +1,142 @@
+"""The accuracy trade-off of a nonlinear stable inverse, predicted from its own result.
+
+For the tolerances :data:`~drake_stableinv.inversion.windows.TOLERANCES` :func:`_ToleranceTable`
+gives the default window (lengthened where the closed-form tails have not decayed), the collocated
+span and the number of samples an inverse would need: on an error-controlled grid the errors of
+this result scale like ``h^4`` and ``h^5`` (the equidistribution of
+:mod:`drake_stableinv.inversion.mesh`), beyond its span with the decay of the slowest mode; with
+exact tails the collocated span ends where the remainder of the linearization falls below the
+tolerance (:mod:`drake_stableinv.inversion.tails`), evaluated on the collocated nodes and the
+closed form beyond them; on a uniform grid the count is the window over the step.
+"""
+
+import math
+
+import numpy as np
+
+from drake_stableinv.inversion.adaptive import _ScalesOf, _TimeStep
+from drake_stableinv.inversion.mesh import _Densities, _PredictedNodes, _Ratios
+from drake_stableinv.inversion.tails import (
+    _JUNCTION_MARGIN,
+    _CriterionAt,
+    _DecayedDistance,
+    _Deviation,
+    _ProfileGrid,
+)
+from drake_stableinv.inversion.windows import (
+    TOLERANCES,
+    _DefaultWindow,
+    _PreviewZerosOf,
+    _UniformCount,
+    _UniformTable,
+)
+
+__all__ = []
+
+
+def _PreviewZeros(problem):
+    """:func:`~drake_stableinv.inversion.windows._PreviewZerosOf` of a nonlinear problem's two
+    equilibria."""
+    return _PreviewZerosOf(problem.start.eig, problem.end.eig)
+
+
+def _Junction(side, tail, problem, scales, tol, inside):
+    """The junction time for ``tol`` on one side: the innermost time beyond which the criterion
+    of :mod:`~drake_stableinv.inversion.tails` holds, on the collocated nodes of that tail and
+    the closed form beyond them (``inside = (times, z - z_eq)`` of those nodes)."""
+    ref = problem.ref
+    if side == "pre":
+        eq, edge, sign, rate = problem.start, ref.t0, -1.0, problem.start.lam_u
+    else:
+        eq, edge, sign, rate = problem.end, ref.tf, 1.0, problem.end.mu_s
+    if not tail.w.size:
+        return edge
+    length = math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0
+    s_out = _ProfileGrid(tail, max(length, 1e-3))
+    t_in, dz_in = inside
+    # the distances from the move, increasing: the collocated nodes, then the closed form
+    dist = np.concatenate([sign * (t_in - edge), sign * (tail.t_join - edge) + s_out])
+    dz = np.concatenate([dz_in, tail.Z(s_out)], axis=1)
+    order = np.argsort(dist, kind="stable")
+    dist, dz = dist[order], dz[:, order]
+    keep = np.concatenate([[True], np.diff(dist) > 0])
+    dist, dz = dist[keep], dz[:, keep]
+    crit = _CriterionAt(side, dist, dz, tail, eq, scales)
+    bad = np.nonzero(crit > _JUNCTION_MARGIN * tol)[0]
+    if not bad.size:
+        return edge
+    return float(edge + sign * dist[min(bad[-1] + 1, dist.size - 1)])
+
+
+def _Inside(problem, sol, tail, side):
+    """``(times, z - z_eq)`` at (at most 400) collocated nodes of the tail on ``side``."""
+    ref, grid, it = problem.ref, sol.grid, sol.it
+    eq = problem.start if side == "pre" else problem.end
+    mask = grid.times <= ref.t0 if side == "pre" else grid.times >= ref.tf
+    idx = np.nonzero(mask)[0]
+    if idx.size > 400:
+        idx = idx[np.unique(np.linspace(0, idx.size - 1, 400).astype(int))]
+    return grid.times[idx], it.z[:, idx] - eq.z[:, None]
+
+
+def _ToleranceTable(problem, sol, tails):
+    """Rows ``{"tolerance", "window", "collocated_window", "samples"}`` for :data:`TOLERANCES`
+    (module docstring): the default window, the collocated span and the predicted collocation
+    nodes (with exact tails the window beyond the span costs none)."""
+    ref, opts = problem.ref, problem.options
+    lam_u, mu_s = problem.start.lam_u, problem.end.mu_s
+    err, grid = sol.errors, sol.grid
+    if err is None and tails is None:  # a uniform grid on the (solve) window
+        extend = (grid.times[sol.ia] - grid.times[0], grid.times[-1] - grid.times[sol.ib])
+        return _UniformTable(ref, lam_u, mu_s, _TimeStep(problem), extend)
+    scales = _ScalesOf(problem, sol)
+    profiles = None
+    if tails is not None:
+        profiles = [_Inside(problem, sol, tails[0], "pre"),
+                    _Inside(problem, sol, tails[1], "post")]
+    rows = []
+    for tol in TOLERANCES:
+        win = _DefaultWindow(ref, lam_u, mu_s, tol)
+        if tails is not None:
+            pre, post = tails
+            win = (min(win[0], pre.t_join - _Needed(pre, pre.t_join - win[0], scales, tol)),
+                   max(win[1], post.t_join + _Needed(post, win[1] - post.t_join, scales, tol)))
+            lo = max(win[0], _Junction("pre", pre, problem, scales, tol, profiles[0]))
+            hi = min(win[1], _Junction("post", post, problem, scales, tol, profiles[1]))
+        else:
+            lo, hi = win
+            if opts.method == "min_energy":  # the solve window, as much longer as this one
+                lo -= grid.times[sol.ia] - grid.times[0]
+                hi += grid.times[-1] - grid.times[sol.ib]
+        if err is None:  # exact tails on a uniform grid
+            count = _UniformCount(lo, hi, ref.breaks(), _TimeStep(problem))
+        else:
+            count = _PredictedNodes(grid, err, tol, lo, hi) + _Extension(grid, err, tol, lo, hi,
+                                                                         lam_u, mu_s)
+        rows.append({"tolerance": tol, "window": [float(win[0]), float(win[1])],
+                     "collocated_window": [float(lo), float(hi)], "samples": int(count)})
+    return rows
+
+
+def _Needed(tail, length, scales, tol):
+    """The distance from the junction the closed form needs to decay to ``tol`` (at least
+    ``length``; ``length`` when the window ends inside the collocated span)."""
+    if length <= 0:
+        return length
+    _, s_u, s_x = scales
+    if _Deviation(tail, [length], s_x, s_u)[0] <= tol:
+        return length
+    return _DecayedDistance(tail, s_x, s_u, tol, length)
+
+
+def _Extension(grid, err, tol, lo, hi, lam_u, mu_s):
+    """Nodes predicted outside the span of ``grid``: the density of its end intervals, decaying
+    like the slowest mode's error ``exp(-rate d / 4)`` away from them."""
+    rho = _Densities(grid, _Ratios(err, tol), clip=False)
+    count = 0.0
+    for length, r, rate in ((grid.times[0] - lo, rho[0], lam_u), (hi - grid.times[-1], rho[-1],
+                                                                  mu_s)):
+        if length > 0:
+            count += r * (length if not np.isfinite(rate) else
+                          4.0 / rate * (1.0 - math.exp(-rate * length / 4.0)))
+    return math.ceil(count)
