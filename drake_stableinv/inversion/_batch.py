@@ -104,7 +104,7 @@ def _MatVec(A, x):
 
 def _BatchSigmaOfInverse(G):
     """Smallest singular values and determinant signs of the inverses of a stack of square
-    matrices ``G (K, k, k)`` (``1 / sigma_max(G)``; closed forms for ``k <= 2``)."""
+    matrices ``G (K, k, k)`` (``1 / sigma_max(G)``; closed forms for ``k <= 3``)."""
     K, k, _ = G.shape
     if k == 0:
         return np.ones(K), np.ones(K)
@@ -119,10 +119,35 @@ def _BatchSigmaOfInverse(G):
             return 1.0 / np.sqrt(0.5 * (fro + disc)), np.sign(det)
         finite = np.all(np.isfinite(G), axis=(1, 2))
         Gf = np.where(finite[:, None, None], G, 0.0)
-        sv = np.linalg.svd(Gf, compute_uv=False)[:, 0]
-        sign, _ = np.linalg.slogdet(Gf)
+        if k == 3:  # closed forms: sigma_max^2 is the largest eigenvalue of G^T G (well
+            # conditioned), the determinant by Sarrus' rule
+            sv = np.sqrt(_LargestEigenvalue3(np.swapaxes(Gf, 1, 2) @ Gf))
+            sign = np.sign(_Det3(Gf))
+        else:
+            sv = np.linalg.svd(Gf, compute_uv=False)[:, 0]
+            sign, _ = np.linalg.slogdet(Gf)
         sigma = np.where(finite, 1.0 / sv, np.nan)
         return sigma, np.where(finite, sign, np.nan)
+
+
+def _Det3(G):
+    """Determinants of a stack ``(K, 3, 3)``."""
+    return (G[:, 0, 0] * (G[:, 1, 1] * G[:, 2, 2] - G[:, 1, 2] * G[:, 2, 1])
+            - G[:, 0, 1] * (G[:, 1, 0] * G[:, 2, 2] - G[:, 1, 2] * G[:, 2, 0])
+            + G[:, 0, 2] * (G[:, 1, 0] * G[:, 2, 1] - G[:, 1, 1] * G[:, 2, 0]))
+
+
+def _LargestEigenvalue3(S):
+    """Largest eigenvalues of a stack of symmetric ``(K, 3, 3)`` matrices (the trigonometric
+    solution of the characteristic cubic, O. K. Smith 1961)."""
+    q = (S[:, 0, 0] + S[:, 1, 1] + S[:, 2, 2]) / 3.0
+    p1 = S[:, 0, 1] ** 2 + S[:, 0, 2] ** 2 + S[:, 1, 2] ** 2
+    p2 = (S[:, 0, 0] - q) ** 2 + (S[:, 1, 1] - q) ** 2 + (S[:, 2, 2] - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    safe = np.where(p > 0, p, 1.0)
+    B = (S - q[:, None, None] * np.eye(3)[None]) / safe[:, None, None]
+    r = np.clip(_Det3(B) / 2.0, -1.0, 1.0)
+    return np.where(p > 0, q + 2.0 * p * np.cos(np.arccos(r) / 3.0), q)
 
 
 def _SafeInverse(S):

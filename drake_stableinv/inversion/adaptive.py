@@ -49,6 +49,12 @@ __all__ = []
 _STEP_FACTOR = 0.1
 #: Remeshing passes of an error-controlled grid (after the first solve).
 _MAX_PASSES = 6
+#: The density of the first grid on a lengthened span aims at this fraction of the tolerance
+#: (the phase-error model of :meth:`tails._Tail.Density` does not see the nonlinear terms).
+_DENSITY_MARGIN = 0.08
+#: An error-controlled grid whose estimated error stays above this many tolerances after its
+#: refinements is a ConvergenceError (below, the estimate is recorded in ``info["mesh"]``).
+_ACCEPT = 10.0
 #: Lengthenings of the collocated span of the exact tails.
 _MAX_EXTENSIONS = 4
 
@@ -114,8 +120,10 @@ def _FirstTimes(problem, span, extra, keep, tails=None):
     ref, tol = problem.ref, problem.options.tolerance
     factor = _InitialFactor(tol)
 
+    layers = span if problem.options.method == "min_energy" else None
+
     def density(t):
-        return _PriorDensity(t, ref, problem.start.eig, problem.end.eig, factor)
+        return _PriorDensity(t, ref, problem.start.eig, problem.end.eig, factor, layers)
 
     breaks = np.concatenate([ref.breaks(), extra])
     if keep is None:
@@ -126,10 +134,10 @@ def _FirstTimes(problem, span, extra, keep, tails=None):
         pre, post, (_, s_u, s_x) = tails
 
         def pre_density(t):
-            return pre.Density(lo - t, s_x, s_u, 0.25 * tol)
+            return pre.Density(lo - t, s_x, s_u, _DENSITY_MARGIN * tol)
 
         def post_density(t):
-            return post.Density(t - hi, s_x, s_u, 0.25 * tol)
+            return post.Density(t - hi, s_x, s_u, _DENSITY_MARGIN * tol)
 
     parts = [(keep.times, keep.seg)]
     if span[0] < lo:
@@ -166,11 +174,17 @@ def _Refine(problem, sol, ret_win):
             it, k, hist, dfs = _SolveStep(problem, grid, z0, problem.end.ev, problem.end.z,
                                           sol.x_b, sol.u_b, 1, 1)
         except ConvergenceError:
-            break  # keep the last solution (its error estimate is recorded)
+            break  # keep the last solution (checked below)
         per_pass.append(k)
         ia, ib = _Indices(grid, ret_win)
         sol = _Solution(grid, it, sol.iterations + k, sol.history + hist, sol.defects + dfs,
                         sol.per_step, sol.x_b, sol.u_b, ia, ib)
+    if err is not None and not err.value <= _ACCEPT * tol:
+        raise ConvergenceError(
+            f"{problem.context}: the error-controlled grid does not reach the tolerance {tol:g}: "
+            f"estimated relative error {err.value:.3g} of (x_d, u_d) with "
+            f"{sol.grid.times.size} samples after {len(per_pass)} refinements. Give a time_step "
+            "(a uniform grid), a looser tolerance, or continuation=<steps>")
     h = sol.grid.h
     sol.mesh = {
         "kind": "adaptive",

@@ -86,8 +86,9 @@ def ComputeStableInverse(
         ``LinearSystem`` / ``AffineSystem``, else ``"sweep"`` for a system with the
         MechanicalModel methods, else ``"min_energy"``.  The valid values are :data:`METHODS`.
     time_step : float, optional
-        Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
-        dynamics (see the methods).
+        Sample step [s] of a uniform grid; default: ``"linear"`` from the duration of the move
+        and the eigenvalues of the zero dynamics, the nonlinear methods an error-controlled grid
+        (see the methods).
     **options
         Keyword options of the method; an unknown one is a ``ValueError`` naming the valid ones.
         ``"linear"``: ``taylor_degree``, ``extend_window``
@@ -112,7 +113,11 @@ def ComputeStableInverse(
           (default True);
         - ``solve_window``: ``"min_energy"`` only, the window of the optimization;
         - ``initial_guess``: a previous inverse as the Newton starting iterate (continuation in
-          the duration).
+          the duration);
+        - ``mesh``: ``"auto"``, ``"adaptive"`` (error-controlled samples, the default without a
+          ``time_step``) or ``"uniform"``;
+        - ``tails``: ``"auto"``, ``"exact"`` (``"sweep"``: closed form where the reference rests,
+          the default with an adaptive mesh) or ``"collocated"``.
 
     Returns
     -------

@@ -11,18 +11,25 @@ for and the time scales that are actually excited, not the length of the window:
   stable modes of the end equilibrium.  A mode that has decayed by ``exp(-|Re lambda| d)`` at the
   distance ``d`` from the move contributes the error ``amplitude (h |lambda|)^4``, so its step may
   be ``exp(|Re lambda| d / 4)`` times longer.
-- On a solution the local error of every interval is estimated (:func:`_IntervalErrors`).  The
-  collocation polynomial of an interval, the cubic Hermite ``z_H`` of ``z_k, z_(k+1), Phi_k,
-  Phi_(k+1)``, satisfies the reference dynamics at both nodes and at the midpoint; at the quarter
-  points its residual ``r = zdot_H - Phi(Y_d, z_H)`` (``O(h^3)``) integrates to the error of ``z``
-  inside the interval, about ``h |r| / 4`` (``int_0^(1/4) tau (tau - 1/2) (tau - 1) dtau`` over
-  the value of that polynomial at ``1/4`` is ``3/16``).  The returned cubic-Hermite ``u_d`` and
-  ``x_d`` are compared there with ``U(Y_d, z_H)`` and ``X(Y_d, z_H)``.  Each error is relative to
-  the excursion of its variable over the window; their maximum is the interval's error, ``O(h^4)``.
-- The next grid equidistributes the errors (:func:`_Remesh`, as COLNEW or ``bvp4c`` do): the new
-  density of nodes is ``(error / (theta tolerance))^(1/4) / h`` on each old interval (at most 8
-  times finer and 2 times coarser per pass, neighbouring densities within a factor 2), integrated
-  over each smooth segment of the reference; the breaks stay nodes.
+- On a solution the errors are estimated (:func:`_Errors`).  The collocation polynomial of an
+  interval, the cubic Hermite ``z_H`` of ``z_k, z_(k+1), Phi_k, Phi_(k+1)``, satisfies the
+  reference dynamics at both nodes and at the midpoint; its residual ``r = zdot_H - Phi(Y_d,
+  z_H)`` at the quarter points (``O(h^3)``) gives (a) the error of ``z_H`` inside the interval,
+  ``h |r(1/4)| / 3`` at the midpoint (``int_0^(1/2)`` of the residual's cubic shape over its value
+  at ``1/4``), with its effect on ``x`` and ``u``; (b) the local truncation error of the nodes,
+  ``r`` carried to the interval's end by the linearized flow and integrated by Boole's rule
+  (:func:`_Truncation`, ``O(h^5)``), whose propagation through the linearized two-point problem,
+  one banded solve with the Newton matrix, is the global error at the nodes (defect correction).
+  The returned cubic-Hermite ``u_d`` and ``x_d`` are compared with ``U(Y_d, z_H)`` and ``X(Y_d,
+  z_H)`` at the quarter points and the midpoint (their interpolation error).  Every error is
+  relative to the excursion of its variable over the window.
+- The next grid follows the estimates (:func:`_Remesh`, :func:`_Ratios`): each interval is
+  refined until its dense-output error (``~ h^4``, the largest over 5 neighbouring intervals) is
+  ``theta tolerance``, and, for each large global error at the nodes, the intervals' contributions
+  to it (``~ h^5``; from the adjoint of the banded system, one transposed solve) are distributed
+  for the fewest nodes; at most 8 times finer per pass, neighbouring densities within a factor 2,
+  the breaks of the reference kept as nodes.  While the error is above the tolerance no interval
+  is coarsened.
 
 Every grid is solved by the same Newton iterations and banded solves as a uniform one, so the
 work stays ``O(N)``.  The equidistribution also predicts the number of nodes another tolerance
@@ -33,6 +40,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from drake_stableinv.inversion._batch import _BLOCK
 from drake_stableinv.inversion.collocation import _SampleRates
@@ -46,6 +54,8 @@ _THETA = 0.5
 _MAX_REFINE, _MAX_COARSEN = 8.0, 2.0
 #: Densities of neighbouring intervals differ by at most this factor.
 _GRADING = 2.0
+#: Intervals over which a dense-output error estimate is taken as the largest.
+_NEIGHBOURS = 5
 #: Groups of nodes whose largest global errors the refinement follows.
 _BINS = 16
 #: The quarter points where the collocation polynomial is checked.
@@ -57,24 +67,32 @@ def _InitialFactor(tol):
     return float(np.clip(0.1 * (tol / 1e-8) ** 0.25, 0.02, 1.0))
 
 
-def _PriorDensity(t, ref, eig_a, eig_b, factor):
+def _PriorDensity(t, ref, eig_a, eig_b, factor, layers=None):
     """Nodes per second ``(K,)`` at the times ``t`` from the excited time scales (module
     docstring): ``eig_a``, ``eig_b`` the eigenvalues of the zero dynamics at the start and end
-    equilibria, ``factor`` the target ``h |lambda|``."""
+    equilibria, ``factor`` the target ``h |lambda|``; ``layers = (T_a, T_b)`` the ends of a solve
+    window with boundary layers (``"min_energy"``: the stable modes of the start excited at
+    ``T_a``, decaying forward, the unstable ones of the end at ``T_b``, decaying backward)."""
     t = np.asarray(t, dtype=float)
     eig = np.concatenate([np.asarray(eig_a), np.asarray(eig_b)])
     speed = max([2.0 * np.pi / (ref.tf - ref.t0)] + [float(np.abs(eig).max())] * bool(eig.size))
     rho = np.full(t.shape, speed / factor)
     before, after = t < ref.t0, t > ref.tf
     rho[before | after] = 0.0
+
+    def decaying(lam, d, mask):
+        rho[mask] = np.maximum(rho[mask], abs(lam) * np.exp(-abs(lam.real) * d / 4.0) / factor)
+
     for lam in np.asarray(eig_a):
         if lam.real > 0:
-            d = ref.t0 - t[before]
-            rho[before] = np.maximum(rho[before], abs(lam) * np.exp(-lam.real * d / 4.0) / factor)
+            decaying(lam, ref.t0 - t[before], before)
+        elif layers is not None:
+            decaying(lam, np.maximum(t[before] - layers[0], 0.0), before)
     for lam in np.asarray(eig_b):
         if lam.real < 0:
-            d = t[after] - ref.tf
-            rho[after] = np.maximum(rho[after], abs(lam) * np.exp(lam.real * d / 4.0) / factor)
+            decaying(lam, t[after] - ref.tf, after)
+        elif layers is not None:
+            decaying(lam, np.maximum(layers[1] - t[after], 0.0), after)
     return rho
 
 
@@ -146,6 +164,7 @@ class _MeshError:
     """Error estimates of a solution on its grid, relative to the excursions (:func:`_Scales`)."""
 
     local: np.ndarray  # (N-1,) error of the returned trajectories inside each interval
+    h: np.ndarray  # (N-1,) the intervals
     contribution: np.ndarray  # (N-1, c) share of each interval in c large global node errors
     nodes: float  # the largest global error at the nodes
 
@@ -204,13 +223,13 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
         uz = np.abs(np.einsum("kab,bk->ak", it.nodes.u_z[:-1], ez)).max(axis=0)
         local = np.maximum(local, (interp_u + uz) / s_u)
     if not z.size:
-        return _MeshError(_Finite(local), np.zeros((K, 0)), 0.0)
+        return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0)
     delta = _Truncation(it, grid, residuals)
     Uz = it.nodes.u_z
     C_s, C_u = bc_rows
     S = _SweepMatrix(it.Dm, it.Dp, C_s, C_u)
     if S.singular:
-        return _MeshError(_Finite(local), np.full((K, 1), np.inf), np.inf)
+        return _MeshError(_Finite(local), grid.h, np.full((K, 1), np.inf), np.inf)
     ns = C_s.shape[0]
     e = S.Solve(np.concatenate([np.zeros(ns), delta.T.ravel(), np.zeros(C_u.shape[0])]))
     e = e.reshape(grid.times.size, -1).T
@@ -240,7 +259,7 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
         contribution = np.abs(np.einsum("kdc,dk->kc", lam, delta))
     else:
         contribution = np.zeros((K, 0))
-    return _MeshError(_Finite(local), _Finite(contribution),
+    return _MeshError(_Finite(local), grid.h, _Finite(contribution),
                       nodes if np.isfinite(nodes) else np.inf)
 
 
@@ -280,7 +299,11 @@ def _Ratios(err, tol, refine_only=False):
     tol))^(1/5)`` (the minimum of ``sum r_k`` subject to ``sum g_k r_k^-5 = theta tol``).  With
     ``refine_only`` no interval gets coarser (while the error is above the tolerance: coarsening
     where one node's error is not made would move the largest error elsewhere)."""
-    ratio = (np.maximum(err.local, 1e-300) / (_THETA * tol)) ** 0.25
+    # the dense-output error per h^4, its largest value over the neighbouring intervals: on an
+    # oscillating solution an interval's estimate depends on the phase at its quarter points
+    h = err.h
+    density = maximum_filter1d(np.maximum(err.local, 1e-300) / h**4, size=_NEIGHBOURS)
+    ratio = (density * h**4 / (_THETA * tol)) ** 0.25
     g = np.maximum(err.contribution, 0.0)
     if g.size and not np.all(np.isfinite(g)):
         ratio = np.maximum(ratio, _MAX_REFINE)

@@ -35,13 +35,23 @@ where both apply they converge to the same ``(x_d, u_d)``, returned as cubic-Her
 The default (returned) window is ``[t0 - ln(1/tol)/min Re(lambda_u), tf + ln(1/tol)/min
 |Re(lambda_s)|]`` with the rates of the zero dynamics at the start and at the end equilibrium; the
 result is checked to have decayed to ``tolerance`` at both ends (the window is lengthened, or, for a
-user window, :class:`~drake_stableinv.exceptions.PreviewWindowError` is raised).  The default
-sample step is ``h = 0.1 / max(2 pi / (tf - t0), |lambda|)`` over the eigenvalues ``lambda`` of the
-zero dynamics at both equilibria: the error of Hermite-Simpson collocation grows like ``(h
-|lambda|)^4``.  Finally the Drake system itself checks the result: its dynamics at ``(x_d, u_d)``
-against the derivative of ``x_d``, and its output against ``y_d``.  No NaN is ever returned.  Hard
-moves can be solved by continuation in the amplitude of the move (:class:`ScaledReference`) or in
-its duration (a previous inverse as the initial guess).  The options are those of
+user window, :class:`~drake_stableinv.exceptions.PreviewWindowError` is raised).
+
+Samples (:mod:`drake_stableinv.inversion.adaptive`): without a ``time_step`` the grid is
+error-controlled (:mod:`drake_stableinv.inversion.mesh`: estimated errors of ``(x_d, u_d)``
+below ``tolerance``), and for ``"sweep"`` the tails are in closed form where the reference rests
+(:mod:`drake_stableinv.inversion.tails`: the decaying solution of the zero dynamics linearized at
+the equilibrium, from where its nonlinear part is below the tolerance), so only the part around
+the move is collocated.  With a ``time_step`` (or ``mesh="uniform"``) each smooth segment of the
+window is divided uniformly (default ``h = 0.1 / max(2 pi / (tf - t0), |lambda|)`` over the
+eigenvalues of the zero dynamics at both equilibria: the error of Hermite-Simpson collocation
+grows like ``(h |lambda|)^4``) and the whole window is collocated.
+
+Finally the Drake system itself checks the result (:mod:`drake_stableinv.inversion.assembly`): its
+dynamics at ``(x_d, u_d)`` against the derivative of ``x_d`` (on the closed-form tails too), and its
+output against ``y_d``.  No NaN is ever returned.  Hard moves can be solved by continuation in the
+amplitude of the move (:class:`ScaledReference`, :mod:`drake_stableinv.inversion.continuation`) or
+in its duration (a previous inverse as the initial guess).  The options are those of
 :class:`~drake_stableinv.inversion.options.NonlinearOptions`.
 """
 
@@ -121,8 +131,9 @@ def ComputeNonlinearStableInverse(system, ref, *, report, u_port, y_port, contex
     Returns
     -------
     StableInverseResult
-        ``info`` holds ``reference_dynamics``, ``fast_path``, ``time_step``, ``solve_window``,
-        ``preview_time``, ``decay``, ``continuation_steps``, ``iterations_per_step``,
+        ``info`` holds ``reference_dynamics``, ``fast_path``, ``time_step``, ``mesh``, ``tails``,
+        ``collocated_window``, ``solve_window``, ``preview_time``, ``preview_zeros``,
+        ``tolerance_table``, ``decay``, ``continuation_steps``, ``iterations_per_step``,
         ``defect_history``, ``collocation_defect``, ``output_residual``, ``start_equilibrium`` /
         ``end_equilibrium`` (``x``, ``u``), ``end_zero_dynamics_eigenvalues``,
         ``min_decoupling_ratio``, ``feedback``, ``nu_d`` and ``initial_guess``.

@@ -12,29 +12,31 @@ zero dynamics linearized at the equilibrium, in closed form as in the exact line
 
 with ``Q_u, T_u`` (``Q_s, T_s``) the invariant-subspace part of an ordered real Schur decomposition
 of the linearized zero dynamics (the same subspaces as the boundary conditions (A.6)-(A.9)), and
-``x = x_eq + X_z (z - z_eq)``, ``u = u_eq + U_z (z - z_eq)``.  Only the part ``[t_1, t_2]``
-around the move is collocated, with the boundary conditions at the junctions ``t_1, t_2``.
+``x = X(Y_rest, z)``, ``u = U(Y_rest, z)`` of the reference dynamics at rest.  Only the part
+``[t_1, t_2]`` around the move is collocated, with the boundary conditions at the junctions.
 
 The junctions are where the nonlinear part is below the tolerance (:func:`_JunctionDistance`): along
-the closed form the remainders ``R_z = Phi(z) - A (z - z_eq)``, ``R_u = U(z) - u_eq - U_z (z -
-z_eq)`` (``O(|z - z_eq|^2)``, the curvature of the reference dynamics) are evaluated, and the error
-of the linear tail is estimated as ``|R_z| / rho`` in ``z`` and ``|R_u| + |U_z| |R_z| / rho`` in
-``u`` (``rho``: the smallest ``|lambda|`` of the zero dynamics there, the slowest response of the
-linearized dynamics to the forcing ``R``); the junction is the innermost point from which on both
-stay below ``0.1`` times the tolerance relative to the excursions of ``z`` and ``u``.  The
-collocated solution starts on ``[t0, tf]`` and is lengthened to the junctions the closed form
-predicts.
+the closed form the remainder ``R = Phi(z) - A (z - z_eq)`` (``O(|z - z_eq|^2)``, the curvature of
+the reference dynamics) is evaluated, and the error of a linear tail from a candidate junction on
+is estimated by the response of the linearized zero dynamics to ``R`` (:func:`_Offsets`): in the
+modes that the junction's boundary condition sets to zero (the stable ones before the move, the
+unstable ones after it) the true solution is offset by the integral of ``R`` carried by those
+modes from beyond the junction; in the others the quasi-static ``R / lambda``.  The junction is
+the innermost point from which on that error, in ``z``, ``x = X(Y, z)`` and ``u = U(Y, z)``, stays
+below ``0.1`` times the tolerance relative to their excursions (the input in the tails is ``U`` of
+the closed-form ``z``).  The collocated solution starts on ``[t0, tf]`` and is lengthened to the
+junctions the closed form predicts.
 
-The tails are returned as polynomial pieces in the same ``PiecewisePolynomial`` as the collocated
-part (:func:`_TailPieces`): Lagrange interpolation at the 8 Chebyshev-Lobatto points of each piece,
-with the piece lengths chosen from the bound ``|f^(8)| (H/2)^8 / (2^7 8!)`` (twice that for the
-Lobatto points) of the interpolation error, the eighth derivative bounded by the modes' amplitudes,
-so that the pieces reproduce the closed form to ``0.01`` times the tolerance.  (Drake's
-``ExponentialPlusPiecewisePolynomial`` evaluates the closed form itself but has no derivatives or
-slices, which Approach I and the Chapter 7 tracking use; a Python ``Trajectory`` subclass would
-call back into Python at every evaluation of a ``TrajectorySource``.)  The pieces grow as the
-tails decay, so a tail of hundreds of seconds costs tens of pieces.  The window ends are checked
-on the closed form: a default window on which the tails have not decayed to the tolerance is
+The tails are returned as cubic-Hermite pieces in the same ``PiecewisePolynomial`` as the
+collocated part (:func:`_TailPieces`), with the closed form's values and derivatives at their
+breaks and lengths from the interpolation error bound ``H^4 / 384 max |f^(4)|`` (the fourth
+derivative bounded by the modes' amplitudes): they reproduce the closed form to ``0.1`` times the
+tolerance and grow as the tails decay.  (Drake's ``ExponentialPlusPiecewisePolynomial`` evaluates
+the closed form itself but has no derivatives or slices, which Approach I and the Chapter 7
+tracking use; a Python ``Trajectory`` subclass would call back into Python at every evaluation of
+a ``TrajectorySource``; cubic-Hermite pieces keep ``result.times`` a sampling on which the
+trajectories can be resampled, as ``control.approaches`` does.)  The window ends are checked on
+the closed form: a default window on which the tails have not decayed to the tolerance is
 lengthened without solving again.
 """
 
@@ -248,21 +250,21 @@ def _CriterionAt(side, s, dz, tail, eq, scales):
 def _ProfileGrid(tail, length, max_points=8000):
     """Distances ``0 .. length`` that resolve the excited modes' oscillations (and their
     quadratic products): steps ``0.25 / (2 max |lambda|)`` over the modes within 1e-6 of the
-    largest amplitude there, at most ``length / 400``."""
+    largest amplitude there, at most ``length / 400`` (at most ``max_points`` points)."""
     lam, V, c = tail._Modes()
-    if lam is None or not tail.w.size:
-        return np.linspace(0.0, length, 401)
+    if lam is None or not tail.w.size or length <= 0:
+        return np.linspace(0.0, max(length, 0.0), 401)
     amp = np.abs(tail.Q @ (V * c[None, :])).max(axis=0)
-    rate = np.real(lam) * tail.sign
-    out, s = [0.0], 0.0
-    while s < length and len(out) < max_points:
-        a = amp * np.exp(rate * s)
-        om = 2.0 * float(np.abs(lam)[a >= 1e-6 * a.max()].max())
-        s = min(length, s + min(length / 400.0, 0.25 / om))
-        out.append(s)
-    if s < length:
-        return np.linspace(0.0, length, max_points)
-    return np.array(out)
+    s = np.linspace(0.0, length, 4001)
+    a = amp[:, None] * np.exp(np.outer(np.real(lam) * tail.sign, s))  # (k, K)
+    excited = a >= 1e-6 * a.max(axis=0)[None, :]
+    om = 2.0 * np.max(np.where(excited, np.abs(lam)[:, None], 0.0), axis=0)
+    rho = np.maximum(400.0 / length, 4.0 * om)  # points per unit distance
+    C = np.concatenate([[0.0], np.cumsum(0.5 * (rho[1:] + rho[:-1]) * np.diff(s))])
+    n = int(min(max_points - 1, max(400, np.ceil(C[-1]))))
+    out = np.interp(np.linspace(0.0, C[-1], n + 1), C, s)
+    out[0], out[-1] = 0.0, length
+    return out
 
 
 def _CriterionProfile(tail, length, eq, scales):

@@ -40,17 +40,18 @@ def _PreviewZeros(problem):
     return _PreviewZerosOf(problem.start.eig, problem.end.eig)
 
 
-def _Junction(side, tail, problem, scales, tol, inside):
-    """The junction time for ``tol`` on one side: the innermost time beyond which the criterion
-    of :mod:`~drake_stableinv.inversion.tails` holds, on the collocated nodes of that tail and
-    the closed form beyond them (``inside = (times, z - z_eq)`` of those nodes)."""
+def _JunctionProfile(side, tail, problem, scales, inside):
+    """``(times, criterion)`` of one side, from the move outward: the criterion of
+    :mod:`~drake_stableinv.inversion.tails` on the collocated nodes of that tail and the closed
+    form beyond them (``inside = (times, z - z_eq)`` of those nodes), up to the window of the
+    smallest tolerance; None without a tail."""
     ref = problem.ref
     if side == "pre":
         eq, edge, sign, rate = problem.start, ref.t0, -1.0, problem.start.lam_u
     else:
         eq, edge, sign, rate = problem.end, ref.tf, 1.0, problem.end.mu_s
     if not tail.w.size:
-        return edge
+        return None
     length = math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0
     s_out = _ProfileGrid(tail, max(length, 1e-3))
     t_in, dz_in = inside
@@ -61,11 +62,19 @@ def _Junction(side, tail, problem, scales, tol, inside):
     dist, dz = dist[order], dz[:, order]
     keep = np.concatenate([[True], np.diff(dist) > 0])
     dist, dz = dist[keep], dz[:, keep]
-    crit = _CriterionAt(side, dist, dz, tail, eq, scales)
+    return edge + sign * dist, _CriterionAt(side, dist, dz, tail, eq, scales)
+
+
+def _Junction(profile, edge, tol):
+    """The junction time for ``tol`` on a side's profile: the innermost time beyond which the
+    criterion stays below ``_JUNCTION_MARGIN tol`` (``edge``, the move's end, without a tail)."""
+    if profile is None:
+        return edge
+    times, crit = profile
     bad = np.nonzero(crit > _JUNCTION_MARGIN * tol)[0]
     if not bad.size:
         return edge
-    return float(edge + sign * dist[min(bad[-1] + 1, dist.size - 1)])
+    return float(times[min(bad[-1] + 1, times.size - 1)])
 
 
 def _Inside(problem, sol, tail, side):
@@ -92,8 +101,10 @@ def _ToleranceTable(problem, sol, tails):
     scales = _ScalesOf(problem, sol)
     profiles = None
     if tails is not None:
-        profiles = [_Inside(problem, sol, tails[0], "pre"),
-                    _Inside(problem, sol, tails[1], "post")]
+        profiles = [_JunctionProfile("pre", tails[0], problem, scales,
+                                     _Inside(problem, sol, tails[0], "pre")),
+                    _JunctionProfile("post", tails[1], problem, scales,
+                                     _Inside(problem, sol, tails[1], "post"))]
     rows = []
     for tol in TOLERANCES:
         win = _DefaultWindow(ref, lam_u, mu_s, tol)
@@ -101,8 +112,8 @@ def _ToleranceTable(problem, sol, tails):
             pre, post = tails
             win = (min(win[0], pre.t_join - _Needed(pre, pre.t_join - win[0], scales, tol)),
                    max(win[1], post.t_join + _Needed(post, win[1] - post.t_join, scales, tol)))
-            lo = max(win[0], _Junction("pre", pre, problem, scales, tol, profiles[0]))
-            hi = min(win[1], _Junction("post", post, problem, scales, tol, profiles[1]))
+            lo = max(win[0], _Junction(profiles[0], ref.t0, tol))
+            hi = min(win[1], _Junction(profiles[1], ref.tf, tol))
         else:
             lo, hi = win
             if opts.method == "min_energy":  # the solve window, as much longer as this one

@@ -26,6 +26,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Integrator, Linearize, Sine
 
 import drake_stableinv as dsi
+from drake_stableinv.control.approaches import MakeApproachIIDiagram
+from drake_stableinv.exceptions import NotHyperbolicError
 from drake_stableinv.robots.flexible_arm import (
     BiasTerm,
     DampingMatrix,
@@ -39,6 +41,8 @@ from drake_stableinv.robots.flexible_arm import (
     PotentialEnergy,
     ThreeLinkArmParams,
 )
+from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
+from drake_stableinv.trajectories import Cycloidal
 from tests.robots.test_flexible_arm import (
     _energy,
     _Power,
@@ -273,3 +277,69 @@ def test_zero_dynamics_against_the_quadratic_eigenproblem():
     assert not np.any(modal & (ev.real > 0))  # the non-minimum-phase zeros are not modes
     slow = ev[np.argmin(np.abs(ev))]
     assert modal[np.argmin(np.abs(ev))] and -0.1 < slow.real < 0  # a lightly damped pair
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. The stable inverse and a closed-loop replay
+# ---------------------------------------------------------------------------------------------
+
+
+def _LqrGain(plant, context):
+    """A gentle LQR (Q = I, R = 10 I) on the linearization at ``context``."""
+    lin = Linearize(plant, context, input_port_index=plant.GetInputPort("u").get_index(),
+                    output_port_index=plant.GetOutputPort("y").get_index())
+    A, B = lin.A(), lin.B()
+    R = 10.0 * np.eye(B.shape[1])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(A.shape[0]), R)
+    return np.linalg.solve(R, B.T @ P)
+
+
+def _Replay(result, span, accuracy=1e-6):
+    """Max tip-angle error [rad] of Approach II with the LQR from ``x_d(span[0])``."""
+    plant = FlexibleArm(ARM)
+    K = _LqrGain(plant, ThreeLinkStartContext(plant))
+    td = MakeApproachIIDiagram(FlexibleArm(ARM), K, result, output_port="y", log_period=0.01)
+    log = SimulateDiagram(td.diagram, td.loggers, start_time=span[0], end_time=span[1],
+                          initial_state=np.asarray(result.x_d.value(span[0])).ravel(),
+                          accuracy=accuracy, integrator="runge_kutta3", max_step=0.1)
+    return max(MaxTrackingError(log.times, log.data["y"], result.reference, span[0]))
+
+
+def test_move_between_equilibria_of_different_splits_is_not_hyperbolic():
+    """Along y0 + s (0.5, 0.5, 0.5) the unstable pair of the zero dynamics crosses into the
+    stable half plane near s = 0.6: a move to s = 0.6 has no stable inverse."""
+    plant = FlexibleArm(ARM)
+    ref = Cycloidal(0.0, 1.5, Y0, Y0 + 0.3)
+    with pytest.raises(NotHyperbolicError, match="3 unstable eigenvalues at the start .* but"):
+        dsi.ComputeStableInverse(plant, ref, context=ThreeLinkStartContext(plant),
+                                 output_port_index="y")
+
+
+def test_inverse_and_closed_loop_replay_at_1e_4():
+    plant = FlexibleArm(ARM)
+    r = dsi.ComputeStableInverse(plant, THREE_LINK_MOVE, context=ThreeLinkStartContext(plant),
+                                 output_port_index="y", tolerance=1e-4)
+    assert r.method == "sweep" and r.x_samples.shape[0] == 18
+    assert r.info["tails"]["kind"] == "exact" and r.info["mesh"]["estimated_error"] <= 1e-4
+    t_a, t_b = r.window
+    lo, hi = r.info["collocated_window"]
+    assert t_a < lo < 0.0 and 1.5 < hi < t_b and t_b - t_a > 250.0  # long, mostly closed form
+    assert r.info["mesh"]["nodes"] < 5000
+    assert r.info["preview_zeros"]["postactuation"][0] == pytest.approx(-0.036, abs=5e-4)
+    # the feedforward tracks in closed loop (from x_d at the start of the replay)
+    assert _Replay(r, (-2.0, 8.0)) < 2e-4
+
+
+@pytest.mark.slow
+def test_default_inverse_replays_over_its_window_to_1e_6():
+    """The issue's goal: the default inverse (tolerance 1e-8, a window of 530 s) replayed in
+    closed loop from x_d(t_a) over its whole window (runge_kutta3 at 1e-6) tracks to 1e-6 rad;
+    the samples are a fraction of a uniform grid's."""
+    plant = FlexibleArm(ARM)
+    r = dsi.ComputeStableInverse(plant, THREE_LINK_MOVE, context=ThreeLinkStartContext(plant),
+                                 output_port_index="y")
+    assert r.window[1] - r.window[0] > 500.0
+    assert r.info["mesh"]["estimated_error"] <= 1e-8
+    h_uniform = 0.1 / np.abs(r.zero_dynamics.eigenvalues).max()
+    assert r.times.size < 0.15 * (r.window[1] - r.window[0]) / h_uniform
+    assert _Replay(r, r.window) < 1e-6
