@@ -631,6 +631,7 @@ def Report(experiment: SpaceRobotExperiment) -> dict:
                      f"{'(7.16)-(7.17)' if robot.output == 'thesis' else 'exact tip point'}",
             "options": dict(exp.inverse_options),
             "max_abs_q": np.abs(res.x_samples[2:6]).max(axis=1).tolist(),
+            "preview_zeros": res.info.get("preview_zeros"),
             "planning_constraints": ConstraintCheck(exp.problem, res),
         })
         if exp.verification is not None:

@@ -243,6 +243,7 @@ def _SolveWithTails(problem, t_a, t_b):
     except ConvergenceError:  # the move alone does not converge: the whole window, as before
         span = (t_a, t_b)
         sol = _SolveOn(problem, span, span)
+    spans, before = [list(span)], (0, [], [])  # what the solves on shorter spans did
     for _ in range(_MAX_EXTENSIONS):
         pre, post = _Tails(problem, sol)
         scales = _ScalesOf(problem, sol)
@@ -253,9 +254,15 @@ def _SolveWithTails(problem, t_a, t_b):
             break
         new = (max(t_a, span[0] - 1.2 * d_pre) if d_pre > slack else span[0],
                min(t_b, span[1] + 1.2 * d_post) if d_post > slack else span[1])
+        before = (before[0] + sol.iterations, before[1] + sol.history, before[2] + sol.defects)
         sol = _SolveOn(problem, new, new, guess=_Continued(sol, pre, post), keep=sol.grid,
                        tails=(pre, post, scales))
         span = new
+        spans.append(list(span))
+    sol.iterations += before[0]  # every Newton iteration of every solve, in order
+    sol.history = before[1] + sol.history
+    sol.defects = before[2] + sol.defects
+    sol.mesh["collocated_spans"] = spans
     pre, post = _Tails(problem, sol)
     _, s_u, s_x = _ScalesOf(problem, sol)
     dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),

@@ -182,4 +182,6 @@ class StableInverseResult:
             "postactuation_s": m.postactuation_s,
             "runtime_s": float(self.runtime_s),
             "residual": float(self.residual),
+            # which zeros set the pre- and post-actuation times ([re, im], or None)
+            "preview_zeros": self.info.get("preview_zeros"),
         }
