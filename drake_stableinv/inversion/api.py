@@ -165,8 +165,9 @@ def ComputeStableInverse(
         mechanical system (the MechanicalModel methods, or a ``MultibodyPlant`` inside a
         Diagram), else ``"min_energy"``.  The valid values are :data:`METHODS`.
     time_step : float, optional
-        Sample step [s]; default: from the duration of the move and the eigenvalues of the zero
-        dynamics (see the methods).
+        Sample step [s] of a uniform grid; default: ``"linear"`` from the duration of the move
+        and the eigenvalues of the zero dynamics, the nonlinear methods an error-controlled grid
+        (see the methods).
     sample_period : float, optional
         ``T`` [s]: invert the continuous plant behind a zero-order hold of period ``T`` (exact
         tracking at the samples ``k T``), see
@@ -196,7 +197,11 @@ def ComputeStableInverse(
           (default True);
         - ``solve_window``: ``"min_energy"`` only, the window of the optimization;
         - ``initial_guess``: a previous inverse as the Newton starting iterate (continuation in
-          the duration).
+          the duration);
+        - ``mesh``: ``"auto"``, ``"adaptive"`` (error-controlled samples, the default without a
+          ``time_step``) or ``"uniform"``;
+        - ``tails``: ``"auto"``, ``"exact"`` (``"sweep"``: closed form where the reference rests,
+          the default with an adaptive mesh) or ``"collocated"``.
 
     Returns
     -------
