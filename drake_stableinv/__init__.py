@@ -9,42 +9,52 @@ robots are in :mod:`drake_stableinv.robots`, the tracking controllers in
 :mod:`drake_stableinv.control`, the chapters' experiments in :mod:`drake_stableinv.chapters`.
 """
 
-from drake_stableinv import trajectories
-from drake_stableinv.exceptions import (
-    ConvergenceError,
-    NotHyperbolicError,
-    PreviewWindowError,
-    RelativeDegreeError,
-    SolverUnavailableError,
-    StableInversionError,
-)
-from drake_stableinv.inversion import (
-    AnalyzeZeroDynamics,
-    ComputeStableInverse,
-    StableInverseResult,
-    ZeroDynamicsReport,
-)
-from drake_stableinv.simulation import MakeFeedforwardDiagram, MaxTrackingError, SimulateDiagram
-from drake_stableinv.trajectories import Cycloidal, Quintic
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "AnalyzeZeroDynamics",
-    "ComputeStableInverse",
-    "StableInverseResult",
-    "ZeroDynamicsReport",
-    "Cycloidal",
-    "Quintic",
-    "MakeFeedforwardDiagram",
-    "SimulateDiagram",
-    "MaxTrackingError",
-    "ConvergenceError",
-    "NotHyperbolicError",
-    "PreviewWindowError",
-    "RelativeDegreeError",
-    "SolverUnavailableError",
-    "StableInversionError",
-    "trajectories",
-    "__version__",
-]
+#: Public name -> the module that defines it.  The names are imported on first use (PEP 562), so
+#: that ``import drake_stableinv.cli`` is light: the command line starts, and answers Ctrl-C with
+#: one line, before pydrake and scipy are loaded.
+_EXPORTS = {
+    "AnalyzeZeroDynamics": "drake_stableinv.inversion",
+    "ComputeStableInverse": "drake_stableinv.inversion",
+    "StableInverseResult": "drake_stableinv.inversion",
+    "ZeroDynamicsReport": "drake_stableinv.inversion",
+    "Cycloidal": "drake_stableinv.trajectories",
+    "Quintic": "drake_stableinv.trajectories",
+    "MakeFeedforwardDiagram": "drake_stableinv.simulation",
+    "SimulateDiagram": "drake_stableinv.simulation",
+    "MaxTrackingError": "drake_stableinv.simulation",
+    "AccuracyError": "drake_stableinv.exceptions",
+    "ConvergenceError": "drake_stableinv.exceptions",
+    "NotHyperbolicError": "drake_stableinv.exceptions",
+    "PreviewWindowError": "drake_stableinv.exceptions",
+    "RelativeDegreeError": "drake_stableinv.exceptions",
+    "SolverUnavailableError": "drake_stableinv.exceptions",
+    "StableInversionError": "drake_stableinv.exceptions",
+}
+
+__all__ = [*_EXPORTS, "trajectories", "__version__"]
+
+
+def __getattr__(name):
+    """The public names (and the subpackages and modules) of the package, imported on first use."""
+    home = _EXPORTS.get(name)
+    if home is not None:
+        value = getattr(importlib.import_module(home), name)
+    elif not name.startswith("_"):
+        try:
+            value = importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as err:
+            if err.name != f"{__name__}.{name}":
+                raise
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -12,21 +12,31 @@
 (:mod:`drake_stableinv.chapters`) provides ``Options`` (a frozen dataclass: ``params``,
 ``reference``, ``gains``, ``start_time`` and the robot's own settings), ``Run(options, progress)``,
 ``Report(experiment)``, ``Plot(experiment)`` and, for the arms, ``Animate(experiment, meshcat)``;
-this module only parses, calls them and writes.  All argparse of the package is here.  Errors are
-one line on stderr and a non-zero exit status, never a traceback.
+this module only parses, calls them and writes.  All argparse of the package is here.
+
+Errors are one line on stderr, never a traceback: bad input (argparse's errors with a ``--help``
+hint, a bad value, a failed inversion or simulation) exits 2; Ctrl-C at any point (also while the
+libraries load: this module imports nothing heavy before :func:`main` runs) exits 130, SIGTERM
+143; an unexpected exception (a bug) exits 1 with its type and message (``STABLEINV_DEBUG=1``
+shows the traceback).  Output paths (``--json``, ``--plot``, ``--meshcat-html``) are checked
+before anything is computed, and every file is written atomically
+(:func:`drake_stableinv.report.AtomicWrite`).  Progress lines (``[drake-stableinv] ...``, on
+stderr) come from the chapters and from the ``drake_stableinv`` logger (large inverses, long
+simulations); ``--quiet`` silences them.
 """
 
 import argparse
 import dataclasses
 import importlib
 import json
+import logging
+import math
+import numbers
 import os
+import signal
 import sys
 
-import numpy as np
-
-from drake_stableinv.exceptions import StableInversionError
-from drake_stableinv.report import Versions, WriteFigure, WriteReport
+from drake_stableinv.exceptions import SimulationError, StableInversionError
 from drake_stableinv.settings import LoadTyped
 
 __all__ = ["main", "ROBOTS", "ApplySettings", "ParseJsonArgument"]
@@ -87,7 +97,7 @@ def ApplySettings(params, settings):
                 parsed = type(current)(json.loads(value))
         except (ValueError, TypeError, json.JSONDecodeError) as err:
             raise CliError(f"--set {name}: cannot parse {value!r} ({err})") from err
-        if isinstance(parsed, float) and not np.isfinite(parsed):
+        if isinstance(parsed, float) and not math.isfinite(parsed):
             raise CliError(f"--set {name}: value must be finite, got {value!r}")
         changes[name] = parsed
     try:
@@ -120,8 +130,13 @@ def ParseJsonArgument(text, flag):
         return None
     source = text
     if not text.lstrip().startswith("{") and os.path.exists(text):
-        with open(text, encoding="utf-8") as f:
-            source = f.read()
+        if os.path.isdir(text):
+            raise CliError(f"{flag}: {text!r} is a folder, not a JSON file")
+        try:
+            with open(text, encoding="utf-8") as f:
+                source = f.read()
+        except (OSError, UnicodeDecodeError) as err:
+            raise CliError(f"{flag}: cannot read {text!r} ({err})") from err
     try:
         value = json.loads(source)
     except json.JSONDecodeError as err:
@@ -129,6 +144,75 @@ def ParseJsonArgument(text, flag):
     if not isinstance(value, dict):
         raise CliError(f"{flag}: expected a JSON object, got {type(value).__name__}")
     return value
+
+
+def _IsNumber(value):
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def _CheckReferenceSpec(spec):
+    """The value types of a ``--reference`` object (its keys and ranges are checked by the
+    chapter): ``t0``, ``tf`` numbers, ``y0``, ``yf`` numbers or lists of numbers, ``profile`` a
+    string."""
+    if spec is None:
+        return None
+    if "profile" in spec and not isinstance(spec["profile"], str):
+        raise CliError(f"--reference: profile must be a string, got {spec['profile']!r}")
+    for key in ("t0", "tf"):
+        if key in spec and not (_IsNumber(spec[key]) and math.isfinite(spec[key])):
+            raise CliError(f"--reference: {key} must be a finite number of seconds, got "
+                           f"{json.dumps(spec[key])}")
+    for key in ("y0", "yf"):
+        if key not in spec:
+            continue
+        value = spec[key]
+        items = value if isinstance(value, list) else [value]
+        if not items or not all(_IsNumber(v) and math.isfinite(v) for v in items):
+            raise CliError(f"--reference: {key} must be a finite number or a list of finite "
+                           f"numbers, got {json.dumps(value)}")
+    return spec
+
+
+def _CheckOutputPath(path, flag):
+    """``CliError`` unless ``path`` can be written (checked before anything is computed): not
+    empty, not a folder, its folder a folder (or creatable: its nearest existing ancestor is a
+    writable folder)."""
+    if path is None or path == "-" and flag == "--json":
+        return
+    if path == "":
+        raise CliError(f"{flag}: empty path; give a file name" + (" or - for stdout"
+                                                                   if flag == "--json" else ""))
+    full = os.path.abspath(path)
+    if os.path.isdir(full) or path.endswith(os.sep):
+        raise CliError(f"{flag}: {path!r} is a folder; give a file name")
+    if os.path.exists(full):
+        if os.path.isfile(full) and not os.access(full, os.W_OK):
+            raise CliError(f"{flag}: {path!r} is not writable")
+        folder = os.path.dirname(full)
+        if os.path.isfile(full) and not os.access(folder, os.W_OK | os.X_OK):
+            raise CliError(f"{flag}: cannot write in the folder {folder!r} (the file is replaced "
+                           "atomically)")
+        return
+    folder = os.path.dirname(full)
+    while not os.path.exists(folder):
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise CliError(f"{flag}: cannot create the folder of {path!r}: {folder!r} is a file")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise CliError(f"{flag}: cannot write in the folder {folder!r}")
+
+
+def _CheckFigureFormat(path):
+    """``CliError`` unless matplotlib writes the format of ``path``'s extension."""
+    if not path:
+        return
+    ext = os.path.splitext(path)[1].lstrip(".").lower() or "png"
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    if ext not in formats:
+        raise CliError(f"--plot: unknown figure format {ext!r}; use one of "
+                       f"{', '.join(sorted(formats))}")
 
 
 def _Progress(quiet):
@@ -144,6 +228,21 @@ def _Progress(quiet):
 # --------------------------------------------------------------------------------------------
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line with a ``--help`` hint (exit 2)."""
+
+    def error(self, message):
+        """Print ``drake-stableinv: error: <message> (see <prog> --help)`` and exit 2.
+
+        Parameters
+        ----------
+        message : str
+            argparse's message.
+        """
+        message = " ".join(message.split())
+        self.exit(2, f"drake-stableinv: error: {message} (see '{self.prog} --help')\n")
+
+
 def _OutputFlags(parser):
     parser.add_argument("--json", metavar="PATH", help="write the report (- for stdout)")
     parser.add_argument("--plot", metavar="PATH.png", help="write the figure")
@@ -151,7 +250,7 @@ def _OutputFlags(parser):
 
 
 def _CommonRunFlags():
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override one parameter (thesis symbol); repeatable")
     common.add_argument("--reference", metavar="JSON",
@@ -235,7 +334,7 @@ def _StudyParser(sub):
 
 
 def _MakeParser():
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="drake-stableinv",
         description="Stable inversion of non-minimum-phase systems on Drake (thesis reproductions).",
     )
@@ -265,7 +364,7 @@ def _Options(chapter, args):
     default = chapter.Options()
     changes = {
         "params": ApplySettings(default.params, args.set),
-        "reference": ParseJsonArgument(args.reference, "--reference"),
+        "reference": _CheckReferenceSpec(ParseJsonArgument(args.reference, "--reference")),
         "gains": LoadTyped(type(default.gains), ParseJsonArgument(args.gains, "--gains"),
                            name="--gains"),
         "start_time": args.start_time,
@@ -310,6 +409,8 @@ def _Animate(chapter, exp, args, progress):
 
 
 def _RunRobot(args, progress):
+    from drake_stableinv.report import WriteFigure
+
     chapter = importlib.import_module(ROBOTS[args.robot])
     options = _Options(chapter, args)
     exp = chapter.Run(options, progress)
@@ -323,6 +424,7 @@ def _RunRobot(args, progress):
 
 def _RunDemo(args, progress):
     from drake_stableinv.chapters import demo
+    from drake_stableinv.report import WriteFigure
 
     exp = demo.Run(progress)
     report = demo.Report(exp)
@@ -352,6 +454,80 @@ _SUMMARY = {
 }
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread (so that atomic writes clean up) and reported."""
+
+
+def _OnTerm(signum, frame):
+    raise _Terminated()
+
+
+class _LogLines(logging.Handler):
+    """The ``drake_stableinv`` logger's records as progress lines."""
+
+    def __init__(self, progress):
+        super().__init__(logging.INFO)
+        self._progress = progress
+
+    def emit(self, record):
+        """Pass the record's message on as one progress line.
+
+        Parameters
+        ----------
+        record : logging.LogRecord
+        """
+        self._progress(record.getMessage())
+
+
+def _CheckOutputs(args):
+    """Every output path of the command, before anything is computed."""
+    _CheckOutputPath(getattr(args, "json", None), "--json")
+    _CheckOutputPath(getattr(args, "plot", None), "--plot")
+    _CheckOutputPath(getattr(args, "meshcat_html", None), "--meshcat-html")
+    _CheckFigureFormat(getattr(args, "plot", None))
+
+
+def _Execute(argv):
+    """Parse, check the outputs, run and write: the exit status (errors as one line)."""
+    try:
+        args = _MakeParser().parse_args(argv)
+    except SystemExit as done:  # argparse: --help (0) or an error already printed (2)
+        return done.code if isinstance(done.code, int) else 2
+    progress = _Progress(args.quiet)
+    commands = {"run": _RunRobot, "demo": _RunDemo, "study": _RunStudy}
+    log = logging.getLogger("drake_stableinv")
+    handler = _LogLines(progress)
+    log.addHandler(handler)
+    level = log.level
+    if log.getEffectiveLevel() > logging.INFO:
+        log.setLevel(logging.INFO)
+    try:
+        _CheckOutputs(args)
+        report = commands[args.command](args, progress)
+        from drake_stableinv.report import Versions, WriteReport
+
+        report.setdefault("versions", Versions())
+        if args.json is not None:
+            WriteReport(report, args.json)
+        elif not args.quiet:
+            WriteReport({k: report[k] for k in _SUMMARY[args.command] if k in report}, "-")
+        return 0
+    except (CliError, StableInversionError, SimulationError, ValueError, OSError) as err:
+        print(f"drake-stableinv: error: {_OneLine(err)}", file=sys.stderr)
+        return 2
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+
+
+def _OneLine(err):
+    """The message of ``err`` on one line (an ``OSError`` with its file name)."""
+    text = str(err)
+    if isinstance(err, OSError) and err.filename is not None and err.strerror:
+        text = f"{err.strerror}: {err.filename!r}"
+    return " ".join(text.split()) or type(err).__name__
+
+
 def main(argv=None) -> int:
     """Entry point of the ``drake-stableinv`` console script.
 
@@ -363,26 +539,34 @@ def main(argv=None) -> int:
     Returns
     -------
     int
-        Exit status: 0 on success, 2 for bad input or a failed inversion (one line on stderr),
-        130 when interrupted.
+        Exit status: 0 on success, 2 for bad input or a failed inversion or simulation (one line
+        on stderr, also for argparse's errors), 130 when interrupted (Ctrl-C), 143 on SIGTERM, 1
+        for an unexpected exception (one line; ``STABLEINV_DEBUG=1`` shows the traceback).
     """
-    args = _MakeParser().parse_args(argv)
-    progress = _Progress(args.quiet)
-    commands = {"run": _RunRobot, "demo": _RunDemo, "study": _RunStudy}
+    previous = None
     try:
-        report = commands[args.command](args, progress)
-        report.setdefault("versions", Versions())
-        if args.json:
-            WriteReport(report, args.json)
-        elif not args.quiet:
-            WriteReport({k: report[k] for k in _SUMMARY[args.command] if k in report}, "-")
-        return 0
-    except (CliError, StableInversionError, ValueError, OSError) as err:
-        print(f"drake-stableinv: error: {err}", file=sys.stderr)
-        return 2
+        try:
+            previous = signal.signal(signal.SIGTERM, _OnTerm)
+        except ValueError:  # not the main thread: leave SIGTERM alone
+            previous = None
+        return _Execute(argv)
     except KeyboardInterrupt:
         print("drake-stableinv: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print("drake-stableinv: terminated", file=sys.stderr)
+        return 143
+    except (SystemExit, GeneratorExit):
+        raise
+    except Exception as err:  # a bug: still one line, the traceback on request
+        if os.environ.get("STABLEINV_DEBUG"):
+            raise
+        print(f"drake-stableinv: internal error: {type(err).__name__}: {_OneLine(err)} (please "
+              "report it; STABLEINV_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

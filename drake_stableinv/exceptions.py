@@ -11,6 +11,8 @@ __all__ = [
     "PreviewWindowError",
     "ConvergenceError",
     "SolverUnavailableError",
+    "AccuracyError",
+    "SimulationError",
 ]
 
 
@@ -118,3 +120,55 @@ class ConvergenceError(StableInversionError):
 
 class SolverUnavailableError(StableInversionError):
     """A requested optimization solver (SNOPT, IPOPT) is not available in this Drake build."""
+
+
+class AccuracyError(StableInversionError):
+    """The a-posteriori error estimate of an inverse exceeds what its tolerance promises
+    (:mod:`drake_stableinv.inversion.verification`).
+
+    Parameters
+    ----------
+    message : str
+        What failed and what to do.
+    error_estimate : float
+        The estimate (dimensionless, relative).
+    bound : float
+        The largest estimate the tolerance allows.
+    time : float, optional
+        Middle [s] of the worst step.
+    time_step : float, optional
+        A time step [s] that would meet the bound (None when no step would).
+
+    Attributes
+    ----------
+    error_estimate, bound : float
+    time : float or None
+    time_step : float or None
+    """
+
+    def __init__(self, message, error_estimate=None, bound=None, time=None, time_step=None):
+        super().__init__(message)
+        self.error_estimate = error_estimate
+        self.bound = bound
+        self.time = time
+        self.time_step = time_step
+
+
+class SimulationError(RuntimeError):
+    """A Drake simulation failed (the integrator gave up), with the time it reached.
+
+    Parameters
+    ----------
+    message : str
+        What failed, where, and what to try.
+    time : float, optional
+        Simulated time [s] reached when it failed.
+
+    Attributes
+    ----------
+    time : float or None
+    """
+
+    def __init__(self, message, time=None):
+        super().__init__(message)
+        self.time = time

@@ -7,19 +7,26 @@ before ``t = 0`` (where Drake's periodic loggers record nothing: the runner samp
 :func:`MakeFeedforwardDiagram` builds the open-loop replay ``u_d -> plant``.
 """
 
+import logging
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.analysis import ResetIntegratorFromFlags, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_stableinv._limits import CheckLogBudget
+from drake_stableinv.exceptions import SimulationError
 from drake_stableinv.inversion.analysis import SelectPorts
 
-__all__ = ["MakeFeedforwardDiagram", "SimulateDiagram", "SimulationLog", "MaxTrackingError"]
+__all__ = ["MakeFeedforwardDiagram", "SimulateDiagram", "SimulationLog", "MaxTrackingError",
+           "PROGRESS_PERIOD_S"]
 
 _GRID_ANCHORS = ("zero", "start")
+#: A simulation reports its progress on the ``drake_stableinv`` logger every this many seconds.
+PROGRESS_PERIOD_S = 10.0
+_LOG = logging.getLogger("drake_stableinv")
 
 
 def MakeFeedforwardDiagram(plant, result, *, input_port=None, output_port=None, log_period=1e-3):
@@ -131,8 +138,18 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
     Raises
     ------
     ValueError
-        Not ``start_time < end_time`` (finite), an unknown ``grid_anchor``, or loggers of
-        different periods from a negative ``start_time``.
+        Not ``start_time < end_time`` (finite), an unknown ``grid_anchor``, loggers of
+        different periods from a negative ``start_time``, or logs larger than the memory
+        budget (:mod:`drake_stableinv._limits`; checked before the simulation starts).
+    SimulationError
+        The integrator failed (e.g. its step size fell below its minimum): one line with the
+        time it reached.
+
+    Notes
+    -----
+    A simulation that runs longer than :data:`PROGRESS_PERIOD_S` reports its progress (simulated
+    time, share of the span, wall time) on the ``drake_stableinv`` logger at level INFO, every
+    :data:`PROGRESS_PERIOD_S` seconds (the command line prints these lines).
     """
     if not (np.isfinite(start_time) and np.isfinite(end_time) and end_time > start_time):
         raise ValueError(f"SimulateDiagram needs finite start_time < end_time; got "
@@ -152,20 +169,29 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
         if max_step is not None:
             integ.set_maximum_step_size(max_step)
     integ.set_target_accuracy(accuracy)
-    periods = {name: _LogPeriod(logger) for name, logger in loggers.items()} if start_time < 0 else {}
+    periods = {name: _LogPeriod(logger) for name, logger in loggers.items()}
+    _CheckLogs(loggers, periods, start_time, end_time)
+    if start_time >= 0:
+        periods = {}
     grid = _GridBeforeZero(periods, start_time, end_time, grid_anchor)
-    sim.Initialize()
     tic = time.perf_counter()
+    sim.set_monitor(_ProgressMonitor(start_time, end_time, tic))
     pre_times, pre_data = [], {name: [] for name in loggers}
-    for tk in grid:
-        if tk > ctx.get_time():
-            sim.AdvanceTo(tk)
-        pre_times.append(ctx.get_time())
-        for name, logger in loggers.items():
-            if periods[name] is not None:
-                pre_data[name].append(
-                    np.array(logger.get_input_port().Eval(logger.GetMyContextFromRoot(ctx))))
-    sim.AdvanceTo(end_time)
+    try:
+        sim.Initialize()
+        for tk in grid:
+            if tk > ctx.get_time():
+                sim.AdvanceTo(tk)
+            pre_times.append(ctx.get_time())
+            for name, logger in loggers.items():
+                if periods[name] is not None:
+                    pre_data[name].append(
+                        np.array(logger.get_input_port().Eval(logger.GetMyContextFromRoot(ctx))))
+        sim.AdvanceTo(end_time)
+    except RuntimeError as err:
+        raise _Failure(err, ctx.get_time(), start_time, end_time) from None
+    finally:
+        sim.clear_monitor()
     runtime = time.perf_counter() - tic
     data = {}
     times = None
@@ -178,6 +204,43 @@ def SimulateDiagram(diagram, loggers, *, start_time, end_time, initial_state=Non
         times = log_times
         data[name] = values
     return SimulationLog(times=np.asarray(times), data=data, runtime_s=runtime)
+
+
+def _CheckLogs(loggers, periods, start_time, end_time):
+    """The loggers' samples over the span fit in memory (``ValueError`` before simulating)."""
+    by_period = {}
+    for name, logger in loggers.items():
+        if periods.get(name):
+            by_period.setdefault(periods[name], 0)
+            by_period[periods[name]] += logger.get_input_port().size()
+    for period, width in by_period.items():
+        CheckLogBudget(start_time, end_time, period, width)
+
+
+def _ProgressMonitor(start_time, end_time, tic):
+    """A ``Simulator`` monitor that logs the progress every :data:`PROGRESS_PERIOD_S` seconds."""
+    state = {"next": tic + PROGRESS_PERIOD_S}
+
+    def monitor(context):
+        now = time.perf_counter()
+        if now >= state["next"]:
+            state["next"] = now + PROGRESS_PERIOD_S
+            t = context.get_time()
+            share = 100.0 * (t - start_time) / (end_time - start_time)
+            _LOG.info("simulating [%.6g, %.6g] s: t = %.6g s (%.0f %%) after %.0f s", start_time,
+                      end_time, t, share, now - tic)
+        return EventStatus.Succeeded()
+
+    return monitor
+
+
+def _Failure(err, time_reached, start_time, end_time):
+    """The :class:`SimulationError` of a Drake ``RuntimeError`` raised while simulating."""
+    first = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
+    return SimulationError(
+        f"the simulation of [{start_time:.6g}, {end_time:.6g}] s failed at t = {time_reached:.6g} s:"
+        f" {first} (a move too fast, or a loop too stiff, for the integrator at this accuracy)",
+        time_reached)
 
 
 def _GridBeforeZero(periods, start_time, end_time, grid_anchor):

@@ -16,8 +16,15 @@ def ResolveReference(given, default):
     return given, given.to_dict()
 
 
+#: The simulated span is at most this long [s], or this many durations of the move: before the
+#: move the plant only rests (the feedforward is constant there), so a longer span costs minutes
+#: and changes nothing.
+MAX_SPAN_S, MAX_SPAN_MOVES = 60.0, 20.0
+
+
 def SimulatedSpan(reference, start_time, tail, num_outputs, robot):
-    """``(start_time, end_time)`` of the closed-loop runs, ``end_time = tf + tail``, checked."""
+    """``(start_time, end_time)`` of the closed-loop runs, ``end_time = tf + tail``, checked (at
+    most ``max(MAX_SPAN_S, MAX_SPAN_MOVES (tf - t0))`` long)."""
     if reference.num_outputs != num_outputs:
         count = {1: "one output", 2: "two outputs"}.get(num_outputs, f"{num_outputs} outputs")
         raise ValueError(f"the {robot} has {count}; the reference has {reference.num_outputs}")
@@ -26,6 +33,14 @@ def SimulatedSpan(reference, start_time, tail, num_outputs, robot):
     if not np.isfinite(start_time) or not start_time < end_time:
         raise ValueError(f"start_time (--start-time) must be finite and before the end of the "
                          f"simulation ({end_time:g} s = tf + {tail:g} s), got {start_time}")
+    longest = max(MAX_SPAN_S, MAX_SPAN_MOVES * float(reference.tf - reference.t0))
+    if end_time - start_time > longest:
+        raise ValueError(
+            f"start_time (--start-time) {start_time:g} s: the simulation [{start_time:g}, "
+            f"{end_time:g}] s would last {end_time - start_time:.4g} s for a move of "
+            f"{reference.tf - reference.t0:.4g} s; before the move the plant only rests, so start "
+            f"at {end_time - longest:.4g} s or later (a simulated span is at most "
+            f"max({MAX_SPAN_S:g} s, {MAX_SPAN_MOVES:g} (tf - t0)))")
     return start_time, end_time
 
 

@@ -623,6 +623,7 @@ def Report(experiment: SpaceRobotExperiment) -> dict:
             "preactuation_s": list(met.preactuation_s),
             "postactuation_s": list(met.postactuation_s),
             "runtime_s": float(res.runtime_s),
+            "error_estimate": met.error_estimate,
             "tf_minus_t0": float(exp.inverse_reference.tf - exp.inverse_reference.t0),
             "move": ("the planned move" if exp.inverse_error is None else
                      "the shortest feasible move with the planned shape p (the planned one has "

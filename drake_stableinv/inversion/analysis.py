@@ -29,6 +29,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import FirstOrderTaylorApproximation
 
+from drake_stableinv._limits import CheckContext, CheckPortIndex
 from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
 
 __all__ = [
@@ -82,7 +83,7 @@ def SelectPorts(system: System, input_port_index=None, output_port_index=None):
             if not has_name(index):
                 raise ValueError(f"{kind}_port_index: no {kind} port named {index!r}; ports: {names}")
             return by_name(index)
-        i = int(index)
+        i = CheckPortIndex(index, f"{kind}_port_index")
         if not 0 <= i < count:
             raise ValueError(f"{kind}_port_index {i} out of range; the system has ports {names}")
         return get(i)
@@ -156,6 +157,7 @@ def _PrepareContext(system, context, u_port):
     """A context of ``system`` with the inversion input fixed (zero if it was not)."""
     if context is not None and not isinstance(context, Context):
         raise ValueError(f"context must be a Drake Context, got {type(context).__name__}")
+    CheckContext(system, context)
     context = _ContextWithInputs(system, context)
     x = context.get_continuous_state_vector().CopyToVector()
     if not np.all(np.isfinite(x)):

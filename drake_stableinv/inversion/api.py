@@ -11,6 +11,7 @@ import numpy as np
 from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
+from drake_stableinv._limits import CheckArguments, CheckLinearization
 from drake_stableinv.inversion.analysis import (
     LinearizeAt,
     ReportFromLinearization,
@@ -133,6 +134,7 @@ def ComputeStableInverse(
         method or option.
     """
     start = _time.perf_counter()
+    CheckArguments(window, tolerance, time_step)
     u_port, y_port = SelectPorts(system, input_port_index, output_port_index)
     ref = AsReference(y_d)
     if ref.num_outputs != y_port.size():
@@ -141,6 +143,7 @@ def ComputeStableInverse(
             f"size {y_port.size()}"
         )
     lin = LinearizeAt(system, context, u_port, y_port)
+    CheckLinearization(lin)
     report = ReportFromLinearization(lin)
     requested = method
     method = _ResolveMethod(system, method)

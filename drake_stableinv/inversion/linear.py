@@ -21,9 +21,11 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
+from drake_stableinv._limits import CheckSampleBudget
 from drake_stableinv.exceptions import PreviewWindowError
 from drake_stableinv.inversion.analysis import ZeroDynamicsReport, _NotHyperbolic
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
+from drake_stableinv.inversion.verification import VerifyLinearInverse
 
 __all__ = ["ComputeLinearStableInverse"]
 
@@ -242,6 +244,7 @@ def ComputeLinearStableInverse(
     speeds = [2.0 * np.pi / (ref.tf - ref.t0)]
     if k:
         speeds.append(float(np.max(np.abs(report.eigenvalues))))
+    step_given = time_step is not None
     if time_step is None:
         time_step = min(0.02 / max(speeds), (ref.tf - ref.t0) / 200.0)
     if not (np.isfinite(time_step) and time_step > 0):
@@ -260,6 +263,8 @@ def ComputeLinearStableInverse(
     zu_start = -np.linalg.solve(A_u, E_u @ w_start) if k - ns else np.zeros(0)
 
     def solve_on(t_a, t_b):
+        CheckSampleBudget((t_a, t_b), ref.breaks(), time_step, _BytesPerSample(lin, p, r),
+                          step_given=step_given, window_given=user_window, move=(ref.t0, ref.tf))
         times, seg = _MakeTimeGrid((t_a, t_b), ref.breaks(), time_step)
         K = times.size
         W = _WData(ref, times, r, p, lin.y0)  # (p+1, q, K)
@@ -385,7 +390,7 @@ def ComputeLinearStableInverse(
     # Residual of the output equation on the nodes (exact up to round-off).
     y_res = lin.C @ dx - W[0, : rho, :][_OutputRows(r), :]
     residual = float(np.max(np.abs(y_res))) if y_res.size else 0.0
-    return StableInverseResult(
+    return VerifyLinearInverse(StableInverseResult(
         u_d=u_d,
         x_d=x_d,
         window=(float(times[0]), float(times[-1])),
@@ -405,7 +410,14 @@ def ComputeLinearStableInverse(
             "preview_time": (T_pre, T_post),
             "decay": (float(dev_a), float(dev_b)),
         },
-    )
+    ), lin, tolerance)
+
+
+def _BytesPerSample(lin, p, r):
+    """Estimated memory per sample [bytes]: the result's cubic-Hermite ``PiecewisePolynomial``s
+    (about 550 bytes per component, measured) and the Taylor data of ``w``."""
+    n, m = lin.B.shape
+    return 550.0 * (n + m) + 24.0 * (p + 1) * (sum(r) + m)
 
 
 def _OutputRows(r):

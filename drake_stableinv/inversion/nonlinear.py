@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drake_stableinv._limits import CheckSampleBudget
 from drake_stableinv.exceptions import (
     ConvergenceError,
     PreviewWindowError,
@@ -77,6 +78,7 @@ from drake_stableinv.inversion.reference_dynamics import (
 )
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
+from drake_stableinv.inversion.verification import VerifySystemInverse
 from drake_stableinv.trajectories import Reference
 
 __all__ = ["ComputeNonlinearStableInverse", "ScaledReference"]
@@ -510,6 +512,9 @@ def _SolveAttempt(problem, t_a, t_b, time_step):
     """Solve on one window, with the numbers of continuation steps of the options in turn."""
     opts = problem.options
     Ta, Tb = _SolveWindow(problem, t_a, t_b)
+    CheckSampleBudget((Ta, Tb), problem.ref.breaks(), time_step, _BytesPerSample(problem.rd),
+                      step_given=opts.time_step is not None, window_given=opts.window is not None,
+                      move=(problem.ref.t0, problem.ref.tf))
     guess = None
     if opts.initial_guess is not None:
         guess = _GuessMap(opts.initial_guess, problem.rd, problem.ref, (t_a, t_b))
@@ -523,6 +528,14 @@ def _SolveAttempt(problem, t_a, t_b, time_step):
     tried = "" if len(steps_list) == 1 else f" (also tried {steps_list[1:]} continuation steps)"
     raise ConvergenceError(str(last_err) + tried, history=last_err.history,
                            time=last_err.time, state=last_err.state) from last_err
+
+
+def _BytesPerSample(rd):
+    """Estimated memory per sample [bytes] of a nonlinear inverse: the collocation's nodes and
+    midpoints with their Jacobians, the banded Newton matrices and the result's trajectories
+    (about 9 kB for 10 states and 1 input, measured)."""
+    n, m = rd.state_size, rd.num_inputs
+    return 800.0 * (n + m) + 24.0 * n * n
 
 
 def _SolveWithContinuation(problem, solve_win, ret_win, time_step, steps, guess=None):
@@ -640,7 +653,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report):
                                     x, uR, xdR)
     info["collocation_defect"] = float(np.abs(it.D).max()) if it.D.size else 0.0
     info["output_residual"] = y_res
-    return StableInverseResult(
+    return VerifySystemInverse(StableInverseResult(
         u_d=u_d,
         x_d=x_d,
         window=(float(times[0]), float(times[-1])),
@@ -654,7 +667,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report):
         reference=problem.ref,
         zero_dynamics=report,
         info=info,
-    )
+    ), system, context, u_port, y_port, problem.options.tolerance)
 
 
 def _SampleRates(rd, ev, Y, sl):

@@ -42,12 +42,16 @@ class InverseMetrics:
     postactuation_s : list of float
         Per input, the last time ``|u_d - u_d(t_b)|`` is at least ``threshold`` times its peak,
         minus ``tf``.
+    error_estimate : float or None
+        The inverse's a-posteriori error estimate (dimensionless, relative;
+        :mod:`drake_stableinv.inversion.verification`), None if it was not checked.
     """
 
     u_d_peak: list
     u_d_l2: float
     preactuation_s: list
     postactuation_s: list
+    error_estimate: float | None = None
 
 
 @dataclass
@@ -81,7 +85,13 @@ class StableInverseResult:
     runtime_s : float
         Wall time of the computation [s].
     info : dict
-        Method-specific extras (e.g. ``{"requested_method": "auto"}``).
+        Method-specific extras (e.g. ``{"requested_method": "auto"}``; ``"verification"``: the
+        a-posteriori check as a dict, :class:`~drake_stableinv.inversion.verification.InverseVerification`).
+    error_estimate : float or None
+        A-posteriori error estimate (dimensionless, relative) from the dynamics and output
+        residuals of ``x_d``, ``u_d`` between the samples
+        (:mod:`drake_stableinv.inversion.verification`); the methods refuse a result whose estimate
+        exceeds 1000 times the tolerance (``AccuracyError``).  None if it was not checked.
     """
 
     u_d: PiecewisePolynomial
@@ -98,6 +108,7 @@ class StableInverseResult:
     zero_dynamics: object
     runtime_s: float = 0.0
     info: dict = field(default_factory=dict)
+    error_estimate: float | None = None
 
     @property
     def convergence_history(self):
@@ -156,7 +167,8 @@ class StableInverseResult:
             # a duration: zero when the input settles inside the move
             pre.append(max(0.0, float(t0 - first)))
             post.append(max(0.0, float(last - tf)))
-        return InverseMetrics([float(p) for p in peak], l2, pre, post)
+        estimate = None if self.error_estimate is None else float(self.error_estimate)
+        return InverseMetrics([float(p) for p in peak], l2, pre, post, estimate)
 
     def ReportDict(self) -> dict:
         """The report's ``inverse`` object (DESIGN.md section 3)."""
@@ -171,4 +183,5 @@ class StableInverseResult:
             "postactuation_s": m.postactuation_s,
             "runtime_s": float(self.runtime_s),
             "residual": float(self.residual),
+            "error_estimate": m.error_estimate,
         }
