@@ -81,7 +81,7 @@ def CheckArguments(window, tolerance, time_step):
         raise ValueError(f"tolerance must be a number in (0, 1), got {tolerance!r}")
     if time_step is not None and not (_IsReal(time_step) and math.isfinite(time_step)
                                       and time_step > 0):
-        raise ValueError(f"time_step must be a positive number of seconds (or None for the "
+        raise ValueError(f"time_step must be positive (a number of seconds, or None for the "
                          f"default), got {time_step!r}")
     if window is None:
         return
@@ -104,6 +104,37 @@ def CheckLinearization(lin):
             raise ValueError(
                 f"system: its linearization at the context has {what} in {name}; the system's "
                 "matrices, parameters or equations are not finite there")
+
+
+#: Largest ``time_step * |lambda|`` of a zero-dynamics eigenvalue the collocation accepts: beyond it
+#: a Hermite-Simpson step damps the mode by less than 12 % (its amplification (1 + z/2 + z^2/12)
+#: / (1 - z/2 + z^2/12) tends to 1), so the inverse cannot decay at the window ends.
+MAX_STEP_TIMES_RATE = 100.0
+
+
+def CheckStepResolution(time_step, eigenvalues):
+    """``ValueError`` naming ``time_step`` when it is too coarse for the fastest zero-dynamics
+    eigenvalue (``time_step * |lambda| > MAX_STEP_TIMES_RATE``; nonlinear methods).
+
+    Parameters
+    ----------
+    time_step : float
+        The user's sample step [s].
+    eigenvalues : array_like of complex
+        Zero-dynamics eigenvalues at the start and end equilibria [1/s].
+    """
+    ev = np.asarray(eigenvalues, dtype=complex).ravel()
+    if not ev.size:
+        return
+    fastest = float(np.max(np.abs(ev)))
+    if time_step * fastest > MAX_STEP_TIMES_RATE:
+        raise ValueError(
+            f"time_step={time_step:.3g} s does not resolve the zero dynamics: its fastest "
+            f"eigenvalue has |lambda| = {fastest:.4g} 1/s, time_step |lambda| = "
+            f"{time_step * fastest:.3g} > {MAX_STEP_TIMES_RATE:g}, where a collocation step no "
+            "longer damps that mode (the inverse could not decay at the window ends); use "
+            f"time_step <= {MAX_STEP_TIMES_RATE / fastest:.3g} s (the default is "
+            f"{0.1 / fastest:.3g} s), or a model without so fast a mode")
 
 
 # --------------------------------------------------------------------------------------------

@@ -305,31 +305,33 @@ def MakeLinearNormalForm(A, B, C, D=None, *, rtol=1e-9) -> LinearNormalForm:
             "the output has a direct feedthrough of the input (D != 0, relative degree 0); "
             "stable inversion here needs relative degree >= 1"
         )
-    scale_a = max(np.linalg.norm(A, 2), 1e-300)
     scale_b = max(np.linalg.norm(B, 2), 1e-300)
+    abs_a, abs_b = np.abs(A), np.abs(B)
     r = []
     rows_xi = []
     rows_beta = []
     rows_L = []
     for i in range(m):
         ci = C[i]
-        scale_c = max(np.linalg.norm(ci), 1e-300)
         row = ci.copy()
+        magnitude = np.abs(ci)  # |C_i| |A|^(k-1): bounds the round-off of row = C_i A^(k-1)
         found = None
         chain = []
         for k in range(1, n + 1):
             chain.append(row.copy())
             markov = row @ B
             # nonzero beyond both cancellation in row @ B and the round-off accumulated in
-            # row = C_i A^(k-1) (companion forms are badly scaled)
+            # row = C_i A^(k-1), relative to the magnitudes that enter it (companion forms are
+            # badly scaled; a stiff spring is not: its large entries never meet the output row)
             noise = max(
                 rtol * 0.1 * np.linalg.norm(row) * scale_b,
-                1e3 * np.finfo(float).eps * scale_c * scale_a ** (k - 1) * scale_b,
+                1e3 * k * np.finfo(float).eps * np.linalg.norm(magnitude @ abs_b),
             )
             if np.linalg.norm(markov) > noise:
                 found = k
                 break
             row = row @ A
+            magnitude = magnitude @ abs_a
         if found is None:
             raise RelativeDegreeError(
                 f"output {i} is not affected by any input (C_i A^k B = 0 for all k < n): the "
@@ -517,7 +519,9 @@ def ReportFromLinearization(lin: Linearization, hyperbolicity_tolerance=None) ->
     ev = ev.astype(complex)
     ev = ev[np.lexsort((ev.imag, ev.real))]
     if hyperbolicity_tolerance is None:
-        scale = max(1.0, np.linalg.norm(nf.A_zd, 2) if nf.A_zd.size else 1.0)
+        # relative to the eigenvalues themselves, not to |A_zd| (a stiff spring k puts k/m into
+        # A_zd but only sqrt(k/m) into its eigenvalues, whose real parts stay well resolved)
+        scale = max(1.0, float(np.max(np.abs(ev))) if ev.size else 1.0)
         hyperbolicity_tolerance = 1e-8 * scale
     ns, nu, hyp = _Classify(ev, hyperbolicity_tolerance)
     return ZeroDynamicsReport(
@@ -554,7 +558,7 @@ def AnalyzeZeroDynamics(
         The input ``u`` and output ``y``; see :func:`SelectPorts`.
     hyperbolicity_tolerance : float, optional
         ``|Re(lambda)|`` [1/s] below which an eigenvalue counts as on the imaginary axis
-        (default ``1e-8 * max(1, ||A_zd||)``).
+        (default ``1e-8 * max(1, |lambda|_max)``, relative to the largest eigenvalue).
 
     Returns
     -------

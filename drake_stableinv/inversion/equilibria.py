@@ -27,7 +27,7 @@ def _Rates(A):
     """``(eigenvalues, slowest unstable rate, slowest stable rate |Re|, imaginary-axis ones)``."""
     ev = np.linalg.eigvals(A) if A.size else np.zeros(0, dtype=complex)
     re = ev.real
-    tol = 1e-8 * max(1.0, np.linalg.norm(A, 2) if A.size else 1.0)
+    tol = 1e-8 * max(1.0, float(np.max(np.abs(ev))) if A.size else 1.0)  # as ReportFromLinearization
     lam_u = float(re[re > tol].min()) if np.any(re > tol) else np.inf
     mu_s = float((-re[re < -tol]).min()) if np.any(re < -tol) else np.inf
     return ev, lam_u, mu_s, ev[np.abs(re) <= tol]

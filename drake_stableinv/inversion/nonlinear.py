@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drake_stableinv._limits import CheckSampleBudget
+from drake_stableinv._limits import CheckSampleBudget, CheckStepResolution
 from drake_stableinv.exceptions import (
     ConvergenceError,
     PreviewWindowError,
@@ -234,6 +234,7 @@ def ComputeNonlinearStableInverse(system, ref, *, report, u_port, y_port, contex
     problem = _Setup(system, ref, report, u_port, y_port, context, options)
     (t_a, t_b), preview = _ReturnedWindow(problem)
     time_step = _TimeStep(problem)
+    CheckStepResolution(time_step, np.concatenate([problem.start.eig, problem.end.eig]))
     sol, decay = _SolveOnLongEnoughWindow(problem, t_a, t_b, time_step)
     result = _Assemble(system, context, u_port, y_port, problem, sol, report)
     result.iterations = sol.iterations

@@ -178,15 +178,6 @@ def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic):
         model=model, runtime_s=_time.perf_counter() - tic)
     result.error_estimate = estimate
     result.info["verification"] = check.to_dict()
-    import os  # TEMPORARY data collection
-    if os.environ.get("STABLEINV_VERIFY_LOG"):
-        import json
-        with open(os.environ["STABLEINV_VERIFY_LOG"], "a") as fh:
-            fh.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST"), "method": result.method,
-                                 "N": int(np.size(result.times)), "tol": float(tolerance),
-                                 **check.to_dict(), "inv_s": _time.perf_counter()}) + "\n")
-        if os.environ.get("STABLEINV_VERIFY_NOBOUND"):
-            return result
     if not estimate <= bound:
         raise AccuracyError(_Message(result, check, h), estimate, bound, worst_time,
                             _SuggestedStep(result, h, estimate, bound))

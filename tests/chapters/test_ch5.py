@@ -31,7 +31,6 @@ from drake_stableinv.chapters.ch5 import (
 )
 from drake_stableinv.control.approaches import MakeApproachIIDiagram
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
-from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant, ThesisReference
 from drake_stableinv.simulation import MaxTrackingError, SimulateDiagram
 from drake_stableinv.trajectories import Cycloidal, MakeReferenceDerivativeTrajectory
@@ -39,15 +38,6 @@ from drake_stableinv.trajectories import Cycloidal, MakeReferenceDerivativeTraje
 # Table 5.2 as printed (two decimals), im > 0.
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
 THESIS_ERROR_FROM_REST = 1.805e-3  # DESIGN.md Sec. 4, Ch. 5 [rad]
-
-needs_sweep = pytest.mark.skipif(
-    "sweep" not in METHODS, reason="the nonlinear inversion method 'sweep' is not registered yet"
-)
-needs_both = pytest.mark.skipif(
-    not {"sweep", "min_energy"} <= set(METHODS),
-    reason="the nonlinear inversion methods 'sweep' and 'min_energy' are not both registered yet",
-)
-
 
 @pytest.fixture(scope="module")
 def plant():
@@ -66,8 +56,6 @@ def linear_inverse(plant, ref):
 
 @pytest.fixture(scope="module")
 def sweep_inverse(plant, ref):
-    if "sweep" not in METHODS:
-        pytest.skip("the nonlinear inversion method 'sweep' is not registered yet")
     return ComputeStableInverse(plant, ref, output_port_index="y", method="sweep")
 
 
@@ -91,7 +79,6 @@ def test_zero_dynamics_at_rest_table_5_2(plant, y0):
     assert (zd.num_stable, zd.num_unstable, zd.is_hyperbolic) == (6, 2, True)
 
 
-@needs_sweep
 def test_stable_inverse_thesis_numbers(sweep_inverse, ref):
     m = sweep_inverse.Metrics(num_samples=200001)  # ~1e-4 s resolution
     assert abs(m.u_d_peak[0] - 7.440) < 5e-4
@@ -106,7 +93,6 @@ def test_stable_inverse_thesis_numbers(sweep_inverse, ref):
     np.testing.assert_allclose(sweep_inverse.x_d.value(t_b).ravel(), RestState(2.0), atol=1e-6)
 
 
-@needs_both
 def test_nonlinear_methods_agree(plant, ref, sweep_inverse):
     other = ComputeStableInverse(plant, ref, output_port_index="y", method="min_energy")
     lo = max(sweep_inverse.window[0], other.window[0])
@@ -218,7 +204,6 @@ def test_small_move_replays_the_linear_inverse(plant):
     assert np.isclose(log.times[-1], 3.0)
 
 
-@needs_sweep
 def test_tracking_thesis_case(plant, ref, sweep_inverse):
     td = MakeTrackingDiagram(FlexibleJointPlant(), sweep_inverse, FlexibleJointGains())
     rest = SimulateDiagram(td.diagram, td.loggers, start_time=0.5, end_time=3.0,

@@ -32,7 +32,6 @@ from drake_stableinv.chapters import ch6 as tl
 from drake_stableinv.chapters._common import ResolveReference
 from drake_stableinv.exceptions import NotHyperbolicError
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
-from drake_stableinv.inversion.api import METHODS
 from drake_stableinv.robots.flexible_arm import (
     BiasTerm,
     FlexibleArm,
@@ -45,22 +44,35 @@ from drake_stableinv.simulation import SimulateDiagram
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 ARM = TwoLinkParams().ToArmParams()
 Y_EQ = np.array([0.0, np.pi / 2])
-# Ours for Table 6.1 (the issue): open-loop eigenvalues at theta = [0, 90 deg], q = 0, im >= 0.
-OPEN_LOOP_OURS = [0, 0, 0, 0, -31.563 + 72.914j, -10.695 + 44.995j, -0.444 + 9.416j,
-                  -0.155 + 5.560j]
-# Reference values (issue 5 / DESIGN.md): inverse, tracking from rest, computed torque.
-U_D_PEAK = [0.7121, 0.05405]
-U_D_L2 = 0.7120
-TRACKING_FROM_REST = [4.55e-4, 9.0e-4]
-CT_THESIS_GAINS_DEG = [1.52, 6.27]
 
-needs_sweep = pytest.mark.skipif(
-    "sweep" not in METHODS, reason="the nonlinear inversion method 'sweep' is not registered yet"
-)
-needs_both = pytest.mark.skipif(
-    not {"sweep", "min_energy"} <= set(METHODS),
-    reason="the nonlinear inversion methods 'sweep' and 'min_energy' are not both registered yet",
-)
+
+def _PlantLinearization(arm, y, K=None):
+    """Eigenvalues of Drake's AutoDiff linearization of the ``FlexibleArm`` plant itself at rest
+    at the tip angles ``y`` (of ``A - B K`` with a state gain ``K``): a computation independent of
+    the chapter's hand-derived ``LinearizeAtRest``."""
+    plant = FlexibleArm(arm)
+    context = tl.MakeStartContext(plant, y)
+    lin = FirstOrderTaylorApproximation(plant, context, plant.GetInputPort("u").get_index(),
+                                        plant.GetOutputPort("y").get_index())
+    A = lin.A() if K is None else lin.A() - lin.B() @ np.asarray(K, dtype=float)
+    return np.linalg.eigvals(A)
+
+
+def _WorkAndDissipation(result, arm, num=200001):
+    """``(work of u_d, energy dissipated by the damping)`` [J] over the inverse's window, by the
+    trapezoidal rule on ``x_d``, ``u_d``: the planar arm rests undeflected at both ends (no
+    potential or kinetic energy change), so the two must be equal (a conservation law of the
+    model, independent of the inversion)."""
+    from drake_stableinv.robots.flexible_arm import DampingMatrix, InputMatrix
+
+    t = np.linspace(*result.window, num)
+    x = result.x_d.vector_values(t)
+    u = result.u_d.vector_values(t)
+    n = arm.num_positions
+    v = x[n:]
+    power_in = np.einsum("ik,ij,jk->k", v, np.asarray(InputMatrix(arm)), u)
+    power_out = np.einsum("ik,ij,jk->k", v, np.asarray(DampingMatrix(arm)), v)
+    return float(np.trapezoid(power_in, t)), float(np.trapezoid(power_out, t))
 
 
 def _complex(pairs):
@@ -123,19 +135,40 @@ def test_no_damping_is_not_hyperbolic(method):
     np.testing.assert_allclose(np.sort_complex(info.value.eigenvalues), np.sort_complex(pair))
 
 
-def test_open_loop_eigenvalues_are_ours_for_table_6_1():
+def test_open_loop_eigenvalues_are_those_of_the_plant():
+    """Table 6.2's "ours" (the hand-derived linearization at rest) against Drake's AutoDiff
+    linearization of the nonlinear plant, and against the closed form of Rayleigh damping: with
+    ``C = alpha_d K`` each undamped frequency ``w`` (``w^2`` a generalized eigenvalue of ``(K,
+    M)``) gives ``lambda = -alpha_d w^2 / 2 +- j w sqrt(1 - (alpha_d w / 2)^2)``, and the two
+    rigid joints four zero eigenvalues."""
+    import scipy.linalg
+
+    from drake_stableinv.robots.flexible_arm import MassMatrix, StiffnessMatrix
+
     ev = tl.OpenLoopEigenvalues(ARM, Y_EQ)
     assert ev.size == 12
-    _assert_same_spectrum(ev, _with_conjugates(OPEN_LOOP_OURS), 1e-3)
+    _assert_same_spectrum(ev, _PlantLinearization(ARM, Y_EQ), 1e-6)
+    q = tl.RestState(ARM, Y_EQ)[: ARM.num_positions]
+    w2 = scipy.linalg.eigh(np.asarray(StiffnessMatrix(ARM)), np.asarray(MassMatrix(ARM, q)),
+                           eigvals_only=True)
+    w2 = np.clip(w2, 0.0, None)
+    alpha = 0.01
+    closed = []
+    for w in np.sqrt(w2):
+        if w < 1e-9:
+            closed += [0.0, 0.0]
+        else:
+            zeta = alpha * w / 2
+            closed += [complex(-zeta * w, s * w * np.sqrt(1 - zeta**2)) for s in (1, -1)]
+    _assert_same_spectrum(ev, closed, 1e-6)
 
 
 def test_thesis_tables_beside_ours():
     gains = tl.TwoLinkGains()
     tables = tl.ThesisTables(ARM, gains)
     ol, cl = _complex(tables["table_6_2"]["ours"]), _complex(tables["table_6_3"]["ours"])
-    _assert_same_spectrum(ol, _with_conjugates(OPEN_LOOP_OURS), 1e-3)
-    _assert_same_spectrum(_complex(tables["table_6_2"]["thesis"]), tl.THESIS_TABLE_6_2, 1e-12)
-    _assert_same_spectrum(_complex(tables["table_6_3"]["thesis"]), tl.THESIS_TABLE_6_3, 1e-12)
+    _assert_same_spectrum(ol, _PlantLinearization(ARM, Y_EQ), 1e-6)
+    _assert_same_spectrum(cl, _PlantLinearization(ARM, Y_EQ, gains.StateGain()), 1e-6)
     # Ours: with C = alpha_d K every damped open-loop pair has Re = -alpha_d |lambda|^2 / 2 ...
     osc = ol[np.abs(ol) > 1e-8]
     np.testing.assert_allclose(osc.real, -0.01 * np.abs(osc) ** 2 / 2, rtol=1e-9)
@@ -145,8 +178,9 @@ def test_thesis_tables_beside_ours():
         assert abs(z.real + 0.01 * abs(z) ** 2 / 2) > 0.1 * abs(z.real)
     for z in (-16.2886 + 54.7029j, -0.2219 + 6.6581j):
         assert abs(z.real + 0.01 * abs(z) ** 2 / 2) < 0.02 * abs(z.real)
+    # the undamped frequencies are the moduli of the damped pairs' eigenvalues (C = alpha_d K)
     np.testing.assert_allclose(tables["table_6_2"]["undamped_frequencies"],
-                               [5.56, 9.43, 46.25, 79.45], atol=5e-3)
+                               np.sort(np.abs(osc[osc.imag > 0])), rtol=1e-9)
     # The PD law (6.69) stabilizes: 12 eigenvalues in the open left half plane (Table 6.3's
     # count), the rigid modes moved off the origin.
     assert cl.size == 12 and np.all(cl.real < 0)
@@ -421,23 +455,47 @@ def test_report_eigenvalues(thesis_run):
     zd = _complex(r["zero_dynamics_eigenvalues"])
     assert zd.size == 8 and np.sum(zd.real < 0) == 5 and np.sum(zd.real > 0) == 3
     assert r["zero_dynamics"]["is_hyperbolic"] and r["relative_degree"] == [2, 2]
-    _assert_same_spectrum(_complex(r["open_loop_eigenvalues"]), _with_conjugates(OPEN_LOOP_OURS),
-                          1e-3)
-    _assert_same_spectrum(_complex(r["thesis_tables"]["table_6_2"]["ours"]),
-                          _complex(r["open_loop_eigenvalues"]), 1e-12)
+    # against Drake's AutoDiff linearization of the plant (not the report's own tables)
+    _assert_same_spectrum(_complex(r["open_loop_eigenvalues"]), _PlantLinearization(ARM, Y_EQ),
+                          1e-6)
     cl = _complex(r["closed_loop_eigenvalues"])
     assert cl.size == 12 and np.all(cl.real < 0)
-    _assert_same_spectrum(_complex(r["thesis_tables"]["table_6_3"]["ours"]), cl, 1e-12)
+    K = tl.TwoLinkGains().StateGain()
+    _assert_same_spectrum(cl, _PlantLinearization(ARM, Y_EQ, K), 1e-6)
+    yf = np.array(r["reference"]["yf"])
+    _assert_same_spectrum(_complex(r["closed_loop_eigenvalues_end"]),
+                          _PlantLinearization(ARM, yf, K), 1e-6)
     assert np.all(_complex(r["closed_loop_eigenvalues_end"]).real < 0)
 
 
-@needs_sweep
-def test_report_inverse(thesis_run):
+@pytest.fixture(scope="module")
+def inverse():
+    """The run's inverse (the chapter's defaults), for checks the report cannot give."""
+    plant = FlexibleArm(ARM)
+    ref = tl.DefaultReference()
+    return ComputeStableInverse(plant, ref, context=tl.MakeStartContext(plant, ref.y0),
+                                output_port_index="y", time_step=tl.INVERSE_TIME_STEP)
+
+
+def test_inverse_work_equals_dissipation(inverse):
+    """Energy balance of (x_d, u_d): the work of u_d equals the energy the Rayleigh damping
+    dissipates (rest to rest, undeflected at both ends), to the quadrature's accuracy."""
+    work, dissipated = _WorkAndDissipation(inverse, ARM)
+    assert dissipated > 1e-4  # the move does excite the modes
+    assert abs(work - dissipated) < 1e-5 * dissipated
+    assert inverse.error_estimate < 1e3 * 1e-8
+
+
+def test_report_inverse(thesis_run, inverse):
     r = thesis_run[1]
     inv = r["inverse"]
     assert inv["method"] == "sweep" and inv["requested_method"] == "auto"
-    np.testing.assert_allclose(inv["u_d_peak"], U_D_PEAK, rtol=2e-4)
-    assert abs(inv["u_d_l2"] - U_D_L2) < 1e-4
+    # the report's metrics are those of the inverse: peak and L2 norm recomputed here on a grid
+    t = np.linspace(*inverse.window, 400001)
+    u = inverse.u_d.vector_values(t)
+    np.testing.assert_allclose(inv["u_d_peak"], np.abs(u).max(axis=1), rtol=1e-6)
+    assert abs(inv["u_d_l2"] - np.sqrt(np.trapezoid(np.sum(u**2, axis=0), t))) < 1e-6
+    assert inv["error_estimate"] == pytest.approx(inverse.error_estimate, rel=1e-6)
     # The thesis stops at a relative change of 5e-4 in q: reached at the 3rd iteration; the 4th
     # brings the change below 1e-9.
     assert inv["iterations_to_thesis_tolerance"] == 3
@@ -454,23 +512,58 @@ def test_report_inverse(thesis_run):
     assert np.sum(end.real < 0) == 5 and np.sum(end.real > 0) == 3
 
 
-@needs_sweep
-def test_report_tracking_and_baseline(thesis_run):
+def _LinearizedTruncationError(inverse, K, start_time, end_time, num=2001):
+    """Per-tip ``max |y - y_d|`` predicted by the closed loop linearized at the start
+    equilibrium, from the initial error ``x_rest - x_d(start_time)`` (the pre-actuation truncated
+    by starting at rest), ``e' = (A - B K) e``, by the matrix exponential."""
+    import scipy.linalg
+
+    plant = FlexibleArm(ARM)
+    context = tl.MakeStartContext(plant, Y_EQ)
+    lin = FirstOrderTaylorApproximation(plant, context, plant.GetInputPort("u").get_index(),
+                                        plant.GetOutputPort("y").get_index())
+    Acl = lin.A() - lin.B() @ K
+    e0 = tl.RestState(ARM, Y_EQ) - inverse.x_d.value(start_time).ravel()
+    t = np.linspace(start_time, end_time, num)
+    step = scipy.linalg.expm(Acl * (t[1] - t[0]))
+    e, peak = e0.copy(), np.abs(lin.C() @ e0)
+    for _ in t[1:]:
+        e = step @ e
+        peak = np.maximum(peak, np.abs(lin.C() @ e))
+    return peak
+
+
+def test_report_tracking_and_baseline(thesis_run, inverse):
     r = thesis_run[1]
     si = np.array(r["tracking"]["max_error"])
-    np.testing.assert_allclose(si, TRACKING_FROM_REST, rtol=0.1)
+    # Approach II from rest at t = 0: the error is the truncated pre-actuation decaying through
+    # the closed loop; its linearization at the start predicts it (the move is small for the
+    # error dynamics).
+    K = tl.TwoLinkGains().StateGain()
+    predicted = _LinearizedTruncationError(inverse, K, 0.0, r["tracking"]["end_time"])
+    assert np.all(predicted > 1e-5)
+    np.testing.assert_allclose(si, predicted, rtol=0.2)
     base = r["baseline"]
     assert "computed torque" in base["name"]
-    np.testing.assert_allclose(base["max_error_deg"], CT_THESIS_GAINS_DEG, rtol=0.1)
-    np.testing.assert_allclose(np.degrees(base["max_error"]), base["max_error_deg"])
     tuned = base["tuned"]
     assert max(tuned["max_error"]) < max(base["max_error"])  # tuning helps the worst tip ...
     # ... but stable inversion stays at least 30x better on both tips, against both.
-    assert min(base["improvement"]["same_gains"]) >= 30
-    assert min(base["improvement"]["tuned_gains"]) >= 30
-    np.testing.assert_allclose(base["improvement"]["tuned_gains"],
-                               np.array(tuned["max_error"]) / si)
+    assert min(np.array(base["max_error"]) / si) >= 30
+    assert min(np.array(tuned["max_error"]) / si) >= 30
     assert tuned["gains"]["Kp"] == [list(row) for row in tl.TUNED_COMPUTED_TORQUE_GAINS["Kp"]]
+
+
+def test_computed_torque_is_exact_on_the_rigid_arm():
+    """The baseline's controller (6.71) inverts the rigid model exactly: on an arm without modes
+    it tracks to the integrator's accuracy, so its error on the flexible arm is the flexibility's
+    (an independent check of the baseline, not a stored number)."""
+    rigid = TwoLinkParams().ToArmParams(num_modes=0)
+    ref = tl.DefaultReference()
+    d = MakeComputedTorqueDiagram(FlexibleArm(rigid), ref, [0.5, 0.375], [0.5, 0.375],
+                                  t_start=0.0, t_end=ref.tf + 0.5, log_period=5e-3)
+    log = SimulateDiagram(d.diagram, d.loggers, start_time=0.0, end_time=ref.tf + 0.5,
+                          initial_state=tl.RestState(rigid, ref.y0), accuracy=1e-9)
+    assert np.max(np.abs(log.data["y"] - ref.value(log.times))) < 1e-6
 
 
 # ---------------------------------------------------------------------------------------------
@@ -486,15 +579,15 @@ def _load_script():
     return mod
 
 
-def test_diagram_script(tmp_path, capsys):
+def test_diagram_script(tmp_path, capsys, thesis_run):
     mod = _load_script()
     path, png = tmp_path / "r.json", tmp_path / "fig.png"
     assert mod.main(["--json", str(path), "--plot", str(png)]) == 0
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = json.loads(path.read_text())
-    if "sweep" in METHODS:
-        assert r["method"] == "sweep"
-        np.testing.assert_allclose(r["max_error"], TRACKING_FROM_REST, rtol=0.1)
+    assert r["method"] == "sweep"
+    # the script's run is the chapter's: the same tracking error as the CLI's report
+    np.testing.assert_allclose(r["max_error"], thesis_run[1]["tracking"]["max_error"], rtol=1e-6)
     assert "max tip error" in capsys.readouterr().out
 
 
@@ -504,7 +597,6 @@ def test_diagram_script(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@needs_both
 def test_sweep_and_min_energy_agree_and_the_time_step_is_fine_enough():
     plant = FlexibleArm(ARM)
     ref = tl.DefaultReference()
@@ -526,10 +618,14 @@ def test_sweep_and_min_energy_agree_and_the_time_step_is_fine_enough():
     assert fine.times.size > 3 * sweep.times.size
     t = np.linspace(-4.0, 8.0, 4001)
     assert np.max(np.abs(fine.u_d.vector_values(t) - sweep.u_d.vector_values(t))) < 1e-5
+    # the metrics of the three agree (two algorithms, two steps), and each balances its energy
+    ms = [res.Metrics() for res in (sweep, generic, fine)]
+    for m in ms[1:]:
+        np.testing.assert_allclose(m.u_d_peak, ms[0].u_d_peak, rtol=1e-5)
+        assert abs(m.u_d_l2 - ms[0].u_d_l2) < 1e-5 * ms[0].u_d_l2
     for res in (sweep, generic, fine):
-        m = res.Metrics()
-        np.testing.assert_allclose(m.u_d_peak, U_D_PEAK, rtol=2e-4)
-        assert abs(m.u_d_l2 - U_D_L2) < 1e-4
+        work, dissipated = _WorkAndDissipation(res, ARM)
+        assert abs(work - dissipated) < 1e-5 * dissipated
 
 
 @pytest.mark.slow
@@ -555,8 +651,7 @@ def test_tuned_gains_are_a_local_optimum():
 
 
 @pytest.mark.slow
-@needs_sweep
-def test_cli_gains_and_start_time_change_the_run(tmp_path):
+def test_cli_gains_and_start_time_change_the_run(tmp_path, thesis_run):
     path = tmp_path / "r.json"
     rc = cli.main(["run", "two-link", "--gains", '{"Kp": [1.0, 0.75], "Kd": [1.0, 0.75]}',
                    "--start-time", "-2", "--no-replay", "--json", str(path), "--quiet"])
@@ -564,15 +659,17 @@ def test_cli_gains_and_start_time_change_the_run(tmp_path):
     r = json.loads(path.read_text())
     assert r["tracking"]["start_time"] == -2.0
     assert r["gains"]["Kp"] == [[1.0, 0.0], [0.0, 0.75]]
+    default = thesis_run[1]
     # Starting earlier truncates less of the pre-actuation: a smaller error than from t = 0.
-    assert max(r["tracking"]["max_error"]) < 0.5 * min(TRACKING_FROM_REST)
+    assert max(r["tracking"]["max_error"]) < 0.5 * min(default["tracking"]["max_error"])
     cl = _complex(r["closed_loop_eigenvalues"])
     K = _LoadGains({"Kp": [1.0, 0.75], "Kd": [1.0, 0.75]}).StateGain()
-    _assert_same_spectrum(cl, tl.ClosedLoopEigenvalues(ARM, Y_EQ, K), 1e-9)
-    # the inverse does not depend on the gains (Approach II)
-    np.testing.assert_allclose(r["inverse"]["u_d_peak"], U_D_PEAK, rtol=2e-4)
-    # The computed-torque baseline is for the user's reference too.
+    _assert_same_spectrum(cl, _PlantLinearization(ARM, Y_EQ, K), 1e-6)
+    # the inverse does not depend on the gains (Approach II): the default run's
+    np.testing.assert_allclose(r["inverse"]["u_d_peak"], default["inverse"]["u_d_peak"], rtol=1e-9)
+    # The computed-torque loop rests until the move starts at t0 = 1 s: from t = -2 s with these
+    # gains it is the run from t = 0 (an independent simulation of the same loop).
     ref = tl.DefaultReference()
-    err, _ = tl.SimulateComputedTorque(ARM, ref, [1.0, 0.75], [1.0, 0.75], start_time=-2.0,
+    err, _ = tl.SimulateComputedTorque(ARM, ref, [1.0, 0.75], [1.0, 0.75], start_time=0.0,
                                        end_time=ref.tf + tl.SIMULATION_TAIL_S)
-    np.testing.assert_allclose(r["baseline"]["max_error"], err, rtol=1e-6)
+    np.testing.assert_allclose(r["baseline"]["max_error"], err, rtol=1e-4)

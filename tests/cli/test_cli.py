@@ -17,7 +17,6 @@ from drake_stableinv.robots.flexible_joint import FlexibleJointParams, ThesisRef
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 TABLE_5_2 = [(-1.40, 22.76), (-1.41, 22.82), (6.12, 29.84), (-9.91, 27.47)]
-NONLINEAR = ("sweep", "min_energy")
 
 
 @pytest.fixture(scope="module")
@@ -62,16 +61,16 @@ def test_report_numbers(thesis_run):
     assert trk["start_time"] == 0.5 and trk["end_time"] == 3.0
     assert inv["window"][0] < 1.0 - inv["preactuation_s"][0]
     assert inv["window"][1] > 2.0 + inv["postactuation_s"][0]
-    if inv["method"] in NONLINEAR:
-        assert abs(inv["u_d_peak"][0] - 7.440) < 5e-4
-        assert abs(inv["u_d_l2"] - 5.002) < 5e-4
-        assert abs(inv["preactuation_s"][0] - 0.713) < 5e-4
-        assert abs(inv["postactuation_s"][0] - 0.435) < 5e-4
-        assert abs(trk["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
-        assert trk["max_error_from_desired_state"][0] < 1e-6
-    else:  # the inverse of the linearization (no nonlinear method registered)
-        assert abs(inv["u_d_peak"][0] - 7.440) < 5e-3
-        assert trk["max_error"][0] < 2.5e-3
+    # every method is always available: auto takes the Appendix-A sweep (a MechanicalModel)
+    assert inv["method"] == "sweep"
+    assert abs(inv["u_d_peak"][0] - 7.440) < 5e-4  # thesis / DESIGN.md Sec. 4
+    assert abs(inv["u_d_l2"] - 5.002) < 5e-4
+    assert abs(inv["preactuation_s"][0] - 0.713) < 5e-4
+    assert abs(inv["postactuation_s"][0] - 0.435) < 5e-4
+    assert abs(trk["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
+    assert trk["max_error_from_desired_state"][0] < 1e-6
+    # the inverse checked itself between its samples (inversion.verification)
+    assert 0 < inv["error_estimate"] < 1e3 * 1e-8
     assert "linearization" in base["name"] and "reduced" in base["name"]
     assert 2e-3 < base["max_error"][0] < 5e-3
     assert np.all(np.array(base["closed_loop_eigenvalues"])[:, 0] < 0)
@@ -146,7 +145,7 @@ def test_diagram_script(tmp_path, capsys):
     path, png = tmp_path / "numbers.json", tmp_path / "fig.png"
     assert script.main(["--accuracy", "1e-5", "--json", str(path), "--plot", str(png)]) == 0
     r = json.loads(path.read_text())
-    assert r["method"] in NONLINEAR
+    assert r["method"] == "sweep"
     assert abs(r["u_d_peak"][0] - 7.440) < 5e-4  # DESIGN.md section 4
     assert abs(r["max_error"][0] - 1.805e-3) < 0.05 * 1.805e-3
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

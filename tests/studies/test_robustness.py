@@ -217,8 +217,8 @@ def test_study_command_errors_and_cli_errors_are_one_line(capsys):
         assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and match in err, err
-    with pytest.raises(SystemExit):
-        cli.main(["study", "space-robot", "--samples", "1"])
+    assert cli.main(["study", "space-robot", "--samples", "1"]) == 2  # argparse: one line
+    assert "invalid choice: 'space-robot'" in capsys.readouterr().err
 
 
 def test_flexible_joint_case():

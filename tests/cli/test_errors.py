@@ -1,0 +1,181 @@
+"""Issue 16's command lines: each gives one line on stderr and exit 2 (never a traceback, never a
+silent exit 0), output paths are checked before anything is computed, a failed write keeps the old
+report, resources are bounded before they are allocated, and Ctrl-C / SIGTERM exit 130 / 143 with
+one line at any point, also while the libraries load."""
+
+import errno
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from drake_stableinv import cli
+from drake_stableinv.chapters import ch5
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def _OneLine(capsys, argv, needle, rc=2):
+    code = cli.main(argv)
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == rc, captured.err
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("drake-stableinv: error: ") and needle in lines[0], lines[0]
+    assert "Traceback" not in captured.err
+    return lines[0]
+
+
+@pytest.fixture
+def no_chapter_run(monkeypatch):
+    """The chapter's Run must not be reached (the error comes first)."""
+    def fail(options, progress):
+        raise AssertionError("the run started although the command line is invalid")
+
+    monkeypatch.setattr(ch5, "Run", fail)
+
+
+# ---- argparse: one line with a --help hint --------------------------------------------------
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["run", "flexjoint"], "invalid choice: 'flexjoint'"),
+    (["run", "space-robot", "--solver", "cplex"], "invalid choice: 'cplex'"),
+    (["run", "flexible-joint", "--start-time", "abc"], "invalid float value: 'abc'"),
+    (["run"], "required: ROBOT"),
+    (["demo", "--bogus"], "unrecognized arguments: --bogus"),
+])
+def test_argparse_errors_are_one_line_with_a_help_hint(capsys, argv, needle):
+    line = _OneLine(capsys, argv, needle)
+    assert line.endswith("--help')")
+    assert "usage:" not in capsys.readouterr().err
+
+
+# ---- output paths, checked before computing --------------------------------------------------
+
+
+def test_output_paths_are_checked_before_the_run(capsys, tmp_path, no_chapter_run):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    run = ["run", "flexible-joint", "--quiet"]
+    _OneLine(capsys, [*run, "--json", ""], "--json: empty path")
+    _OneLine(capsys, [*run, "--json", "."], "--json: '.' is a folder")
+    _OneLine(capsys, [*run, "--json", str(tmp_path)], "is a folder")
+    _OneLine(capsys, [*run, "--json", str(afile / "out.json")], "is a file")
+    _OneLine(capsys, [*run, "--plot", str(afile / "no" / "fig.png")], "is a file")
+    _OneLine(capsys, [*run, "--plot", str(tmp_path / "fig.xyz")], "unknown figure format 'xyz'")
+    _OneLine(capsys, [*run, "--plot", ""], "--plot: empty path")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing created
+
+
+def test_a_missing_output_folder_is_created(tmp_path, monkeypatch):
+    monkeypatch.setattr(ch5, "Run", lambda options, progress: "exp")
+    monkeypatch.setattr(ch5, "Report", lambda exp: {"robot": "flexible-joint"})
+    path = tmp_path / "no" / "dir" / "r.json"
+    assert cli.main(["run", "flexible-joint", "--quiet", "--json", str(path)]) == 0
+    assert json.loads(path.read_text())["robot"] == "flexible-joint"
+
+
+def test_a_full_disk_keeps_the_old_report(capsys, tmp_path, monkeypatch):
+    """The issue's ENOSPC case through the command line: one line, exit 2, the old report intact
+    and no temporary file left."""
+    path = tmp_path / "report.json"
+    path.write_text('{"good": 1}\n')
+    monkeypatch.setattr(ch5, "Run", lambda options, progress: "exp")
+    monkeypatch.setattr(ch5, "Report", lambda exp: {"robot": "flexible-joint",
+                                                    "big": list(range(5000))})
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    _OneLine(capsys, ["run", "flexible-joint", "--quiet", "--json", str(path)],
+             "No space left on device")
+    assert json.loads(path.read_text()) == {"good": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
+
+
+# ---- bad --reference values: one line, before anything runs ----------------------------------
+
+
+@pytest.mark.parametrize(("reference", "needle"), [
+    ('{"t0": [1]}', "t0 must be a finite number"),
+    ('{"t0": null}', "t0 must be a finite number"),
+    ('{"tf": true}', "tf must be a finite number"),
+    ('{"t0": NaN}', "t0 must be a finite number"),
+    ('{"y0": {"a": 1}}', "y0 must be a finite number or a list"),
+    ('{"yf": ["x"]}', "yf must be a finite number or a list"),
+    ('{"profile": 3}', "profile must be a string"),
+    (".", "'.' is a folder, not a JSON file"),
+])
+def test_bad_reference_values_are_one_line(capsys, no_chapter_run, reference, needle):
+    _OneLine(capsys, ["run", "flexible-joint", "--quiet", "--reference", reference], needle)
+
+
+def test_space_robot_terms_zero_is_refused(capsys):
+    _OneLine(capsys, ["run", "space-robot", "--quiet", "--terms", "0"], "--terms must be >= 1")
+
+
+# ---- resource bounds: refused before allocating, quickly ---------------------------------------
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--reference", '{"t0": 1, "tf": 1e6}'], "samples"),
+    (["--reference", '{"profile": "cycloidal", "t0": 1, "tf": 1.001, "y0": [0], "yf": [0.1]}'],
+     "samples"),
+    (["--set", "k1=1e12"], "samples"),
+    (["--start-time=-1000"], "before the move the plant only rests, so start at -57 s or later"),
+])
+def test_runs_that_would_not_end_are_refused_quickly(capsys, argv, needle):
+    tic = time.perf_counter()
+    line = _OneLine(capsys, ["run", "flexible-joint", "--quiet", *argv], needle)
+    assert time.perf_counter() - tic < 60  # was: 132 s, minutes, 12 GB, minutes
+    if needle == "samples":
+        assert "fit" in line and "time_step" in line
+
+
+def test_two_link_tiny_time_step_is_refused(capsys):
+    line = _OneLine(capsys, ["run", "two-link", "--quiet", "--time-step", "1e-7"],
+                    "time_step=1e-07 s")
+    assert "samples" in line and "at most" in line
+
+
+# ---- signals ------------------------------------------------------------------------------------
+
+
+def _Spawn(*argv):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), STABLEINV_SHORT="1", MPLBACKEND="Agg")
+    return subprocess.Popen([sys.executable, "-c", "import sys; from drake_stableinv.cli import "
+                             "main; sys.exit(main(sys.argv[1:]))", *argv], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize(("delay", "sig", "rc", "line"), [
+    (1.5, signal.SIGINT, 130, "drake-stableinv: interrupted"),  # while pydrake and scipy load
+    (1.5, signal.SIGTERM, 143, "drake-stableinv: terminated"),
+])
+def test_signals_at_start_are_one_line(delay, sig, rc, line):
+    proc = _Spawn("run", "flexible-joint", "--quiet")
+    time.sleep(delay)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == rc, err
+    assert err.strip().splitlines() == [line]
+
+
+def test_sigint_during_the_run_is_one_line(tmp_path):
+    """Ctrl-C once the run is under way (its first progress line printed)."""
+    proc = _Spawn("run", "flexible-joint", "--json", str(tmp_path / "r.json"))
+    first = proc.stderr.readline()  # blocks until the zero dynamics are done
+    assert first.startswith("[drake-stableinv] zero dynamics")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith("[drake-stableinv]")]
+    assert lines == ["drake-stableinv: interrupted"], err
+    assert not (tmp_path / "r.json").exists()
