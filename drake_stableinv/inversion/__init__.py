@@ -3,7 +3,8 @@
 :func:`ComputeStableInverse` is the entry point (the methods in :data:`METHODS`; the options of the
 nonlinear ones in :class:`NonlinearOptions`); :func:`AnalyzeZeroDynamics` reports the relative
 degree and the zero dynamics at an equilibrium.  A model plugs in through the
-:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`.
+:class:`MechanicalModel` methods or a hand-made :class:`ReferenceDynamics`.  Every result carries
+an a-posteriori error estimate (:class:`InverseVerification`, from between its samples).
 """
 
 from drake_stableinv.inversion.analysis import (
@@ -16,10 +17,12 @@ from drake_stableinv.inversion.mechanical import IsMechanicalModel, MechanicalMo
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult
+from drake_stableinv.inversion.verification import InverseVerification
 
 __all__ = [
     "AnalyzeZeroDynamics",
     "ComputeStableInverse",
+    "InverseVerification",
     "IsMechanicalModel",
     "LinearNormalForm",
     "METHODS",

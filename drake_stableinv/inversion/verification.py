@@ -23,10 +23,11 @@ The estimate (dimensionless, :attr:`InverseVerification.error_estimate`) is the 
 
 A step of the Hermite-Simpson collocation (nonlinear methods) or of the exact discretization with
 Hermite interpolation (linear method) has a defect of order ``h^5``, so the estimate falls like
-``h^4``; it is an upper estimate: measured against the open-loop replay of ``u_d`` through the
-plant (``benchmarks/bench_verification.py``) it is about ten times the replay's relative output
-error.  Too coarse a ``time_step``, a reference whose derivatives jump below the relative degree
-or an output that is not what the method assumes make it of order one.
+``h^4``; it is an upper estimate of the relative output error of the open-loop replay of ``u_d``
+through the plant, by a factor that does not depend on the step
+(``benchmarks/bench_verification.py`` measures it, and the check's cost).  Too coarse a
+``time_step``, a reference whose derivatives jump below the relative degree or an output that is
+not what the method assumes make it of order one.
 
 The model is the one the method inverts: for ``method="linear"`` the linearization at the start
 equilibrium (exact for ``LinearSystem`` / ``AffineSystem``); for the nonlinear methods the Drake
@@ -65,11 +66,10 @@ def ErrorBound(tolerance: float) -> float:
     """The largest error estimate a result of ``tolerance`` may have: ``1000 * tolerance``.
 
     The tolerance is the relative decay of the inverse at the window ends and the convergence
-    tolerance of the nonlinear iterations; the discretization error is set by the time step.  The
-    default time steps give estimates of ``1e-9`` to ``1e-6`` (the estimate is an upper one, about
-    ten times the relative replay error), so the factor leaves them room while a result whose
-    estimate is larger than ``1000 * tolerance``, i.e. whose true error is about 100 times what
-    the tolerance asks for, is refused.
+    tolerance of the nonlinear iterations; the discretization error is set by the time step, and
+    the estimate is an upper one.  The factor leaves room for the default time steps (and the
+    coarser ones the chapters choose), while a result whose estimate exceeds ``1000 *
+    tolerance``, i.e. whose error is hundreds of times what the tolerance asks for, is refused.
 
     Parameters
     ----------

@@ -359,11 +359,26 @@ def test_gains_take_a_number_or_a_pair_per_joint():
 # ---- 6. nonlinear inverse and tracking (slow) ---------------------------------------------------------
 
 
+#: The README's Chapter 7 numbers (``drake-stableinv run space-robot``): the planned move has no
+#: nonlinear inverse (the relative degree is lost near t = 17.35 s); the shortest feasible move of
+#: the planned shape, its torques and its tracking on the free-floating plant.
+README_CH7 = {
+    "planned_tf_minus_t0": 9.934,
+    "lost_time": 17.35, "lost_theta_deg": [-1.8, 96.9],
+    "min_feasible_tf_minus_t0": 16.97, "min_feasible_bracket": [16.86, 16.97],
+    "u_d_peak": [62.8, 5.70], "start_time": -3.46,
+    "max_error": [7.7e-5, 1.8e-4], "pd_alone_max_error": [1.20, 2.14],
+    "momentum_drift": 4.1e-7, "spacecraft_max_deviation": 8.5e-6,
+}
+
+
 @pytest.mark.slow
 @pytest.mark.solver
 def test_full_run_inverse_and_tracking(tmp_path):
     """The whole experiment: planning, nonlinear inverse on the exact reduced model (continued in
-    the duration when the planned move has none), tracking on the free-floating plant."""
+    the duration when the planned move has none), tracking on the free-floating plant; the
+    README's numbers, and the checks that do not depend on them (the inverse replayed through the
+    reduced model and the full plant, momentum conservation, PD alone far worse)."""
     _skip_unless("snopt")
     import json
 
@@ -374,35 +389,48 @@ def test_full_run_inverse_and_tracking(tmp_path):
                str(tmp_path / "fig.png")])
     assert rc == 0
     report = json.loads(out.read_text())
-    inv = report["inverse"]
-    if "error" in inv:
-        # the planned move has no inverse: the shortest feasible duration is reported (or None)
-        assert "min_feasible_tf_minus_t0" in inv
-        if inv["min_feasible_tf_minus_t0"] is None:
-            assert "tracking" not in report
-            return
-        assert inv["min_feasible_tf_minus_t0"] > report["planning"]["tf_minus_t0"]
-        assert "shortest feasible" in inv["move"]
-        lo, hi = inv["min_feasible_bracket"]
-        assert lo < hi == inv["min_feasible_tf_minus_t0"]
-        assert inv["planned_tf_minus_t0"] == pytest.approx(report["planning"]["tf_minus_t0"])
-        if inv["error_kind"] == "RelativeDegreeError":
-            lost = inv["relative_degree_lost"]
-            t0 = report["reference"]["t0"]
-            assert t0 <= lost["time"] <= t0 + inv["planned_tf_minus_t0"]
-            # the grid sample (0.1 s) nearest the singular point: nearly, not exactly, singular
-            assert lost["decoupling_ratio"] < 0.05 and len(lost["theta_deg"]) == 2
-    for key in ("method", "iterations", "window", "u_d_peak", "u_d_l2", "preactuation_s",
-                "runtime_s"):
+    inv, readme = report["inverse"], README_CH7
+    # the planned move has no inverse: reported, with where the relative degree is lost
+    assert report["planning"]["tf_minus_t0"] == pytest.approx(readme["planned_tf_minus_t0"],
+                                                               abs=1e-3)
+    assert "error" in inv and inv["error_kind"] == "RelativeDegreeError"
+    assert inv["planned_tf_minus_t0"] == pytest.approx(report["planning"]["tf_minus_t0"])
+    lost = inv["relative_degree_lost"]
+    t0 = report["reference"]["t0"]
+    assert t0 <= lost["time"] <= t0 + inv["planned_tf_minus_t0"]
+    assert lost["time"] == pytest.approx(readme["lost_time"], abs=0.01)
+    np.testing.assert_allclose(lost["theta_deg"], readme["lost_theta_deg"], atol=0.1)
+    # the grid sample (0.1 s) nearest the singular point: nearly, not exactly, singular
+    assert lost["decoupling_ratio"] < 0.05 and len(lost["theta_deg"]) == 2
+    # the shortest feasible move of the planned shape
+    assert "shortest feasible" in inv["move"]
+    assert inv["min_feasible_tf_minus_t0"] == pytest.approx(readme["min_feasible_tf_minus_t0"],
+                                                            abs=0.005)
+    lo, hi = inv["min_feasible_bracket"]
+    assert lo < hi == inv["min_feasible_tf_minus_t0"]
+    np.testing.assert_allclose([lo, hi], readme["min_feasible_bracket"], atol=0.005)
+    assert inv["tf_minus_t0"] == inv["min_feasible_tf_minus_t0"]
+    np.testing.assert_allclose(inv["u_d_peak"], readme["u_d_peak"], rtol=2e-3)
+    for key in ("method", "iterations", "window", "u_d_l2", "preactuation_s", "runtime_s"):
         assert key in inv
+    assert inv["window"][0] == pytest.approx(readme["start_time"], abs=0.005)
+    # the inverse checked itself between its samples, within what its tolerance promises
+    assert 0 < inv["error_estimate"] < 1e3 * inv["options"]["tolerance"]
+    # the inverse replays through the reduced model and the full plant (independent checks)
+    ver = inv["verification"]
+    assert max(ver["reduced_model_residual"], ver["full_plant_residual"]) < 1e-9
     tr = report["tracking"]
     for key in ("start_time", "max_error", "runtime_s", "momentum_drift", "spacecraft_final",
                 "spacecraft_planned"):
         assert key in tr
-    assert tr["momentum_drift"] < 1e-6
-    # the inverse replays through the reduced model and the full plant
-    ver = inv["verification"]
-    assert max(ver["reduced_model_residual"], ver["full_plant_residual"]) < 1e-9
+    assert tr["start_time"] == pytest.approx(inv["window"][0])
+    np.testing.assert_allclose(tr["max_error"], readme["max_error"], rtol=0.05)
+    np.testing.assert_allclose(report["baseline"]["max_error"], readme["pd_alone_max_error"],
+                               rtol=0.01)
+    assert tr["momentum_drift"] < 1e-6  # conserved (the README: 4.1e-7)
+    assert tr["momentum_drift"] == pytest.approx(readme["momentum_drift"], rel=0.1)
+    assert max(tr["spacecraft_max_deviation"]) == pytest.approx(
+        readme["spacecraft_max_deviation"], rel=0.1)
     # feedforward + PD tracks better than PD alone, and the spacecraft drifts as planned
     assert max(tr["max_error"]) < 1e-3 * max(report["baseline"]["max_error"])
     assert np.allclose(tr["spacecraft_final"], tr["spacecraft_planned"], atol=1e-4)

@@ -1,0 +1,106 @@
+"""drake_stableinv.inversion.verification: every inverse checks itself between its samples.
+
+The issue's silent wrong answers on the README's system (a zero at s = +1) now fail loudly, the
+estimate is calibrated against an independent replay of ``u_d`` through a Drake simulation, falls
+like ``h^4``, and is reported in ``Metrics()`` and the report."""
+
+import numpy as np
+import pytest
+from pydrake.systems.primitives import LinearSystem
+from pydrake.trajectories import PiecewisePolynomial
+
+import drake_stableinv as dsi
+from drake_stableinv.inversion.verification import ErrorBound
+
+A = np.array([[0, 1, 0], [0, 0, 1], [-6, -11, -6]], dtype=float)
+B = np.array([[0], [0], [1]], dtype=float)
+C = np.array([[1, -1, 0]], dtype=float)
+MOVE = dsi.Cycloidal(0.0, 1.0, [0.0], [1.0])
+
+
+def _Plant():
+    return LinearSystem(A, B, C, np.zeros((1, 1)))
+
+
+def _ReplayError(result):
+    """Relative max |y - y_d| of u_d replayed open loop from x_d(t_a) (the plant is stable)."""
+    diagram, loggers = dsi.MakeFeedforwardDiagram(_Plant(), result)
+    t_a, t_b = result.window
+    log = dsi.SimulateDiagram(diagram, loggers, start_time=t_a, end_time=t_b + 1.0,
+                              initial_state=result.x_d.value(t_a).ravel(), accuracy=1e-12)
+    return dsi.MaxTrackingError(log.times, log.data["y"], result.reference)[0]
+
+
+def test_default_inverse_passes_with_a_small_estimate():
+    result = dsi.ComputeStableInverse(_Plant(), MOVE)
+    check = result.info["verification"]
+    assert 0 < result.error_estimate < 1e-8
+    assert check["error_estimate"] == result.error_estimate
+    assert check["model"] == "linearization" and check["check_points"] == 2 * (result.times.size - 1)
+    assert check["bound"] == ErrorBound(1e-8) == pytest.approx(1e-5)
+    assert result.Metrics().error_estimate == result.error_estimate
+    assert result.ReportDict()["error_estimate"] == result.error_estimate
+
+
+@pytest.mark.parametrize("time_step", [100.0, 0.5])
+def test_too_coarse_a_time_step_fails_loudly(time_step):
+    """The issue: time_step=100 gave 3 samples and a replay error of 43 on a unit move, 0.5 gave
+    0.134; both were returned without a word."""
+    with pytest.raises(dsi.AccuracyError, match="not accurate") as info:
+        dsi.ComputeStableInverse(_Plant(), MOVE, time_step=time_step)
+    err = info.value
+    assert err.error_estimate > 0.1 and err.bound == pytest.approx(1e-5)
+    assert err.time_step is not None and err.time_step < time_step
+    assert "time_step of about" in str(err)
+
+
+@pytest.mark.parametrize(("trajectory", "order"), [
+    (PiecewisePolynomial.ZeroOrderHold([0.0, 0.5, 1.0], np.array([[0.0, 1.0, 1.0]])), 0),
+    (PiecewisePolynomial.FirstOrderHold([0.0, 0.5, 1.0, 1.5], np.array([[0.0, 0.0, 1.0, 1.0]])),
+     1),
+])
+def test_references_not_smooth_enough_fail_loudly(trajectory, order):
+    """A step (replay error 1.0) and a kinked first-order hold (0.53): the relative degree 2
+    needs y_d and y_d' continuous.  The check names the jump; no time step cures it."""
+    with pytest.raises(dsi.AccuracyError) as info:
+        dsi.ComputeStableInverse(_Plant(), trajectory)
+    message = str(info.value)
+    assert f"y_d^({order}) jumps" in message and "t = 0.5 s" in message
+    assert "no time step cures this" in message
+    assert 0.45 < info.value.time < 0.55
+
+
+def test_estimate_is_an_upper_estimate_of_the_replay_error_and_falls_like_h4():
+    """Against an independent measure (the replay through a Drake simulation of the plant): the
+    estimate bounds the replay's relative error and is within 30x of it; halving the step
+    divides it by about 16."""
+    estimates = []
+    for h in (0.04, 0.02):
+        result = dsi.ComputeStableInverse(_Plant(), MOVE, time_step=h, tolerance=1e-2)
+        replay = _ReplayError(result)
+        assert replay < result.error_estimate < 30 * replay, (h, replay, result.error_estimate)
+        estimates.append(result.error_estimate)
+    assert 10 < estimates[0] / estimates[1] < 24
+
+
+def test_nonlinear_methods_check_through_the_drake_system():
+    """A nonlinear inverse (the flexible joint, sweep) is checked through the system's own
+    dynamics between the collocation nodes; a too coarse step fails, naming a better one."""
+    from drake_stableinv.chapters import ch5
+    from drake_stableinv.robots.flexible_joint import FlexibleJointPlant, ThesisReference
+
+    plant = FlexibleJointPlant()
+    context = ch5.MakeStartContext(plant, 0.0)
+    result = dsi.ComputeStableInverse(plant, ThesisReference(), context=context,
+                                      output_port_index="y", time_step=0.01)
+    check = result.info["verification"]
+    assert check["model"].startswith("system")
+    assert 1e-8 < result.error_estimate < 1e-5
+    with pytest.raises(dsi.AccuracyError) as info:
+        dsi.ComputeStableInverse(plant, ThesisReference(), context=context,
+                                 output_port_index="y", time_step=0.02)
+    step = info.value.time_step
+    assert 0.005 < step < 0.02
+    again = dsi.ComputeStableInverse(plant, ThesisReference(), context=context,
+                                     output_port_index="y", time_step=step)
+    assert again.error_estimate <= ErrorBound(1e-8)
