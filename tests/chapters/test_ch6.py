@@ -490,11 +490,15 @@ def test_report_inverse(thesis_run, inverse):
     r = thesis_run[1]
     inv = r["inverse"]
     assert inv["method"] == "sweep" and inv["requested_method"] == "auto"
-    # the report's metrics are those of the inverse: peak and L2 norm recomputed here on a grid
-    t = np.linspace(*inverse.window, 400001)
+    # the report's metrics are those of the inverse, recomputed here by their definition (the
+    # uniform grid of 20001 points of Metrics()), and near the peak of a 20x finer grid
+    t = np.linspace(*inverse.window, 20001)
     u = inverse.u_d.vector_values(t)
-    np.testing.assert_allclose(inv["u_d_peak"], np.abs(u).max(axis=1), rtol=1e-6)
-    assert abs(inv["u_d_l2"] - np.sqrt(np.trapezoid(np.sum(u**2, axis=0), t))) < 1e-6
+    np.testing.assert_allclose(inv["u_d_peak"], np.abs(u).max(axis=1), rtol=1e-9)
+    assert inv["u_d_l2"] == pytest.approx(np.sqrt(np.trapezoid(np.sum(u**2, axis=0), t)),
+                                          rel=1e-9)
+    fine = np.abs(inverse.u_d.vector_values(np.linspace(*inverse.window, 400001))).max(axis=1)
+    assert np.all(inv["u_d_peak"] <= fine) and np.allclose(inv["u_d_peak"], fine, rtol=1e-4)
     assert inv["error_estimate"] == pytest.approx(inverse.error_estimate, rel=1e-6)
     # The thesis stops at a relative change of 5e-4 in q: reached at the 3rd iteration; the 4th
     # brings the change below 1e-9.
