@@ -302,21 +302,44 @@ _ROBOT_HELP = {
 }
 
 
-def _StudyParser(sub):
-    from drake_stableinv.studies.robustness import BACKENDS, STUDY_ROBOTS
+class _LazyChoices:
+    """The ``choices`` of an argument, taken from ``module.name`` when first needed (the study
+    module loads pydrake: a command line that is not a study must not wait for it)."""
 
+    def __init__(self, module, name):
+        self._where = (module, name)
+        self._values = None
+
+    def _Values(self):
+        if self._values is None:
+            module, name = self._where
+            self._values = tuple(sorted(getattr(importlib.import_module(module), name)))
+        return self._values
+
+    def __contains__(self, value):
+        return value in self._Values()
+
+    def __iter__(self):
+        return iter(self._Values())
+
+
+def _StudyParser(sub):
+    module = "drake_stableinv.studies.robustness"
     p = sub.add_parser(
         "study", help="closed-loop robustness to sampled parameter uncertainty",
         description="Run N closed-loop simulations of ROBOT with its physical parameters sampled "
                     "uniformly within +-spread of their nominal values; the controllers are "
                     "designed on the nominal model.")
-    p.add_argument("robot", choices=sorted(STUDY_ROBOTS), help="which robot")
+    # an explicit metavar: argparse would otherwise list (load) the choices when the parser is made
+    p.add_argument("robot", choices=_LazyChoices(module, "STUDY_ROBOTS"), metavar="ROBOT",
+                   help="which robot: %(choices)s")
     p.add_argument("--samples", type=int, required=True, help="number of sampled plants N")
     p.add_argument("--spread", type=float, default=0.1,
                    help="relative half-width of the uniform distribution (default 0.1: +-10%%)")
     p.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
-    p.add_argument("--backend", choices=BACKENDS, default="serial",
-                   help="serial, a local process pool, or a Dask cluster (default serial)")
+    p.add_argument("--backend", choices=_LazyChoices(module, "BACKENDS"), default="serial",
+                   metavar="BACKEND", help="%(choices)s: serial, a local process pool, or a Dask "
+                   "cluster (default serial)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="dask scheduler address (default with --backend dask: a LocalCluster)")
     p.add_argument("--workers", type=int, default=None,
@@ -359,14 +382,14 @@ def _MakeParser():
 # --------------------------------------------------------------------------------------------
 
 
-def _Options(chapter, args):
-    """The chapter's ``Options`` from the parsed flags."""
+def _Options(chapter, args, reference, gains):
+    """The chapter's ``Options`` from the parsed flags (``--reference`` and ``--gains`` already
+    read: ``reference`` and ``gains``, JSON objects or None)."""
     default = chapter.Options()
     changes = {
         "params": ApplySettings(default.params, args.set),
-        "reference": _CheckReferenceSpec(ParseJsonArgument(args.reference, "--reference")),
-        "gains": LoadTyped(type(default.gains), ParseJsonArgument(args.gains, "--gains"),
-                           name="--gains"),
+        "reference": reference,
+        "gains": LoadTyped(type(default.gains), gains, name="--gains"),
         "start_time": args.start_time,
     }
     if args.robot == "two-link":
@@ -411,8 +434,11 @@ def _Animate(chapter, exp, args, progress):
 def _RunRobot(args, progress):
     from drake_stableinv.report import WriteFigure
 
+    # the flags that need no model first: their errors come before the libraries load
+    reference = _CheckReferenceSpec(ParseJsonArgument(args.reference, "--reference"))
+    gains = ParseJsonArgument(args.gains, "--gains")
     chapter = importlib.import_module(ROBOTS[args.robot])
-    options = _Options(chapter, args)
+    options = _Options(chapter, args, reference, gains)
     exp = chapter.Run(options, progress)
     report = chapter.Report(exp)
     if getattr(args, "meshcat", False) or getattr(args, "meshcat_html", None):

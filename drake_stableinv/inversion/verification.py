@@ -191,7 +191,11 @@ def _SuggestedStep(result, h, estimate, bound):
         return None
     step = float(result.info.get("time_step", float(np.max(h))))
     factor = (0.5 * bound / estimate) ** 0.25
-    return step * factor if factor > 1e-3 else None
+    if not factor > 1e-3:
+        return None
+    ref = result.reference
+    # an h^4 extrapolation from a step longer than the move itself is too optimistic
+    return min(step * factor, float(ref.tf - ref.t0) / 50.0)
 
 
 def _JumpAt(result, time, h):
