@@ -6,7 +6,8 @@ nonlinear ones in :class:`NonlinearOptions`; discrete-time systems and sampled d
 :func:`AnalyzeZeroDynamics` reports the relative degree and the zero dynamics at an equilibrium.
 A model plugs in through the :class:`MechanicalModel` methods or a hand-made
 :class:`ReferenceDynamics`; a ``MultibodyPlant`` and outputs nonlinear in the state are recognized
-(:class:`MechanicalOutputReferenceDynamics`, :class:`NormalFormReferenceDynamics`).
+(:class:`MechanicalOutputReferenceDynamics`, :class:`NormalFormReferenceDynamics`).  Every result
+carries an a-posteriori error estimate (:class:`InverseVerification`, from between its samples).
 """
 
 from drake_stableinv.inversion.analysis import (
@@ -31,6 +32,7 @@ from drake_stableinv.inversion.normal_form import (
 from drake_stableinv.inversion.options import NonlinearOptions
 from drake_stableinv.inversion.reference_dynamics import ReferenceDynamics, ReferenceEvaluation
 from drake_stableinv.inversion.result import StableInverseResult
+from drake_stableinv.inversion.verification import InverseVerification
 
 __all__ = [
     "AnalyzeZeroDynamics",
@@ -40,6 +42,7 @@ __all__ = [
     "DiscreteZeroDynamicsReport",
     "GetDiscreteStateVector",
     "InvariantZeros",
+    "InverseVerification",
     "IsMechanicalModel",
     "LinearNormalForm",
     "METHODS",

@@ -17,6 +17,7 @@ junction criterion holds at both ends.  The window ends are checked on the close
 
 import numpy as np
 
+from drake_stableinv._limits import CheckSampleBudget, CheckStepResolution
 from drake_stableinv.exceptions import ConvergenceError, PreviewWindowError
 from drake_stableinv.inversion.collocation import _GridOn, _MakeGrid
 from drake_stableinv.inversion.continuation import (
@@ -73,6 +74,13 @@ def _TimeStep(problem):
     return time_step
 
 
+def _BytesPerSample(rd):
+    """Estimated memory per sample [bytes] of a nonlinear inverse: the collocation's nodes and
+    midpoints with their Jacobians, the banded Newton matrices and the result's trajectories."""
+    n, m = rd.state_size, rd.num_inputs
+    return 800.0 * (n + m) + 24.0 * n * n
+
+
 def _WindowError(tolerance, window, dev, needed):
     """The ``PreviewWindowError`` of a window on which the inverse has not decayed."""
     (t_a, t_b), (dev_a, dev_b), (new_a, new_b) = window, dev, needed
@@ -103,12 +111,20 @@ def _SolveOn(problem, solve_win, ret_win, guess=None, keep=None, tails=None):
         guess = _GuessMap(opts.initial_guess, rd, ref, ret_win)
     if not opts.adaptive:
         step = _TimeStep(problem)
+        CheckStepResolution(step, np.concatenate([problem.start.eig, problem.end.eig]))
+        CheckSampleBudget(solve_win, ref.breaks(), step, _BytesPerSample(rd),
+                          step_given=opts.time_step is not None, window_given=opts.window is not None,
+                          move=(ref.t0, ref.tf))
         sol = _SolveAttempt(problem, solve_win, ret_win,
                             lambda r: _MakeGrid(r, solve_win, extra, step, p), guess)
         sol.mesh = {"kind": "uniform", "time_step": float(step), "passes": 0,
                     "nodes": int(sol.grid.times.size)}
         return sol
     times, seg = _FirstTimes(problem, solve_win, extra, keep, tails)
+    if times.size > 1:  # the first error-controlled grid, as a mean step
+        CheckSampleBudget(solve_win, ref.breaks(), (times[-1] - times[0]) / (times.size - 1),
+                          _BytesPerSample(rd), step_given=False,
+                          window_given=opts.window is not None, move=(ref.t0, ref.tf))
     sol = _SolveAttempt(problem, solve_win, ret_win, lambda r: _GridOn(r, times, seg, p), guess)
     return _Refine(problem, sol, ret_win)
 

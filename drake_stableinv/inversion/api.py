@@ -12,6 +12,7 @@ from pydrake.symbolic import MakeVectorVariable, Polynomial, Variables
 from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
+from drake_stableinv._limits import CheckArguments, CheckLinearization
 from drake_stableinv.inversion.analysis import (
     LinearizeAt,
     ReportFromLinearization,
@@ -232,6 +233,7 @@ def ComputeStableInverse(
             output_port_index=output_port_index, window=window, tolerance=tolerance,
             method=method, sample_period=sample_period, time_step=time_step, **options)
     start = _time.perf_counter()
+    CheckArguments(window, tolerance, time_step)
     u_port, y_port = SelectPorts(system, input_port_index, output_port_index)
     ref = AsReference(y_d)
     if ref.num_outputs != y_port.size():
@@ -240,6 +242,7 @@ def ComputeStableInverse(
             f"size {y_port.size()}"
         )
     lin = LinearizeAt(system, context, u_port, y_port)
+    CheckLinearization(lin)
     report = ReportFromLinearization(lin)
     requested = method
     method = _ResolveMethod(system, method, context, u_port, y_port, lin)

@@ -14,6 +14,7 @@ from drake_stableinv.inversion.collocation import _SampleRates
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.tails import _TailPieces
+from drake_stableinv.inversion.verification import VerifySystemInverse
 
 __all__ = []
 
@@ -59,7 +60,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         info["tails"] = tail_info
         dyn = max(dyn, tail_dyn)
     times, x, u = samples
-    return StableInverseResult(
+    return VerifySystemInverse(StableInverseResult(
         u_d=u_d,
         x_d=x_d,
         window=(float(times[0]), float(times[-1])),
@@ -73,7 +74,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         reference=problem.ref,
         zero_dynamics=report,
         info=info,
-    )
+    ), system, context, u_port, y_port, problem.options.tolerance)
 
 
 def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, trajs, samples, xdot_scale):

@@ -50,6 +50,9 @@ class InverseMetrics:
         ``collocated_window`` [s] and the ``samples`` an inverse for that tolerance would need
         (predicted from this result, :mod:`drake_stableinv.inversion.tradeoff`); empty if not
         recorded.
+    error_estimate : float or None
+        The inverse's a-posteriori error estimate (dimensionless, relative;
+        :mod:`drake_stableinv.inversion.verification`), None if it was not checked.
     """
 
     u_d_peak: list
@@ -58,6 +61,7 @@ class InverseMetrics:
     postactuation_s: list
     num_samples: int = 0
     tolerance_table: list = field(default_factory=list)
+    error_estimate: float | None = None
 
 
 @dataclass
@@ -91,7 +95,13 @@ class StableInverseResult:
     runtime_s : float
         Wall time of the computation [s].
     info : dict
-        Method-specific extras (e.g. ``{"requested_method": "auto"}``).
+        Method-specific extras (e.g. ``{"requested_method": "auto"}``; ``"verification"``: the
+        a-posteriori check as a dict, :class:`~drake_stableinv.inversion.verification.InverseVerification`).
+    error_estimate : float or None
+        A-posteriori error estimate (dimensionless, relative) from the dynamics and output
+        residuals of ``x_d``, ``u_d`` between the samples
+        (:mod:`drake_stableinv.inversion.verification`); the methods refuse a result whose estimate
+        exceeds 1000 times the tolerance (``AccuracyError``).  None if it was not checked.
     """
 
     u_d: PiecewisePolynomial
@@ -108,6 +118,7 @@ class StableInverseResult:
     zero_dynamics: object
     runtime_s: float = 0.0
     info: dict = field(default_factory=dict)
+    error_estimate: float | None = None
 
     @property
     def convergence_history(self):
@@ -166,8 +177,11 @@ class StableInverseResult:
             # a duration: zero when the input settles inside the move
             pre.append(max(0.0, float(t0 - first)))
             post.append(max(0.0, float(last - tf)))
-        return InverseMetrics([float(p) for p in peak], l2, pre, post, int(np.size(self.times)),
-                              list(self.info.get("tolerance_table", [])))
+        estimate = None if self.error_estimate is None else float(self.error_estimate)
+        return InverseMetrics([float(p) for p in peak], l2, pre, post,
+                              num_samples=int(np.size(self.times)),
+                              tolerance_table=list(self.info.get("tolerance_table", [])),
+                              error_estimate=estimate)
 
     def ReportDict(self) -> dict:
         """The report's ``inverse`` object (DESIGN.md section 3)."""
@@ -184,4 +198,5 @@ class StableInverseResult:
             "residual": float(self.residual),
             # which zeros set the pre- and post-actuation times ([re, im], or None)
             "preview_zeros": self.info.get("preview_zeros"),
+            "error_estimate": m.error_estimate,
         }
