@@ -624,7 +624,9 @@ def AnalyzeZeroDynamics(
         Bad ports or non-finite context values.
     """
     from drake_stableinv.inversion import discrete_analysis  # imports this module
+    from drake_stableinv.inversion.mechanical_view import CheckMultibodyPlants
 
+    CheckMultibodyPlants(system)  # a discrete MultibodyPlant: use time_step=0
     if sample_period is not None or discrete_analysis.IsDiscreteTimeSystem(system):
         return discrete_analysis.AnalyzeDiscreteZeroDynamics(
             system, context, input_port_index, output_port_index, sample_period=sample_period,

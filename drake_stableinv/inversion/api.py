@@ -23,7 +23,7 @@ from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.discrete import ComputeDiscreteStableInverse
 from drake_stableinv.inversion.discrete_analysis import IsDiscreteTimeSystem
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
-from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
+from drake_stableinv.inversion.mechanical_view import CheckMultibodyPlants, MechanicalViewOf
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
 from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
 from drake_stableinv.inversion.symbolic_model import SymbolicModelOf
@@ -227,6 +227,7 @@ def ComputeStableInverse(
         Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
         method or option.
     """
+    CheckMultibodyPlants(system)  # a discrete MultibodyPlant: use time_step=0 (issue 15)
     if sample_period is not None or IsDiscreteTimeSystem(system):
         return ComputeDiscreteStableInverse(
             system, y_d, context=context, input_port_index=input_port_index,

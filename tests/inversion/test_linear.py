@@ -261,11 +261,6 @@ def test_bad_arguments_raise_value_errors_naming_the_argument():
         Cycloidal(1.0, 1.0, [0.0], [1.0])
 
 
-@pytest.mark.xfail(strict=True, raises=dsi.AccuracyError, reason=(
-    "linear.py ends a segment on the right limit of u_d at a break where y_d^(r) jumps (issue "
-    "15, item 6): the returned u_d is wrong by the jump over the step before each knot (replay "
-    "error 3.6e-4 at time_step 0.05), which the a-posteriori check (issue 16) refuses; remove "
-    "this mark with the one-sided limits"))
 def test_piecewise_polynomial_reference_is_exact():
     """A PiecewisePolynomial reference (degree 5, several segments) is discretized exactly: the
     result does not depend on the sample step."""
