@@ -157,6 +157,9 @@ class DiscreteStableInverseResult(StableInverseResult):
         Time [s] of the sample ``k = 0``.
     sample_indices : (K,) int ndarray
         ``k`` of each sample of the window.
+    error_estimate : float or None
+        None: a discrete inverse is exact at its samples and checked there by the recursion
+        residual (``residual``), not by the continuous-time estimate between samples.
     sampled_data : bool
         True for a continuous plant behind a zero-order hold (``sample_period=T``).
     y_samples : (m, K) ndarray

@@ -62,12 +62,12 @@ def test_too_coarse_a_time_step_fails_loudly(time_step):
 def test_references_not_smooth_enough_fail_loudly(trajectory, order):
     """A step (replay error 1.0) and a kinked first-order hold (0.53): the relative degree 2
     needs y_d and y_d' continuous.  The check names the jump; no time step cures it."""
-    with pytest.raises(dsi.AccuracyError) as info:
+    with pytest.raises(dsi.ReferenceSmoothnessError) as info:  # checked before any solve
         dsi.ComputeStableInverse(_Plant(), trajectory)
     message = str(info.value)
     assert f"y_d^({order}) jumps" in message and "t = 0.5 s" in message
-    assert "no time step cures this" in message
-    assert 0.45 < info.value.time < 0.55
+    assert "SmoothReference" in message  # what to do
+    assert info.value.order == order and info.value.time == pytest.approx(0.5)
 
 
 def test_estimate_is_an_upper_estimate_of_the_replay_error_and_falls_like_h4():
