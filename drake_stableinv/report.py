@@ -73,7 +73,9 @@ def AtomicWrite(path, mode="w"):
     """Open a temporary file beside ``path``; on success it replaces ``path`` (``os.replace``).
 
     On an exception (including ``KeyboardInterrupt``) the temporary file is removed and ``path``
-    is left as it was.  The folder of ``path`` is created if needed.
+    is left as it was; an ``OSError`` of the write (a full disk) is raised again as one that names
+    ``path`` and says so (the original one is its ``__cause__``).  The folder of ``path`` is
+    created if needed.
 
     Parameters
     ----------
@@ -106,9 +108,13 @@ def AtomicWrite(path, mode="w"):
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(err, OSError) and err.errno is not None:
+            # a full disk, a file size limit: say which file, and that the old one is intact
+            kept = "the existing file is unchanged" if os.path.exists(path) else "nothing written"
+            raise OSError(f"cannot write {path}: {err.strerror or err}; {kept}") from err
         raise
 
 

@@ -26,8 +26,10 @@ def test_failed_write_keeps_the_old_report(tmp_path, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", full_disk)
-    with pytest.raises(OSError, match="No space left"):
+    with pytest.raises(OSError, match="cannot write .*report.json: No space left on device; "
+                                      "the existing file is unchanged") as err:
         report.WriteReport({"new": list(range(10000))}, str(path))
+    assert err.value.__cause__.errno == errno.ENOSPC  # the original error is kept as the cause
     assert json.loads(path.read_text()) == {"good": 1}  # untouched, not truncated
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]  # no temporary left
     with pytest.raises(ValueError):  # a NaN is refused before anything is written
@@ -61,3 +63,29 @@ def test_figures_are_written_atomically_at_their_resolution(tmp_path):
     import matplotlib.image
 
     assert matplotlib.image.imread(path).shape[:2] == (50, 100)
+
+
+def test_a_real_write_failure_keeps_the_old_report(tmp_path):
+    """The same without a monkeypatch: a file size limit of 4 KiB (RLIMIT_FSIZE, as a full disk
+    fails a write part-way, with EFBIG instead of ENOSPC) in a child process."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "report.json"
+    report.WriteReport({"good": 1}, str(path))
+    code = (
+        "import resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))\n"
+        "from drake_stableinv import report\n"
+        "try:\n"
+        "    report.WriteReport({'new': list(range(10000))}, sys.argv[1])\n"
+        "except OSError as err:\n"
+        "    print(err)\n"
+        "    sys.exit(3)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
+                         timeout=60)
+    assert run.returncode == 3, run.stderr
+    assert "File too large; the existing file is unchanged" in run.stdout
+    assert json.loads(path.read_text()) == {"good": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json"]

@@ -95,7 +95,7 @@ def test_a_full_disk_keeps_the_old_report(capsys, tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "fsync", full)
     _OneLine(capsys, ["run", "flexible-joint", "--quiet", "--json", str(path)],
-             "No space left on device")
+             "report.json: No space left on device; the existing file is unchanged")
     assert json.loads(path.read_text()) == {"good": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["report.json"]
 
