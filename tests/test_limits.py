@@ -104,3 +104,44 @@ def test_a_time_step_that_cannot_resolve_the_zero_dynamics_is_refused():
     with pytest.raises(ValueError, match=r"time_step=0.01 s does not resolve the zero dynamics"):
         _limits.CheckStepResolution(0.01, [-2e4, 3.0 + 1j])
     _limits.CheckStepResolution(0.01, [-1e4, 3.0 + 1j])  # exactly 100: accepted
+
+
+@pytest.mark.parametrize("k", [1e4, 1e12, 1e14])
+def test_a_stiff_spring_keeps_its_relative_degree(k):
+    """The relative-degree threshold is relative to the magnitudes that meet the output row (the
+    issue: ``--set k1=1e12`` said "output 0 is not affected by any input").  Two masses ``m1 =
+    2``, ``m2 = 3`` on a spring ``k``, force on ``m1``, output ``x1``: relative degree 2 and
+    decoupling ``C A B = 1/m1``, whatever ``k`` (closed form); the stiff spring puts ``k`` into
+    ``A`` but never into ``C A B``."""
+    from drake_stableinv.inversion.analysis import MakeLinearNormalForm
+
+    m1, m2 = 2.0, 3.0
+    A2 = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / m1, k / m1, 0, 0], [k / m2, -k / m2, 0, 0]])
+    B2 = np.array([[0], [0], [1 / m1], [0]])
+    nf = MakeLinearNormalForm(A2, B2, np.array([[1.0, 0, 0, 0]]))
+    assert tuple(nf.relative_degree) == (2,)
+    assert nf.beta[0, 0] == pytest.approx(1 / m1, rel=1e-12)
+    # the zero dynamics: x1 held, m2 on the spring: +- j sqrt(k / m2) (closed form)
+    ev = np.sort_complex(np.linalg.eigvals(nf.A_zd))
+    np.testing.assert_allclose(np.abs(ev.imag), np.sqrt(k / m2), rtol=1e-9)
+    assert np.all(np.abs(ev.real) <= 1e-6 * np.sqrt(k / m2))
+
+
+def test_the_flexible_joint_keeps_its_decoupling_at_any_joint_stiffness():
+    """The issue's ``k1 = 1e12``: the decoupling value of the flexible joint is 0.2 at the
+    thesis's stiffness and stays so (it does not involve ``k1``)."""
+    import dataclasses
+
+    from drake_stableinv.robots.flexible_joint import FlexibleJointParams, FlexibleJointPlant
+
+    values = []
+    for k1 in (None, 1e10, 1e12, 1e14):
+        params = FlexibleJointParams()
+        if k1 is not None:
+            params = dataclasses.replace(params, k1=k1)
+        plant = FlexibleJointPlant(params)
+        zd = dsi.AnalyzeZeroDynamics(plant, plant.CreateDefaultContext(), output_port_index="y")
+        assert zd.relative_degree == (2,)
+        values.append(float(np.asarray(zd.decoupling_matrix)[0, 0]))
+    np.testing.assert_allclose(values, values[0], rtol=1e-9)
+    assert values[0] == pytest.approx(0.2, rel=1e-3)
