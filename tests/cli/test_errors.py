@@ -155,13 +155,32 @@ def _Spawn(*argv):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-@pytest.mark.parametrize(("delay", "sig", "rc", "line"), [
-    (1.5, signal.SIGINT, 130, "drake-stableinv: interrupted"),  # while pydrake and scipy load
-    (1.5, signal.SIGTERM, 143, "drake-stableinv: terminated"),
+def _WaitForMain(proc, timeout=60.0):
+    """Block until ``cli.main`` has started in ``proc``: it catches SIGTERM from its first line on
+    (``SigCgt`` in ``/proc/PID/status``), so a signal sent then comes while pydrake and scipy
+    load, however loaded the machine (a fixed delay may still be in the interpreter's start-up,
+    whose own ``KeyboardInterrupt`` no code of ours can catch)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{proc.pid}/status") as f:
+                caught = next(int(ln.split()[1], 16) for ln in f if ln.startswith("SigCgt:"))
+        except (OSError, StopIteration):
+            caught = 0
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.01)
+    raise AssertionError("cli.main did not start within a minute")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc")
+@pytest.mark.parametrize(("sig", "rc", "line"), [
+    (signal.SIGINT, 130, "drake-stableinv: interrupted"),  # while pydrake and scipy load
+    (signal.SIGTERM, 143, "drake-stableinv: terminated"),
 ])
-def test_signals_at_start_are_one_line(delay, sig, rc, line):
+def test_signals_at_start_are_one_line(sig, rc, line):
     proc = _Spawn("run", "flexible-joint", "--quiet")
-    time.sleep(delay)
+    _WaitForMain(proc)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == rc, err
