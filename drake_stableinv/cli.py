@@ -437,7 +437,7 @@ def _RunRobot(args, progress):
     # the flags that need no model first: their errors come before the libraries load
     reference = _CheckReferenceSpec(ParseJsonArgument(args.reference, "--reference"))
     gains = ParseJsonArgument(args.gains, "--gains")
-    chapter = importlib.import_module(ROBOTS[args.robot])
+    chapter = _ImportModule(ROBOTS[args.robot])
     options = _Options(chapter, args, reference, gains)
     exp = chapter.Run(options, progress)
     report = chapter.Report(exp)
@@ -449,7 +449,7 @@ def _RunRobot(args, progress):
 
 
 def _RunDemo(args, progress):
-    from drake_stableinv.chapters import demo
+    demo = _ImportModule("drake_stableinv.chapters.demo")
     from drake_stableinv.report import WriteFigure
 
     exp = demo.Run(progress)
@@ -460,7 +460,7 @@ def _RunDemo(args, progress):
 
 
 def _RunStudy(args, progress):
-    from drake_stableinv.studies.robustness import RunStudyCommand
+    RunStudyCommand = _ImportModule("drake_stableinv.studies.robustness").RunStudyCommand
 
     parameters = None
     if args.parameters:
@@ -486,6 +486,26 @@ class _Terminated(BaseException):
 
 def _OnTerm(signum, frame):
     raise _Terminated()
+
+
+def _ImportModule(name):
+    """``importlib.import_module(name)`` with SIGINT and SIGTERM held back until it is done.
+
+    pydrake's extension modules catch a ``KeyboardInterrupt`` raised while they initialize, log
+    it with its traceback and raise an ``ImportError`` instead: a Ctrl-C while the libraries load
+    would become an internal error.  Held back (``pthread_sigmask``), the signal arrives when the
+    import is complete (a few seconds at most), as a ``KeyboardInterrupt`` or :class:`_Terminated`
+    that :func:`main` reports on one line.
+    """
+    held = {signal.SIGINT, signal.SIGTERM}
+    try:
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    except (AttributeError, ValueError, OSError):  # no pthread_sigmask (Windows)
+        return importlib.import_module(name)
+    try:
+        return importlib.import_module(name)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 class _LogLines(logging.Handler):
@@ -585,6 +605,9 @@ def main(argv=None) -> int:
     except (SystemExit, GeneratorExit):
         raise
     except Exception as err:  # a bug: still one line, the traceback on request
+        if _CausedByInterrupt(err):  # e.g. pydrake's ImportError for a Ctrl-C in a late import
+            print("drake-stableinv: interrupted", file=sys.stderr)
+            return 130
         if os.environ.get("STABLEINV_DEBUG"):
             raise
         print(f"drake-stableinv: internal error: {type(err).__name__}: {_OneLine(err)} (please "
@@ -593,6 +616,17 @@ def main(argv=None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _CausedByInterrupt(err):
+    """Whether a ``KeyboardInterrupt`` is in the cause or context chain of ``err``."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -174,13 +174,18 @@ def _WaitForMain(proc, timeout=60.0):
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux /proc")
-@pytest.mark.parametrize(("sig", "rc", "line"), [
-    (signal.SIGINT, 130, "drake-stableinv: interrupted"),  # while pydrake and scipy load
-    (signal.SIGTERM, 143, "drake-stableinv: terminated"),
+@pytest.mark.parametrize(("sig", "after", "rc", "line"), [
+    # while pydrake and scipy load: pydrake's extensions turn a KeyboardInterrupt in their
+    # initialization into an ImportError (an internal error, exit 1) unless it is held back
+    (signal.SIGINT, 0.0, 130, "drake-stableinv: interrupted"),
+    (signal.SIGINT, 0.4, 130, "drake-stableinv: interrupted"),
+    (signal.SIGINT, 1.0, 130, "drake-stableinv: interrupted"),
+    (signal.SIGTERM, 0.4, 143, "drake-stableinv: terminated"),
 ])
-def test_signals_at_start_are_one_line(sig, rc, line):
+def test_signals_at_start_are_one_line(sig, after, rc, line):
     proc = _Spawn("run", "flexible-joint", "--quiet")
     _WaitForMain(proc)
+    time.sleep(after)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == rc, err
