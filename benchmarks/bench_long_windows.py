@@ -7,7 +7,7 @@ stable pair: at the default tolerance the window is hundreds of seconds long.  M
 side in one run:
 
 - the stable inverse (``ComputeStableInverse`` defaults: error-controlled grid, closed-form tails)
-  at the tolerances 1e-3 .. 1e-8: time (the first call of the plant object, which compiles its
+  at the tolerances 1e-3 .. 1e-8: wall and CPU time (the first call of the plant object, which compiles its
   equations, is a separate warm-up), samples, collocated span, and the samples the 1e-8 result
   predicts for each tolerance (``info["tolerance_table"]``);
 - one closed-loop simulation of the window of the default inverse: Approach II with a gentle LQR
@@ -22,8 +22,9 @@ side in one run:
     python benchmarks/bench_long_windows.py [--tolerances 1e-3 ... 1e-8] [--repeat N]
                                             [--no-simulation] [--uniform TOL] [--json PATH|-]
 
-The goals (issue 21): the default inverse costs at most 0.2 of the simulation, the replay tracks
-to 1e-6 rad, and the samples grow slowly with the accuracy, not with the window.
+The goals (issue 21): the default inverse costs at most 0.2 of the simulation (both the wall and
+the CPU ratio; the CPU ratio is the one less disturbed by other load), the replay tracks to 1e-6
+rad, and the samples grow slowly with the accuracy, not with the window.
 """
 
 import argparse
@@ -63,17 +64,17 @@ def LqrGain(plant, context):
 
 
 def Inverse(plant, context, tol, **options):
-    """``(result, seconds)`` of one inverse."""
-    tic = time.perf_counter()
+    """``(result, (wall seconds, CPU seconds))`` of one inverse."""
+    tic, cpu = time.perf_counter(), time.process_time()
     result = ComputeStableInverse(plant, THREE_LINK_MOVE, context=context,
                                   output_port_index="y", tolerance=tol, **options)
-    return result, time.perf_counter() - tic
+    return result, (time.perf_counter() - tic, time.process_time() - cpu)
 
 
 def Record(result, seconds):
-    """The benchmark record of one inverse."""
+    """The benchmark record of one inverse (``seconds``: wall and CPU)."""
     info = result.info
-    return {"seconds": seconds, "samples": int(result.times.size),
+    return {"seconds": seconds[0], "cpu_seconds": seconds[1], "samples": int(result.times.size),
             "collocation_nodes": int(info["mesh"]["nodes"]), "iterations": int(result.iterations),
             "window": [float(v) for v in result.window],
             "collocated_window": [float(v) for v in info["collocated_window"]],
@@ -81,15 +82,16 @@ def Record(result, seconds):
 
 
 def Simulate(plant_params, result, K):
-    """``(seconds, max tip error [rad])`` of the closed-loop replay over the window."""
+    """``((wall, CPU) seconds, max tip error [rad])`` of the closed-loop replay over the
+    window."""
     td = MakeApproachIIDiagram(FlexibleArm(plant_params), K, result, output_port="y",
                                log_period=0.01)
     t_a, t_b = result.window
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     log = SimulateDiagram(td.diagram, td.loggers, start_time=t_a, end_time=t_b,
                           initial_state=np.asarray(result.x_d.value(t_a)).ravel(),
                           accuracy=1e-6, integrator="runge_kutta3", max_step=0.1)
-    seconds = time.perf_counter() - tic
+    seconds = (time.perf_counter() - tic, time.process_time() - cpu)
     err = MaxTrackingError(log.times, log.data["y"], result.reference, t_a)
     return seconds, float(max(err))
 
@@ -107,7 +109,7 @@ def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None) -> dic
         best = None
         for _ in range(repeat):
             result, seconds = Inverse(plant, context, tol)
-            if best is None or seconds < best[1]:
+            if best is None or seconds[1] < best[1][1]:
                 best = (result, seconds)
         results[tol] = best[0]
         rows[tol] = Record(*best)
@@ -138,13 +140,17 @@ def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None) -> dic
     if simulate:
         K = LqrGain(plant, context)
         sim_s, err = Simulate(params, default, K)
-        inv_s = rows[min(tolerances)]["seconds"]
-        rec["simulation"] = {"seconds": sim_s, "integrator": "runge_kutta3", "accuracy": 1e-6,
+        inv = rows[min(tolerances)]
+        inv_s, inv_cpu = inv["seconds"], inv["cpu_seconds"]
+        rec["simulation"] = {"seconds": sim_s[0], "cpu_seconds": sim_s[1],
+                             "integrator": "runge_kutta3", "accuracy": 1e-6,
                              "log_period": 0.01, "span": list(default.window),
                              "feedback": "LQR Q = I, R = 10 I"}
         rec["replay_max_error_rad"] = err
-        rec["ratio_inverse_to_simulation"] = inv_s / sim_s
-        rec["goals"] = {"ratio_at_most_0_2": inv_s / sim_s <= RATIO_GOAL,
+        rec["ratio_inverse_to_simulation"] = inv_s / sim_s[0]
+        rec["ratio_inverse_to_simulation_cpu"] = inv_cpu / sim_s[1]
+        worst = max(inv_s / sim_s[0], inv_cpu / sim_s[1])
+        rec["goals"] = {"ratio_at_most_0_2": worst <= RATIO_GOAL,
                         "replay_within_1e-6_rad": err <= REPLAY_GOAL}
     if uniform is not None:
         result, seconds = Inverse(plant, context, uniform, mesh="uniform", tails="collocated")
@@ -171,11 +177,13 @@ def main(argv=None) -> int:
     rec = Measure(tuple(sorted(args.tolerances, reverse=True)), args.repeat,
                   not args.no_simulation, args.uniform)
     print(f"three-link arm ({rec['states']} states); preview zeros {rec['preview_zeros']}")
-    print(f"{'tol':>8} {'inverse [s]':>11} {'samples':>8} {'nodes':>7} {'predicted':>9} "
+    print(f"{'tol':>8} {'inverse [s]':>11} {'cpu [s]':>8} {'samples':>8} {'nodes':>7} "
+          f"{'predicted':>9} "
           f"{'window [s]':>18} {'collocated [s]':>18}")
     for tol, r in rec["inverse"].items():
         w, c = r["window"], r["collocated_window"]
-        print(f"{tol:>8} {r['seconds']:>11.2f} {r['samples']:>8} {r['collocation_nodes']:>7} "
+        print(f"{tol:>8} {r['seconds']:>11.2f} {r['cpu_seconds']:>8.2f} {r['samples']:>8} "
+              f"{r['collocation_nodes']:>7} "
               f"{r.get('predicted_samples', '-'):>9} {f'[{w[0]:.1f}, {w[1]:.1f}]':>18} "
               f"{f'[{c[0]:.1f}, {c[1]:.1f}]':>18}")
     if "samples_fit" in rec:
@@ -183,13 +191,16 @@ def main(argv=None) -> int:
         print(f"nodes ~ log(1/tol)^{f['exponent_in_log_1_over_tol']:.2f} ~ "
               f"(1/tol)^{f['exponent_in_1_over_tol']:.3f}")
     if "simulation" in rec:
-        print(f"closed-loop simulation of the window: {rec['simulation']['seconds']:.1f} s; "
+        print(f"closed-loop simulation of the window: {rec['simulation']['seconds']:.1f} s "
+              f"(CPU {rec['simulation']['cpu_seconds']:.1f} s); "
               f"replay max tip error {rec['replay_max_error_rad']:.3g} rad")
-        print(f"inverse / simulation: {rec['ratio_inverse_to_simulation']:.3f} "
-              f"(goal <= {RATIO_GOAL}); goals {rec['goals']}")
+        print(f"inverse / simulation: {rec['ratio_inverse_to_simulation']:.3f} wall, "
+              f"{rec['ratio_inverse_to_simulation_cpu']:.3f} CPU (goal <= {RATIO_GOAL}); "
+              f"goals {rec['goals']}")
     if "uniform" in rec:
         u = rec["uniform"]
-        print(f"uniform step, collocated tails at {u['tolerance']:g}: {u['seconds']:.1f} s, "
+        print(f"uniform step, collocated tails at {u['tolerance']:g}: {u['seconds']:.1f} s "
+              f"(CPU {u['cpu_seconds']:.1f} s), "
               f"{u['samples']} samples")
     print(f"load average {rec['load_average_start']} -> {rec['load_average_end']} "
           f"({rec['cpus']} cpus)")
