@@ -331,6 +331,7 @@ def test_inverse_and_closed_loop_replay_at_1e_4():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # a 530 s closed-loop replay: ~2 min CPU, 600 s is too short under load
 def test_default_inverse_replays_over_its_window_to_1e_6():
     """The issue's goal: the default inverse (tolerance 1e-8, a window of 530 s) replayed in
     closed loop from x_d(t_a) over its whole window (runge_kutta3 at 1e-6) tracks to 1e-6 rad;
