@@ -291,6 +291,9 @@ def _SpaceRobotFlags(parser):
     parser.add_argument("--terms", type=int, default=None, metavar="N",
                         help="terms of the trajectory series (7.35) (default 3)")
     parser.add_argument("--plan-only", action="store_true", help="stop after planning")
+    parser.add_argument("--planning-model", choices=("linear", "exact"), default=None,
+                        help="plan on the closed-form linear inverse (the thesis's method) or on "
+                             "the exact model's nonlinear inverse (default linear)")
     _MeshcatFlags(parser)
 
 
@@ -399,6 +402,8 @@ def _Options(chapter, args, reference, gains):
             changes["time_step"] = args.time_step
     elif args.robot == "space-robot":
         changes.update(solver=args.solver, plan_only=args.plan_only)
+        if args.planning_model is not None:
+            changes["planning_model"] = args.planning_model
         if args.terms is not None:
             changes["terms"] = args.terms
     return dataclasses.replace(default, **changes)

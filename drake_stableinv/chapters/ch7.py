@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from drake_stableinv.chapters._ch7_exact import ExactPlanningReport, InvertExactPlan
 from drake_stableinv.chapters._ch7_figures import (
     DrawFeedforward,
     DrawPlannedMotion,
@@ -79,6 +80,7 @@ from drake_stableinv.planning import (
     PlanTrajectory,
     SinusoidCoefficients,
 )
+from drake_stableinv.planning.exact import PlanExactTrajectory
 from drake_stableinv.robots.space_robot import (
     InverseKinematics,
     ReducedLinearization,
@@ -236,6 +238,11 @@ class Options:
         Number ``n`` of terms of (7.35) (``--terms``), >= 1.
     plan_only : bool
         Stop after planning (``--plan-only``).
+    planning_model : {"linear", "exact"}
+        ``--planning-model``: plan on the closed-form linear inverse (the thesis's method,
+        Sec. 7.4) or on the exact model's nonlinear inverse
+        (:func:`drake_stableinv.planning.PlanExactTrajectory`), which also evaluates the Table
+        7.1 moves on the exact model.
     """
 
     params: SpaceRobotExperimentParams = SpaceRobotExperimentParams()
@@ -245,6 +252,7 @@ class Options:
     solver: str = "snopt"
     terms: int = 3
     plan_only: bool = False
+    planning_model: str = "linear"
 
 
 # --------------------------------------------------------------------------------------------
@@ -361,6 +369,12 @@ class SpaceRobotExperiment:
     min_feasible_bracket : list or None
         ``[longest failed duration below min_feasible, min_feasible]`` [s] (warm-started
         failures only, when there are any).
+    planning_model : {"linear", "exact"}
+    exact_plan : ExactPlanningResult or None
+        The plan on the exact model (``planning_model="exact"``; ``plan`` is then the linear
+        plan of the comparison).
+    exact_table : list or None
+        The Table 7.1 analog on the exact model (one dict per move).
     """
 
     params: SpaceRobotExperimentParams
@@ -385,6 +399,14 @@ class SpaceRobotExperiment:
     verification: dict | None = None
     inverse_options: dict = field(default_factory=dict)
     min_feasible_bracket: list | None = None
+    planning_model: str = "linear"
+    exact_plan: object = None
+    exact_table: list | None = None
+
+    @property
+    def planned_reference(self):
+        """The planned move of the run's planning model."""
+        return self.exact_plan.reference if self.exact_plan is not None else self.plan.reference
 
 
 def Run(options: Options = Options(), progress=None) -> SpaceRobotExperiment:
@@ -412,6 +434,9 @@ def Run(options: Options = Options(), progress=None) -> SpaceRobotExperiment:
     progress = progress or (lambda m: None)
     if int(options.terms) < 1:
         raise ValueError(f"--terms must be >= 1, got {options.terms}")
+    if options.planning_model not in ("linear", "exact"):
+        raise ValueError(f"unknown planning model {options.planning_model!r}; valid: "
+                         "['exact', 'linear']")
     if not isinstance(options.params, SpaceRobotExperimentParams):
         raise ValueError("space-robot: params must be SpaceRobotExperimentParams")
     spec = {} if options.reference is None else dict(options.reference)
@@ -430,7 +455,9 @@ def Run(options: Options = Options(), progress=None) -> SpaceRobotExperiment:
     if options.plan_only or exp.reference is None:
         return exp
     exp.inverse_options = dict(INVERSE_OPTIONS)
-    if profile == "thesis":
+    if profile == "thesis" and exp.exact_plan is not None:
+        InvertExactPlan(exp, NonlinearInverse, progress)
+    elif profile == "thesis":
         _InvertPlanned(exp, progress)
     else:
         try:
@@ -456,12 +483,19 @@ def _Plan(options, spec, progress):
     plan = PlanTrajectory(robot, problem, solver=solver, model=model)
     progress(f"planned: tf - t0 = {plan.tf_minus_t0:.6g} s, J = {plan.cost:.6g} "
              f"({plan.solution_status}, {plan.runtime_s:.2f} s)")
+    exact_plan = None
+    if options.planning_model == "exact":
+        progress(f"planning on the exact model with {solver.upper()}")
+        exact_plan = PlanExactTrajectory(robot, problem, solver=solver, progress=progress)
+        progress(f"planned (exact model): tf - t0 = {exact_plan.tf_minus_t0:.6g} s, J = "
+                 f"{exact_plan.cost:.6g} ({exact_plan.solution_status}, "
+                 f"{exact_plan.runtime_s:.1f} s)")
     thesis_eval = EvaluateTrajectory(robot, problem, THESIS_TF_STAR_MINUS_T0,
                                      NormalizedCoefficients(THESIS_P_STAR), model=model)
     sinus_eval = EvaluateTrajectory(robot, problem, THESIS_TF_STAR_MINUS_T0,
                                     SinusoidCoefficients(num_terms), model=model)
     if profile == "thesis":
-        reference = plan.reference
+        reference = plan.reference if exact_plan is None else exact_plan.reference
         out_spec = reference.to_dict() if reference is not None else {}
         out_spec["profile"] = "thesis"
     else:
@@ -474,7 +508,8 @@ def _Plan(options, spec, progress):
     return SpaceRobotExperiment(params=params, problem=problem, plan=plan, thesis_eval=thesis_eval,
                                 sinusoid_eval=sinus_eval, model=model, gains=options.gains,
                                 reference=reference, reference_spec=out_spec,
-                                plan_only=options.plan_only)
+                                plan_only=options.plan_only,
+                                planning_model=options.planning_model, exact_plan=exact_plan)
 
 
 def _InvertPlanned(exp, progress):
@@ -607,7 +642,7 @@ def Report(experiment: SpaceRobotExperiment) -> dict:
         "zero_dynamics_eigenvalues": EigenvaluePairs(np.linalg.eigvals(Z0.A_q)),
         "open_loop_eigenvalues": EigenvaluePairs(np.linalg.eigvals(A)),
         "closed_loop_eigenvalues": EigenvaluePairs(np.linalg.eigvals(A - B @ K @ S)),
-        "planning": PlanningReport(exp),
+        "planning": _Planning(exp),
     }
     if exp.plan_only:
         return report
@@ -648,6 +683,18 @@ def Report(experiment: SpaceRobotExperiment) -> dict:
     return report
 
 
+def _Planning(exp):
+    """The report's ``planning`` object of the run's planning model."""
+    if exp.exact_plan is None:
+        return dict(PlanningReport(exp), model="linear")
+    out = dict(ExactPlanningReport(exp.exact_plan), model="exact")
+    out["linear_plan"] = PlanningReport(exp)
+    out["table_7_1_analog"] = exp.exact_table
+    out["thesis_table_7_1"] = out["linear_plan"].pop("thesis_table_7_1")
+    out["choices"] = out["linear_plan"].pop("choices")
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # Figures (7.2-7.5) and the animation
 # --------------------------------------------------------------------------------------------
@@ -672,8 +719,8 @@ def Plot(experiment: SpaceRobotExperiment) -> "Figure":
     exp = experiment
     fig = Figure(figsize=(12, 9))
     axes = fig.subplots(2, 2)
-    DrawPlannedMotion(axes[0, 0], exp.params.Robot(), exp.plan.reference)
-    DrawPlannedTip(axes[0, 1], exp.plan.reference)
+    DrawPlannedMotion(axes[0, 0], exp.params.Robot(), exp.planned_reference)
+    DrawPlannedTip(axes[0, 1], exp.planned_reference)
     DrawFeedforward(axes[1, 0], exp)
     DrawTracking(axes[1, 1], exp)
     fig.tight_layout()

@@ -264,7 +264,7 @@ def InitialZ(result, times) -> np.ndarray:
 
 def EvaluateExactMove(params: SpaceRobotParams, problem, theta, grid: ExactGrid, z_guess, *,
                       gradients: bool = True, sigma0: float | None = None,
-                      tolerance: float = 1e-10, max_iterations: int = 12,
+                      tolerance: float = 1e-10, max_iterations: int = 10,
                       decoupling_floor: float = 1e-3) -> MoveEvaluation:
     """The exact stable inverse of the move ``theta`` on ``grid`` and its planning functionals.
 
@@ -385,25 +385,22 @@ def EvaluateExactMove(params: SpaceRobotParams, problem, theta, grid: ExactGrid,
             lu = factor(z)
         m = theta.size
         S = np.empty((m, d, N))
-        for i in range(m):
+        R0 = residual(z, theta)[0]
+        steps = 1e-6 * np.maximum(1.0, np.abs(theta))
+        for i in range(m):  # forward differences of the residual alone (no Newton)
             e = np.zeros(m)
-            e[i] = 1e-6 * max(1.0, abs(theta[i]))
-            Fth = (residual(z, theta + e)[0] - residual(z, theta - e)[0]) / (2 * e[i])
-            S[i] = -lu.solve(Fth).reshape(N, d).T
+            e[i] = steps[i]
+            S[i] = -lu.solve((residual(z, theta + e)[0] - R0) / steps[i]).reshape(N, d).T
         grad = np.empty(m)
         jac = np.empty((g.size, m))
-        for i in range(m):
-            eps = 1e-6 * max(1.0, abs(theta[i]))
+        for i in range(m):  # along (dz/dtheta_i, e_i)
             e = np.zeros(m)
-            e[i] = eps
-            vals = []
-            for sgn in (1.0, -1.0):
-                th = theta + sgn * e
-                rr = _Reference(problem, params, th)
-                vals.append(_Functionals(params, problem, rr, grid.Times(th[-1]),
-                                         z + sgn * eps * S[i], sigma0))
-            grad[i] = (vals[0][0] - vals[1][0]) / (2 * eps)
-            jac[:, i] = (vals[0][5] - vals[1][5]) / (2 * eps)
+            e[i] = steps[i]
+            th = theta + e
+            fo = _Functionals(params, problem, _Reference(problem, params, th),
+                              grid.Times(th[-1]), z + steps[i] * S[i], sigma0)
+            grad[i] = (fo[0] - cost) / steps[i]
+            jac[:, i] = (fo[5] - g) / steps[i]
     return MoveEvaluation(
         theta=theta, cost=cost, cost_terms=terms, u_l2=u_l2, q_l2=q_l2, max_abs_u=maxima[0],
         max_abs_q=maxima[1], max_abs_vdot=maxima[2], decoupling_min_ratio=float(ratio.min()),
