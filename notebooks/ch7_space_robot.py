@@ -137,3 +137,61 @@ else:
     print("spacecraft final:", tr["spacecraft_final"], "planned:", tr["spacecraft_planned"],
           "momentum drift:", tr["momentum_drift"])
     display(ch7.Plot(exp))
+
+# %% [markdown]
+# ## Planning on the exact model, side by side with the linear plan
+# `--planning-model exact` (`ch7.Options(planning_model="exact")`) puts the nonlinear stable
+# inverse of the exact zero-momentum model inside the program
+# (`planning.PlanExactTrajectory`): the same decision variables (p, T), cost (7.32) and bounds
+# (7.33)-(7.34), now on the exact inverse at the collocation nodes, plus a decoupling margin
+# (sigma_min of the decoupling matrix at least 0.1 of its start value: the relative degree is kept
+# along the move). Gradients come from the implicit-function theorem on the converged collocation
+# system; a point without an inverse is answered with the margin violated, so the solver steps
+# back. The run then evaluates the Table 7.1 moves on the exact model with the engine's inverse and
+# tracks the planned move on the free-floating plant. What the exact model changes: the moves the
+# linear model calls optimal (9.93 s, and the thesis's 10.6 s) have no inverse on it; its optimum
+# is a slower move (about 15 s) whose torques and deflections stay inside the bounds on the robot.
+# The short mode skips this section (it takes minutes).
+
+# %%
+if SHORT:
+    print("short mode: planning on the exact model skipped (run without STABLEINV_SHORT)")
+else:
+    exp_x = ch7.Run(ch7.Options(planning_model="exact"), progress=print)
+    rep_x = ch7.Report(exp_x)
+    pl = rep_x["planning"]
+    print(f"exact-model plan: T = {pl['tf_minus_t0']:.4f} s, J = {pl['cost']:.5f}, "
+          f"{pl['runtime_s']:.1f} s wall, {pl['num_evaluations']} inverses")
+    print(f"{'move':52s} {'T':>7s} {'||u||':>8s} {'||q||':>7s} {'J':>8s} feasible (exact)")
+    for row in pl["table_7_1_analog"]:
+        vals = [row["u_l2"], row["q_l2"], row["cost"]]
+        txt = " ".join("    none" if v is None else f"{v:8.3f}" for v in vals)
+        print(f"{row['move']:52s} {row['tf_minus_t0']:7.3f} {txt} {row['feasible_on_exact_model']}")
+    print("constraints on the exact inverse:", rep_x["inverse"]["planning_constraints"])
+    tr = rep_x["tracking"]
+    print("tip error [m]:", tr["max_error"], "spacecraft final:", tr["spacecraft_final"],
+          "planned:", tr["spacecraft_planned"], "momentum drift:", tr["momentum_drift"])
+
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    for e, name in ((exp, "linear plan, shortest invertible move"), (exp_x, "exact-model plan")):
+        ref, res = e.inverse_reference, e.inverse
+        tt = np.linspace(*res.window, 1500)
+        y = ref.value(tt)
+        axes[0].plot(y[0], y[1], label=f"{name} ({ref.tf - ref.t0:.2f} s)")
+        ud = np.column_stack([res.u_d.value(t).ravel() for t in tt])
+        xd = np.column_stack([res.x_d.value(t).ravel() for t in tt])
+        axes[1].plot(tt - ref.t0, ud[0], label=f"u1, {name}")
+        axes[1].plot(tt - ref.t0, ud[1], "--", label=f"u2, {name}")
+        axes[2].plot(tt - ref.t0, np.abs(xd[2:6]).max(axis=0), label=name)
+    axes[0].set(xlabel="y1 [m]", ylabel="y2 [m]", title="tip paths (body frame)")
+    axes[1].axhline(5.0, color="k", lw=0.5)
+    axes[1].axhline(-5.0, color="k", lw=0.5)
+    axes[1].set(xlabel="t - t0 [s]", ylabel="u_d [N m]", title="torques of the exact inverses")
+    axes[2].axhline(0.125, color="k", lw=0.5)
+    axes[2].set(xlabel="t - t0 [s]", ylabel="max_j |q_j| [m]", title="deflections")
+    for ax in axes:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    plt.show()

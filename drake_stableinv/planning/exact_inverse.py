@@ -122,7 +122,18 @@ class ExactGrid:
         return self.n_a + self.n_m + self.n_b + 1
 
     def Times(self, T):
-        """The nodes ``(N,)`` [s] for the duration ``T``; ``t0`` and ``t0 + T`` among them."""
+        """The nodes for the duration ``T``; ``t0`` and ``t0 + T`` among them.
+
+        Parameters
+        ----------
+        T : float
+            Duration ``tf - t0`` of the move [s].
+
+        Returns
+        -------
+        (N,) ndarray
+            [s], increasing.
+        """
         t0, tf = self.t0, self.t0 + float(T)
         a = t0 - self.pre + self.pre * np.arange(self.n_a) / self.n_a
         m = t0 + float(T) * np.arange(self.n_m + 1) / self.n_m
@@ -251,8 +262,22 @@ def _Reference(problem, params, theta):
 
 
 def InitialZ(result, times) -> np.ndarray:
-    """``[q, qdot] (8, N)`` of an engine inverse (tip coordinates) at ``times``, zero outside
-    its window (where it has decayed below its tolerance)."""
+    """``[q, qdot]`` of an engine inverse at ``times``, zero outside its window (where it has
+    decayed below its tolerance).
+
+    Parameters
+    ----------
+    result : StableInverseResult
+        An inverse on :class:`~drake_stableinv.robots.space_robot.TipCoordinatePlant` (state
+        ``[y, q, ydot, qdot]``).
+    times : (N,) array_like
+        [s].
+
+    Returns
+    -------
+    (8, N) ndarray
+        [m, m/s].
+    """
     t_a, t_b = result.window
     z = np.zeros((8, np.size(times)))
     for k, t in enumerate(times):

@@ -133,3 +133,57 @@ def test_bad_arguments_are_rejected(start):
         PlanExactTrajectory(ROBOT, PROBLEM, margin=1.5)
     with pytest.raises(ValueError, match="duration_bounds"):
         PlanExactTrajectory(ROBOT, PROBLEM, duration_bounds=(10.0, 5.0))
+
+
+def test_planning_model_option_is_checked():
+    from drake_stableinv.chapters import ch7
+
+    assert ch7.Options().planning_model == "linear"
+    with pytest.raises(ValueError, match="planning model"):
+        ch7.Run(ch7.Options(planning_model="thesis"))
+
+
+def test_cli_rejects_an_unknown_planning_model(capsys):
+    from drake_stableinv.cli import main
+
+    with pytest.raises(SystemExit) as err:
+        main(["run", "space-robot", "--planning-model", "nonlinear", "--plan-only"])
+    assert err.value.code == 2
+    assert "--planning-model" in capsys.readouterr().err
+
+
+def _solver(name):
+    from drake_stableinv.planning import SolverAvailable
+
+    if not SolverAvailable(name):
+        pytest.skip(f"{name} not available")
+
+
+@pytest.fixture(scope="module")
+def exact_plans():
+    from drake_stableinv.planning.exact import PlanExactTrajectory
+
+    _solver("snopt")
+    _solver("ipopt")
+    return {s: PlanExactTrajectory(ROBOT, PROBLEM, solver=s) for s in ("snopt", "ipopt")}
+
+
+@pytest.mark.slow
+def test_exact_plan_is_feasible_on_the_engine_inverse_and_solvers_agree(exact_plans):
+    """SNOPT's optimum satisfies every row; IPOPT reaches the same J within 1e-3; the engine's
+    own inverse of the planned move (warm from the planning's start) satisfies (7.33)-(7.34)."""
+    from drake_stableinv.chapters._ch7_report import ConstraintCheck
+    from drake_stableinv.chapters.ch7 import INVERSE_OPTIONS, NonlinearInverse
+
+    sn, ip = exact_plans["snopt"], exact_plans["ipopt"]
+    assert sn.success, sn.solution_status
+    assert abs(sn.cost - ip.cost) < 1e-3
+    ev = sn.evaluation
+    assert ev.max_abs_u.max() <= 5.0 and ev.max_abs_q.max() <= 0.125
+    assert ev.decoupling_min_ratio >= 0.1 - 1e-6
+    # the optimum is better than the feasible start and shorter than the sinusoid's 20 s
+    assert sn.cost < sn.initial.cost and sn.tf_minus_t0 < 20.0
+    opts = dict(INVERSE_OPTIONS)
+    opts.pop("continuation")
+    res = NonlinearInverse(ROBOT, sn.reference, initial_guess=sn.start_inverse, **opts)
+    assert ConstraintCheck(PROBLEM, res)["satisfied"]
