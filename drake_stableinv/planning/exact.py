@@ -15,9 +15,9 @@ along the move), on ``MathematicalProgram`` with SNOPT or IPOPT.
 - Failed evaluations (no inverse: Newton fails or the relative degree is lost) never abort the
   run: the program sees the first-order model of the nearest converged evaluation with every
   decoupling-margin row at ``-1`` (violated), so the solver's line search steps back.
-- Constraint exchange as in the linear planner: each round keeps the rows whose normalized
-  value exceeded ``0.5`` (margin rows: below ``3 margin``) at the start or ``0.9`` (``1.5
-  margin``) at a previous solution; it stops when the solution satisfies every row.
+- Constraint rows: every node's ``u``, ``q`` and margin rows (their extrema move with the
+  shape), the spacecraft-rate rows above ``0.3`` of their bound at the start; a new round adds
+  the rows above ``0.9`` at the solution, until the solution satisfies every row.
 """
 
 import time as _time
@@ -296,23 +296,24 @@ def PlanExactTrajectory(params: SpaceRobotParams | None = None,
     ev = _Evaluator(params, problem, grid, first, margin, bound_fraction)
     g0, _ = ev.Normalized(first)
     nb = first.num_bounded
-    # every u and q row (their peaks move with the shape), the vdot rows above 0.3
+    # every u, q and margin row (their extrema move with the shape), the vdot rows above 0.3
     nuq = 6 * grid.num_nodes
     rows = set(range(nuq)) | set((nuq + np.nonzero(np.abs(g0[nuq:nb]) >= 0.3)[0]).tolist())
-    rows |= set((nb + np.nonzero(g0[nb:] <= 3.0)[0]).tolist())
+    rows |= set(range(nb, g0.size))
     if not rows:
         rows = {int(np.argmax(np.abs(g0[:nb])))}
     options = SolverOptions()
     sid = drake_solver.solver_id()
     if name == "snopt":
-        options.SetOption(sid, "Major optimality tolerance", 1e-6)
-        options.SetOption(sid, "Major feasibility tolerance", 1e-8)
+        # the gradients are accurate to ~1e-5 (differences of the residual at the solution)
+        options.SetOption(sid, "Major optimality tolerance", 1e-4)
+        options.SetOption(sid, "Major feasibility tolerance", 1e-7)
         options.SetOption(sid, "Major iterations limit", 200)
         # short steps: the inverse exists only in a neighbourhood of the converged evaluations
         options.SetOption(sid, "Major step limit", 0.05)
     else:
-        options.SetOption(sid, "tol", 1e-7)
-        options.SetOption(sid, "constr_viol_tol", 1e-8)
+        options.SetOption(sid, "tol", 1e-5)
+        options.SetOption(sid, "constr_viol_tol", 1e-7)
         options.SetOption(sid, "max_iter", 300)
         options.SetOption(sid, "print_level", 0)
     for k, v in (solver_options or {}).items():

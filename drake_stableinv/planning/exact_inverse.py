@@ -71,6 +71,12 @@ def ZeroDynamics(params: SpaceRobotParams, Y: np.ndarray, z: np.ndarray):
     r, rdot : (6, K) ndarrays
         Arm coordinates and rates [rad, m; rad/s, m/s].
     """
+    zdot, u, r, rd, _ = _ZeroDynamicsTerms(params, Y, z)
+    return zdot, u, r, rd
+
+
+def _ZeroDynamicsTerms(params, Y, z):
+    """:func:`ZeroDynamics` plus ``(M_r (K, 6, 6), J_v (K, 3, 6), dy/dr (2, 6, K))``."""
     K = z.shape[1]
     s = np.concatenate([Y[0], z[:4]], axis=0)
     sd = np.concatenate([Y[1], z[4:]], axis=0)
@@ -80,7 +86,7 @@ def ZeroDynamics(params: SpaceRobotParams, Y: np.ndarray, z: np.ndarray):
     if np.any(bad):
         r[:, bad], rd[:, bad] = 0.0, 0.0
         r[1, bad] = 1.0
-    Mr, cr, _ = _ReducedTermsBatch(params, r, rd)
+    Mr, cr, Jv = _ReducedTermsBatch(params, r, rd)
     J = TipJacobian(params, r)
     a = TipVelocityProduct(params, r, rd)
     A = np.zeros((K, 8, 8))
@@ -94,7 +100,7 @@ def ZeroDynamics(params: SpaceRobotParams, Y: np.ndarray, z: np.ndarray):
     if np.any(bad):
         zdot[:, bad] = np.nan
         u[:, bad] = np.nan
-    return zdot, u, r, rd
+    return zdot, u, r, rd, (Mr, Jv, J)
 
 
 class ExactGrid:
@@ -225,7 +231,7 @@ class MoveEvaluation:
 def _Functionals(params, problem, ref, times, z, sigma0):
     """``(cost, terms, u_l2, q_l2, maxima, constraints, num_bounded, u, ratio)`` of ``z``."""
     Y = ref.Derivatives(times, 2)
-    _, u, r, rd = ZeroDynamics(params, Y, z)
+    _, u, r, rd, (Mr, Jv, Jy) = _ZeroDynamicsTerms(params, Y, z)
     w = np.empty(times.size)
     h = np.diff(times)
     w[0], w[-1] = h[0] / 2, h[-1] / 2
@@ -238,12 +244,13 @@ def _Functionals(params, problem, ref, times, z, sigma0):
              "vibration": problem.w_q * q_l2}
     cost = float(sum(terms.values()))
     # spacecraft rates, world frame: theta0 from the zero-momentum integral (trapezoid)
-    _, _, Jv = _ReducedTermsBatch(params, r, rd, want_bias=False)
     vb = np.einsum("Kvi,iK->vK", Jv, rd)
     th0 = np.concatenate([[0.0], np.cumsum(0.5 * (vb[2, 1:] + vb[2, :-1]) * h)])
     c, s = np.cos(th0), np.sin(th0)
     vdot = np.array([c * vb[0] - s * vb[1], s * vb[0] + c * vb[1], vb[2]])
-    sig = np.linalg.svd(DecouplingMatrix(params, r), compute_uv=False)[:, -1]
+    B = np.broadcast_to(ReducedInputMatrix(params), (times.size, 6, 2))
+    beta = np.einsum("ijK,Kjk->Kik", Jy, np.linalg.solve(Mr, B))  # DecouplingMatrix(params, r)
+    sig = np.linalg.svd(beta, compute_uv=False)[:, -1]
     ratio = sig / sigma0
     bounded = np.concatenate([(u / np.asarray(problem.eps_u)[:, None]).ravel(),
                               (q / np.asarray(problem.eps_q)[:, None]).ravel(),

@@ -12,6 +12,7 @@ from drake_stableinv.planning.exact_inverse import (
     ZeroDynamics,
 )
 from drake_stableinv.robots.space_robot import (
+    DecouplingMatrix,
     ReducedForwardDynamics,
     ReducedFromTipCoordinates,
     SpaceRobotParams,
@@ -81,6 +82,15 @@ def test_exact_inverse_agrees_with_the_engine(start):
     qd = np.column_stack([res.x_d.value(t).ravel()[2:6] for t in ev.times[inside]])
     assert np.abs(ev.u[:, inside] - ud).max() < 2e-2 * np.abs(ud).max()
     assert np.abs(ev.z[:4, inside] - qd).max() < 2e-2 * np.abs(qd).max()
+    # the margin rows are sigma_min of DecouplingMatrix relative to the start configuration
+    ref = PROBLEM.Reference(ROBOT, theta[-1], theta[:-1].reshape(3, 2))
+    Y = ref.Derivatives(ev.times, 1)
+    r, _ = ReducedFromTipCoordinates(ROBOT, np.vstack([Y[0], ev.z[:4]]),
+                                     np.vstack([Y[1], ev.z[4:]]))
+    sig = np.linalg.svd(DecouplingMatrix(ROBOT, r), compute_uv=False)[:, -1]
+    r0 = np.concatenate([PROBLEM.theta_initial, np.zeros(4)])
+    sig0 = np.linalg.svd(DecouplingMatrix(ROBOT, r0), compute_uv=False)[-1]
+    assert ev.decoupling_min_ratio == pytest.approx(sig.min() / sig0, rel=1e-9)
     # the bounds hold at T = 20 s for the sinusoid on the exact model (start of the planning)
     assert ev.max_abs_u.max() < 5.0 and ev.max_abs_q.max() < 0.125
     assert 0.1 < ev.decoupling_min_ratio < 1.0
@@ -146,10 +156,10 @@ def test_planning_model_option_is_checked():
 def test_cli_rejects_an_unknown_planning_model(capsys):
     from drake_stableinv.cli import main
 
-    with pytest.raises(SystemExit) as err:
-        main(["run", "space-robot", "--planning-model", "nonlinear", "--plan-only"])
-    assert err.value.code == 2
-    assert "--planning-model" in capsys.readouterr().err
+    rc = main(["run", "space-robot", "--planning-model", "nonlinear", "--plan-only"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--planning-model" in err and "invalid choice" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def _solver(name):
