@@ -5,7 +5,12 @@ The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_r
 1. Planning (Definition 10, Sec. 7.5.2): the tip trajectory (7.35) minimizing (7.32) under
    (7.33)-(7.34) on the closed-form linear stable inverse (Sec. 7.4), with SNOPT or IPOPT
    (:mod:`drake_stableinv.planning`); the thesis's ``p*``, ``tf*`` (7.64) and the sinusoid (7.70)
-   are evaluated on the same model (Table 7.1 analog).
+   are evaluated on the same model (Table 7.1 analog).  With ``planning_model="exact"``
+   (``--planning-model exact``) the program runs on the exact model's nonlinear inverse instead
+   (:func:`drake_stableinv.planning.PlanExactTrajectory`, with a decoupling margin), its optimum
+   is the move inverted and tracked, and the Table 7.1 analog evaluates the exact optimum, the
+   linear plan (and the shortest duration of its shape with an inverse), ``p*`` and the sinusoid
+   on the exact model (:mod:`drake_stableinv.chapters._ch7_exact`).
 2. The nonlinear stable inverse of the planned move on the *exact* zero-momentum reduction, in
    the tip coordinates ``s = [y, q]``
    (:class:`~drake_stableinv.robots.space_robot.TipCoordinatePlant`), by

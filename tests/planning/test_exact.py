@@ -197,3 +197,39 @@ def test_exact_plan_is_feasible_on_the_engine_inverse_and_solvers_agree(exact_pl
     opts.pop("continuation")
     res = NonlinearInverse(ROBOT, sn.reference, initial_guess=sn.start_inverse, **opts)
     assert ConstraintCheck(PROBLEM, res)["satisfied"]
+
+
+@pytest.mark.slow
+@pytest.mark.solver
+def test_full_run_on_the_exact_model(tmp_path):
+    """``--planning-model exact``: the planned move satisfies (7.33)-(7.34) on the engine's
+    inverse, the Table 7.1 analog has the four moves (the linear model's and the thesis's have no
+    inverse at their durations), and the free-floating plant tracks the move within 1 mm with
+    conserved momentum and the spacecraft on its planned path."""
+    _solver("snopt")
+    import json
+
+    from drake_stableinv.cli import main
+
+    out = tmp_path / "exact.json"
+    rc = main(["run", "space-robot", "--planning-model", "exact", "--json", str(out), "--quiet"])
+    assert rc == 0
+    report = json.loads(out.read_text())
+    pl = report["planning"]
+    assert pl["model"] == "exact" and pl["success"] is True
+    assert pl["linear_plan"]["tf_minus_t0"] == pytest.approx(9.934, abs=1e-3)
+    assert pl["decoupling_min_ratio"] >= pl["decoupling_margin"] - 1e-6
+    rows = {r["move"]: r for r in pl["table_7_1_analog"]}
+    assert rows["exact-model optimum"]["feasible_on_exact_model"] is True
+    for name in ("linear-model plan", "thesis p* (7.64)", "sinusoid (7.70)"):
+        assert rows[name]["has_inverse"] is False and rows[name]["feasible_on_exact_model"] is False
+    assert rows["exact-model optimum"]["cost"] == pytest.approx(pl["cost"], rel=1e-2)
+    inv = report["inverse"]
+    assert inv["move"] == "the planned move"
+    assert inv["planning_constraints"]["satisfied"], inv["planning_constraints"]
+    ver = inv["verification"]
+    assert max(ver["reduced_model_residual"], ver["full_plant_residual"]) < 1e-9
+    tr = report["tracking"]
+    assert max(tr["max_error"]) < 1e-3
+    assert tr["momentum_drift"] < 1e-6
+    assert max(tr["spacecraft_max_deviation"]) < 1e-3
