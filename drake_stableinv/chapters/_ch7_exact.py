@@ -3,8 +3,9 @@
 Every row of the table is one move evaluated on the *exact* zero-momentum reduction by the
 engine's nonlinear inverse (:func:`drake_stableinv.chapters.ch7.NonlinearInverse`; from scratch
 with amplitude continuation, or warm-started): ``T``, ``||u_d||``, ``||q_d||`` (trapezoidal L2 on
-the inverse's window), ``J`` (7.32) and the constraints (7.33)-(7.34) on that inverse; a move
-without an inverse is infeasible on the exact model.
+the inverse's window), ``J`` (7.32) and the constraints (7.33)-(7.34) on that inverse's
+interpolants sampled uniformly (:func:`SampledConstraintCheck`: the peaks between the nodes
+count); a move without an inverse is infeasible on the exact model.
 """
 
 import time as _time
@@ -12,7 +13,6 @@ import time as _time
 import numpy as np
 
 from drake_stableinv.chapters._ch7_inverse import InverseWithDurationContinuation
-from drake_stableinv.chapters._ch7_report import ConstraintCheck
 from drake_stableinv.exceptions import StableInversionError
 
 
@@ -23,6 +23,21 @@ def InverseNorms(res):
     q = np.asarray(res.x_samples, dtype=float)[2:6]
     return (float(np.sqrt(np.trapezoid(np.sum(u * u, axis=0), t))),
             float(np.sqrt(np.trapezoid(np.sum(q * q, axis=0), t))))
+
+
+def SampledConstraintCheck(problem, res, num_samples: int = 20001):
+    """(7.33)-(7.34) on the inverse's interpolants ``u_d(t)``, ``q_d(t)`` sampled uniformly on its
+    window (the peaks between the nodes included; :func:`ConstraintCheck` checks the nodes)."""
+    t = np.linspace(*res.window, num_samples)
+    mu = np.abs(res.u_d.vector_values(t)).max(axis=1)
+    mq = np.abs(res.x_d.vector_values(t)[2:6]).max(axis=1)
+    viol = [f"max |u{i + 1}| = {v:.5g} > {e:g}" for i, (v, e) in enumerate(
+        zip(mu, problem.eps_u, strict=True)) if v > e]
+    names = ("q11", "q12", "q21", "q22")
+    viol += [f"max |{n}| = {v:.5g} > {e:g}" for n, v, e in zip(names, mq, problem.eps_q,
+                                                                 strict=True) if v > e]
+    return {"satisfied": not viol, "violations": viol, "max_abs_u": mu.tolist(),
+            "max_abs_q": mq.tolist(), "num_samples": int(num_samples)}
 
 
 def ExactRow(problem, label, T, p, res, error=None, runtime_s=0.0, check=None):
@@ -36,8 +51,7 @@ def ExactRow(problem, label, T, p, res, error=None, runtime_s=0.0, check=None):
     u_l2, q_l2 = InverseNorms(res)
     cost = problem.w_t * T + problem.w_u * u_l2 + problem.w_q * q_l2
     row.update({"u_l2": u_l2, "q_l2": q_l2, "cost": float(cost),
-                "max_abs_u": np.abs(res.u_samples).max(axis=1).tolist(),
-                "max_abs_q": np.abs(res.x_samples[2:6]).max(axis=1).tolist(),
+                "max_abs_u": check["max_abs_u"], "max_abs_q": check["max_abs_q"],
                 "feasible_on_exact_model": bool(check["satisfied"]),
                 "violations": list(check["violations"])})
     return row
@@ -109,12 +123,12 @@ def InvertExactPlan(exp, invert, progress):
     robot, problem, plan = exp.params.Robot(), exp.problem, exp.exact_plan
     opts = exp.inverse_options
     row, res = EvaluateOnExactModel(robot, problem, "exact-model optimum", plan.tf_minus_t0,
-                                    plan.p, invert=invert, check=ConstraintCheck,
+                                    plan.p, invert=invert, check=SampledConstraintCheck,
                                     options=opts, initial_guess=plan.start_inverse,
                                     progress=progress)
     if res is None:
         row, res = EvaluateOnExactModel(robot, problem, "exact-model optimum", plan.tf_minus_t0,
-                                        plan.p, invert=invert, check=ConstraintCheck,
+                                        plan.p, invert=invert, check=SampledConstraintCheck,
                                         options=opts, progress=progress)
     rows = [row]
     if res is not None:
@@ -124,7 +138,7 @@ def InvertExactPlan(exp, invert, progress):
         exp.inverse_error = row["error"]
     lin = exp.plan
     rows.append(EvaluateOnExactModel(robot, problem, "linear-model plan", lin.tf_minus_t0, lin.p,
-                                     invert=invert, check=ConstraintCheck,
+                                     invert=invert, check=SampledConstraintCheck,
                                      options=opts, progress=progress)[0])
     if not rows[-1]["has_inverse"]:
         progress("the linear-model plan's shape: the shortest duration with an inverse")
@@ -133,12 +147,12 @@ def InvertExactPlan(exp, invert, progress):
             progress=progress, max_duration=3.0 * lin.tf_minus_t0, **opts)
         if res_l is not None:
             r = ExactRow(problem, "linear-model plan, shortest duration with an inverse", T_l,
-                         lin.p, res_l, check=ConstraintCheck(problem, res_l),
+                         lin.p, res_l, check=SampledConstraintCheck(problem, res_l),
                          runtime_s=sum(a.runtime_s for a in attempts))
             rows.append(r)
     for label, ev in (("thesis p* (7.64)", exp.thesis_eval), ("sinusoid (7.70)",
                                                                 exp.sinusoid_eval)):
         rows.append(EvaluateOnExactModel(robot, problem, label, ev.tf_minus_t0, ev.p,
-                                         invert=invert, check=ConstraintCheck,
+                                         invert=invert, check=SampledConstraintCheck,
                                          options=opts, progress=progress)[0])
     exp.exact_table = rows

@@ -44,7 +44,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from drake_stableinv.chapters._ch7_exact import ExactPlanningReport, InvertExactPlan
+from drake_stableinv.chapters._ch7_exact import (
+    ExactPlanningReport,
+    InvertExactPlan,
+    SampledConstraintCheck,
+)
 from drake_stableinv.chapters._ch7_figures import (
     DrawFeedforward,
     DrawPlannedMotion,
@@ -674,7 +678,8 @@ def Report(experiment: SpaceRobotExperiment) -> dict:
             "options": dict(exp.inverse_options),
             "max_abs_q": np.abs(res.x_samples[2:6]).max(axis=1).tolist(),
             "preview_zeros": res.info.get("preview_zeros"),
-            "planning_constraints": ConstraintCheck(exp.problem, res),
+            "planning_constraints": (ConstraintCheck(exp.problem, res) if exp.exact_plan is None
+                                     else SampledConstraintCheck(exp.problem, res)),
         })
         if exp.verification is not None:
             inv["verification"] = dict(exp.verification)

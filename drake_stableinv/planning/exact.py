@@ -222,7 +222,7 @@ def PlanExactTrajectory(params: SpaceRobotParams | None = None,
                         problem: PlanningProblem | None = None, *, solver: str = "snopt",
                         initial_duration: float = 20.0, initial_p=None, margin: float = 0.1,
                         duration_bounds: tuple = EXACT_DURATION_BOUNDS, time_step: float = 0.1,
-                        bound_fraction: float = 0.995, solver_options: dict | None = None,
+                        bound_fraction: float = 0.99, solver_options: dict | None = None,
                         max_rounds: int = 4, progress=None) -> ExactPlanningResult:
     """Solve Definition 10 on the exact model with ``MathematicalProgram`` (module docstring).
 

@@ -182,7 +182,7 @@ def exact_plans():
 def test_exact_plan_is_feasible_on_the_engine_inverse_and_solvers_agree(exact_plans):
     """SNOPT's optimum satisfies every row; IPOPT reaches the same J within 1e-3; the engine's
     own inverse of the planned move (warm from the planning's start) satisfies (7.33)-(7.34)."""
-    from drake_stableinv.chapters._ch7_report import ConstraintCheck
+    from drake_stableinv.chapters._ch7_exact import SampledConstraintCheck
     from drake_stableinv.chapters.ch7 import INVERSE_OPTIONS, NonlinearInverse
 
     sn, ip = exact_plans["snopt"], exact_plans["ipopt"]
@@ -196,7 +196,7 @@ def test_exact_plan_is_feasible_on_the_engine_inverse_and_solvers_agree(exact_pl
     opts = dict(INVERSE_OPTIONS)
     opts.pop("continuation")
     res = NonlinearInverse(ROBOT, sn.reference, initial_guess=sn.start_inverse, **opts)
-    assert ConstraintCheck(PROBLEM, res)["satisfied"]
+    assert SampledConstraintCheck(PROBLEM, res)["satisfied"]
 
 
 @pytest.mark.slow
