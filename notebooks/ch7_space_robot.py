@@ -149,8 +149,11 @@ else:
 # system; a point without an inverse is answered with the margin violated, so the solver steps
 # back. The run then evaluates the Table 7.1 moves on the exact model with the engine's inverse and
 # tracks the planned move on the free-floating plant. What the exact model changes: the moves the
-# linear model calls optimal (9.93 s, and the thesis's 10.6 s) have no inverse on it; its optimum
-# is a slower move (about 15 s) whose torques and deflections stay inside the bounds on the robot.
+# linear model calls optimal (9.93 s, and the thesis's 10.6 s, p* and the sinusoid) have no
+# inverse on it, and the linear plan's shape needs 16.97 s and 50-60 N m there. The exact optimum
+# is a 12.8 s move (J = 7.08 against the linear model's 5.63) with |u1| at its bound and the
+# decoupling margin active: the shortest moves the robot can follow are limited by how close the
+# arm comes to losing its relative degree, which the linearized model cannot see.
 # The short mode skips this section (it takes minutes).
 
 # %%
