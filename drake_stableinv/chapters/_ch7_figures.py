@@ -53,8 +53,9 @@ def DrawFeedforward(ax, exp):
     lin = np.einsum("iKk,k->iK", S, exp.plan.p.reshape(-1))
     ax.plot(t, lin[0], "--", label="u_d,1 (linear, planning)")
     ax.plot(t, lin[1], "--", label="u_d,2 (linear, planning)")
+    which = "planned" if getattr(exp, "exact_plan", None) is None else "linear-model plan's"
     ax.set_title("Fig. 7.4: u_d; nonlinear (exact model) of the inverted move,\n"
-                 f"linear (planning model) of the planned {T:.3f} s move", fontsize=10)
+                 f"linear (planning model) of the {which} {T:.3f} s move", fontsize=10)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("joint torque u_d [N m]")
     ax.legend(fontsize=8)
