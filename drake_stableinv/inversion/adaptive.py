@@ -48,6 +48,8 @@ __all__ = []
 
 #: Default uniform step: ``_STEP_FACTOR / max(2 pi / (tf - t0), |eigenvalues of the zero dynamics|)``.
 _STEP_FACTOR = 0.1
+#: A component's excursion is floored at this fraction of the largest (:func:`_TailScales`).
+_COMPONENT_FLOOR = 1e-6
 #: Remeshing passes of an error-controlled grid (after the first solve).
 _MAX_PASSES = 6
 #: The density of the first grid on a lengthened span aims at this fraction of the tolerance
@@ -96,6 +98,24 @@ def _ScalesOf(problem, sol):
     start = problem.start
     return _Scales(sol.it, sol.grid, start.z, problem.end.z, start.ev.x[:, 0], sol.x_b,
                    start.ev.u[:, 0], sol.u_b)
+
+
+def _TailScales(problem, sol):
+    """``(s_z, s_u, s_x)`` for the closed-form tails: as :func:`_ScalesOf`, but ``s_u``, ``s_x``
+    one per component, each its own excursion (floored at ``_COMPONENT_FLOOR`` of the largest,
+    as the a-posteriori check floors its state ranges): the tails' junctions and pieces then
+    follow every state to the tolerance of its own size, as the check measures them, not only
+    the largest one (a stiff bearing's deflection next to a motor's speed)."""
+    s_z = _ScalesOf(problem, sol)[0]
+    start = problem.start
+
+    def excursion(v, a, b):
+        dev = np.maximum(np.abs(v - a[:, None]).max(axis=1), np.abs(v - b[:, None]).max(axis=1))
+        dev = np.maximum(dev, np.abs(b - a))
+        return np.maximum(dev, max(_COMPONENT_FLOOR * float(dev.max()), 1e-300))
+
+    return (s_z, excursion(sol.it.nodes.u, start.ev.u[:, 0], sol.u_b),
+            excursion(sol.it.nodes.x, start.ev.x[:, 0], sol.x_b))
 
 
 def _SolveOn(problem, solve_win, ret_win, guess=None, keep=None, tails=None):
@@ -262,7 +282,7 @@ def _SolveWithTails(problem, t_a, t_b):
     spans, before = [list(span)], (0, [], [])  # what the solves on shorter spans did
     for _ in range(_MAX_EXTENSIONS):
         pre, post = _Tails(problem, sol)
-        scales = _ScalesOf(problem, sol)
+        scales = _TailScales(problem, sol)
         d_pre = _JunctionDistance(pre, span[0] - t_a, problem.start, scales, tol)
         d_post = _JunctionDistance(post, t_b - span[1], problem.end, scales, tol)
         slack = 0.05 * (span[1] - span[0])

@@ -9,7 +9,7 @@ against the derivative of ``x_d`` and its output against ``y_d``.
 
 import numpy as np
 
-from drake_stableinv.inversion.adaptive import _ScalesOf
+from drake_stableinv.inversion.adaptive import _TailScales
 from drake_stableinv.inversion.collocation import _SampleRates
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
@@ -82,7 +82,7 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
     and their dynamics residual through the Drake system (relative to ``xdot_scale``)."""
     pre, post = tails
     t_a, t_b = window
-    _, s_u, s_x = _ScalesOf(problem, sol)
+    _, s_u, s_x = _TailScales(problem, sol)
     tol = problem.options.tolerance
     before = _TailPieces(pre, t_a, s_x, s_u, tol, problem.gamma)
     after = _TailPieces(post, t_b, s_x, s_u, tol, problem.gamma)

@@ -138,8 +138,7 @@ class _Tail:
             amp = np.full(lam.size, np.linalg.norm(self.w))
         else:
             modes = self.Q @ (V * c[None, :])
-            amp = np.maximum(np.abs(self.Xz @ modes).max(axis=0) / sx,
-                             np.abs(self.Uz @ modes).max(axis=0) / su)
+            amp = np.maximum(_RowMax(self.Xz @ modes, sx), _RowMax(self.Uz @ modes, su))
         mag = np.maximum(np.abs(lam), 1e-300)
         damp = np.maximum(np.abs(lam.real), 1e-6 * mag)
         a = amp[:, None] * np.exp(np.outer(lam.real * self.sign, s))  # (k, K)
@@ -161,6 +160,18 @@ class _Tail:
         G = np.abs((K @ self.Q) @ (V * c[None, :]))  # (rows, k)
         decay = np.exp(np.outer(np.real(lam) * self.sign, s))  # (k, K)
         return G @ ((np.abs(lam) ** order)[:, None] * decay)
+
+
+def _RowMax(v, scale) -> np.ndarray:
+    """``max_i |v_i| / scale_i`` per column of ``v (rows, K)``: ``scale`` a number or one per row
+    (:func:`~drake_stableinv.inversion.adaptive._TailScales`: each state against its own
+    excursion, so that a small component, e.g. a stiff bearing's deflection next to a motor's
+    speed, is followed to the tolerance of its own size)."""
+    v = np.abs(np.asarray(v))
+    if v.ndim == 1:
+        v = v[:, None]
+    return (v / np.reshape(np.asarray(scale, dtype=float), (-1, 1))).max(axis=0) if v.size else \
+        np.zeros(v.shape[1])
 
 
 def _SchurPart(A, side):
@@ -244,8 +255,8 @@ def _CriterionAt(side, s, dz, tail, eq, scales):
     offsets ``q`` (:func:`_Offsets`)."""
     s_z, s_u, s_x = scales
     q = _Offsets(side, np.asarray(s, dtype=float), _Remainder(dz, tail, eq), eq)
-    out = np.maximum(np.abs(q).max(axis=0) / s_z, np.abs(tail.Uz @ q).max(axis=0) / s_u)
-    out = np.maximum(out, np.abs(tail.Xz @ q).max(axis=0) / s_x)
+    out = np.maximum(np.abs(q).max(axis=0) / s_z, _RowMax(tail.Uz @ q, s_u))
+    out = np.maximum(out, _RowMax(tail.Xz @ q, s_x))
     return np.where(np.isfinite(out), out, np.inf)
 
 
@@ -324,8 +335,8 @@ def _PieceLengths(tail, length, sx, su, tol):
     s = 0.0
     out = [0.0]
     while s < length * (1 - 1e-12):
-        B = max(float(tail.Envelope(s, tail.Xz, 4).max()) / sx,
-                float(tail.Envelope(s, tail.Uz, 4).max()) / su, 1e-300)
+        B = max(float(_RowMax(tail.Envelope(s, tail.Xz, 4), sx).max()),
+                float(_RowMax(tail.Envelope(s, tail.Uz, 4), su).max()), 1e-300)
         H = (384.0 * target / B) ** 0.25
         s = min(length, s + max(H, 1e-9 * max(1.0, length)))
         out.append(s)
