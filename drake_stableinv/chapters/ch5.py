@@ -56,6 +56,7 @@ from drake_stableinv.chapters._common import (
     SimulatedSpan,
 )
 from drake_stableinv.control.approaches import PdGains, TrackingDiagram
+from drake_stableinv.exceptions import SimulationError
 from drake_stableinv.inversion import AnalyzeZeroDynamics, ComputeStableInverse
 from drake_stableinv.robots.flexible_joint import (
     FlexibleJointParams,
@@ -434,7 +435,7 @@ class FlexibleJointExperiment:
     comparator_log : SimulationLog or None
     comparator_eigenvalues : complex ndarray or None
     comparator_note : str or None
-        Why the comparator was not run, if it was not.
+        Why the comparator was not run or failed (its simulation's error), if so.
     causal : CausalInverseResult or None
     integrator : str
     accuracy : float
@@ -586,11 +587,17 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
             comp_note = f"not run: {err_c}"
         else:
             comp_ev = ClosedLoopEigenvalues(comp.diagram, x_rest, t_rest)
-            comp_log = SimulateDiagram(comp.diagram, comp.loggers, start_time=start_time,
-                                       end_time=end_time, initial_state=x_rest,
-                                       integrator="runge_kutta3", accuracy=accuracy)
-            c_err = MaxTrackingError(comp_log.times, comp_log.data["y"], reference, start_time)
-            progress(f"comparator (I/O linearization): max |y - y_d| = {c_err[0]:.4g} rad")
+            try:
+                comp_log = SimulateDiagram(comp.diagram, comp.loggers, start_time=start_time,
+                                           end_time=end_time, initial_state=x_rest,
+                                           integrator="runge_kutta3", accuracy=accuracy)
+            except SimulationError as err_s:  # the baseline fails, the inverse stands
+                comp_ev, comp_note = None, f"failed: {err_s}"
+                progress(f"comparator (I/O linearization) {comp_note}")
+            else:
+                c_err = MaxTrackingError(comp_log.times, comp_log.data["y"], reference,
+                                         start_time)
+                progress(f"comparator (I/O linearization): max |y - y_d| = {c_err[0]:.4g} rad")
 
     causal_res = None
     if options.causal:

@@ -126,8 +126,6 @@ def test_space_robot_terms_zero_is_refused(capsys):
 
 @pytest.mark.parametrize(("argv", "needle"), [
     (["--reference", '{"t0": 1, "tf": 1e6}'], "samples"),
-    (["--reference", '{"profile": "cycloidal", "t0": 1, "tf": 1.001, "y0": [0], "yf": [0.1]}'],
-     "samples"),
     (["--set", "k1=1e12"], "samples"),
     (["--start-time=-1000"], "before the move the plant only rests, so start at -57 s or later"),
 ])
@@ -137,6 +135,27 @@ def test_runs_that_would_not_end_are_refused_quickly(capsys, argv, needle):
     assert time.perf_counter() - tic < 60  # was: 132 s, minutes, 12 GB, minutes
     if needle == "samples":
         assert "fit" in line and "time_step" in line
+
+
+def test_a_1ms_move_gives_an_accurate_inverse_and_notes_the_failed_comparator(tmp_path, capsys):
+    """The issue's 1 ms move ran 132 s and died in a Drake RuntimeError of the comparator's
+    simulation.  The uniform grid it needed was refused by the sample budget; the error-controlled
+    grid with exact tails computes it in bounded memory (about 8000 samples) and the inverse is
+    accurate: the Drake closed loop started on ``x_d(t_a)`` tracks to nanoradians, an independent
+    check of it.  The comparator (I/O linearization, a baseline) cannot follow such a move: its
+    integrator gives up at the move, which the report says instead of losing the run."""
+    out = tmp_path / "r.json"
+    tic = time.perf_counter()
+    code = cli.main(["run", "flexible-joint", "--quiet", "--json", str(out), "--reference",
+                     '{"profile": "cycloidal", "t0": 1, "tf": 1.001, "y0": [0], "yf": [0.1]}'])
+    assert time.perf_counter() - tic < 120  # was: 132 s and a traceback
+    assert code == 0, capsys.readouterr().err
+    report = json.loads(out.read_text())
+    inverse, tracking = report["inverse"], report["tracking"]
+    assert 0 < inverse["error_estimate"] <= 1e-5
+    assert tracking["max_error_from_desired_state"][0] < 1e-6  # rad, on a 0.1 rad move
+    assert report["baseline"]["max_error"] is None
+    assert report["baseline"]["note"].startswith("failed: the simulation of")
 
 
 def test_two_link_tiny_time_step_is_refused(capsys):
