@@ -64,7 +64,9 @@ def test_nonlinear_tails_agree_with_collocated_tails(flexible_joint):
     j0, j1 = exact.info["tails"]["junctions"]
     t_a, t_b = exact.window
     assert t_a < j0 < ref.t0 and ref.tf < j1 < t_b  # nonlinear: the junctions are outside
-    assert exact.info["mesh"]["nodes"] < 0.6 * collocated.info["mesh"]["nodes"]
+    # fewer collocated nodes (0.87x at tol 1e-7; it was 0.6x while the junctions held the
+    # bearing's small states only to ~1e-4 of their own size, see test_fast_moves.py)
+    assert exact.info["mesh"]["nodes"] < collocated.info["mesh"]["nodes"]
     assert RelativeError(exact, collocated, num=100001) < 2e-7  # both within 1e-7
     assert exact.info["tails"]["residual"] < 1e-6
     # the decay at the window ends is that of the closed form, below the tolerance
