@@ -29,7 +29,15 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from drake_stableinv.inversion.codegen import _Emit
 
-__all__ = ["CasadiAvailable", "CasadiResult", "SolveMinEnergyCasadi", "ToCasadi", "CheckDynamics"]
+__all__ = ["CasadiAvailable", "CasadiResult", "SolveMinEnergyCasadi", "ToCasadi", "CheckDynamics",
+           "RunCasadi", "CasadiRatios", "CASADI_MISSING"]
+
+#: Why the CasADi cases are missing when the optional package is not installed.
+CASADI_MISSING = ("casadi is not installed (the optional benchmark dependency: "
+                  "pip install 'drake-stableinv[bench]' or pip install casadi)")
+#: Solves shorter than this [s] are timed best of SHORT_REPEATS (as the other baselines).
+SHORT_S = 2.0
+SHORT_REPEATS = 3
 
 
 def CasadiAvailable() -> bool:
@@ -135,7 +143,7 @@ class CasadiResult:
         ``Solve_Succeeded``.
     status : str
     time_s, cpu_s : float
-        Wall and process CPU time of the timed (second) solve [s].
+        Wall and process CPU time of the timed solve after the first (best of ``repeats``) [s].
     first_solve_s : float
         The first solve [s] (IPOPT's own set-up on first use).
     setup_s : float
@@ -170,7 +178,8 @@ class CasadiResult:
 
 def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_map,
                          output_matrix=None, free_time=1.0, tolerance=1e-6,
-                         max_iterations=3000, time_limit=60.0) -> CasadiResult:
+                         max_iterations=3000, time_limit=60.0, repeats=1,
+                         repeat_below_s=math.inf) -> CasadiResult:
     """Minimum-energy exact tracking of ``reference`` with CasADi + IPOPT (module docstring).
 
     Parameters
@@ -196,6 +205,11 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
     max_iterations : int
     time_limit : float
         IPOPT's ``max_wall_time`` [s].
+    repeats : int
+        Timed solves after the first (each from the same initial guess), while the best is
+        under ``repeat_below_s`` [s] (at least one); ``time_s`` and ``cpu_s`` are the best of
+        them, the solution is the last one's.
+    repeat_below_s : float
 
     Returns
     -------
@@ -243,9 +257,14 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
     tic = time.perf_counter()
     solver(x0=x0, lbg=zeros, ubg=zeros)
     first_solve = time.perf_counter() - tic
-    tic, cpu = time.perf_counter(), time.process_time()
-    sol = solver(x0=x0, lbg=zeros, ubg=zeros)
-    elapsed, cpu = time.perf_counter() - tic, time.process_time() - cpu
+    elapsed = cpu = math.inf
+    calls = 0
+    while calls < 1 or (calls < repeats and elapsed < repeat_below_s):
+        calls += 1
+        tic, cpu0 = time.perf_counter(), time.process_time()
+        sol = solver(x0=x0, lbg=zeros, ubg=zeros)
+        elapsed = min(elapsed, time.perf_counter() - tic)
+        cpu = min(cpu, time.process_time() - cpu0)
     stats = solver.stats()
     z = np.asarray(sol["x"]).ravel()
     x = z[: n * N].reshape(N, n).T
@@ -264,6 +283,110 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
               "free_time": float(free_time) if first else 0.0,
               "cost": float(sol["f"]), "n": n, "transcription": "hermite-simpson",
               "expressions": "SX", "hessian": "exact"})
+
+
+def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, tolerance=1e-6,
+              progress=print):
+    """CasADi + IPOPT at each of ``knots`` on ``robot`` (a :class:`benchmarks.run.Robot`), one
+    row per solve appended to ``cases`` (``kind`` ``"casadi"``, method ``"casadi+ipopt"``).
+
+    Parameters
+    ----------
+    robot : benchmarks.run.Robot
+    knots : sequence of int
+    window : (t_a, t_b)
+        [s], the window of our inverse.
+    cases, skipped : list
+        The report's rows and its skipped sizes (``{"robot", "method", "N", "reason"}``): all
+        sizes when casadi is not installed (:data:`CASADI_MISSING`), the rest once a solve took
+        longer than ``budget_s``.
+    replay : callable(u_traj, x0) -> (max_error, runtime_s, u_l2)
+        The accuracy measurement shared with the other methods (``benchmarks.run.Replay`` on
+        the window, and the input's L2 norm).
+    budget_s : float
+        IPOPT's wall-time limit [s].
+    tolerance : float
+        IPOPT's ``tol`` and ``constr_viol_tol``.
+    progress : callable(str)
+    """
+    name = "casadi+ipopt"
+    if not knots:
+        return
+    if not CasadiAvailable():
+        skipped.append({"robot": robot.name, "method": name, "N": list(knots),
+                        "reason": CASADI_MISSING})
+        progress(f"[{robot.name}] {name}: skipped ({CASADI_MISSING})")
+        return
+    check = CheckDynamics(robot.plant, robot.context, num_points=5)
+    for i, N in enumerate(knots):
+        # short solves best of SHORT_REPEATS, like the other baselines
+        sol = SolveMinEnergyCasadi(robot.plant, robot.context, robot.reference, window, N,
+                                   rest_map=robot.rest_map, tolerance=tolerance,
+                                   time_limit=budget_s, repeats=SHORT_REPEATS,
+                                   repeat_below_s=SHORT_S)
+        err, replay_s, u_l2 = replay(sol.u_d, sol.x[:, 0])
+        cases.append({
+            "robot": robot.name, "kind": "casadi", "method": name, "N": int(N),
+            "time_s": sol.time_s, "cpu_s": sol.cpu_s, "first_solve_s": sol.first_solve_s,
+            "setup_s": sol.setup_s, "iterations": sol.iterations, "evaluations": None,
+            "replay_max_error": err, "u_l2": u_l2, "success": sol.success,
+            "converged": sol.converged, "status": sol.status,
+            "within_budget": sol.time_s <= budget_s, "num_vars": sol.info["num_vars"],
+            "time_step": sol.info["time_step"], "cost": sol.info["cost"],
+            "output_residual": sol.max_output_residual, "dynamics_check": check,
+            "replay_s": replay_s})
+        progress(f"[{robot.name}] {name:13s} N = {N:5d}  solve {sol.time_s:7.3f} s (set-up "
+                 f"{sol.setup_s:.2f} s)  {sol.status}  iterations {sol.iterations}  replay "
+                 f"{err:.2e}")
+        if sol.time_s > budget_s and i + 1 < len(knots):
+            skipped.append({"robot": robot.name, "method": name, "N": list(knots[i + 1:]),
+                            "reason": f"the previous solve took {sol.time_s:.1f} s > budget "
+                            f"{budget_s:.0f} s"})
+            break
+
+
+def CasadiRatios(robot_name, cases, budget_s=60.0):
+    """CasADi's solve time over our inverse's at equal or better replay accuracy.
+
+    For the coarsest (largest replay error) and the finest (smallest) CasADi solve that
+    succeeded within ``budget_s``: our cheapest ``auto`` inverse whose replay error is no larger
+    (among the replayed sizes), and the ratio of the times.  ``None`` when none of ours is as
+    accurate (then the ``..._reference`` entry says so).
+
+    Returns
+    -------
+    dict
+        ``casadi_over_inverse_coarsest``, ``casadi_over_inverse_finest`` (float or None), and
+        ``casadi_reference_coarsest`` / ``_finest``: the pairs (``casadi``, ``inverse``: ``N``,
+        ``time_s``, ``replay_max_error``; ``casadi`` also ``setup_s``, ``iterations``).
+    """
+    def replayed(c):
+        e = c.get("replay_max_error")
+        return e is not None and math.isfinite(e)
+
+    ours = [c for c in cases if c["robot"] == robot_name and c["kind"] == "inverse"
+            and c["method"] == "auto" and c.get("success") and replayed(c)]
+    theirs = [c for c in cases if c["robot"] == robot_name and c["kind"] == "casadi"
+              and c.get("success") and c["time_s"] <= budget_s and replayed(c)]
+    out = {}
+    for which, pick in (("coarsest", max), ("finest", min)):
+        out[f"casadi_over_inverse_{which}"] = None
+        out[f"casadi_reference_{which}"] = None
+        if not theirs:
+            continue
+        c = pick(theirs, key=lambda r: r["replay_max_error"])
+        ref = {"casadi": {k: c[k] for k in ("N", "time_s", "setup_s", "iterations",
+                                            "replay_max_error")}}
+        ok = [r for r in ours if r["replay_max_error"] <= c["replay_max_error"]]
+        if ok:
+            r = min(ok, key=lambda r: r["time_s"])
+            ref["inverse"] = {k: r[k] for k in ("N", "time_s", "iterations", "replay_max_error")}
+            out[f"casadi_over_inverse_{which}"] = c["time_s"] / r["time_s"]
+        else:
+            ref["inverse"] = None
+            ref["note"] = "no inverse of ours as accurate among the replayed sizes"
+        out[f"casadi_reference_{which}"] = ref
+    return out
 
 
 if __name__ == "__main__":  # pragma: no cover - a quick look: the flexible joint at a few sizes

@@ -87,6 +87,7 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa: E402
 
 import drake_stableinv as dsi  # noqa: E402
+from benchmarks.casadi_collocation import CasadiRatios, RunCasadi  # noqa: E402
 from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
 from drake_stableinv.chapters.ch5 import (  # noqa: E402
     FlexibleJointGains,
@@ -117,7 +118,7 @@ METHODS = {
     "min_energy": {"reference_dynamics": "auto"},
     "linear": {},
 }
-SECTIONS = ("inverse", "collocation", "planning")
+SECTIONS = ("inverse", "collocation", "casadi", "planning")
 
 REPLAY_ACCURACY = 1e-11
 REPLAY_PERIOD = 5e-3
@@ -336,6 +337,8 @@ class Settings:
     budget_s : float
         A collocation solve "finishes within" this [s] (IPOPT's wall-time limit; larger knot
         counts are skipped once a solve is predicted to exceed it).
+    casadi_knots : dict
+        ``robot -> knot counts`` of the CasADi + IPOPT peer (:mod:`benchmarks.casadi_collocation`).
     """
 
     label: str
@@ -351,6 +354,7 @@ class Settings:
     simulation_span: str
     planning_repeats: int
     budget_s: float = COLLOCATION_BUDGET_S
+    casadi_knots: dict = dataclasses.field(default_factory=dict)
 
 
 FULL = Settings(
@@ -361,19 +365,21 @@ FULL = Settings(
      "two-link": {("collocation", "snopt"): (60, 120, 240, 480, 960),
                   ("collocation", "ipopt"): (60, 120, 240, 480, 960, 1920),
                   ("transcription", "ipopt"): (240, 480)}},
-    True, 1e-10, REPLAY_PERIOD, False, "window", 2)
+    True, 1e-10, REPLAY_PERIOD, False, "window", 2,
+    casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240)})
 QUICK = Settings(
     "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
                         ("collocation", "ipopt"): (100, 200, 400, 800)},
      "two-link": {("collocation", "snopt"): (60, 120, 240),
                   ("collocation", "ipopt"): (60, 120, 240, 480)}},
-    True, 1e-10, REPLAY_PERIOD, False, "window", 1)
+    True, 1e-10, REPLAY_PERIOD, False, "window", 1,
+    casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120)})
 TINY = Settings(
     "tiny", (1 / 8, 1 / 4), (1 / 8, 1 / 4), 1, 1,
     {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
      "two-link": {("collocation", "ipopt"): (120,)}},
-    False, 1e-8, 0.05, False, "slice", 1)
+    False, 1e-8, 0.05, False, "slice", 1, casadi_knots={"flexible-joint": (100,)})
 
 
 def _Progress(msg):
@@ -567,6 +573,18 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                      f"  u_L2 {row['u_l2']:.4f}")
 
 
+def _RunCasadi(robot: Robot, settings: Settings, window, cases: list, skipped: list, progress):
+    """The CasADi + IPOPT peer (:func:`benchmarks.casadi_collocation.RunCasadi`) at the
+    settings' knots, replayed as every other input."""
+    def measure(u_traj, x0):
+        err, replay_s = Replay(robot, u_traj, x0, window, settings.replay_accuracy,
+                               settings.replay_period)
+        return err, replay_s, _L2(u_traj, window)
+
+    RunCasadi(robot, settings.casadi_knots.get(robot.name, ()), window, cases, skipped, measure,
+              budget_s=settings.budget_s, tolerance=COLLOCATION_TOLERANCE, progress=progress)
+
+
 def RunPlanning(repeats: int, progress=_Progress) -> dict:
     """SNOPT vs IPOPT on the Ch. 7 planning problem (thesis Definition 10)."""
     try:
@@ -678,17 +696,21 @@ def Ratios(robot_name, timing, cases, budget_s=COLLOCATION_BUDGET_S):
     return out
 
 
-def Goals(ratios, exponents):
+def Goals(ratios, exponents, casadi=False):
     """The issue's three goals (``met`` and the values they are judged on).
 
     ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot (None: not
     measurable, so not met).  ``no_slower_than_one_simulation``: ``inverse_over_simulation <= 1``.
-    ``scaling_exponent_at_most_1_2``: every method of ours.
+    ``scaling_exponent_at_most_1_2``: every method of ours.  ``casadi_5x``: CasADi's solve over
+    ours at equal or better accuracy >= 5 at its coarsest and its finest accuracy, every robot
+    with CasADi cases (not met when none has; absent when the CasADi part did not run).
     """
     coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()}
     sim = {name: r["inverse_over_simulation"] for name, r in ratios.items()}
     ours = {m: exponents.get(m) for m in METHODS if exponents.get(m) is not None}
-    return {
+    cas = {name: [r.get("casadi_over_inverse_coarsest"), r.get("casadi_over_inverse_finest")]
+           for name, r in ratios.items() if r.get("casadi_reference_coarsest") is not None}
+    goals = {
         "collocation_10x": {"met": bool(coll) and all(v is not None and v >= 10
                                                       for v in coll.values()),
                             "values": coll},
@@ -697,6 +719,11 @@ def Goals(ratios, exponents):
         "scaling_exponent_at_most_1_2": {"met": bool(ours) and all(e <= 1.2 for e in ours.values()),
                                          "values": ours},
     }
+    if casadi:
+        goals["casadi_5x"] = {"met": bool(cas) and all(v is not None and v >= 5
+                                                       for pair in cas.values() for v in pair),
+                              "values": cas}
+    return goals
 
 
 def _F(v, fmt="{:.3g}"):
@@ -705,6 +732,29 @@ def _F(v, fmt="{:.3g}"):
     if isinstance(v, float) and not math.isfinite(v):
         return "-"
     return fmt.format(v)
+
+
+def _CasadiMarkdown(ratios) -> list:
+    """The CasADi table: its coarsest and finest solve against our cheapest run as accurate."""
+    rows = []
+    for name, r in ratios.items():
+        for which in ("coarsest", "finest"):
+            ref = r.get(f"casadi_reference_{which}")
+            if not ref:
+                continue
+            c, i = ref["casadi"], ref["inverse"]
+            ours = "none as accurate" if i is None else (
+                f"{i['N']} | {i['time_s']:.4f} | {i['iterations']} | {i['replay_max_error']:.1e}")
+            if i is None:
+                ours += " | - | - | -"
+            rows.append(f"| {name} | {which} | {c['N']} | {c['time_s']:.4f} | {c['setup_s']:.2f} | "
+                        f"{c['iterations']} | {c['replay_max_error']:.1e} | {ours} | "
+                        f"{_F(r.get(f'casadi_over_inverse_{which}'), '{:.2f}')} |")
+    if not rows:
+        return []
+    return ["", "| robot | CasADi accuracy | CasADi N | solve [s] | set-up [s] | iterations | "
+            "replay error | ours (auto) samples | time [s] | iterations | replay error | "
+            "CasADi / ours |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + rows
 
 
 def Markdown(report) -> str:
@@ -756,6 +806,7 @@ def Markdown(report) -> str:
             f"{r['inverse_over_simulation']:.3f} | {r['inverse_first_call_over_simulation']:.3f} | "
             f"{ref_s} | {_F(r.get('collocation_over_inverse'), '{:.1f}')} | {best_s} | "
             f"{_F(r.get('most_accurate_collocation_over_inverse'), '{:.1f}')} |")
+    lines += _CasadiMarkdown(report["ratios"])
     methods = list(report["scaling_exponent"])
     lines += ["", "| scaling exponent (time ~ N^p) | " + " | ".join(methods) + " |",
               "|---|" + "---:|" * len(methods)]
@@ -797,13 +848,17 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
     for name in robots:
         robot = MakeRobot(name)
         timing = RunInverse(robot, settings, cases, progress) if "inverse" in sections else None
+        window = timing["window"] if timing else None
+        if window is None and {"collocation", "casadi"} & set(sections):
+            window = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
+                                              output_port_index="y").window
         if "collocation" in sections:
-            window = timing["window"] if timing else dsi.ComputeStableInverse(
-                robot.plant, robot.reference, context=robot.context,
-                output_port_index="y").window
             RunCollocation(robot, settings, window, cases, skipped, progress)
+        if "casadi" in sections:
+            _RunCasadi(robot, settings, window, cases, skipped, progress)
         if timing is not None:
             ratios[name] = Ratios(name, timing, cases, settings.budget_s)
+            ratios[name].update(CasadiRatios(name, cases, settings.budget_s))
             for key in ("window", "simulation_integrator", "simulation_span", "default_N"):
                 ratios[name][key] = timing[key]
         ex, ex_cpu = {}, {}
@@ -843,7 +898,7 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         "planning": RunPlanning(settings.planning_repeats, progress) if "planning" in sections
         else None,
     }
-    report["goals"] = Goals(ratios, exponents)
+    report["goals"] = Goals(ratios, exponents, casadi="casadi" in sections)
     return report
 
 

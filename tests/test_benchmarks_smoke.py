@@ -76,7 +76,7 @@ def test_report_schema(report):
     for method in OURS:
         assert method in report["scaling_exponent"]
     assert set(report["goals"]) == {"collocation_10x", "no_slower_than_one_simulation",
-                                    "scaling_exponent_at_most_1_2"}
+                                    "scaling_exponent_at_most_1_2", "casadi_5x"}
     for c in report["cases"]:
         for key in ("robot", "method", "N", "time_s", "replay_max_error", "u_l2"):
             assert key in c, (key, c)
@@ -151,3 +151,28 @@ def test_planning_reaches_the_same_optimum_and_markdown(report):
     md = report["_markdown"]
     assert md == report["_stdout"]
     assert "| robot | method | N | time [s]" in md and "scaling exponent" in md
+
+
+def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report):
+    """The CasADi + IPOPT peer (issue 17) on the flexible joint: it solves the same problem (its
+    replay tracks, its energy is the inverse's within 10 %), and its ratio pairs it with a run of
+    ours at least as accurate; without casadi the sizes are listed as skipped with the reason."""
+    rows = _Rows(report, "flexible-joint", kind="casadi")
+    if not rows:
+        reasons = [s["reason"] for s in report["collocation_skipped"]
+                   if s["method"] == "casadi+ipopt"]
+        assert reasons and "casadi is not installed" in reasons[0], report["collocation_skipped"]
+        pytest.skip(reasons[0])
+    ours = [c for c in _Rows(report, "flexible-joint", "auto") if c["replay_max_error"]]
+    for c in rows:
+        assert c["success"] and c["output_residual"] < 1e-6, c
+        assert c["dynamics_check"] < 1e-12, c  # CasADi's dynamics are the plant's
+        assert c["replay_max_error"] < COLLOCATION_TRACKING_BOUND, c
+        assert abs(c["u_l2"] / ours[-1]["u_l2"] - 1.0) < 0.1, (c, ours[-1])
+    r = report["ratios"]["flexible-joint"]
+    for which in ("coarsest", "finest"):
+        ref = r[f"casadi_reference_{which}"]
+        assert ref["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], ref
+        assert r[f"casadi_over_inverse_{which}"] == pytest.approx(
+            ref["casadi"]["time_s"] / ref["inverse"]["time_s"])
+    assert "| robot | CasADi accuracy |" in report["_markdown"]
