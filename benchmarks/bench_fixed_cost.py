@@ -44,6 +44,7 @@ import drake_stableinv as dsi  # noqa: E402
 from benchmarks.run import ROBOTS, MakeRobot, TimeInverse  # noqa: E402
 from drake_stableinv.exceptions import AccuracyError, PreviewWindowError  # noqa: E402
 from drake_stableinv.inversion import (  # noqa: E402
+    analysis,
     api,
     assembly,
     collocation,
@@ -59,7 +60,7 @@ FACTORS = (1 / 16, 1 / 4, 1)
 
 #: (module, function) timed in :func:`Phases` (every module that imported the name is patched).
 PHASES = (
-    (api, "LinearizeAt"), (api, "ReportFromLinearization"), (api, "_ResolveMethod"),
+    (analysis, "LinearizeAt"), (analysis, "ReportFromLinearization"), (api, "_ResolveMethod"),
     (nonlinear, "_Setup"), (nonlinear, "_EndEquilibrium"), (continuation, "_Newton"),
     (assembly, "_Assemble"), (assembly, "_Hermite"), (assembly, "_IndependentChecks"),
     (verification, "VerifySystemInverse"), (nonlinear, "_ToleranceTable"),
@@ -148,7 +149,9 @@ def Phases(robot, window, time_step, tolerance, repeats):
     acc = collections.defaultdict(float)
     undo = []
     for module, name in PHASES:
-        def timer(orig, key=f"{module.__name__.rsplit('.', 1)[-1]}.{name}"):
+        label = f"{module.__name__.rsplit('.', 1)[-1]}.{name}"
+
+        def timer(orig, key=label):
             def wrapped(*a, **k):
                 tic = time.process_time()
                 try:

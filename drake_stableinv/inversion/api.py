@@ -13,9 +13,8 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 from drake_stableinv._limits import CheckArguments, CheckLinearization
+from drake_stableinv.inversion._reuse import _ReusedLinearization
 from drake_stableinv.inversion.analysis import (
-    LinearizeAt,
-    ReportFromLinearization,
     SelectPorts,
     _ContextWithInputs,
 )
@@ -242,9 +241,8 @@ def ComputeStableInverse(
             f"y_d has {ref.num_outputs} components but output port {y_port.get_name()!r} has "
             f"size {y_port.size()}"
         )
-    lin = LinearizeAt(system, context, u_port, y_port)
+    lin, report = _ReusedLinearization(system, context, u_port, y_port)
     CheckLinearization(lin)
-    report = ReportFromLinearization(lin)
     requested = method
     method = _ResolveMethod(system, method, context, u_port, y_port, lin)
     if method == "linear":

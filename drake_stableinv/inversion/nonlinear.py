@@ -65,6 +65,7 @@ from drake_stableinv.exceptions import (
     PreviewWindowError,
     RelativeDegreeError,
 )
+from drake_stableinv.inversion._reuse import _ReusedSetup
 from drake_stableinv.inversion.adaptive import (
     _SolveOn,
     _SolveWithTails,
@@ -210,14 +211,23 @@ def _Setup(system, ref, report, u_port, y_port, context, options):
         _CheckGuess(options.initial_guess, system.num_continuous_states())
     _CheckStart(report, ref)
     lin = report.linearization
-    rd = MakeReferenceDynamics(system, report, context, u_port, y_port,
-                               options.reference_dynamics_request, options.fast_path)
+    context_msg = f"method {options.method!r}"
+
+    def build():  # what depends on the system, the context and the ends of the move only
+        rd = MakeReferenceDynamics(system, report, context, u_port, y_port,
+                                   options.reference_dynamics_request, options.fast_path)
+        _CheckRestToRest(ref, rd.max_order)
+        _MakeFeedback(options.feedback, lin.x0, rd.state_size, rd.num_inputs)  # its errors first
+        start, monitor = _StartEquilibrium(rd, ref, report, options.decoupling_tolerance)
+        C_s = SplitBoundaryRows(start.ev.zdot_z[0], "unstable")
+        end = _EndEquilibrium(rd, ref, start, lin, monitor, context_msg)
+        return rd, start, monitor, C_s, end
+
+    rd, start, monitor, C_s, end = _ReusedSetup(
+        system, context, u_port, y_port, report, options.reference_dynamics_request,
+        options.fast_path, ref.y0, ref.yf, options.decoupling_tolerance, build)
     _CheckRestToRest(ref, rd.max_order)
     gamma, fb_info = _MakeFeedback(options.feedback, lin.x0, rd.state_size, rd.num_inputs)
-    context_msg = f"method {options.method!r}"
-    start, monitor = _StartEquilibrium(rd, ref, report, options.decoupling_tolerance)
-    C_s = SplitBoundaryRows(start.ev.zdot_z[0], "unstable")
-    end = _EndEquilibrium(rd, ref, start, lin, monitor, context_msg)
     return _Problem(options, ref, rd, lin, gamma, fb_info, monitor, C_s, start, end, context_msg)
 
 

@@ -301,6 +301,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
     AccuracyError
         The estimate exceeds the bound.
     """
+    from drake_stableinv.inversion._reuse import _ReusedLinearizer
     from drake_stableinv.inversion.evaluation import DrakeEvaluator, _SystemLinearizer
     from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
@@ -313,8 +314,9 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
     xdot = None
     if not evaluator.has_batch:
         try:
-            fast = _SystemLinearizer(system, context, u_port, y_port, result.x_samples[:, 0],
-                                     result.u_samples[:, 0], "auto")
+            x0, u0 = result.x_samples[:, 0], result.u_samples[:, 0]
+            fast = _ReusedLinearizer(system, context, u_port, y_port, x0, u0, lambda: (
+                _SystemLinearizer(system, context, u_port, y_port, x0, u0, "auto")))
         except (ValueError, RuntimeError, TypeError):
             fast = None
         if fast is not None and fast.fast_path != "none":

@@ -1,0 +1,149 @@
+"""Reuse across calls of what depends only on the system and the values in its context.
+
+A second inverse of the same system from the same start (another reference, window, step or
+tolerance) repeats work that depends on neither: the linearization and zero-dynamics report at
+the start, the reference dynamics, the start equilibrium, the end equilibrium of a move to the
+same output, the linearizer the a-posteriori verification builds.  :func:`_Reused` keeps such
+values per system object (weakly: they go with the system) under a key of *values*, never of
+object identities:
+
+- the context's :func:`_Fingerprint`: time, continuous and discrete state, the values of the fixed
+  input ports and of the numeric parameters (as bytes).  A context with abstract parameters or
+  abstract state (e.g. a ``MultibodyPlant``'s), or no context (the default one), has no
+  fingerprint: nothing is reused for it, since what those hold cannot be compared by value;
+- whatever else the value depends on (ports, options, the output ends of the move), as given by
+  the caller.
+
+A changed parameter, state or input is therefore a different key (computed afresh), never a
+stale value.  Values are handed out as deep copies unless the caller marks them immutable, so
+that a caller editing a result in place cannot change what the next call gets.  Exceptions are
+not cached (the next call raises again).  Each system keeps at most :data:`_MAX_ENTRIES` values
+(least recently used dropped first).
+"""
+
+import copy
+import weakref
+from collections import OrderedDict
+
+import numpy as np
+
+__all__ = []
+
+#: Values kept per system object.
+_MAX_ENTRIES = 16
+
+_STORE = weakref.WeakKeyDictionary()
+
+
+def _Fingerprint(system, context):
+    """Bytes of every value in ``context`` a cached result may depend on, or None when the
+    context holds values that cannot be compared (abstract parameters or state).
+
+    ``context`` None (the system's default context, whose values the caller does not see) has
+    none either."""
+    if context is None:
+        return None
+    if context.num_abstract_parameters() or context.num_abstract_states():
+        return None
+    parts = [np.float64(context.get_time()).tobytes(),
+             context.get_continuous_state_vector().CopyToVector().tobytes()]
+    for i in range(context.num_discrete_state_groups()):
+        parts.append(context.get_discrete_state(i).value().tobytes())
+    for i in range(context.num_numeric_parameter_groups()):
+        parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
+    for i in range(system.num_input_ports()):
+        port = system.get_input_port(i)
+        if not port.HasValue(context):
+            parts.append(b"-")
+            continue
+        try:
+            parts.append(np.asarray(port.Eval(context), dtype=float).tobytes())
+        except (TypeError, ValueError, RuntimeError):
+            return None  # an abstract-valued input: not comparable by value
+    return b"|".join(parts)
+
+
+def _Key(*parts):
+    """A hashable key of numbers, strings, bytes and arrays (arrays by shape and bytes)."""
+    out = []
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            a = np.ascontiguousarray(p, dtype=float)
+            out.append((a.shape, a.tobytes()))
+        elif isinstance(p, list | tuple):
+            out.append(_Key(*p))
+        else:
+            out.append(p)
+    return tuple(out)
+
+
+def _Reused(system, context, key, build, *, immutable=False):
+    """``build()``, or the value it returned before for ``system`` with the same context values
+    (:func:`_Fingerprint`) and ``key`` (a deep copy of it unless ``immutable``).
+
+    Nothing is kept when the context has no fingerprint or the system is not
+    weak-referenceable."""
+    fingerprint = _Fingerprint(system, context)
+    if fingerprint is None:
+        return build()
+    try:
+        store = _STORE.setdefault(system, OrderedDict())
+    except TypeError:  # not weak-referenceable
+        return build()
+    full = (fingerprint, key)
+    if full in store:
+        store.move_to_end(full)
+        value = store[full]
+    else:
+        value = build()
+        store[full] = value
+        while len(store) > _MAX_ENTRIES:
+            store.popitem(last=False)
+    return value if immutable else copy.deepcopy(value)
+
+
+# --------------------------------------------------------------------------------------------
+# what the inverses reuse
+# --------------------------------------------------------------------------------------------
+
+
+def _ReusedLinearization(system, context, u_port, y_port):
+    """``(lin, report)``: :func:`~drake_stableinv.inversion.analysis.LinearizeAt` and
+    :func:`~drake_stableinv.inversion.analysis.ReportFromLinearization` at ``context`` (checked by
+    ``CheckLinearization`` in between, as :func:`~drake_stableinv.ComputeStableInverse` does)."""
+    from drake_stableinv._limits import CheckLinearization
+    from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization
+
+    def build():
+        lin = LinearizeAt(system, context, u_port, y_port)
+        CheckLinearization(lin)
+        return lin, ReportFromLinearization(lin)
+
+    key = ("linearization", u_port.get_index(), y_port.get_index())
+    return _Reused(system, context, key, build)
+
+
+def _ReusedSetup(system, context, u_port, y_port, report, request, fast_path, y0, yf,
+                 decoupling_tol, build):
+    """``build()`` of the nonlinear inverse's set-up that depends on the system, the context (and
+    the linearization ``report`` there: part of the key) and the output ends ``y0``, ``yf`` of the
+    move: ``(rd, start, monitor, C_s, end)``.
+
+    The reference dynamics ``rd`` is shared (it is not changed after it is made), the rest
+    copied.  A hand-made ``request`` (a ``ReferenceDynamics`` object) is not reused."""
+    if not isinstance(request, str) or not isinstance(fast_path, str):
+        return build()
+    lin = report.linearization
+    key = ("setup", u_port.get_index(), y_port.get_index(), request, fast_path,
+           float(decoupling_tol), report.relative_degree,
+           _Key(np.asarray(y0, dtype=float), np.asarray(yf, dtype=float), lin.A, lin.B, lin.C,
+                lin.D, lin.x0, lin.u0))
+    rd, *rest = _Reused(system, context, key, build, immutable=True)
+    return (rd, *copy.deepcopy(rest))
+
+
+def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build):
+    """``build()`` of the verification's ``_SystemLinearizer`` at ``(x0, u0)`` (shared: it keeps
+    only its own scratch context between evaluations)."""
+    key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0))
+    return _Reused(system, context, key, build, immutable=True)
