@@ -1,0 +1,114 @@
+"""Reuse across calls (``inversion/_reuse.py``, issue 17): a repeated inverse is the same as a
+fresh one, and a changed state, input, parameter or reference end is never served a stale
+value.  The reference each time is an inverse computed on a fresh plant object (which shares
+nothing with the cached one)."""
+
+import numpy as np
+import pytest
+from pydrake.examples import PendulumPlant
+from pydrake.multibody.plant import MultibodyPlant
+
+import drake_stableinv as dsi
+from drake_stableinv.inversion import _reuse
+from drake_stableinv.trajectories import Cycloidal
+from tests.systems import TwoMassParams, TwoMassPlant
+
+P = TwoMassParams()
+
+
+def _Context(plant, a):
+    """The chain at rest with both masses at ``a`` (spring 1 balanced by ``u = k1 a``)."""
+    ctx = plant.CreateDefaultContext()
+    ctx.SetContinuousState([a, a, 0.0, 0.0])
+    plant.get_input_port(0).FixValue(ctx, [P.k1 * a])
+    return ctx
+
+
+def _Inverse(plant, a, dy, **kw):
+    y0 = a * (1.0 - P.c)
+    return dsi.ComputeStableInverse(plant, Cycloidal(0.0, 1.5, [y0], [y0 + dy]),
+                                    context=_Context(plant, a), output_port_index="y",
+                                    time_step=1e-2, **kw)
+
+
+def _Same(r, s):
+    assert r.iterations == s.iterations
+    np.testing.assert_array_equal(r.times, s.times)
+    np.testing.assert_array_equal(r.u_samples, s.u_samples)
+    np.testing.assert_array_equal(r.x_samples, s.x_samples)
+
+
+def test_a_repeated_inverse_is_the_fresh_one_and_changes_are_seen():
+    plant = TwoMassPlant(P, True)
+    first = _Inverse(plant, 0.0, 0.3)
+    assert len(_reuse._STORE.get(plant, ())) >= 2  # the linearization and the set-up kept
+    _Same(_Inverse(plant, 0.0, 0.3), first)
+    _Same(first, _Inverse(TwoMassPlant(P, True), 0.0, 0.3))
+    # another end of the move: another end equilibrium, as a fresh plant computes it
+    other = _Inverse(plant, 0.0, 0.2)
+    _Same(other, _Inverse(TwoMassPlant(P, True), 0.0, 0.2))
+    assert not np.allclose(other.info["end_equilibrium"]["x"], first.info["end_equilibrium"]["x"])
+    # another start (state and input of the context): another linearization and start
+    moved = _Inverse(plant, 0.1, 0.3)
+    _Same(moved, _Inverse(TwoMassPlant(P, True), 0.1, 0.3))
+    assert moved.info["start_equilibrium"]["x"] == pytest.approx([0.1, 0.1, 0.0, 0.0])
+    # a caller editing a result in place does not change what the next call gets
+    first.zero_dynamics.linearization.A[:] = np.nan
+    first.zero_dynamics.eigenvalues[:] = 0.0
+    _Same(_Inverse(plant, 0.0, 0.3), first)
+    # the other method reuses the same set-up and still gives its own result
+    _Same(_Inverse(plant, 0.0, 0.3, method="min_energy"),
+          _Inverse(TwoMassPlant(P, True), 0.0, 0.3, method="min_energy"))
+
+
+def test_fingerprint_sees_parameters_state_time_and_inputs():
+    plant = PendulumPlant()
+    ctx = plant.CreateDefaultContext()
+    plant.get_input_port(0).FixValue(ctx, [0.0])
+    base = _reuse._Fingerprint(plant, ctx)
+    assert base == _reuse._Fingerprint(plant, ctx.Clone())
+    changes = []
+    for edit in (lambda c: plant.get_mutable_parameters(c).set_mass(2.0),
+                 lambda c: c.SetContinuousState([0.1, 0.0]),
+                 lambda c: c.SetTime(1.0),
+                 lambda c: plant.get_input_port(0).FixValue(c, [0.5])):
+        c = ctx.Clone()
+        edit(c)
+        changes.append(_reuse._Fingerprint(plant, c))
+    assert all(f is not None and f != base for f in changes)
+    assert len(set(changes)) == len(changes)
+    # a parameter change makes _Reused build again (it is not served the old value)
+    calls = []
+    c = ctx.Clone()
+    for _ in range(2):
+        _reuse._Reused(plant, c, ("test",), lambda: calls.append(1) or len(calls))
+    plant.get_mutable_parameters(c).set_mass(3.0)
+    assert _reuse._Reused(plant, c, ("test",), lambda: calls.append(1) or len(calls)) == 2
+    assert len(calls) == 2
+
+
+def test_nothing_is_reused_without_a_comparable_context():
+    """No context (the default one), or one with abstract parameters (a MultibodyPlant's): always
+    built afresh."""
+    mbp = MultibodyPlant(0.0)
+    mbp.Finalize()
+    ctx = mbp.CreateDefaultContext()
+    assert ctx.num_abstract_parameters() > 0 and _reuse._Fingerprint(mbp, ctx) is None
+    assert _reuse._Fingerprint(mbp, None) is None
+    calls = []
+    for _ in range(3):
+        _reuse._Reused(mbp, ctx, ("test",), lambda: calls.append(1))
+    assert len(calls) == 3 and mbp not in _reuse._STORE
+
+
+def test_failures_are_not_kept():
+    plant = PendulumPlant()
+    ctx = plant.CreateDefaultContext()
+
+    def fail():
+        raise ValueError("no")
+
+    for _ in range(2):
+        with pytest.raises(ValueError, match="no"):
+            _reuse._Reused(plant, ctx, ("failing",), fail)
+    assert ("failing",) not in {k[1] for k in _reuse._STORE.get(plant, {})}
