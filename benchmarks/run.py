@@ -1,10 +1,12 @@
-"""All benchmarks of issue 9: the stable-inversion engine against trajectory optimization, against
-one closed-loop simulation, its scaling, and the Ch. 7 planning solvers.
+"""All benchmarks of issues 9 and 17: the stable-inversion engine against trajectory optimization
+(Drake's and CasADi's), against one closed-loop simulation, its scaling, and the Ch. 7 planning
+solvers.
 
 ::
 
     python benchmarks/run.py [--quick | --tiny] [--json PATH] [--markdown PATH] [--closed-loop]
-                             [--robot flexible-joint|two-link ...] [--only inverse|collocation|planning ...]
+                             [--robot flexible-joint|two-link ...]
+                             [--only inverse|collocation|casadi|planning ...]
 
 For the flexible-joint robot (Ch. 5, reference (5.34): 0 -> 2 rad on [1, 2] s) and the two-link
 flexible arm (Ch. 6, cycloidal move of both tips from the straight arm by 0.5 rad on [0, 1] s),
@@ -26,6 +28,13 @@ for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same
   under 2 s are timed best of 3, like our short calls).  Every
   solve is a case, failures included (``success``, ``converged`` and the solver's ``status``);
   skipped sizes are listed in ``collocation_skipped``.
+- **CasADi** (issue 17; the optional ``bench`` extra, skipped with the reason when ``casadi`` is
+  not installed): the same program posed with CasADi SX expressions and an exact Hessian,
+  IPOPT + MUMPS (:mod:`benchmarks.casadi_collocation`), at ``casadi_knots``; the solve time is
+  that of a second ``solve()`` on the already built solver (best of 3 under 2 s), the building
+  (``setup_s``) excluded.  ``ratios[robot].casadi_over_inverse_coarsest`` / ``_finest``: its
+  least / most accurate solve within the budget over our cheapest ``auto`` inverse at least as
+  accurate (:func:`benchmarks.casadi_collocation.CasadiRatios`); the goal ``casadi_5x``.
 - **Accuracy, measured the same way for all**: the input (our cubic-Hermite ``u_d``, or the
   collocation's first-order hold) replayed open loop through a fresh copy of the plant from the
   solution's own initial state ``x(t_a)`` with Drake's ``runge_kutta5`` at accuracy 1e-10 (1e-8
