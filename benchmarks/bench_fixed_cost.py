@@ -10,13 +10,14 @@ For each robot of :mod:`benchmarks.run` (same plant, context, reference and wind
 ``N/16``, ``N/4``, ``N`` uniform samples (``N`` from the engine's default step):
 
 - **inverse**: ``ComputeStableInverse`` (``method="auto"``), best of ``K`` warm calls (wall and
-  process CPU time), its Newton iterations;
+  process CPU time), its Newton iterations;  everything below is process CPU time (on a loaded
+  machine the wall time is mostly waiting);
 - **floor**: what one Newton iteration cannot do without, timed on the converged problem of the
   same call: one batched evaluation of the reference dynamics with its Jacobians at the nodes
   (and the values at the midpoints and break limits: the collocation defects) plus one banded LU
   factorization and solve of the sweep's linear system; ``inverse / (iterations x floor)`` says
   how far a call is from iterations of pure floor;
-- **fixed cost**: the intercept of ``time = a + b N`` fitted through the three sizes (``b``: the
+- **fixed cost**: the intercept of ``CPU time = a + b N`` fitted through the three sizes (``b``: the
   per-sample cost [us]);
 - **phases** of one call at the smallest size (process CPU time, best of ``K``): the set-up
   (reference dynamics, both equilibria), the Newton solve, the result (trajectories, the checks
@@ -109,17 +110,20 @@ def _Tolerance(robot, window, time_step):
 
 
 def _Best(fn, repeats):
+    """Best-of-``repeats`` process CPU time [s] of ``fn()`` (less sensitive to a loaded machine
+    than the wall time)."""
     best = math.inf
     for _ in range(repeats):
-        tic = time.perf_counter()
+        tic = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - tic)
+        best = min(best, time.process_time() - tic)
     return best
 
 
 def Floor(robot, window, time_step, tolerance, repeats):
-    """``(evaluation_s, factorization_s)``: one evaluation of an iterate with its Jacobians and
-    one banded factorization + solve of the sweep step, on the converged problem of a call."""
+    """``(evaluation_s, factorization_s)`` (process CPU time): one evaluation of an iterate with
+    its Jacobians and one banded factorization + solve of the sweep step, on the converged problem
+    of a call."""
     seen = {}
 
     def spy(orig):
@@ -190,14 +194,14 @@ def Measure(name, repeats, progress):
         row = {"N": int(res.times.size), "tolerance": tol, "time_s": wall, "cpu_s": cpu,
                "iterations": int(res.iterations), "evaluation_s": t_eval,
                "factorization_s": t_fact, "floor_s": floor,
-               "inverse_over_iterations_floor": wall / (res.iterations * floor)}
+               "inverse_over_iterations_floor": cpu / (res.iterations * floor)}
         rows.append(row)
-        progress(f"[{name}] N = {row['N']:5d}  {wall * 1e3:8.2f} ms  iterations "
+        progress(f"[{name}] N = {row['N']:5d}  {wall * 1e3:8.2f} ms (CPU {cpu * 1e3:.2f})  iterations "
                  f"{row['iterations']}  floor {floor * 1e3:.2f} ms (evaluation "
                  f"{t_eval * 1e3:.2f}, factorization {t_fact * 1e3:.2f})  inverse / (it x floor) "
                  f"{row['inverse_over_iterations_floor']:.1f}")
     N = np.array([r["N"] for r in rows], float)
-    T = np.array([r["time_s"] for r in rows])
+    T = np.array([r["cpu_s"] for r in rows])
     b, a = np.polyfit(N, T, 1)
     tol0 = rows[0]["tolerance"]
     phases = Phases(robot, window, h0 / FACTORS[0], tol0, repeats)
@@ -207,16 +211,17 @@ def Measure(name, repeats, progress):
 
 def Markdown(results, load) -> str:
     lines = [f"Fixed and per-sample cost (load {load}): `python benchmarks/bench_fixed_cost.py`",
-             "", "| robot | N | time [ms] | iterations | evaluation [ms] | factorization [ms] | "
-             "inverse / (iterations x floor) |", "|---|---:|---:|---:|---:|---:|---:|"]
+             "", "| robot | N | wall [ms] | CPU [ms] | iterations | evaluation [ms] | "
+             "factorization [ms] | inverse / (iterations x floor) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for res in results:
         for r in res["rows"]:
             lines.append(f"| {res['robot']} | {r['N']} | {r['time_s'] * 1e3:.2f} | "
-                         f"{r['iterations']} | {r['evaluation_s'] * 1e3:.2f} | "
+                         f"{r['cpu_s'] * 1e3:.2f} | {r['iterations']} | {r['evaluation_s'] * 1e3:.2f} | "
                          f"{r['factorization_s'] * 1e3:.2f} | "
                          f"{r['inverse_over_iterations_floor']:.1f} |")
-    lines += ["", "| robot | fixed cost [ms] | per sample [us] | phases at the smallest N "
-              "(CPU ms) |", "|---|---:|---:|---|"]
+    lines += ["", "| robot | fixed cost (CPU) [ms] | per sample (CPU) [us] | phases at the "
+              "smallest N (CPU ms) |", "|---|---:|---:|---|"]
     for res in results:
         ph = ", ".join(f"{k} {v * 1e3:.1f}" for k, v in
                        sorted(res["phases_cpu_s"].items(), key=lambda kv: -kv[1]))
