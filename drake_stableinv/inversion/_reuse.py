@@ -4,8 +4,9 @@ A second inverse of the same system from the same start (another reference, wind
 tolerance) repeats work that depends on neither: the linearization and zero-dynamics report at
 the start, the reference dynamics, the start equilibrium, the end equilibrium of a move to the
 same output, the linearizer the a-posteriori verification builds.  :func:`_Reused` keeps such
-values per system object (weakly: they go with the system) under a key of *values*, never of
-object identities:
+values in an attribute of the system object (so they go with it: a reference dynamics refers back
+to its system, which a weak-keyed table would then keep alive forever) under a key of *values*,
+never of object identities:
 
 - the context's :func:`_Fingerprint`: time, continuous and discrete state, the values of the fixed
   input ports and of the numeric parameters (as bytes).  A context with abstract parameters or
@@ -22,7 +23,6 @@ not cached (the next call raises again).  Each system keeps at most :data:`_MAX_
 """
 
 import copy
-import weakref
 from collections import OrderedDict
 
 import numpy as np
@@ -32,7 +32,21 @@ __all__ = []
 #: Values kept per system object.
 _MAX_ENTRIES = 16
 
-_STORE = weakref.WeakKeyDictionary()
+#: The attribute of a system that holds its values.
+_ATTRIBUTE = "_drake_stableinv_reuse"
+
+
+def _StoreOf(system, create=False):
+    """The values kept for ``system`` (an ``OrderedDict``; None if there are none, or it takes
+    no attributes)."""
+    store = getattr(system, _ATTRIBUTE, None)
+    if store is None and create:
+        store = OrderedDict()
+        try:
+            setattr(system, _ATTRIBUTE, store)
+        except (AttributeError, TypeError):  # a system without a __dict__
+            return None
+    return store
 
 
 def _Fingerprint(system, context):
@@ -81,14 +95,10 @@ def _Reused(system, context, key, build, *, immutable=False):
     """``build()``, or the value it returned before for ``system`` with the same context values
     (:func:`_Fingerprint`) and ``key`` (a deep copy of it unless ``immutable``).
 
-    Nothing is kept when the context has no fingerprint or the system is not
-    weak-referenceable."""
+    Nothing is kept when the context has no fingerprint or the system takes no attributes."""
     fingerprint = _Fingerprint(system, context)
-    if fingerprint is None:
-        return build()
-    try:
-        store = _STORE.setdefault(system, OrderedDict())
-    except TypeError:  # not weak-referenceable
+    store = None if fingerprint is None else _StoreOf(system, create=True)
+    if store is None:
         return build()
     full = (fingerprint, key)
     if full in store:

@@ -3,6 +3,9 @@ fresh one, and a changed state, input, parameter or reference end is never serve
 value.  The reference each time is an inverse computed on a fresh plant object (which shares
 nothing with the cached one)."""
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 from pydrake.examples import PendulumPlant
@@ -41,7 +44,7 @@ def _Same(r, s):
 def test_a_repeated_inverse_is_the_fresh_one_and_changes_are_seen():
     plant = TwoMassPlant(P, True)
     first = _Inverse(plant, 0.0, 0.3)
-    assert len(_reuse._STORE.get(plant, ())) >= 2  # the linearization and the set-up kept
+    assert len(_reuse._StoreOf(plant)) >= 2  # the linearization and the set-up kept
     _Same(_Inverse(plant, 0.0, 0.3), first)
     _Same(first, _Inverse(TwoMassPlant(P, True), 0.0, 0.3))
     # another end of the move: another end equilibrium, as a fresh plant computes it
@@ -98,7 +101,7 @@ def test_nothing_is_reused_without_a_comparable_context():
     calls = []
     for _ in range(3):
         _reuse._Reused(mbp, ctx, ("test",), lambda: calls.append(1))
-    assert len(calls) == 3 and mbp not in _reuse._STORE
+    assert len(calls) == 3 and _reuse._StoreOf(mbp) is None
 
 
 def test_failures_are_not_kept():
@@ -111,4 +114,17 @@ def test_failures_are_not_kept():
     for _ in range(2):
         with pytest.raises(ValueError, match="no"):
             _reuse._Reused(plant, ctx, ("failing",), fail)
-    assert ("failing",) not in {k[1] for k in _reuse._STORE.get(plant, {})}
+    assert ("failing",) not in {k[1] for k in _reuse._StoreOf(plant) or {}}
+
+
+def test_the_values_go_with_the_system():
+    """A kept value that refers back to its system (as a reference dynamics does) does not keep
+    the system alive (a weak-keyed table would)."""
+    plant = PendulumPlant()
+    ctx = plant.CreateDefaultContext()
+    _reuse._Reused(plant, ctx, ("self",), lambda: [plant], immutable=True)
+    assert _reuse._StoreOf(plant)
+    gone = weakref.ref(plant)
+    del plant, ctx
+    gc.collect()
+    assert gone() is None
