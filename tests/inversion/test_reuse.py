@@ -3,6 +3,7 @@ fresh one, and a changed state, input, parameter or reference end is never serve
 value.  The reference each time is an inverse computed on a fresh plant object (which shares
 nothing with the cached one)."""
 
+import functools
 import gc
 import weakref
 
@@ -122,7 +123,7 @@ def test_the_values_go_with_the_system():
     the system alive (a weak-keyed table would)."""
     plant = PendulumPlant()
     ctx = plant.CreateDefaultContext()
-    _reuse._Reused(plant, ctx, ("self",), lambda: [plant], immutable=True)
+    _reuse._Reused(plant, ctx, ("self",), functools.partial(list, [plant]), immutable=True)
     assert _reuse._StoreOf(plant)
     gone = weakref.ref(plant)
     del plant, ctx
