@@ -442,20 +442,7 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
                 if method == "auto" and f == base:
                     t, cpu, res = inv_best, inv_cpu, result
                 else:
-                    try:
-                        t, cpu, res, k = TimeInverse(robot, method, window, h0 / f, k)
-                    except (PreviewWindowError, AccuracyError) as exc:
-                        if method != "auto" and isinstance(exc, PreviewWindowError):
-                            raise
-                        # A coarse grid decays a little slower than the continuous zero dynamics,
-                        # so on the fixed window the 1e-8 decay check fails, and its a-posteriori
-                        # error estimate exceeds what 1e-8 promises; at the accuracy such a grid
-                        # gives (~1e-4) a user would ask for a looser tolerance (one that allows
-                        # the estimate, AccuracyError's bound being 1000 x the tolerance).
-                        tolerance = COARSE_TOLERANCE
-                        if isinstance(exc, AccuracyError):
-                            tolerance = max(tolerance, exc.error_estimate / 100.0)
-                        t, cpu, res, k = TimeInverse(robot, method, window, h0 / f, k, tolerance)
+                    t, cpu, res, k, tolerance = _TimeWithRetry(robot, method, window, h0 / f, k)
             except StableInversionError as exc:  # a result too: recorded, not hidden
                 if f == base:
                     raise
@@ -492,6 +479,30 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
                      f"u_L2 {row['u_l2']:.4f}")
     timing["base_rows"] = {m: rows[(m, base)] for m in METHODS}
     return timing
+
+
+def _TimeWithRetry(robot, method, window, time_step, repeats):
+    """:func:`TimeInverse` at the default tolerance, retried with a looser one where the grid is
+    too coarse for it: ``(wall_s, cpu_s, result, calls, tolerance or None)``.
+
+    A coarse grid decays a little slower than the continuous zero dynamics, so on the fixed
+    window the 1e-8 decay check fails (``PreviewWindowError``: ``"auto"`` is retried with
+    :data:`COARSE_TOLERANCE`), and its a-posteriori error estimate exceeds what the tolerance
+    promises (``AccuracyError``: retried with the estimate / 100, AccuracyError's bound being
+    1000 x the tolerance); at the accuracy such a grid gives a user would ask for that.  Both
+    can happen in turn (at most two retries)."""
+    tolerance = None
+    for attempt in range(3):
+        try:
+            t, cpu, res, k = TimeInverse(robot, method, window, time_step, repeats, tolerance)
+            return t, cpu, res, k, tolerance
+        except (PreviewWindowError, AccuracyError) as exc:
+            if attempt == 2 or (method != "auto" and isinstance(exc, PreviewWindowError)):
+                raise
+            tolerance = max(tolerance or 0.0, COARSE_TOLERANCE)
+            if isinstance(exc, AccuracyError):
+                tolerance = max(tolerance, exc.error_estimate / 100.0)
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def PredictTime(done, num_knots):
