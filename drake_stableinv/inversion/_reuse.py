@@ -57,6 +57,15 @@ def _Fingerprint(system, context):
     none either."""
     if context is None:
         return None
+    try:
+        return _Values(system, context)
+    except (RuntimeError, ValueError, TypeError):  # e.g. a context of another system: the
+        return None  # caller's own checks name what is wrong
+
+
+def _Values(system, context):
+    """The bytes of :func:`_Fingerprint` (raises for a context that is not ``system``'s)."""
+    system.ValidateContext(context)
     if context.num_abstract_parameters() or context.num_abstract_states():
         return None
     parts = [np.float64(context.get_time()).tobytes(),

@@ -105,6 +105,12 @@ def test_nothing_is_reused_without_a_comparable_context():
     assert len(calls) == 3 and _reuse._StoreOf(mbp) is None
 
 
+def test_a_context_of_another_system_has_no_fingerprint():
+    """(The inverse then names the mistake itself, tests/test_limits.py.)"""
+    plant = PendulumPlant()
+    assert _reuse._Fingerprint(plant, PendulumPlant().CreateDefaultContext()) is None
+
+
 def test_failures_are_not_kept():
     plant = PendulumPlant()
     ctx = plant.CreateDefaultContext()
