@@ -356,9 +356,11 @@ def CasadiRatios(robot_name, cases, budget_s=60.0):
     Returns
     -------
     dict
-        ``casadi_over_inverse_coarsest``, ``casadi_over_inverse_finest`` (float or None), and
-        ``casadi_reference_coarsest`` / ``_finest``: the pairs (``casadi``, ``inverse``: ``N``,
-        ``time_s``, ``replay_max_error``; ``casadi`` also ``setup_s``, ``iterations``).
+        ``casadi_over_inverse_coarsest``, ``casadi_over_inverse_finest`` (float or None; of the
+        wall times), ``casadi_over_inverse_cpu_coarsest`` / ``_finest`` (the same pairs' process
+        CPU times: less sensitive to a loaded machine), and ``casadi_reference_coarsest`` /
+        ``_finest``: the pairs (``casadi``, ``inverse``: ``N``, ``time_s``, ``cpu_s``,
+        ``replay_max_error``; ``casadi`` also ``setup_s``, ``iterations``).
     """
     def replayed(c):
         e = c.get("replay_max_error")
@@ -371,17 +373,20 @@ def CasadiRatios(robot_name, cases, budget_s=60.0):
     out = {}
     for which, pick in (("coarsest", max), ("finest", min)):
         out[f"casadi_over_inverse_{which}"] = None
+        out[f"casadi_over_inverse_cpu_{which}"] = None
         out[f"casadi_reference_{which}"] = None
         if not theirs:
             continue
         c = pick(theirs, key=lambda r: r["replay_max_error"])
-        ref = {"casadi": {k: c[k] for k in ("N", "time_s", "setup_s", "iterations",
+        ref = {"casadi": {k: c[k] for k in ("N", "time_s", "cpu_s", "setup_s", "iterations",
                                             "replay_max_error")}}
         ok = [r for r in ours if r["replay_max_error"] <= c["replay_max_error"]]
         if ok:
             r = min(ok, key=lambda r: r["time_s"])
-            ref["inverse"] = {k: r[k] for k in ("N", "time_s", "iterations", "replay_max_error")}
+            ref["inverse"] = {k: r[k] for k in ("N", "time_s", "cpu_s", "iterations",
+                                                "replay_max_error")}
             out[f"casadi_over_inverse_{which}"] = c["time_s"] / r["time_s"]
+            out[f"casadi_over_inverse_cpu_{which}"] = c["cpu_s"] / r["cpu_s"]
         else:
             ref["inverse"] = None
             ref["note"] = "no inverse of ours as accurate among the replayed sizes"

@@ -769,12 +769,14 @@ def _CasadiMarkdown(ratios) -> list:
                 ours += " | - | - | -"
             rows.append(f"| {name} | {which} | {c['N']} | {c['time_s']:.4f} | {c['setup_s']:.2f} | "
                         f"{c['iterations']} | {c['replay_max_error']:.1e} | {ours} | "
-                        f"{_F(r.get(f'casadi_over_inverse_{which}'), '{:.2f}')} |")
+                        f"{_F(r.get(f'casadi_over_inverse_{which}'), '{:.2f}')} | "
+                        f"{_F(r.get(f'casadi_over_inverse_cpu_{which}'), '{:.2f}')} |")
     if not rows:
         return []
     return ["", "| robot | CasADi accuracy | CasADi N | solve [s] | set-up [s] | iterations | "
             "replay error | ours (auto) samples | time [s] | iterations | replay error | "
-            "CasADi / ours |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + rows
+            "CasADi / ours | (CPU) |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + rows
 
 
 def Markdown(report) -> str:
