@@ -6,6 +6,7 @@ free-floating robot with joint PD feedback around it, prints a Table 7.1 analog 
 thesis's) and writes the figures.  ``--plan-only`` stops after planning.
 
     python diagrams/space_robot_motion.py [--solver snopt|ipopt] [--terms 3] [--plan-only]
+                                          [--planning-model linear|exact]
                                           [--plot space_robot_motion.png]
 """
 
@@ -20,10 +21,14 @@ def main(argv=None) -> int:
     parser.add_argument("--solver", choices=["snopt", "ipopt"], default="snopt")
     parser.add_argument("--terms", type=int, default=3)
     parser.add_argument("--plan-only", action="store_true")
+    parser.add_argument("--planning-model", choices=["linear", "exact"], default="linear",
+                        help="linear: the thesis's method, the Table 7.1 it reproduces (default); "
+                             "exact: plan on the exact model's nonlinear inverse")
     parser.add_argument("--plot", "--out", dest="out", default="space_robot_motion.png",
                         help="PNG of Figures 7.2-7.5 (default space_robot_motion.png)")
     args = parser.parse_args(argv)
-    options = ch7.Options(solver=args.solver, terms=args.terms, plan_only=args.plan_only)
+    options = ch7.Options(solver=args.solver, terms=args.terms, plan_only=args.plan_only,
+                          planning_model=args.planning_model)
     exp = ch7.Run(options, progress=lambda m: print(f"[space-robot] {m}", file=sys.stderr))
     report = ch7.Report(exp)
     pl = report["planning"]

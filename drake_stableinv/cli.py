@@ -291,9 +291,9 @@ def _SpaceRobotFlags(parser):
     parser.add_argument("--terms", type=int, default=None, metavar="N",
                         help="terms of the trajectory series (7.35) (default 3)")
     parser.add_argument("--plan-only", action="store_true", help="stop after planning")
-    parser.add_argument("--planning-model", choices=("linear", "exact"), default=None,
-                        help="plan on the closed-form linear inverse (the thesis's method) or on "
-                             "the exact model's nonlinear inverse (default linear)")
+    parser.add_argument("--planning-model", choices=("exact", "linear"), default=None,
+                        help="plan on the exact model's nonlinear inverse (default) or on the "
+                             "closed-form linear inverse (the thesis's method)")
     _MeshcatFlags(parser)
 
 

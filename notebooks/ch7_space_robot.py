@@ -125,7 +125,7 @@ for name, th in (("start (0, 5) deg", problem.theta_initial),
 if SHORT:
     print("short mode: nonlinear inverse and tracking skipped (run without STABLEINV_SHORT)")
 else:
-    exp = ch7.Run(ch7.Options(), progress=print)
+    exp = ch7.Run(ch7.Options(planning_model="linear"), progress=print)
     report = ch7.Report(exp)
     inv = report["inverse"]
     print("planned move:", inv.get("error_kind"), inv.get("relative_degree_lost"))

@@ -3,14 +3,15 @@
 The experiment behind ``drake-stableinv run space-robot`` and ``diagrams/space_robot_motion.py``:
 
 1. Planning (Definition 10, Sec. 7.5.2): the tip trajectory (7.35) minimizing (7.32) under
-   (7.33)-(7.34) on the closed-form linear stable inverse (Sec. 7.4), with SNOPT or IPOPT
-   (:mod:`drake_stableinv.planning`); the thesis's ``p*``, ``tf*`` (7.64) and the sinusoid (7.70)
-   are evaluated on the same model (Table 7.1 analog).  With ``planning_model="exact"``
-   (``--planning-model exact``) the program runs on the exact model's nonlinear inverse instead
-   (:func:`drake_stableinv.planning.PlanExactTrajectory`, with a decoupling margin), its optimum
-   is the move inverted and tracked, and the Table 7.1 analog evaluates the exact optimum, the
-   linear plan (and the shortest duration of its shape with an inverse), ``p*`` and the sinusoid
-   on the exact model (:mod:`drake_stableinv.chapters._ch7_exact`).
+   (7.33)-(7.34), with SNOPT or IPOPT.  By default (``planning_model="exact"``) the program runs
+   on the exact model's nonlinear inverse (:func:`drake_stableinv.planning.PlanExactTrajectory`,
+   with a decoupling margin), its optimum is the move inverted and tracked, and the Table 7.1
+   analog evaluates the exact optimum, the linear plan (and the shortest duration of its shape
+   with an inverse), ``p*`` and the sinusoid on the exact model
+   (:mod:`drake_stableinv.chapters._ch7_exact`).  With ``planning_model="linear"``
+   (``--planning-model linear``, the thesis's method) it runs on the closed-form linear stable
+   inverse (Sec. 7.4, :mod:`drake_stableinv.planning`), and the thesis's ``p*``, ``tf*`` (7.64)
+   and the sinusoid (7.70) are evaluated on that model.
 2. The nonlinear stable inverse of the planned move on the *exact* zero-momentum reduction, in
    the tip coordinates ``s = [y, q]``
    (:class:`~drake_stableinv.robots.space_robot.TipCoordinatePlant`), by
@@ -247,11 +248,11 @@ class Options:
         Number ``n`` of terms of (7.35) (``--terms``), >= 1.
     plan_only : bool
         Stop after planning (``--plan-only``).
-    planning_model : {"linear", "exact"}
-        ``--planning-model``: plan on the closed-form linear inverse (the thesis's method,
-        Sec. 7.4) or on the exact model's nonlinear inverse
-        (:func:`drake_stableinv.planning.PlanExactTrajectory`), which also evaluates the Table
-        7.1 moves on the exact model.
+    planning_model : {"exact", "linear"}
+        ``--planning-model``: plan on the exact model's nonlinear inverse (the default,
+        :func:`drake_stableinv.planning.PlanExactTrajectory`, which also evaluates the Table 7.1
+        moves on the exact model) or on the closed-form linear inverse (the thesis's method,
+        Sec. 7.4).
     """
 
     params: SpaceRobotExperimentParams = SpaceRobotExperimentParams()
@@ -261,7 +262,7 @@ class Options:
     solver: str = "snopt"
     terms: int = 3
     plan_only: bool = False
-    planning_model: str = "linear"
+    planning_model: str = "exact"
 
 
 # --------------------------------------------------------------------------------------------

@@ -148,7 +148,7 @@ def test_bad_arguments_are_rejected(start):
 def test_planning_model_option_is_checked():
     from drake_stableinv.chapters import ch7
 
-    assert ch7.Options().planning_model == "linear"
+    assert ch7.Options().planning_model == "exact"  # issue 18: the default once it works
     with pytest.raises(ValueError, match="planning model"):
         ch7.Run(ch7.Options(planning_model="thesis"))
 

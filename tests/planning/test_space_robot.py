@@ -285,7 +285,8 @@ def test_cli_plan_only_report(tmp_path):
     from drake_stableinv.cli import main
 
     out = tmp_path / "plan.json"
-    rc = main(["run", "space-robot", "--plan-only", "--json", str(out), "--quiet"])
+    rc = main(["run", "space-robot", "--planning-model", "linear", "--plan-only", "--json", str(out),
+               "--quiet"])
     assert rc == 0
     report = json.loads(out.read_text())
     assert report["robot"] == "space-robot"
@@ -315,8 +316,8 @@ def test_cli_ipopt_with_two_terms_and_settings(tmp_path):
     from drake_stableinv.cli import main
 
     out = tmp_path / "plan.json"
-    rc = main(["run", "space-robot", "--plan-only", "--solver", "ipopt", "--terms", "2",
-               "--set", "h=1.0", "--json", str(out), "--quiet"])
+    rc = main(["run", "space-robot", "--planning-model", "linear", "--plan-only", "--solver",
+               "ipopt", "--terms", "2", "--set", "h=1.0", "--json", str(out), "--quiet"])
     assert rc == 0
     pl = json.loads(out.read_text())["planning"]
     assert pl["solver"] == "ipopt" and pl["success"] is True and len(pl["p"]) == 2
@@ -385,7 +386,7 @@ def test_full_run_inverse_and_tracking(tmp_path):
     from drake_stableinv.cli import main
 
     out = tmp_path / "run.json"
-    rc = main(["run", "space-robot", "--json", str(out), "--quiet", "--plot",
+    rc = main(["run", "space-robot", "--planning-model", "linear", "--json", str(out), "--quiet", "--plot",
                str(tmp_path / "fig.png")])
     assert rc == 0
     report = json.loads(out.read_text())
