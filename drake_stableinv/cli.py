@@ -494,23 +494,44 @@ def _OnTerm(signum, frame):
 
 
 def _ImportModule(name):
-    """``importlib.import_module(name)`` with SIGINT and SIGTERM held back until it is done.
+    """``importlib.import_module(name)`` with SIGINT and SIGTERM deferred until it is done.
 
     pydrake's extension modules catch a ``KeyboardInterrupt`` raised while they initialize, log
-    it with its traceback and raise an ``ImportError`` instead: a Ctrl-C while the libraries load
-    would become an internal error.  Held back (``pthread_sigmask``), the signal arrives when the
-    import is complete (a few seconds at most), as a ``KeyboardInterrupt`` or :class:`_Terminated`
-    that :func:`main` reports on one line.
+    it with its traceback and raise an ``ImportError`` instead, which an optional import may then
+    swallow: a Ctrl-C or a SIGTERM while the libraries load would become an internal error, or be
+    lost.  So while the module imports, the Python-level handlers only record a signal (they run
+    in the main thread whichever thread the kernel delivered it to, and raise nothing); once the
+    import is done the first recorded signal is handled by the previous handler, as a
+    ``KeyboardInterrupt`` or :class:`_Terminated` that :func:`main` reports on one line.
     """
-    held = {signal.SIGINT, signal.SIGTERM}
+    pending = []
+
+    def defer(signum, frame):
+        pending.append(signum)
+
+    previous = {}
     try:
-        previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    except (AttributeError, ValueError, OSError):  # no pthread_sigmask (Windows)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            previous[signum] = signal.signal(signum, defer)
+    except ValueError:  # not the main thread: no handlers to change
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
         return importlib.import_module(name)
     try:
-        return importlib.import_module(name)
+        module = importlib.import_module(name)
+    except BaseException:
+        if not pending:
+            raise
+        module = None
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if pending:
+        signum, handler = pending[0], previous[pending[0]]
+        if callable(handler):
+            handler(signum, None)  # raises KeyboardInterrupt / _Terminated
+        signal.raise_signal(signum)  # SIG_DFL: the default action
+    return module
 
 
 class _LogLines(logging.Handler):
