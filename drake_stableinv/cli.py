@@ -270,6 +270,12 @@ def _MeshcatFlags(parser):
                         help="write the Meshcat animation as a static HTML file")
 
 
+def _FlexibleJointFlags(parser):
+    parser.add_argument("--time-step", type=float, default=None, metavar="S",
+                        help="sample step of a uniform grid for the inverse [s] (default: an "
+                        "error-controlled grid)")
+
+
 def _TwoLinkFlags(parser):
     parser.add_argument("--method", default="auto", choices=_METHODS,
                         help="stable-inversion method (default auto: the sweep)")
@@ -297,7 +303,8 @@ def _SpaceRobotFlags(parser):
     _MeshcatFlags(parser)
 
 
-_ROBOT_FLAGS = {"flexible-joint": None, "two-link": _TwoLinkFlags, "space-robot": _SpaceRobotFlags}
+_ROBOT_FLAGS = {"flexible-joint": _FlexibleJointFlags, "two-link": _TwoLinkFlags,
+                "space-robot": _SpaceRobotFlags}
 _ROBOT_HELP = {
     "flexible-joint": "Chapter 5: the flexible-joint robot on a wobbly platform",
     "two-link": "Chapter 6: the two-link flexible arm against computed torque",
@@ -395,6 +402,8 @@ def _Options(chapter, args, reference, gains):
         "gains": LoadTyped(type(default.gains), gains, name="--gains"),
         "start_time": args.start_time,
     }
+    if args.robot == "flexible-joint" and args.time_step is not None:
+        changes["time_step"] = args.time_step
     if args.robot == "two-link":
         changes.update(method=args.method, compare_methods=args.compare_methods,
                        retune=args.retune, replay=not args.no_replay)

@@ -483,6 +483,9 @@ class Options:
         Inversion method of :func:`drake_stableinv.ComputeStableInverse`.
     tolerance : float
         Decay of the inverse at its window ends.
+    time_step : float or None
+        Sample step [s] of a uniform grid for the inverse (``--time-step``); None: the
+        error-controlled grid.
     from_desired_state : bool
         Also simulate from ``x_d(start_time)`` (the error then measures the inverse's accuracy).
     comparator : bool
@@ -499,6 +502,7 @@ class Options:
     start_time: float | None = None
     method: str = "auto"
     tolerance: float = 1e-8
+    time_step: float | None = None
     from_desired_state: bool = True
     comparator: bool = True
     causal: bool = True
@@ -547,7 +551,8 @@ def Run(options: Options = Options(), progress=None) -> FlexibleJointExperiment:
     lin = zd.linearization
     CheckStable(np.linalg.eigvals(lin.A - lin.B @ gains.PdGains().StateGain()), _GainsText(gains))
     inverse = ComputeStableInverse(plant, reference, context=context, output_port_index="y",
-                                   method=options.method, tolerance=options.tolerance)
+                                   method=options.method, tolerance=options.tolerance,
+                                   time_step=options.time_step)
     progress(f"stable inverse ({inverse.method}) on [{inverse.window[0]:.3f}, "
              f"{inverse.window[1]:.3f}] s in {inverse.runtime_s:.3f} s")
 

@@ -152,6 +152,25 @@ def test_diagram_script(tmp_path, capsys):
     assert "max |y - y_d|" in capsys.readouterr().out
 
 
+def test_flexible_joint_time_step_reaches_the_inverse(monkeypatch, capsys):
+    """``--time-step`` (the step the memory and accuracy messages advise) reaches the inverse: a
+    coarse uniform step is refused by the a-posteriori check in one line, before any simulation."""
+    from drake_stableinv.chapters import ch5
+
+    seen = []
+    monkeypatch.setattr(ch5, "Run", lambda options, progress: seen.append(options) or "exp")
+    monkeypatch.setattr(ch5, "Report", lambda exp: {"robot": "flexible-joint"})
+    assert cli.main(["run", "flexible-joint", "--quiet", "--time-step", "0.002"]) == 0
+    assert seen[-1].time_step == 0.002
+    assert cli.main(["run", "flexible-joint", "--quiet"]) == 0
+    assert seen[-1].time_step is None
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert cli.main(["run", "flexible-joint", "--quiet", "--time-step", "0.05"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not accurate" in err[0] and "time_step" in err[0], err
+
+
 def test_space_robot_flags_reach_the_options(monkeypatch):
     from drake_stableinv.chapters import ch7
 
