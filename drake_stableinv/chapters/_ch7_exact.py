@@ -13,6 +13,7 @@ import time as _time
 import numpy as np
 
 from drake_stableinv.chapters._ch7_inverse import InverseWithDurationContinuation
+from drake_stableinv.chapters._ch7_report import EvaluationKeys
 from drake_stableinv.exceptions import StableInversionError
 
 
@@ -91,13 +92,7 @@ def ExactPlanningReport(plan):
         "solution_status": plan.solution_status,
         "tf_minus_t0": plan.tf_minus_t0,
         "p": plan.p.tolist(),
-        "cost": ev.cost,
-        "cost_terms": dict(ev.cost_terms),
-        "u_l2": ev.u_l2,
-        "q_l2": ev.q_l2,
-        "max_abs_u": ev.max_abs_u.tolist(),
-        "max_abs_q": ev.max_abs_q.tolist(),
-        "max_abs_vdot": ev.max_abs_vdot.tolist(),
+        **EvaluationKeys(ev),
         "decoupling_min_ratio": ev.decoupling_min_ratio,
         "decoupling_margin": plan.margin,
         "bound_fraction": plan.bound_fraction,

@@ -29,6 +29,20 @@ def SearchReport(exp):
     return inv
 
 
+def EvaluationKeys(ev):
+    """The cost, its terms, the norms and the maxima of a planned move's evaluation (report keys
+    shared by the plans on the linear and on the exact model)."""
+    return {
+        "cost": ev.cost,
+        "cost_terms": dict(ev.cost_terms),
+        "u_l2": ev.u_l2,
+        "q_l2": ev.q_l2,
+        "max_abs_u": ev.max_abs_u.tolist(),
+        "max_abs_q": ev.max_abs_q.tolist(),
+        "max_abs_vdot": ev.max_abs_vdot.tolist(),
+    }
+
+
 def PlanningReport(exp):
     """The report's ``planning`` object."""
     ev = exp.plan.evaluation
@@ -44,13 +58,7 @@ def PlanningReport(exp):
         "solution_status": exp.plan.solution_status,
         "tf_minus_t0": ev.tf_minus_t0,
         "p": ev.p.tolist(),
-        "cost": ev.cost,
-        "cost_terms": dict(ev.cost_terms),
-        "u_l2": ev.u_l2,
-        "q_l2": ev.q_l2,
-        "max_abs_u": ev.max_abs_u.tolist(),
-        "max_abs_q": ev.max_abs_q.tolist(),
-        "max_abs_vdot": ev.max_abs_vdot.tolist(),
+        **EvaluationKeys(ev),
         "residuals": dict(ev.residuals),
         "runtime_s": exp.plan.runtime_s,
         "cpu_s": exp.plan.cpu_s,
