@@ -19,6 +19,7 @@ plant's symbolic form, a nonlinear output goes through the nonlinear normal form
 the feedforward ``u_d`` can then drive a discrete copy of it.
 """
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,7 +167,11 @@ def MultibodyOutput_(T):
         def _construct(self, plant, outputs, converter=None):
             LeafSystem_[T].__init__(self, converter)
             _CheckPlant(plant)
-            self._plant = plant
+            # a converted copy refers to the float plant only weakly: a symbolic or AutoDiff
+            # copy of the diagram lives on in whatever the caller keeps (ports of the copy, the
+            # programs compiled from it), and a strong reference back to the original plant
+            # would keep the original diagram alive with it
+            self._plant = plant if T is float else weakref.ref(plant)
             self._outputs = list(outputs) if not isinstance(outputs, str) else [outputs]
             self._spec = _Resolve(plant, self._outputs)
             self._nq = plant.num_positions()
@@ -183,7 +188,13 @@ def MultibodyOutput_(T):
             self.DeclareVectorOutputPort("y", BasicVector_[T](len(self._spec)), self._CalcY)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other._plant, other._outputs, converter=converter)
+            plant = other._plant if isinstance(other._plant, MultibodyPlant_[float]) else (
+                other._plant())
+            if plant is None:
+                raise RuntimeError(
+                    "MultibodyOutput: the float MultibodyPlant this copy was converted from no "
+                    "longer exists; convert the original (float) diagram instead")
+            Impl._construct(self, plant, other._outputs, converter=converter)
 
         def _CalcY(self, context, output):
             x = self.get_input_port(0).Eval(context)

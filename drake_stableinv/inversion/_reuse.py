@@ -86,6 +86,29 @@ def _Values(system, context):
     return b"|".join(parts)
 
 
+#: The attribute of an object that holds :func:`_PerObject` values.
+_PER_OBJECT = "_drake_stableinv_cache"
+
+
+def _PerObject(obj, key, build):
+    """``build()`` kept on ``obj`` under ``key`` (any hashable), computed once per object.
+
+    The values live in an attribute of ``obj``, not in a weak-keyed table: a value that refers
+    back to its object (a compiled program holding its system, a view holding its plant) would
+    keep a table's key alive forever; on the object, the two go together.  Nothing is kept for an
+    object that takes no attributes."""
+    store = getattr(obj, _PER_OBJECT, None)
+    if store is None:
+        store = {}
+        try:
+            setattr(obj, _PER_OBJECT, store)
+        except (AttributeError, TypeError):  # no __dict__: computed every time
+            return build()
+    if key not in store:
+        store[key] = build()
+    return store[key]
+
+
 def _Key(*parts):
     """A hashable key of numbers, strings, bytes and arrays (arrays by shape and bytes)."""
     out = []

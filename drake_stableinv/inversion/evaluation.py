@@ -41,13 +41,13 @@ system itself (batch hook, else through a context) for these checks and for the 
 checks of an inverse.
 """
 
-import weakref
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.symbolic import Jacobian, MakeVectorVariable
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
+from drake_stableinv.inversion._reuse import _PerObject
 from drake_stableinv.inversion.analysis import _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
@@ -175,18 +175,9 @@ def _ContextKey(system, context):
     return b"|".join(parts)
 
 
-_COMPILED = weakref.WeakKeyDictionary()
-
-
 def _Cached(obj, key, build):
-    """``build()`` cached per ``obj`` (weakly) and ``key``."""
-    try:
-        store = _COMPILED.setdefault(obj, {})
-    except TypeError:  # not weak-referenceable
-        return build()
-    if key not in store:
-        store[key] = build()
-    return store[key]
+    """``build()`` cached per ``obj`` and ``key`` (on the object: :func:`_reuse._PerObject`)."""
+    return _PerObject(obj, ("compiled", key), build)
 
 
 # --------------------------------------------------------------------------------------------

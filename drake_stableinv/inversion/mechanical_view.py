@@ -21,7 +21,6 @@ generic constructions.  The plant's massless bodies get a mass of ``1e-30`` kg i
 only (Drake's symbolic multibody algorithms divide by the mass); the check covers that too.
 """
 
-import weakref
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
@@ -311,7 +310,6 @@ class MechanicalView:
         return self._d
 
 
-_VIEWS = weakref.WeakKeyDictionary()
 
 
 def MechanicalViewOf(system, context, u_port, y_port, lin):
@@ -331,18 +329,13 @@ def MechanicalViewOf(system, context, u_port, y_port, lin):
     MechanicalView or None
         Cached per system and start values.
     """
+    from drake_stableinv.inversion._reuse import _PerObject
     from drake_stableinv.inversion.evaluation import DrakeEvaluator, _ContextKey
 
     evaluator = DrakeEvaluator(system, context, u_port, y_port)
     key = (u_port.get_index(), y_port.get_index(), _ContextKey(system, evaluator.context),
            lin.x0.tobytes(), lin.u0.tobytes())
-    try:
-        store = _VIEWS.setdefault(system, {})
-    except TypeError:
-        store = {}
-    if key not in store:
-        store[key] = _MakeView(system, evaluator, lin)
-    return store[key]
+    return _PerObject(system, ("view", *key), lambda: _MakeView(system, evaluator, lin))
 
 
 def _MakeView(system, evaluator, lin):

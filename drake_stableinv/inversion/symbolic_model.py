@@ -13,7 +13,6 @@ the context) and evaluates its dynamics and output with symbolic state and input
   :class:`~drake_stableinv.inversion.reference_dynamics.SystemReferenceDynamics` applies).
 """
 
-import weakref
 
 import numpy as np
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable, Polynomial, Variables
@@ -130,9 +129,6 @@ def _Dot(a, b):
     return out
 
 
-_MODELS = weakref.WeakKeyDictionary()
-
-
 def SymbolicModelOf(system, context, u_port, y_port, allow_multibody=False):
     """The :class:`SymbolicModel` of ``system`` (cached per system, ports and context values), or
     None when it does not convert to Expression or its expressions are too large.
@@ -152,19 +148,14 @@ def SymbolicModelOf(system, context, u_port, y_port, allow_multibody=False):
     -------
     SymbolicModel or None
     """
+    from drake_stableinv.inversion._reuse import _PerObject
     from drake_stableinv.inversion.evaluation import _ContextKey
     from drake_stableinv.inversion.mechanical_view import FindMultibodyPlants
 
     if not allow_multibody and FindMultibodyPlants(system):
         return None
     key = (u_port.get_index(), y_port.get_index(), _ContextKey(system, context))
-    try:
-        store = _MODELS.setdefault(system, {})
-    except TypeError:
-        store = {}
-    if key not in store:
-        store[key] = _Build(system, context, u_port, y_port)
-    return store[key]
+    return _PerObject(system, ("symbolic", key), lambda: _Build(system, context, u_port, y_port))
 
 
 def _Build(system, context, u_port, y_port):
