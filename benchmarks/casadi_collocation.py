@@ -17,6 +17,10 @@ translated to CasADi ``SX`` node by node (:func:`ToCasadi`), so that
 :func:`CheckDynamics`).  The solve time is that of a second call of the already built IPOPT
 solver from the same (rigid) initial guess: building the expressions, their derivatives and the
 solver (``setup_s``) is excluded, as a user solving the same problem repeatedly would amortize it.
+
+A MultibodyPlant does not give CasADi its equations this way; for the cart-pole they are written
+in closed form from the plant's parameters (:mod:`benchmarks.cart_pole`) and passed as
+``dynamics``, checked against the plant the same way.
 """
 
 import math
@@ -111,19 +115,27 @@ def _Dynamics(plant):
     return ca.Function("f", [x, u], [ca.vertcat(x[nq:], acc)]), nq, m
 
 
-def CheckDynamics(plant, context, num_points: int = 20, seed: int = 0) -> float:
+def CheckDynamics(plant, context, num_points: int = 20, seed: int = 0, *, dynamics=None,
+                  input_port="u", spread=0.3) -> float:
     """Largest relative difference of the CasADi dynamics from the plant's own
-    (``EvalTimeDerivatives``) at random states and inputs near the context's state."""
-    f, nq, m = _Dynamics(plant)
+    (``EvalTimeDerivatives``) at random states and inputs near the context's state.
+
+    ``dynamics``: ``(f, n_q, m)`` (e.g. :func:`benchmarks.cart_pole.CasadiCartPole`), default
+    the plant's own equations (:func:`_Dynamics`); ``input_port``: the plant's input (name or
+    index); ``spread``: the standard deviation of the states around the context's [rad, m, /s],
+    and of the inputs."""
+    f, nq, m = _Dynamics(plant) if dynamics is None else dynamics
+    port = (plant.GetInputPort(input_port) if isinstance(input_port, str)
+            else plant.get_input_port(int(input_port)))
     rng = np.random.default_rng(seed)
     ctx = context.Clone()
     x0 = context.get_continuous_state_vector().CopyToVector()
     worst = 0.0
     for _ in range(num_points):
-        x = x0 + 0.3 * rng.standard_normal(2 * nq)
-        u = rng.standard_normal(m)
+        x = x0 + spread * rng.standard_normal(2 * nq)
+        u = (spread / 0.3) * rng.standard_normal(m)
         ctx.SetContinuousState(x)
-        plant.GetInputPort("u").FixValue(ctx, u)
+        port.FixValue(ctx, u)
         ref = plant.EvalTimeDerivatives(ctx).CopyToVector()
         ours = np.asarray(f(x, u)).ravel()
         worst = max(worst, float(np.abs(ours - ref).max() / (1.0 + np.abs(ref).max())))
@@ -179,7 +191,7 @@ class CasadiResult:
 def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_map,
                          output_matrix=None, free_time=1.0, tolerance=1e-6,
                          max_iterations=3000, time_limit=60.0, repeats=1,
-                         repeat_below_s=math.inf) -> CasadiResult:
+                         repeat_below_s=math.inf, dynamics=None) -> CasadiResult:
     """Minimum-energy exact tracking of ``reference`` with CasADi + IPOPT (module docstring).
 
     Parameters
@@ -195,7 +207,8 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
     num_knots : int
         ``N >= 3``.
     rest_map : (n_q, n_y) ndarray
-        ``q = rest_map @ y`` at rest (the rigid initial guess).
+        ``q = q_eq + rest_map @ (y - C q_eq)`` at rest (the rigid initial guess; ``q_eq`` the
+        context's configuration, zero for the Ch. 5 and Ch. 6 robots).
     output_matrix : (n_y, n_q) ndarray, optional
         ``C`` of ``y = C q``; default ``plant.OutputMatrix()``.
     free_time : float
@@ -210,6 +223,10 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
         under ``repeat_below_s`` [s] (at least one); ``time_s`` and ``cpu_s`` are the best of
         them, the solution is the last one's.
     repeat_below_s : float
+    dynamics : (casadi.Function, int, int), optional
+        ``(f(x, u) -> xdot, n_q, m)`` for a plant whose equations CasADi cannot take from the
+        plant itself (e.g. a MultibodyPlant: :func:`benchmarks.cart_pole.CasadiCartPole`);
+        default :func:`_Dynamics` (``plant.ToSymbolic()``'s ``MassMatrix`` and ``BiasTerm``).
 
     Returns
     -------
@@ -224,7 +241,7 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
     N = int(num_knots)
     h = (t_b - t_a) / (N - 1)
     times = t_a + h * np.arange(N)
-    f, nq, m = _Dynamics(plant)
+    f, nq, m = _Dynamics(plant) if dynamics is None else dynamics
     n = 2 * nq
     C = np.atleast_2d(plant.OutputMatrix() if output_matrix is None else output_matrix)
     G = np.asarray(rest_map, dtype=float).reshape(nq, C.shape[0])
@@ -252,7 +269,9 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
         "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
         "ipopt.linear_solver": "mumps"})
     setup = time.perf_counter() - tic
-    x0 = np.concatenate([np.vstack([G @ Y[0], G @ Y[1]]).ravel(order="F"), np.zeros(m * N)])
+    q_eq = x_eq[:nq]
+    q_rest = q_eq[:, None] + G @ (Y[0] - (C @ q_eq)[:, None])  # G @ Y[0] where q_eq = 0
+    x0 = np.concatenate([np.vstack([q_rest, G @ Y[1]]).ravel(order="F"), np.zeros(m * N)])
     zeros = np.zeros(g.shape[0])
     tic = time.perf_counter()
     solver(x0=x0, lbg=zeros, ubg=zeros)
@@ -293,6 +312,8 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
     Parameters
     ----------
     robot : benchmarks.run.Robot
+        Its ``casadi_model`` (``None``: the plant's own equations, :func:`_Dynamics`; else a
+        callable returning ``(f, n_q, m)``), ``output_matrix`` and ``input_port`` are used.
     knots : sequence of int
     window : (t_a, t_b)
         [s], the window of our inverse.
@@ -300,9 +321,9 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
         The report's rows and its skipped sizes (``{"robot", "method", "N", "reason"}``): all
         sizes when casadi is not installed (:data:`CASADI_MISSING`), the rest once a solve took
         longer than ``budget_s``.
-    replay : callable(u_traj, x0) -> (max_error, runtime_s, u_l2)
+    replay : callable(u_traj, x0, x_traj) -> (max_error, runtime_s, u_l2)
         The accuracy measurement shared with the other methods (``benchmarks.run.Replay`` on
-        the window, and the input's L2 norm).
+        the window, ``x_traj`` for a robot replayed around its state, and the input's L2 norm).
     budget_s : float
         IPOPT's wall-time limit [s].
     tolerance : float
@@ -317,14 +338,19 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
                         "reason": CASADI_MISSING})
         progress(f"[{robot.name}] {name}: skipped ({CASADI_MISSING})")
         return
-    check = CheckDynamics(robot.plant, robot.context, num_points=5)
+    model = getattr(robot, "casadi_model", None)
+    dynamics = None if model is None else model()
+    check = CheckDynamics(robot.plant, robot.context, num_points=5, dynamics=dynamics,
+                          input_port=getattr(robot, "input_port", "u"))
     for i, N in enumerate(knots):
         # short solves best of SHORT_REPEATS, like the other baselines
         sol = SolveMinEnergyCasadi(robot.plant, robot.context, robot.reference, window, N,
-                                   rest_map=robot.rest_map, tolerance=tolerance,
-                                   time_limit=budget_s, repeats=SHORT_REPEATS,
-                                   repeat_below_s=SHORT_S)
-        err, replay_s, u_l2 = replay(sol.u_d, sol.x[:, 0])
+                                   rest_map=robot.rest_map,
+                                   output_matrix=getattr(robot, "output_matrix", None),
+                                   tolerance=tolerance, time_limit=budget_s,
+                                   repeats=SHORT_REPEATS, repeat_below_s=SHORT_S,
+                                   dynamics=dynamics)
+        err, replay_s, u_l2 = replay(sol.u_d, sol.x[:, 0], sol.x_d)
         cases.append({
             "robot": robot.name, "kind": "casadi", "method": name, "N": int(N),
             "time_s": sol.time_s, "cpu_s": sol.cpu_s, "first_solve_s": sol.first_solve_s,

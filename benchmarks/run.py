@@ -5,13 +5,17 @@ solvers.
 ::
 
     python benchmarks/run.py [--quick | --tiny] [--json PATH] [--markdown PATH] [--closed-loop]
-                             [--robot flexible-joint|two-link ...]
+                             [--robot flexible-joint|two-link|cart-pole ...]
                              [--only inverse|collocation|casadi|planning ...]
 
 For the flexible-joint robot (Ch. 5, reference (5.34): 0 -> 2 rad on [1, 2] s) and the two-link
 flexible arm (Ch. 6, cycloidal move of both tips from the straight arm by 0.5 rad on [0, 1] s),
 the same rest-to-rest move on the same window ``[t_a, t_b]`` (the stable inverse's default window
-for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same plant object:
+for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same plant object;
+and for Drake's MultibodyPlant cart-pole (:mod:`benchmarks.cart_pole`: the shipped SDF, the pole
+upright, output the cart position [m], the cart moved by 0.5 m on [0, 2] s, window
+[-4.16, 6.16] s) the inverse and CasADi parts (no Drake collocation; the closed-loop simulation
+with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
 
 - **Our inverse**: ``ComputeStableInverse`` with ``method`` ``"auto"`` and each of ``"sweep"``,
   ``"min_energy"``, ``"linear"`` (the exact inverse of the linearization, not of the nonlinear
@@ -96,6 +100,14 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa: E402
 
 import drake_stableinv as dsi  # noqa: E402
+from benchmarks.cart_pole import (  # noqa: E402
+    AddLqrLoop,
+    CartPoleParams,
+    CasadiCartPole,
+    LqrGain,
+    LqrTrackingDiagram,
+    MakeCartPole,
+)
 from benchmarks.casadi_collocation import CasadiRatios, RunCasadi  # noqa: E402
 from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
 from drake_stableinv.chapters.ch5 import (  # noqa: E402
@@ -119,7 +131,7 @@ from drake_stableinv.trajectories import Cycloidal  # noqa: E402
 
 __all__ = ["Robot", "MakeRobot", "ROBOTS", "METHODS", "Replay", "Run", "main"]
 
-ROBOTS = ("flexible-joint", "two-link")
+ROBOTS = ("flexible-joint", "two-link", "cart-pole")
 #: Our methods; options passed to ComputeStableInverse for each.
 METHODS = {
     "auto": {},
@@ -173,6 +185,16 @@ class Robot:
         Integrator of the closed-loop simulation (the timing reference).
     cl_replay_integrator : str, cl_replay_accuracy : float
         Integrator and accuracy of the closed-loop replay (accuracy measurement).
+    input_port : str
+        The plant's input (``"u"``; a MultibodyPlant diagram's ``"actuation"``).
+    output_matrix : (n_y, n_q) ndarray or None
+        ``C`` of ``y = C q`` for the CasADi program (None: ``plant.OutputMatrix()``).
+    casadi_model : callable or None
+        ``() -> (f, n_q, m)``: the CasADi dynamics (None: from the plant's own symbolic
+        equations, :func:`benchmarks.casadi_collocation._Dynamics`).
+    replay_gain : (m, n) ndarray or None
+        For an open-loop unstable plant: :func:`Replay` closes ``u = u_d - K (x - x_d)`` with
+        this ``K`` around the solution's own ``x_d`` (None: open loop).
     """
 
     name: str
@@ -185,10 +207,14 @@ class Robot:
     cl_integrator: str
     cl_replay_integrator: str
     cl_replay_accuracy: float
+    input_port: str = "u"
+    output_matrix: np.ndarray = None
+    casadi_model: object = None
+    replay_gain: np.ndarray = None
 
 
 def MakeRobot(name: str) -> Robot:
-    """The benchmark case ``name`` (``"flexible-joint"`` or ``"two-link"``)."""
+    """The benchmark case ``name`` (``"flexible-joint"``, ``"two-link"`` or ``"cart-pole"``)."""
     if name == "flexible-joint":
         plant = FlexibleJointPlant()
         context = MakeStartContext(plant, 0.0)
@@ -216,6 +242,16 @@ def MakeRobot(name: str) -> Robot:
         rest = S.T.copy()  # theta = y, flexible coordinates 0
         return Robot(name, plant, context, Cycloidal(0.0, 1.0, [0.0, 0.0], [0.5, 0.5]), rest,
                      lambda: FlexibleArm(params), tracking, "runge_kutta3", "runge_kutta5", 1e-10)
+    if name == "cart-pole":
+        diagram, mbp, context = MakeCartPole()
+        params = CartPoleParams.FromPlant(mbp)
+        C = np.zeros((1, 2))
+        C[0, params.x_index] = 1.0
+        K = LqrGain(diagram, context)
+        return Robot(name, diagram, context, Cycloidal(0.0, 2.0, [0.0], [0.5]), C.T.copy(),
+                     lambda: MakeCartPole()[0], lambda solution: LqrTrackingDiagram(solution, K),
+                     "runge_kutta3", "runge_kutta5", 1e-10, input_port="actuation",
+                     output_matrix=C, casadi_model=lambda: CasadiCartPole(params), replay_gain=K)
     raise ValueError(f"unknown robot {name!r}; valid: {list(ROBOTS)}")
 
 
@@ -231,20 +267,35 @@ def _L2(u_traj, window):
     return float(math.sqrt(max(0.0, float(np.trapezoid(sq, t)))))
 
 
-def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=REPLAY_PERIOD):
-    """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring).
+def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=REPLAY_PERIOD,
+           x_traj=None):
+    """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring); for a robot with a
+    ``replay_gain`` ``K`` (the open-loop unstable cart-pole) ``u = u_d - K (x - x_d)`` around the
+    solution's own ``x_traj``.
 
     Returns
     -------
     (max_error, runtime_s) : (float, float)
-        ``max |y - y_d|`` over the window on the 5 ms grid [rad] (``inf`` when the simulation
-        fails or diverges; None in the JSON), and the simulation's wall time [s].
+        ``max |y - y_d|`` over the window on the 5 ms grid [rad; m for the cart-pole] (``inf``
+        when the simulation fails or diverges; None in the JSON), and the simulation's wall
+        time [s].
+
+    Raises
+    ------
+    ValueError
+        ``x_traj`` missing for a robot with a ``replay_gain``.
     """
     t_a, t_b = window
     b = DiagramBuilder()
     plant = b.AddNamedSystem("plant", robot.make_plant())
-    src = b.AddNamedSystem("u", TrajectorySource(u_traj))
-    b.Connect(src.get_output_port(), plant.GetInputPort("u"))
+    if robot.replay_gain is None:
+        src = b.AddNamedSystem("u", TrajectorySource(u_traj))
+        b.Connect(src.get_output_port(), plant.GetInputPort(robot.input_port))
+    elif x_traj is None:
+        raise ValueError(f"{robot.name} is open-loop unstable: its replay needs the solution's "
+                         "state trajectory (x_traj) for the stabilizing feedback")
+    else:
+        AddLqrLoop(b, plant, robot.replay_gain, u_traj, x_traj)
     loggers = {"y": LogVectorOutput(plant.GetOutputPort("y"), b, period)}
     diagram = b.Build()
     tic = time.perf_counter()
@@ -375,7 +426,8 @@ FULL = Settings(
                   ("collocation", "ipopt"): (60, 120, 240, 480, 960, 1920),
                   ("transcription", "ipopt"): (240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 2,
-    casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240)})
+    casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240),
+                  "cart-pole": (100, 200, 400, 800, 1600)})
 QUICK = Settings(
     "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
@@ -383,12 +435,14 @@ QUICK = Settings(
      "two-link": {("collocation", "snopt"): (60, 120, 240),
                   ("collocation", "ipopt"): (60, 120, 240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 1,
-    casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120)})
+    casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120),
+                  "cart-pole": (100, 400, 800)})
 TINY = Settings(
     "tiny", (1 / 8, 1 / 4), (1 / 8, 1 / 4), 1, 1,
     {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
      "two-link": {("collocation", "ipopt"): (120,)}},
-    False, 1e-8, 0.05, False, "slice", 1, casadi_knots={"flexible-joint": (100,)})
+    False, 1e-8, 0.05, False, "slice", 1,
+    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)})
 
 
 def _Progress(msg):
@@ -414,14 +468,16 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     # alternately, best of k (the machine's load changes slowly: side by side is fair).
     base = 1 if 1 in settings.factors else max(settings.factors)
     inv_best, inv_cpu, sim_best, sim_err = np.inf, np.inf, np.inf, None
-    result = None
+    result = base_tolerance = None
     span = window
     if settings.simulation_span == "slice":
         span = (robot.reference.t0, robot.reference.t0 + 0.05)
     for _ in range(settings.repeats_base):
         # one call per turn: best of k against the simulation's best of k
-        t_inv, c_inv, result, _ = TimeInverse(robot, "auto", window, h0 / base, 1,
-                                              short_repeats=False)
+        # retried like every other size where the grid is too coarse for the default tolerance
+        # (the cart-pole at the --tiny base size); the tolerance found is kept for the next turns
+        t_inv, c_inv, result, _, base_tolerance = _TimeWithRetry(
+            robot, "auto", window, h0 / base, 1, short_repeats=False, tolerance=base_tolerance)
         inv_best, inv_cpu = min(inv_best, t_inv), min(inv_cpu, c_inv)
         sim_err, t_sim = ClosedLoop(robot, result, window, replay=False, span=span)
         sim_best = min(sim_best, t_sim)
@@ -440,7 +496,7 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
             tolerance = None
             try:
                 if method == "auto" and f == base:
-                    t, cpu, res = inv_best, inv_cpu, result
+                    t, cpu, res, tolerance = inv_best, inv_cpu, result, base_tolerance
                 else:
                     t, cpu, res, k, tolerance = _TimeWithRetry(robot, method, window, h0 / f, k)
             except StableInversionError as exc:  # a result too: recorded, not hidden
@@ -458,7 +514,8 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
             err = replay_s = None
             if f == base or (settings.replay_all_sizes and method == "auto"):
                 err, replay_s = Replay(robot, res.u_d, res.x_d.value(window[0]).ravel(), window,
-                                       settings.replay_accuracy, settings.replay_period)
+                                       settings.replay_accuracy, settings.replay_period,
+                                       x_traj=res.x_d)
             row = {"robot": robot.name, "kind": "inverse", "method": method, "used": res.method,
                    "N": int(res.times.size), "factor": float(f), "time_s": float(t),
                    "cpu_s": float(cpu), "repeats": k, "iterations": int(res.iterations), "evaluations": None,
@@ -481,7 +538,8 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     return timing
 
 
-def _TimeWithRetry(robot, method, window, time_step, repeats):
+def _TimeWithRetry(robot, method, window, time_step, repeats, *, short_repeats=True,
+                   tolerance=None):
     """:func:`TimeInverse` at the default tolerance, retried with a looser one where the grid is
     too coarse for it: ``(wall_s, cpu_s, result, calls, tolerance or None)``.
 
@@ -490,11 +548,12 @@ def _TimeWithRetry(robot, method, window, time_step, repeats):
     :data:`COARSE_TOLERANCE`), and its a-posteriori error estimate exceeds what the tolerance
     promises (``AccuracyError``: retried with the estimate / 100, AccuracyError's bound being
     1000 x the tolerance); at the accuracy such a grid gives a user would ask for that.  Both
-    can happen in turn (at most two retries)."""
-    tolerance = None
+    can happen in turn (at most two retries).  ``tolerance``: the first attempt's (None: the
+    default); ``short_repeats`` as in :func:`TimeInverse`."""
     for attempt in range(3):
         try:
-            t, cpu, res, k = TimeInverse(robot, method, window, time_step, repeats, tolerance)
+            t, cpu, res, k = TimeInverse(robot, method, window, time_step, repeats, tolerance,
+                                         short_repeats=short_repeats)
             return t, cpu, res, k, tolerance
         except (PreviewWindowError, AccuracyError) as exc:
             if attempt == 2 or (method != "auto" and isinstance(exc, PreviewWindowError)):
@@ -535,7 +594,7 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
     Every solve is a row of ``cases`` (failures included: ``success`` False and the solver's
     ``status``); sizes not attempted go to ``skipped`` with the reason.
     """
-    for (transcription, solver), knots in settings.knots[robot.name].items():
+    for (transcription, solver), knots in settings.knots.get(robot.name, {}).items():
         name = CollocationName(transcription, solver)
         if not SolverAvailable(solver):
             skipped.append({"robot": robot.name, "method": name, "N": list(knots),
@@ -573,7 +632,8 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                         sol = again
             done.append((N, sol.time_s))
             err, replay_s = Replay(robot, sol.u_traj, sol.initial_state, window,
-                                   settings.replay_accuracy, settings.replay_period)
+                                   settings.replay_accuracy, settings.replay_period,
+                                   x_traj=sol.x_d)
             row = {"robot": robot.name, "kind": "collocation", "method": name, "N": int(N),
                    "time_s": sol.time_s, "cpu_s": sol.cpu_s, "repeats": repeats,
                    "iterations": sol.iterations,
@@ -596,9 +656,9 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
 def _RunCasadi(robot: Robot, settings: Settings, window, cases: list, skipped: list, progress):
     """The CasADi + IPOPT peer (:func:`benchmarks.casadi_collocation.RunCasadi`) at the
     settings' knots, replayed as every other input."""
-    def measure(u_traj, x0):
+    def measure(u_traj, x0, x_traj=None):
         err, replay_s = Replay(robot, u_traj, x0, window, settings.replay_accuracy,
-                               settings.replay_period)
+                               settings.replay_period, x_traj=x_traj)
         return err, replay_s, _L2(u_traj, window)
 
     RunCasadi(robot, settings.casadi_knots.get(robot.name, ()), window, cases, skipped, measure,
