@@ -44,7 +44,10 @@ with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
   solution's own initial state ``x(t_a)`` with Drake's ``runge_kutta5`` at accuracy 1e-10 (1e-8
   in ``--tiny``); ``max |y - y_d|`` on a uniform 5 ms grid over the window (50 ms in ``--tiny``);
   ``||u||_L2 = sqrt(int |u|^2 dt)`` on a 1 ms grid.  ``auto`` is replayed at every size (for the
-  comparison at equal accuracy), the other methods at the base size.  Both robots have free
+  comparison at equal accuracy), the other methods at the base size.  The cart-pole is open-loop
+  unstable (an error grows like ``e^(4.65 t)``): its inputs are replayed with an LQR
+  ``u = u_d - K (x - x_d)`` around the solution's own ``x_d`` (:mod:`benchmarks.cart_pole`;
+  ``replay`` in the report).  The two thesis robots have free
   rigid-body modes (open loop the joint angles integrate any input error twice), so
   ``--closed-loop`` also replays the base-size inverses and every collocation in closed loop
   with the thesis's PD gains (5.41) / (6.70) around the solution's own ``x(t)`` (Approach II).
@@ -65,17 +68,17 @@ with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
 
 Writes the markdown tables to stdout (and ``--markdown PATH``), progress to stderr, and a JSON
 object (``--json PATH``) with ``cases`` (list of ``{"robot", "method", "N", "time_s",
-"replay_max_error", "u_l2", ...}``), ``ratios`` (per robot: ``inverse_over_simulation``,
-``collocation_over_inverse``, ...), ``scaling_exponent`` (per method: the largest over the
-robots; per robot in ``scaling_exponent_per_robot``), ``collocation_skipped``, ``planning`` and
-``goals``.  Sizes at which the engine raises (e.g. ``PreviewWindowError`` at coarse steps on
-the fixed window) are cases with ``success`` False and the error as ``status``; for ``"auto"``
-such a size is retried with the decay tolerance ``COARSE_TOLERANCE`` (status ``ok (tolerance
-1e-06)``), as a user who needs only that grid's accuracy would do; so is every method whose
-a-posteriori error estimate exceeds what the default tolerance promises (``AccuracyError``), with
-a tolerance of the estimate / 100.  ``--quick`` (a
-few minutes) uses ``N/32 ... N`` and collocations up to 800 / 480 knots; ``--tiny`` (the smoke
-test, under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for the simulation.
+"replay_max_error", "u_l2", ...}``), ``replay`` (per robot: how it is replayed), ``ratios`` (per
+robot: ``inverse_over_simulation``, ``collocation_over_inverse``, ...), ``scaling_exponent`` (per
+method: the largest over the robots; per robot in ``scaling_exponent_per_robot``),
+``collocation_skipped``, ``planning`` and ``goals``.  Sizes at which the engine raises (e.g.
+``PreviewWindowError`` at coarse steps on the fixed window) are cases with ``success`` False and
+the error as ``status``; for ``"auto"`` such a size is retried with the decay tolerance
+``COARSE_TOLERANCE`` (status ``ok (tolerance 1e-06)``), as a user who needs only that grid's
+accuracy would do; so is every method whose a-posteriori error estimate exceeds what the default
+tolerance promises (``AccuracyError``), with a tolerance of the estimate / 100.  ``--quick`` (a few
+minutes) uses ``N/32 ... N`` and collocations up to 800 / 480 knots; ``--tiny`` (the smoke test,
+under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for the simulation.
 """
 
 import argparse
@@ -195,6 +198,10 @@ class Robot:
     replay_gain : (m, n) ndarray or None
         For an open-loop unstable plant: :func:`Replay` closes ``u = u_d - K (x - x_d)`` with
         this ``K`` around the solution's own ``x_d`` (None: open loop).
+    replay_accuracy_scale : float
+        :func:`Replay`'s integrator accuracy is the settings' times this (the cart-pole: 0.01;
+        at 1e-10 the kinks of a first-order-hold input of 800 knots or more cost it up to
+        1.6e-7 m of its replay error, at 1e-12 it is within 2e-9 m of its value at 1e-13).
     """
 
     name: str
@@ -211,6 +218,7 @@ class Robot:
     output_matrix: np.ndarray = None
     casadi_model: object = None
     replay_gain: np.ndarray = None
+    replay_accuracy_scale: float = 1.0
 
 
 def MakeRobot(name: str) -> Robot:
@@ -251,7 +259,8 @@ def MakeRobot(name: str) -> Robot:
         return Robot(name, diagram, context, Cycloidal(0.0, 2.0, [0.0], [0.5]), C.T.copy(),
                      lambda: MakeCartPole()[0], lambda solution: LqrTrackingDiagram(solution, K),
                      "runge_kutta3", "runge_kutta5", 1e-10, input_port="actuation",
-                     output_matrix=C, casadi_model=lambda: CasadiCartPole(params), replay_gain=K)
+                     output_matrix=C, casadi_model=lambda: CasadiCartPole(params), replay_gain=K,
+                     replay_accuracy_scale=0.01)
     raise ValueError(f"unknown robot {name!r}; valid: {list(ROBOTS)}")
 
 
@@ -271,7 +280,8 @@ def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=RE
            x_traj=None):
     """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring); for a robot with a
     ``replay_gain`` ``K`` (the open-loop unstable cart-pole) ``u = u_d - K (x - x_d)`` around the
-    solution's own ``x_traj``.
+    solution's own ``x_traj``.  The integrator's accuracy is ``accuracy`` times the robot's
+    ``replay_accuracy_scale``.
 
     Returns
     -------
@@ -301,7 +311,8 @@ def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=RE
     tic = time.perf_counter()
     try:  # SimulateDiagram also logs the part of the window before t = 0
         log = SimulateDiagram(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
-                              accuracy=accuracy, integrator="runge_kutta5", max_step=0.01)
+                              accuracy=accuracy * robot.replay_accuracy_scale,
+                              integrator="runge_kutta5", max_step=0.01)
     except RuntimeError as exc:  # e.g. the integrator's step size collapsed: a diverged replay
         _Progress(f"[{robot.name}] replay failed: {exc}")
         return math.inf, time.perf_counter() - tic
@@ -776,16 +787,19 @@ def Ratios(robot_name, timing, cases, budget_s=COLLOCATION_BUDGET_S):
     return out
 
 
-def Goals(ratios, exponents, casadi=False):
+def Goals(ratios, exponents, casadi=False, collocation_robots=None):
     """The issue's three goals (``met`` and the values they are judged on).
 
-    ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot (None: not
-    measurable, so not met).  ``no_slower_than_one_simulation``: ``inverse_over_simulation <= 1``.
+    ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot of
+    ``collocation_robots`` (default all; those with collocation sizes configured: not the
+    cart-pole) (None: not measurable, so not met).  ``no_slower_than_one_simulation``:
+    ``inverse_over_simulation <= 1``.
     ``scaling_exponent_at_most_1_2``: every method of ours.  ``casadi_5x``: CasADi's solve over
     ours at equal or better accuracy >= 5 at its coarsest and its finest accuracy, every robot
     with CasADi cases (not met when none has; absent when the CasADi part did not run).
     """
-    coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()}
+    coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()
+            if collocation_robots is None or name in collocation_robots}
     sim = {name: r["inverse_over_simulation"] for name, r in ratios.items()}
     ours = {m: exponents.get(m) for m in METHODS if exponents.get(m) is not None}
     cas = {name: [r.get("casadi_over_inverse_coarsest"), r.get("casadi_over_inverse_finest")]
@@ -863,6 +877,9 @@ def Markdown(report) -> str:
     for s in report.get("collocation_skipped", []):
         lines.append(f"| {s['robot']} | {s['method']} | {', '.join(map(str, s['N']))} | - | - | "
                      f"- | - | - | - | not run: {s['reason']} |")
+    for name, mode in report.get("replay", {}).items():
+        if mode != "open loop":
+            lines.append(f"\n{name}: replayed in {mode}; its output is in m.")
     lines += ["", "| robot | inverse (auto) N, time [s] | one closed-loop simulation [s] | "
               "inverse / simulation | first call / simulation | best collocation vs inverse at "
               "equal or better accuracy | collocation / inverse | most accurate collocation vs "
@@ -926,9 +943,11 @@ def Markdown(report) -> str:
 
 def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress) -> dict:
     """Run the benchmarks; returns the report dict (see the module docstring)."""
-    cases, skipped, ratios, per_robot, per_robot_cpu = [], [], {}, {}, {}
+    cases, skipped, ratios, per_robot, per_robot_cpu, replay_modes = [], [], {}, {}, {}, {}
     for name in robots:
         robot = MakeRobot(name)
+        replay_modes[name] = ("open loop" if robot.replay_gain is None else
+                              "closed loop: LQR around the solution's own x_d (open-loop unstable)")
         timing = RunInverse(robot, settings, cases, progress) if "inverse" in sections else None
         window = timing["window"] if timing else None
         if window is None and {"collocation", "casadi"} & set(sections):
@@ -973,6 +992,7 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         "collocation_tolerance": COLLOCATION_TOLERANCE,
         "cases": cases,
         "collocation_skipped": skipped,
+        "replay": replay_modes,
         "ratios": ratios,
         "scaling_exponent": exponents,
         "scaling_exponent_per_robot": per_robot,
@@ -980,7 +1000,8 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         "planning": RunPlanning(settings.planning_repeats, progress) if "planning" in sections
         else None,
     }
-    report["goals"] = Goals(ratios, exponents, casadi="casadi" in sections)
+    report["goals"] = Goals(ratios, exponents, casadi="casadi" in sections,
+                            collocation_robots=[n for n in robots if settings.knots.get(n)])
     return report
 
 

@@ -1,8 +1,10 @@
 """Smoke test of ``benchmarks/run.py`` (issue 9): the whole pipeline at its tiny size.
 
 Runs ``python benchmarks/run.py --tiny --json PATH --markdown PATH`` as a user would (a fresh
-process: both robots, our four methods, DirectCollocation with SNOPT and IPOPT, the closed-loop
-simulation, the Ch. 7 planning solvers; 30-40 s on 2 loaded cores) and checks the report's
+process: the three robots (the flexible joint, the two-link arm, Drake's MultibodyPlant
+cart-pole), our four methods, DirectCollocation with SNOPT and IPOPT (not on the cart-pole), the
+CasADi peer (flexible joint, cart-pole), the closed-loop simulation, the Ch. 7 planning solvers;
+40-60 s on 2 loaded cores) and checks the report's
 schema, that every accuracy is finite, and that the collocation baseline really solves the
 tracking problem (its replayed output follows ``y_d``, its input energy matches the stable
 inverse's).  The timings themselves are not checked (the tiny sizes measure overheads).
@@ -18,7 +20,11 @@ import pytest
 from pydrake.solvers import IpoptSolver, SnoptSolver
 
 ROOT = Path(__file__).resolve().parent.parent
-ROBOTS = ("flexible-joint", "two-link")
+ROBOTS = ("flexible-joint", "two-link", "cart-pole")
+#: The robots with Drake's trajectory optimization in the run (not the cart-pole).
+COLLOCATION_ROBOTS = ("flexible-joint", "two-link")
+#: The robots of the tiny CasADi race.
+CASADI_ROBOTS = ("flexible-joint", "cart-pole")
 OURS = ("auto", "sweep", "min_energy", "linear")
 NONLINEAR = ("auto", "sweep", "min_energy")
 
@@ -28,6 +34,9 @@ NONLINEAR = ("auto", "sweep", "min_energy")
 COLLOCATION_TRACKING_BOUND = 2e-2
 #: Max replayed output error [rad] of our nonlinear inverses at 1/4 of the default samples.
 INVERSE_TRACKING_BOUND = 1e-4
+#: Max replayed cart position error [m] of the cart-pole's CasADi solve at 100 knots on its
+#: 10.3 s window: 0.1 % of the 0.5 m move.
+CART_POLE_CASADI_BOUND = 5e-4
 
 pytestmark = [
     pytest.mark.solver,  # in the default run (not deselected), skipped without the solvers
@@ -71,6 +80,9 @@ def test_report_schema(report):
         assert key in report
     assert report["command"] == "python benchmarks/run.py --tiny"
     assert set(report["ratios"]) == set(ROBOTS)
+    assert set(report["goals"]["collocation_10x"]["values"]) == set(COLLOCATION_ROBOTS)
+    assert report["replay"]["cart-pole"].startswith("closed loop: LQR")
+    assert all(report["replay"][r] == "open loop" for r in COLLOCATION_ROBOTS)
     for robot, r in report["ratios"].items():
         assert {"inverse_over_simulation", "collocation_over_inverse"} <= set(r), robot
     for method in OURS:
@@ -96,13 +108,15 @@ def test_every_method_runs_at_two_sizes_and_the_finer_one_is_replayed(report):
             assert len(rows) == 2 and rows[1]["N"] > rows[0]["N"], (robot, method)
             assert all(c["success"] for c in rows), rows
             assert _Positive(rows[1]["replay_max_error"]), (robot, method)
+    for robot in COLLOCATION_ROBOTS:
         assert _Rows(report, robot, kind="collocation"), robot
+    assert not _Rows(report, "cart-pole", kind="collocation")
     methods = {c["method"] for c in report["cases"]}
     assert {"dircol+snopt", "dircol+ipopt"} <= methods
 
 
 def test_collocation_tracks_and_solves_the_same_problem(report):
-    for robot in ROBOTS:
+    for robot in COLLOCATION_ROBOTS:
         ours = [c for c in _Rows(report, robot, "auto") if c["replay_max_error"] is not None]
         assert ours
         for c in _Rows(report, robot, kind="collocation"):
@@ -117,21 +131,28 @@ def test_collocation_tracks_and_solves_the_same_problem(report):
 
 def test_inverse_accuracy_is_measured_the_same_way(report):
     for robot in ROBOTS:
+        worst = 0.0
         for method in NONLINEAR:
             err = [c["replay_max_error"] for c in _Rows(report, robot, method)
                    if c["replay_max_error"] is not None]
             assert err and max(err) < INVERSE_TRACKING_BOUND, (robot, method, err)
+            worst = max(worst, *err)
         # the same replay separates the exact inverse of the linearization (not of the plant)
         lin = [c["replay_max_error"] for c in _Rows(report, robot, "linear")
                if c["replay_max_error"] is not None]
-        assert min(lin) > 10 * INVERSE_TRACKING_BOUND, (robot, lin)
+        assert min(lin) > 10 * worst, (robot, lin, worst)
+        if robot in COLLOCATION_ROBOTS:  # the thesis robots' larger nonlinearity
+            assert min(lin) > 10 * INVERSE_TRACKING_BOUND, (robot, lin)
 
 
 def test_ratios_and_exponents_are_finite(report):
     for robot, r in report["ratios"].items():
-        for key in ("inverse_s", "simulation_s", "inverse_over_simulation",
-                    "collocation_over_inverse"):
+        for key in ("inverse_s", "simulation_s", "inverse_over_simulation"):
             assert _Positive(r[key]), (robot, key, r)
+        if robot not in COLLOCATION_ROBOTS:
+            assert r["collocation_over_inverse"] is None, (robot, r)
+            continue
+        assert _Positive(r["collocation_over_inverse"]), (robot, r)
         ref = r["collocation_reference"]
         assert ref["inverse"]["replay_max_error"] <= ref["collocation"]["replay_max_error"]
     for robot, ex in report["scaling_exponent_per_robot"].items():
@@ -153,26 +174,31 @@ def test_planning_reaches_the_same_optimum_and_markdown(report):
     assert "| robot | method | N | time [s]" in md and "scaling exponent" in md
 
 
-def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report):
-    """The CasADi + IPOPT peer (issue 17) on the flexible joint: it solves the same problem (its
-    replay tracks, its energy is the inverse's within 10 %), and its ratio pairs it with a run of
-    ours at least as accurate; without casadi the sizes are listed as skipped with the reason."""
-    rows = _Rows(report, "flexible-joint", kind="casadi")
+@pytest.mark.parametrize("robot", CASADI_ROBOTS)
+def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report, robot):
+    """The CasADi + IPOPT peer (issue 17) on the flexible joint and on the MultibodyPlant
+    cart-pole (its closed-form dynamics, :mod:`benchmarks.cart_pole`): it solves the same problem
+    (its replay tracks, its energy is the inverse's within 10 %), and its ratio pairs it with a
+    run of ours at least as accurate; without casadi the sizes are listed as skipped with the
+    reason."""
+    rows = _Rows(report, robot, kind="casadi")
     if not rows:
         reasons = [s["reason"] for s in report["collocation_skipped"]
-                   if s["method"] == "casadi+ipopt"]
+                   if s["method"] == "casadi+ipopt" and s["robot"] == robot]
         assert reasons and "casadi is not installed" in reasons[0], report["collocation_skipped"]
         pytest.skip(reasons[0])
-    ours = [c for c in _Rows(report, "flexible-joint", "auto") if c["replay_max_error"]]
+    bound = CART_POLE_CASADI_BOUND if robot == "cart-pole" else COLLOCATION_TRACKING_BOUND
+    ours = [c for c in _Rows(report, robot, "auto") if c["replay_max_error"]]
     for c in rows:
         assert c["success"] and c["output_residual"] < 1e-6, c
         assert c["dynamics_check"] < 1e-12, c  # CasADi's dynamics are the plant's
-        assert c["replay_max_error"] < COLLOCATION_TRACKING_BOUND, c
+        assert c["replay_max_error"] < bound, c
         assert abs(c["u_l2"] / ours[-1]["u_l2"] - 1.0) < 0.1, (c, ours[-1])
-    r = report["ratios"]["flexible-joint"]
+    r = report["ratios"][robot]
     for which in ("coarsest", "finest"):
         ref = r[f"casadi_reference_{which}"]
         assert ref["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], ref
         assert r[f"casadi_over_inverse_{which}"] == pytest.approx(
             ref["casadi"]["time_s"] / ref["inverse"]["time_s"])
+    assert f"| {robot} | coarsest |" in report["_markdown"]
     assert "| robot | CasADi accuracy |" in report["_markdown"]
