@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks.cart_pole import CartPoleParams, LoadCartPole, MakeCartPole
+from benchmarks.cart_pole import CartPoleParams, LoadCartPole
 from benchmarks.casadi_collocation import CasadiAvailable, CheckDynamics
 
 needs_casadi = pytest.mark.skipif(not CasadiAvailable(),
@@ -29,7 +29,7 @@ CHANGED_SDF = """<?xml version="1.0"?>
     <link name="Pole">
       <pose>0 0 -0.8 0 0 0</pose>
       <inertial><pose>0.05 0 0.3 0 0 0</pose><mass>0.4</mass>
-        <inertia><ixx>0.02</ixx><iyy>0.03</iyy><izz>1e-3</izz><ixy>0</ixy><ixz>0</ixz><iyz>0</iyz>
+        <inertia><ixx>0.03</ixx><iyy>0.03</iyy><izz>1e-3</izz><ixy>0</ixy><ixz>0</ixz><iyz>0</iyz>
         </inertia></inertial>
     </link>
     <joint name="CartSlider" type="prismatic">
@@ -76,8 +76,13 @@ def test_closed_form_dynamics_are_the_plants(sdf):
     """The CasADi SX model equals the MultibodyPlant's time derivatives to round-off, at random
     states (any pole angle, fast) and inputs."""
     from benchmarks.cart_pole import CasadiCartPole
+    from drake_stableinv.multibody import MakeMultibodyInversionDiagram, MultibodyStartContext
 
-    diagram, plant, context = MakeCartPole(sdf)
+    plant = LoadCartPole(sdf)
+    diagram = MakeMultibodyInversionDiagram(plant, ["CartSlider"])
+    # the changed pole's center of mass is off its axis: upright is no equilibrium; the check
+    # only needs the states around this one
+    context = MultibodyStartContext(diagram, plant, {"PolePin": 3.0}, hold=False)
     model = CasadiCartPole(CartPoleParams.FromPlant(plant))
     for spread, seed in ((0.3, 0), (3.0, 1)):  # near the upright rest, and far from it
         err = CheckDynamics(diagram, context, num_points=40, seed=seed, dynamics=model,
