@@ -1031,7 +1031,7 @@ def main(argv=None) -> int:
                         help="also replay the base-size inverses and the collocations in closed "
                         "loop (PD (5.41) / (6.70) around the solution's own x(t))")
     parser.add_argument("--robot", action="append", choices=ROBOTS,
-                        help="only this robot (repeatable; default both)")
+                        help="only this robot (repeatable; default all three)")
     parser.add_argument("--only", action="append", choices=SECTIONS,
                         help="only this part (repeatable; default all)")
     args = parser.parse_args(argv)
