@@ -1029,7 +1029,8 @@ def main(argv=None) -> int:
     parser.add_argument("--markdown", metavar="PATH", help="also write the tables here")
     parser.add_argument("--closed-loop", action="store_true",
                         help="also replay the base-size inverses and the collocations in closed "
-                        "loop (PD (5.41) / (6.70) around the solution's own x(t))")
+                        "loop (PD (5.41) / (6.70), the cart-pole's LQR, around the solution's own "
+                        "x(t))")
     parser.add_argument("--robot", action="append", choices=ROBOTS,
                         help="only this robot (repeatable; default all three)")
     parser.add_argument("--only", action="append", choices=SECTIONS,
