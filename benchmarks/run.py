@@ -5,13 +5,17 @@ solvers.
 ::
 
     python benchmarks/run.py [--quick | --tiny] [--json PATH] [--markdown PATH] [--closed-loop]
-                             [--robot flexible-joint|two-link ...]
+                             [--robot flexible-joint|two-link|cart-pole ...]
                              [--only inverse|collocation|casadi|planning ...]
 
 For the flexible-joint robot (Ch. 5, reference (5.34): 0 -> 2 rad on [1, 2] s) and the two-link
 flexible arm (Ch. 6, cycloidal move of both tips from the straight arm by 0.5 rad on [0, 1] s),
 the same rest-to-rest move on the same window ``[t_a, t_b]`` (the stable inverse's default window
-for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same plant object:
+for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same plant object;
+and for Drake's MultibodyPlant cart-pole (:mod:`benchmarks.cart_pole`: the shipped SDF, the pole
+upright, output the cart position [m], the cart moved by 0.5 m on [0, 2] s, window
+[-4.16, 6.16] s) the inverse and CasADi parts (no Drake collocation; the closed-loop simulation
+with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
 
 - **Our inverse**: ``ComputeStableInverse`` with ``method`` ``"auto"`` and each of ``"sweep"``,
   ``"min_energy"``, ``"linear"`` (the exact inverse of the linearization, not of the nonlinear
@@ -40,7 +44,10 @@ for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same
   solution's own initial state ``x(t_a)`` with Drake's ``runge_kutta5`` at accuracy 1e-10 (1e-8
   in ``--tiny``); ``max |y - y_d|`` on a uniform 5 ms grid over the window (50 ms in ``--tiny``);
   ``||u||_L2 = sqrt(int |u|^2 dt)`` on a 1 ms grid.  ``auto`` is replayed at every size (for the
-  comparison at equal accuracy), the other methods at the base size.  Both robots have free
+  comparison at equal accuracy), the other methods at the base size.  The cart-pole is open-loop
+  unstable (an error grows like ``e^(4.65 t)``): its inputs are replayed with an LQR
+  ``u = u_d - K (x - x_d)`` around the solution's own ``x_d`` (:mod:`benchmarks.cart_pole`;
+  ``replay`` in the report).  The two thesis robots have free
   rigid-body modes (open loop the joint angles integrate any input error twice), so
   ``--closed-loop`` also replays the base-size inverses and every collocation in closed loop
   with the thesis's PD gains (5.41) / (6.70) around the solution's own ``x(t)`` (Approach II).
@@ -61,17 +68,17 @@ for tolerance 1e-8, currently [-2.01, 15.16] s and [-6.40, 6.98] s) and the same
 
 Writes the markdown tables to stdout (and ``--markdown PATH``), progress to stderr, and a JSON
 object (``--json PATH``) with ``cases`` (list of ``{"robot", "method", "N", "time_s",
-"replay_max_error", "u_l2", ...}``), ``ratios`` (per robot: ``inverse_over_simulation``,
-``collocation_over_inverse``, ...), ``scaling_exponent`` (per method: the largest over the
-robots; per robot in ``scaling_exponent_per_robot``), ``collocation_skipped``, ``planning`` and
-``goals``.  Sizes at which the engine raises (e.g. ``PreviewWindowError`` at coarse steps on
-the fixed window) are cases with ``success`` False and the error as ``status``; for ``"auto"``
-such a size is retried with the decay tolerance ``COARSE_TOLERANCE`` (status ``ok (tolerance
-1e-06)``), as a user who needs only that grid's accuracy would do; so is every method whose
-a-posteriori error estimate exceeds what the default tolerance promises (``AccuracyError``), with
-a tolerance of the estimate / 100.  ``--quick`` (a
-few minutes) uses ``N/32 ... N`` and collocations up to 800 / 480 knots; ``--tiny`` (the smoke
-test, under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for the simulation.
+"replay_max_error", "u_l2", ...}``), ``replay`` (per robot: how it is replayed), ``ratios`` (per
+robot: ``inverse_over_simulation``, ``collocation_over_inverse``, ...), ``scaling_exponent`` (per
+method: the largest over the robots; per robot in ``scaling_exponent_per_robot``),
+``collocation_skipped``, ``planning`` and ``goals``.  Sizes at which the engine raises (e.g.
+``PreviewWindowError`` at coarse steps on the fixed window) are cases with ``success`` False and
+the error as ``status``; for ``"auto"`` such a size is retried with the decay tolerance
+``COARSE_TOLERANCE`` (status ``ok (tolerance 1e-06)``), as a user who needs only that grid's
+accuracy would do; so is every method whose a-posteriori error estimate exceeds what the default
+tolerance promises (``AccuracyError``), with a tolerance of the estimate / 100.  ``--quick`` (a few
+minutes) uses ``N/32 ... N`` and collocations up to 800 / 480 knots; ``--tiny`` (the smoke test,
+under a minute) ``N/8, N/4``, one collocation size, and a 50 ms slice for the simulation.
 """
 
 import argparse
@@ -96,6 +103,14 @@ from pydrake.systems.framework import DiagramBuilder  # noqa: E402
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource  # noqa: E402
 
 import drake_stableinv as dsi  # noqa: E402
+from benchmarks.cart_pole import (  # noqa: E402
+    AddLqrLoop,
+    CartPoleParams,
+    CasadiCartPole,
+    LqrGain,
+    LqrTrackingDiagram,
+    MakeCartPole,
+)
 from benchmarks.casadi_collocation import CasadiRatios, RunCasadi  # noqa: E402
 from benchmarks.collocation import SolveMinEnergyCollocation, SolverAvailable  # noqa: E402
 from drake_stableinv.chapters.ch5 import (  # noqa: E402
@@ -119,7 +134,7 @@ from drake_stableinv.trajectories import Cycloidal  # noqa: E402
 
 __all__ = ["Robot", "MakeRobot", "ROBOTS", "METHODS", "Replay", "Run", "main"]
 
-ROBOTS = ("flexible-joint", "two-link")
+ROBOTS = ("flexible-joint", "two-link", "cart-pole")
 #: Our methods; options passed to ComputeStableInverse for each.
 METHODS = {
     "auto": {},
@@ -173,6 +188,20 @@ class Robot:
         Integrator of the closed-loop simulation (the timing reference).
     cl_replay_integrator : str, cl_replay_accuracy : float
         Integrator and accuracy of the closed-loop replay (accuracy measurement).
+    input_port : str
+        The plant's input (``"u"``; a MultibodyPlant diagram's ``"actuation"``).
+    output_matrix : (n_y, n_q) ndarray or None
+        ``C`` of ``y = C q`` for the CasADi program (None: ``plant.OutputMatrix()``).
+    casadi_model : callable or None
+        ``() -> (f, n_q, m)``: the CasADi dynamics (None: from the plant's own symbolic
+        equations, :func:`benchmarks.casadi_collocation._Dynamics`).
+    replay_gain : (m, n) ndarray or None
+        For an open-loop unstable plant: :func:`Replay` closes ``u = u_d - K (x - x_d)`` with
+        this ``K`` around the solution's own ``x_d`` (None: open loop).
+    replay_accuracy_scale : float
+        :func:`Replay`'s integrator accuracy is the settings' times this (the cart-pole: 0.01;
+        at 1e-10 the kinks of a first-order-hold input of 800 knots or more cost it up to
+        1.6e-7 m of its replay error, at 1e-12 it is within 2e-9 m of its value at 1e-13).
     """
 
     name: str
@@ -185,10 +214,15 @@ class Robot:
     cl_integrator: str
     cl_replay_integrator: str
     cl_replay_accuracy: float
+    input_port: str = "u"
+    output_matrix: np.ndarray = None
+    casadi_model: object = None
+    replay_gain: np.ndarray = None
+    replay_accuracy_scale: float = 1.0
 
 
 def MakeRobot(name: str) -> Robot:
-    """The benchmark case ``name`` (``"flexible-joint"`` or ``"two-link"``)."""
+    """The benchmark case ``name`` (``"flexible-joint"``, ``"two-link"`` or ``"cart-pole"``)."""
     if name == "flexible-joint":
         plant = FlexibleJointPlant()
         context = MakeStartContext(plant, 0.0)
@@ -216,6 +250,17 @@ def MakeRobot(name: str) -> Robot:
         rest = S.T.copy()  # theta = y, flexible coordinates 0
         return Robot(name, plant, context, Cycloidal(0.0, 1.0, [0.0, 0.0], [0.5, 0.5]), rest,
                      lambda: FlexibleArm(params), tracking, "runge_kutta3", "runge_kutta5", 1e-10)
+    if name == "cart-pole":
+        diagram, mbp, context = MakeCartPole()
+        params = CartPoleParams.FromPlant(mbp)
+        C = np.zeros((1, 2))
+        C[0, params.x_index] = 1.0
+        K = LqrGain(diagram, context)
+        return Robot(name, diagram, context, Cycloidal(0.0, 2.0, [0.0], [0.5]), C.T.copy(),
+                     lambda: MakeCartPole()[0], lambda solution: LqrTrackingDiagram(solution, K),
+                     "runge_kutta3", "runge_kutta5", 1e-10, input_port="actuation",
+                     output_matrix=C, casadi_model=lambda: CasadiCartPole(params), replay_gain=K,
+                     replay_accuracy_scale=0.01)
     raise ValueError(f"unknown robot {name!r}; valid: {list(ROBOTS)}")
 
 
@@ -231,26 +276,43 @@ def _L2(u_traj, window):
     return float(math.sqrt(max(0.0, float(np.trapezoid(sq, t)))))
 
 
-def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=REPLAY_PERIOD):
-    """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring).
+def Replay(robot: Robot, u_traj, x0, window, accuracy=REPLAY_ACCURACY, period=REPLAY_PERIOD,
+           x_traj=None):
+    """Open-loop replay of ``u_traj`` from ``x0`` at ``t_a`` (module docstring); for a robot with a
+    ``replay_gain`` ``K`` (the open-loop unstable cart-pole) ``u = u_d - K (x - x_d)`` around the
+    solution's own ``x_traj``.  The integrator's accuracy is ``accuracy`` times the robot's
+    ``replay_accuracy_scale``.
 
     Returns
     -------
     (max_error, runtime_s) : (float, float)
-        ``max |y - y_d|`` over the window on the 5 ms grid [rad] (``inf`` when the simulation
-        fails or diverges; None in the JSON), and the simulation's wall time [s].
+        ``max |y - y_d|`` over the window on the 5 ms grid [rad; m for the cart-pole] (``inf``
+        when the simulation fails or diverges; None in the JSON), and the simulation's wall
+        time [s].
+
+    Raises
+    ------
+    ValueError
+        ``x_traj`` missing for a robot with a ``replay_gain``.
     """
     t_a, t_b = window
     b = DiagramBuilder()
     plant = b.AddNamedSystem("plant", robot.make_plant())
-    src = b.AddNamedSystem("u", TrajectorySource(u_traj))
-    b.Connect(src.get_output_port(), plant.GetInputPort("u"))
+    if robot.replay_gain is None:
+        src = b.AddNamedSystem("u", TrajectorySource(u_traj))
+        b.Connect(src.get_output_port(), plant.GetInputPort(robot.input_port))
+    elif x_traj is None:
+        raise ValueError(f"{robot.name} is open-loop unstable: its replay needs the solution's "
+                         "state trajectory (x_traj) for the stabilizing feedback")
+    else:
+        AddLqrLoop(b, plant, robot.replay_gain, u_traj, x_traj)
     loggers = {"y": LogVectorOutput(plant.GetOutputPort("y"), b, period)}
     diagram = b.Build()
     tic = time.perf_counter()
     try:  # SimulateDiagram also logs the part of the window before t = 0
         log = SimulateDiagram(diagram, loggers, start_time=t_a, end_time=t_b, initial_state=x0,
-                              accuracy=accuracy, integrator="runge_kutta5", max_step=0.01)
+                              accuracy=accuracy * robot.replay_accuracy_scale,
+                              integrator="runge_kutta5", max_step=0.01)
     except RuntimeError as exc:  # e.g. the integrator's step size collapsed: a diverged replay
         _Progress(f"[{robot.name}] replay failed: {exc}")
         return math.inf, time.perf_counter() - tic
@@ -375,7 +437,8 @@ FULL = Settings(
                   ("collocation", "ipopt"): (60, 120, 240, 480, 960, 1920),
                   ("transcription", "ipopt"): (240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 2,
-    casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240)})
+    casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240),
+                  "cart-pole": (100, 200, 400, 800, 1600)})
 QUICK = Settings(
     "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
@@ -383,12 +446,14 @@ QUICK = Settings(
      "two-link": {("collocation", "snopt"): (60, 120, 240),
                   ("collocation", "ipopt"): (60, 120, 240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 1,
-    casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120)})
+    casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120),
+                  "cart-pole": (100, 400, 800)})
 TINY = Settings(
     "tiny", (1 / 8, 1 / 4), (1 / 8, 1 / 4), 1, 1,
     {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
      "two-link": {("collocation", "ipopt"): (120,)}},
-    False, 1e-8, 0.05, False, "slice", 1, casadi_knots={"flexible-joint": (100,)})
+    False, 1e-8, 0.05, False, "slice", 1,
+    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)})
 
 
 def _Progress(msg):
@@ -414,14 +479,16 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     # alternately, best of k (the machine's load changes slowly: side by side is fair).
     base = 1 if 1 in settings.factors else max(settings.factors)
     inv_best, inv_cpu, sim_best, sim_err = np.inf, np.inf, np.inf, None
-    result = None
+    result = base_tolerance = None
     span = window
     if settings.simulation_span == "slice":
         span = (robot.reference.t0, robot.reference.t0 + 0.05)
     for _ in range(settings.repeats_base):
         # one call per turn: best of k against the simulation's best of k
-        t_inv, c_inv, result, _ = TimeInverse(robot, "auto", window, h0 / base, 1,
-                                              short_repeats=False)
+        # retried like every other size where the grid is too coarse for the default tolerance
+        # (the cart-pole at the --tiny base size); the tolerance found is kept for the next turns
+        t_inv, c_inv, result, _, base_tolerance = _TimeWithRetry(
+            robot, "auto", window, h0 / base, 1, short_repeats=False, tolerance=base_tolerance)
         inv_best, inv_cpu = min(inv_best, t_inv), min(inv_cpu, c_inv)
         sim_err, t_sim = ClosedLoop(robot, result, window, replay=False, span=span)
         sim_best = min(sim_best, t_sim)
@@ -440,7 +507,7 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
             tolerance = None
             try:
                 if method == "auto" and f == base:
-                    t, cpu, res = inv_best, inv_cpu, result
+                    t, cpu, res, tolerance = inv_best, inv_cpu, result, base_tolerance
                 else:
                     t, cpu, res, k, tolerance = _TimeWithRetry(robot, method, window, h0 / f, k)
             except StableInversionError as exc:  # a result too: recorded, not hidden
@@ -458,7 +525,8 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
             err = replay_s = None
             if f == base or (settings.replay_all_sizes and method == "auto"):
                 err, replay_s = Replay(robot, res.u_d, res.x_d.value(window[0]).ravel(), window,
-                                       settings.replay_accuracy, settings.replay_period)
+                                       settings.replay_accuracy, settings.replay_period,
+                                       x_traj=res.x_d)
             row = {"robot": robot.name, "kind": "inverse", "method": method, "used": res.method,
                    "N": int(res.times.size), "factor": float(f), "time_s": float(t),
                    "cpu_s": float(cpu), "repeats": k, "iterations": int(res.iterations), "evaluations": None,
@@ -481,7 +549,8 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
     return timing
 
 
-def _TimeWithRetry(robot, method, window, time_step, repeats):
+def _TimeWithRetry(robot, method, window, time_step, repeats, *, short_repeats=True,
+                   tolerance=None):
     """:func:`TimeInverse` at the default tolerance, retried with a looser one where the grid is
     too coarse for it: ``(wall_s, cpu_s, result, calls, tolerance or None)``.
 
@@ -490,11 +559,12 @@ def _TimeWithRetry(robot, method, window, time_step, repeats):
     :data:`COARSE_TOLERANCE`), and its a-posteriori error estimate exceeds what the tolerance
     promises (``AccuracyError``: retried with the estimate / 100, AccuracyError's bound being
     1000 x the tolerance); at the accuracy such a grid gives a user would ask for that.  Both
-    can happen in turn (at most two retries)."""
-    tolerance = None
+    can happen in turn (at most two retries).  ``tolerance``: the first attempt's (None: the
+    default); ``short_repeats`` as in :func:`TimeInverse`."""
     for attempt in range(3):
         try:
-            t, cpu, res, k = TimeInverse(robot, method, window, time_step, repeats, tolerance)
+            t, cpu, res, k = TimeInverse(robot, method, window, time_step, repeats, tolerance,
+                                         short_repeats=short_repeats)
             return t, cpu, res, k, tolerance
         except (PreviewWindowError, AccuracyError) as exc:
             if attempt == 2 or (method != "auto" and isinstance(exc, PreviewWindowError)):
@@ -535,7 +605,7 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
     Every solve is a row of ``cases`` (failures included: ``success`` False and the solver's
     ``status``); sizes not attempted go to ``skipped`` with the reason.
     """
-    for (transcription, solver), knots in settings.knots[robot.name].items():
+    for (transcription, solver), knots in settings.knots.get(robot.name, {}).items():
         name = CollocationName(transcription, solver)
         if not SolverAvailable(solver):
             skipped.append({"robot": robot.name, "method": name, "N": list(knots),
@@ -573,7 +643,8 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                         sol = again
             done.append((N, sol.time_s))
             err, replay_s = Replay(robot, sol.u_traj, sol.initial_state, window,
-                                   settings.replay_accuracy, settings.replay_period)
+                                   settings.replay_accuracy, settings.replay_period,
+                                   x_traj=sol.x_d)
             row = {"robot": robot.name, "kind": "collocation", "method": name, "N": int(N),
                    "time_s": sol.time_s, "cpu_s": sol.cpu_s, "repeats": repeats,
                    "iterations": sol.iterations,
@@ -596,9 +667,9 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
 def _RunCasadi(robot: Robot, settings: Settings, window, cases: list, skipped: list, progress):
     """The CasADi + IPOPT peer (:func:`benchmarks.casadi_collocation.RunCasadi`) at the
     settings' knots, replayed as every other input."""
-    def measure(u_traj, x0):
+    def measure(u_traj, x0, x_traj=None):
         err, replay_s = Replay(robot, u_traj, x0, window, settings.replay_accuracy,
-                               settings.replay_period)
+                               settings.replay_period, x_traj=x_traj)
         return err, replay_s, _L2(u_traj, window)
 
     RunCasadi(robot, settings.casadi_knots.get(robot.name, ()), window, cases, skipped, measure,
@@ -716,16 +787,19 @@ def Ratios(robot_name, timing, cases, budget_s=COLLOCATION_BUDGET_S):
     return out
 
 
-def Goals(ratios, exponents, casadi=False):
+def Goals(ratios, exponents, casadi=False, collocation_robots=None):
     """The issue's three goals (``met`` and the values they are judged on).
 
-    ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot (None: not
-    measurable, so not met).  ``no_slower_than_one_simulation``: ``inverse_over_simulation <= 1``.
+    ``collocation_10x``: ``collocation_over_inverse >= 10`` for every robot of
+    ``collocation_robots`` (default all; those with collocation sizes configured: not the
+    cart-pole) (None: not measurable, so not met).  ``no_slower_than_one_simulation``:
+    ``inverse_over_simulation <= 1``.
     ``scaling_exponent_at_most_1_2``: every method of ours.  ``casadi_5x``: CasADi's solve over
     ours at equal or better accuracy >= 5 at its coarsest and its finest accuracy, every robot
     with CasADi cases (not met when none has; absent when the CasADi part did not run).
     """
-    coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()}
+    coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()
+            if collocation_robots is None or name in collocation_robots}
     sim = {name: r["inverse_over_simulation"] for name, r in ratios.items()}
     ours = {m: exponents.get(m) for m in METHODS if exponents.get(m) is not None}
     cas = {name: [r.get("casadi_over_inverse_coarsest"), r.get("casadi_over_inverse_finest")]
@@ -803,6 +877,9 @@ def Markdown(report) -> str:
     for s in report.get("collocation_skipped", []):
         lines.append(f"| {s['robot']} | {s['method']} | {', '.join(map(str, s['N']))} | - | - | "
                      f"- | - | - | - | not run: {s['reason']} |")
+    for name, mode in report.get("replay", {}).items():
+        if mode != "open loop":
+            lines.append(f"\n{name}: replayed in {mode}; its output is in m.")
     lines += ["", "| robot | inverse (auto) N, time [s] | one closed-loop simulation [s] | "
               "inverse / simulation | first call / simulation | best collocation vs inverse at "
               "equal or better accuracy | collocation / inverse | most accurate collocation vs "
@@ -866,9 +943,11 @@ def Markdown(report) -> str:
 
 def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress) -> dict:
     """Run the benchmarks; returns the report dict (see the module docstring)."""
-    cases, skipped, ratios, per_robot, per_robot_cpu = [], [], {}, {}, {}
+    cases, skipped, ratios, per_robot, per_robot_cpu, replay_modes = [], [], {}, {}, {}, {}
     for name in robots:
         robot = MakeRobot(name)
+        replay_modes[name] = ("open loop" if robot.replay_gain is None else
+                              "closed loop: LQR around the solution's own x_d (open-loop unstable)")
         timing = RunInverse(robot, settings, cases, progress) if "inverse" in sections else None
         window = timing["window"] if timing else None
         if window is None and {"collocation", "casadi"} & set(sections):
@@ -913,6 +992,7 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         "collocation_tolerance": COLLOCATION_TOLERANCE,
         "cases": cases,
         "collocation_skipped": skipped,
+        "replay": replay_modes,
         "ratios": ratios,
         "scaling_exponent": exponents,
         "scaling_exponent_per_robot": per_robot,
@@ -920,7 +1000,8 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         "planning": RunPlanning(settings.planning_repeats, progress) if "planning" in sections
         else None,
     }
-    report["goals"] = Goals(ratios, exponents, casadi="casadi" in sections)
+    report["goals"] = Goals(ratios, exponents, casadi="casadi" in sections,
+                            collocation_robots=[n for n in robots if settings.knots.get(n)])
     return report
 
 
@@ -948,9 +1029,10 @@ def main(argv=None) -> int:
     parser.add_argument("--markdown", metavar="PATH", help="also write the tables here")
     parser.add_argument("--closed-loop", action="store_true",
                         help="also replay the base-size inverses and the collocations in closed "
-                        "loop (PD (5.41) / (6.70) around the solution's own x(t))")
+                        "loop (PD (5.41) / (6.70), the cart-pole's LQR, around the solution's own "
+                        "x(t))")
     parser.add_argument("--robot", action="append", choices=ROBOTS,
-                        help="only this robot (repeatable; default both)")
+                        help="only this robot (repeatable; default all three)")
     parser.add_argument("--only", action="append", choices=SECTIONS,
                         help="only this part (repeatable; default all)")
     args = parser.parse_args(argv)
