@@ -90,13 +90,26 @@ def _Values(system, context):
 _PER_OBJECT = "_drake_stableinv_cache"
 
 
-def _PerObject(obj, key, build):
+class _Failed:
+    """What a :func:`_PerObject` build raised (one of ``failures``), raised again on reuse."""
+
+    def __init__(self, err):
+        self.kind, self.args = type(err), err.args
+
+    def Raise(self):
+        raise self.kind(*self.args)
+
+
+def _PerObject(obj, key, build, failures=()):
     """``build()`` kept on ``obj`` under ``key`` (any hashable), computed once per object.
 
     The values live in an attribute of ``obj``, not in a weak-keyed table: a value that refers
     back to its object (a compiled program holding its system, a view holding its plant) would
     keep a table's key alive forever; on the object, the two go together.  Nothing is kept for an
-    object that takes no attributes."""
+    object that takes no attributes.  An exception of a type in ``failures`` is kept too (type and
+    arguments, not the traceback with its frames) and raised again by every later call: a build
+    that fails for the object's structure (a system that does not convert to Expression) would
+    otherwise be attempted, and fail, on every call."""
     store = getattr(obj, _PER_OBJECT, None)
     if store is None:
         store = {}
@@ -105,8 +118,15 @@ def _PerObject(obj, key, build):
         except (AttributeError, TypeError):  # no __dict__: computed every time
             return build()
     if key not in store:
-        store[key] = build()
-    return store[key]
+        try:
+            store[key] = build()
+        except failures as err:
+            store[key] = _Failed(err)
+            raise
+    value = store[key]
+    if isinstance(value, _Failed):
+        value.Raise()
+    return value
 
 
 def _Key(*parts):

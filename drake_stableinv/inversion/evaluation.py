@@ -176,8 +176,9 @@ def _ContextKey(system, context):
 
 
 def _Cached(obj, key, build):
-    """``build()`` cached per ``obj`` and ``key`` (on the object: :func:`_reuse._PerObject`)."""
-    return _PerObject(obj, ("compiled", key), build)
+    """``build()`` cached per ``obj`` and ``key`` (on the object: :func:`_reuse._PerObject`; a
+    failure to compile is kept as well and raised again)."""
+    return _PerObject(obj, ("compiled", key), build, failures=_FALLBACK_ERRORS)
 
 
 # --------------------------------------------------------------------------------------------

@@ -53,3 +53,33 @@ def test_an_inverted_system_is_freed_with_its_caches(case):
     gc.collect()
     alive = [r() is not None for r in refs]
     assert not any(alive), f"{case}: systems still alive after the caller dropped them: {alive}"
+
+
+def test_a_failed_build_is_kept_and_raised_again_without_its_frames():
+    from drake_stableinv.inversion._reuse import _PerObject
+
+    class Holder:
+        pass
+
+    calls = []
+
+    def build():
+        calls.append(1)
+        raise ValueError("does not convert to Expression", 7)
+
+    obj = Holder()
+    for _ in range(3):
+        with pytest.raises(ValueError, match="does not convert") as info:
+            _PerObject(obj, "k", build, failures=(ValueError,))
+        assert info.value.args == ("does not convert to Expression", 7)
+    assert len(calls) == 1
+    # other exceptions are not kept: the next call builds again
+    def other():
+        calls.append(2)
+        raise KeyError("transient")
+
+    for _ in range(2):
+        with pytest.raises(KeyError):
+            _PerObject(obj, "j", other, failures=(ValueError,))
+    assert calls.count(2) == 2
+    assert _PerObject(obj, "j", lambda: 5) == 5
