@@ -533,7 +533,12 @@ class _SystemLinearizer:
         return F, A, G
 
     def _ADLinearize(self, x, u, with_x):
-        """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``."""
+        """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``.
+
+        Without ``A`` (values only), ``F`` and ``G`` come from ``1 + m`` float evaluations per
+        sample instead (:meth:`_FloatAffine`)."""
+        if not with_x:
+            return self._FloatAffine(x, u)
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
         nd = n + m if with_x else m
@@ -560,6 +565,37 @@ class _SystemLinearizer:
         if with_x:
             return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
         return F, None, grad
+
+    def _FloatAffine(self, x, u):
+        """``F (n, K)``, None, ``G (K, n, m)`` of a control-affine system from float evaluations
+        through the evaluator's context: ``F(x, u)`` and ``F(x, u + s_j e_j)``, ``s_j = 1 +
+        |u_j|``, so ``G e_j = (F(x, u + s_j e_j) - F(x, u)) / s_j`` (exact for ``F = f(x) + g(x)
+        u`` up to the rounding of ``F``).  The per-sample AutoDiff costs several float
+        evaluations of a Python system; the Jacobian ``A`` is then not needed."""
+        n, m = self.state_size, self.num_inputs
+        K = x.shape[1]
+        system, ev = self.system, self._eval
+        ctx, port, xdot = ev.context, ev._u_port, ev._xdot
+        x = np.ascontiguousarray(np.asarray(x, dtype=float).T)  # (K, n)
+        u = np.asarray(u, dtype=float)
+        s = 1.0 + np.abs(u)  # (m, K)
+        # the inputs of every evaluation, made for all samples at once: (m + 1, K, m)
+        U = np.repeat(u.T[None], m + 1, axis=0)
+        for j in range(m):
+            U[j + 1, :, j] += s[j]
+        out = np.empty((K, m + 1, n))
+        calc = system.CalcTimeDerivatives
+        for k in range(K):
+            ctx.SetContinuousState(x[k])
+            for j in range(m + 1):
+                # a fresh fixed value per evaluation: an edit of the held value in place is not
+                # seen by systems that cache what depends on their input (MultibodyPlant)
+                port.FixValue(ctx, U[j, k])
+                calc(ctx, xdot)
+                out[k, j] = xdot.CopyToVector()
+        F = out[:, 0].T.copy()
+        G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
+        return F, None, G
 
     def _TestPoints(self):
         """Two random states near the start equilibrium and two inputs."""
