@@ -340,21 +340,26 @@ class _MechanicalTerms:
                 M[:, :, k] = self.model.MassMatrix(q[:, k])
                 c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
             return M, c
-        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives.
-        dM = np.empty((nq, nq, nq, K))
-        cq = np.empty((nq, nq, K))
-        cv = np.empty((nq, nq, K))
+        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives; the AutoDiff
+        # arguments made, and the results read, for all samples at once.
+        grad = np.eye(2 * nq)
+        qa = InitializeAutoDiff(np.ascontiguousarray(q.T).reshape(-1, 1),
+                                np.tile(grad[:nq], (K, 1))).reshape(K, nq)
+        va = InitializeAutoDiff(np.ascontiguousarray(v.T).reshape(-1, 1),
+                                np.tile(grad[nq:], (K, 1))).reshape(K, nq)
+        Ma = np.empty((K, nq * nq), dtype=object)
+        ca = np.empty((K, nq), dtype=object)
+        mass, bias = self.model.MassMatrix, self.model.BiasTerm
         for k in range(K):
-            qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
-            va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
-            Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
-            ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
-            M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
-            dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
-            c[:, k] = ExtractValue(ca).reshape(nq)
-            gc = ExtractGradient(ca)
-            cq[:, :, k] = gc[:, :nq]
-            cv[:, :, k] = gc[:, nq:]
+            Ma[k] = np.asarray(mass(qa[k])).reshape(nq * nq)
+            ca[k] = np.asarray(bias(qa[k], va[k])).reshape(nq)
+        Ma, ca = Ma.reshape(-1, 1), ca.reshape(-1, 1)
+        M = ExtractValue(Ma).reshape(K, nq, nq).transpose(1, 2, 0).copy()
+        dM = ExtractGradient(Ma).reshape(K, nq, nq, 2 * nq)[..., :nq].transpose(1, 2, 3, 0).copy()
+        c = ExtractValue(ca).reshape(K, nq).T.copy()
+        gc = ExtractGradient(ca).reshape(K, nq, 2 * nq)
+        cq = gc[:, :, :nq].transpose(1, 2, 0).copy()
+        cv = gc[:, :, nq:].transpose(1, 2, 0).copy()
         return M, c, dM, cq, cv
 
     def MassBias(self, q, v):

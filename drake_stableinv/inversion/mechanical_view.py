@@ -145,6 +145,8 @@ class MultibodyMechanics:
         self._tau_ext = np.asarray(tau_ext, dtype=float)
         self._nq = plant.num_positions()
         self._scalar = {}
+        self._forces = {}
+        self._has_tau_ext = bool(np.any(self._tau_ext))
 
     def _For(self, arrays):
         """``(plant, context, T)`` of the scalar type of ``arrays``."""
@@ -210,11 +212,13 @@ class MultibodyMechanics:
         plant, ctx, T = self._For([q, v])
         plant.SetPositions(ctx, np.asarray(q).reshape(-1))
         plant.SetVelocities(ctx, np.asarray(v).reshape(-1))
-        forces = MultibodyForces_[T](plant)
-        plant.CalcForceElementsContribution(ctx, forces)
-        zero = np.zeros(self._nq) if T is float else np.array([T(0.0)] * self._nq)
+        if T not in self._forces:  # per scalar type, reused (overwritten by each call)
+            zero = np.zeros(self._nq) if T is float else np.array([T(0.0)] * self._nq)
+            self._forces[T] = (MultibodyForces_[T](plant), zero)
+        forces, zero = self._forces[T]
+        plant.CalcForceElementsContribution(ctx, forces)  # sets the forces (zeroes them first)
         c = plant.CalcInverseDynamics(ctx, zero, forces)
-        if np.any(self._tau_ext):
+        if self._has_tau_ext:
             c = c - self._tau_ext
         return c
 
