@@ -68,3 +68,91 @@ def test_system_path_of_a_mechanical_plant_solves_m_numerically():
     mech = dsi.ComputeStableInverse(arm, ref, method="sweep", time_step=1e-2)
     assert RelDiff(gen, mech, Grid(gen, mech)) < 1e-6
     assert elapsed < 30.0  # it did not finish before (symbolic M^-1, then its Jacobian)
+
+
+# --- the per-sample fallback (fast_path="none") ---------------------------------------------
+
+
+def _SdfCartPole():
+    from tests.inversion.multibody_systems import CART_POLE_URL, LoadPlant, Problem
+
+    return Problem(lambda: LoadPlant(CART_POLE_URL), ["CartSlider"], {"PolePin": np.pi})
+
+
+def test_fallback_values_from_float_evaluations_equal_autodiff():
+    """The values-only evaluations of the fallback (F and G = dF/du from 1 + m float evaluations
+    through the context) equal one AutoDiff pass, on a Python plant and on a Diagram of Drake's
+    cart-pole SDF (a MultibodyPlant, which caches on its input), whose F is also checked against
+    a fresh context per sample."""
+    from drake_stableinv.inversion.analysis import SelectPorts
+    from drake_stableinv.inversion.evaluation import _SystemLinearizer
+
+    rng = np.random.default_rng(7)
+    plant = CartPole(CartPoleParams(), False)
+    d, mbp, ctx = _SdfCartPole()
+    for system, context, x0 in ((plant, None, np.zeros(4)),
+                                (d, ctx, np.array([0.0, np.pi, 0.0, 0.0]))):
+        u_port, y_port = SelectPorts(system)
+        lin = _SystemLinearizer(system, context, u_port, y_port, x0, np.zeros(1), "none")
+        x = x0[:, None] + 0.2 * rng.standard_normal((4, 7))
+        u = 3.0 * rng.standard_normal((1, 7))
+        F, A, G = lin.Linearize(x, u, False)
+        F_ad, A_ad, G_ad = lin.Linearize(x, u, True)
+        assert A is None and A_ad.shape == (7, 4, 4)
+        np.testing.assert_allclose(F, F_ad, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(G, G_ad, rtol=0, atol=1e-12 * np.abs(G_ad).max())
+        assert np.ptp(G[:, 3, 0]) > 1e-3  # G depends on the state: every sample its own
+    pc = mbp.CreateDefaultContext()
+    for k in range(7):  # the last system: Drake's answer from a fresh context per sample
+        mbp.SetPositionsAndVelocities(pc, x[:, k])
+        mbp.get_actuation_input_port().FixValue(pc, u[:, k])
+        np.testing.assert_allclose(F[:, k], mbp.EvalTimeDerivatives(pc).CopyToVector(),
+                                   rtol=0, atol=1e-12)
+
+
+def test_fallback_agrees_with_the_fast_path_on_the_cart_pole_sdf():
+    """Per-sample evaluation (fast_path="none") and the compiled symbolic fast path give the same
+    inverse of Drake's cart-pole SDF, through the mechanical construction and with the Diagram
+    inverted as a generic system; the a-posteriori error estimate is below its bound."""
+    d, _, ctx = _SdfCartPole()
+    ref = Cycloidal(0.0, 2.0, [0.0], [0.5])
+    for kind in ("mechanical", "system"):
+        fast = dsi.ComputeStableInverse(d, ref, context=ctx, reference_dynamics=kind)
+        slow = dsi.ComputeStableInverse(d, ref, context=ctx, reference_dynamics=kind,
+                                        fast_path="none")
+        assert (fast.info["fast_path"], slow.info["fast_path"]) == ("symbolic", "none")
+        assert slow.info["reference_dynamics"] == kind
+        t = np.linspace(max(fast.window[0], slow.window[0]), min(fast.window[1],
+                                                                  slow.window[1]), 3001)
+        u_f, u_s = fast.u_d.vector_values(t), slow.u_d.vector_values(t)
+        # to the default tolerance 1e-8 (measured 0 and 1.2e-10 of a peak 8.4 N; the grids of
+        # the "system" construction differ by up to 1.6e-5 s, as with the AutoDiff values before)
+        assert np.abs(u_s - u_f).max() < 1e-8 * np.abs(u_f).max()
+        check = slow.info["verification"]
+        assert check["error_estimate"] <= check["bound"]
+        assert check["model"] == "system (per sample)"  # through the Drake system itself
+
+
+def test_multibody_bias_term_reused_forces_equal_drakes_forward_dynamics():
+    """MultibodyMechanics.BiasTerm reuses its MultibodyForces across calls: c(q, v) at states
+    visited in turn (float and AutoDiffXd) equals -M(q) vdot from Drake's forward dynamics at zero
+    input (a damped chain: joint damping is a force element), at every visit."""
+    from pydrake.autodiffutils import ExtractValue, InitializeAutoDiff
+
+    from drake_stableinv.inversion.mechanical_view import MultibodyMechanics
+    from tests.inversion.multibody_systems import LoadChain
+
+    plant = LoadChain(damping=0.3)
+    ctx = plant.CreateDefaultContext()
+    plant.get_actuation_input_port().FixValue(ctx, np.zeros(plant.num_actuators()))
+    mech = MultibodyMechanics(plant, ctx, np.zeros((3, 2)), np.zeros(3))
+    rng = np.random.default_rng(2)
+    states = [rng.standard_normal(6) for _ in range(3)]
+    for x in states + states[::-1]:
+        plant.SetPositionsAndVelocities(ctx, x)
+        vdot = plant.EvalTimeDerivatives(ctx).CopyToVector()[3:]
+        ref = -plant.CalcMassMatrix(ctx) @ vdot
+        np.testing.assert_allclose(mech.BiasTerm(x[:3], x[3:]), ref, rtol=0, atol=1e-12)
+        ad = ExtractValue(mech.BiasTerm(InitializeAutoDiff(x[:3]).ravel(),
+                                        InitializeAutoDiff(x[3:]).ravel())).ravel()
+        np.testing.assert_allclose(ad, ref, rtol=0, atol=1e-12)

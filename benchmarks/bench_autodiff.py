@@ -1,0 +1,317 @@
+"""Cost of the per-sample AutoDiff fallback (``fast_path="none"``: plants without batch hooks or
+symbolic support) against one closed-loop simulation, before and after its rework, side by side.
+
+For each case, in one process: the inverse (``method="auto"``, the engine's default grid) on the
+fallback, best of ``--repeat`` calls on the same plant object (the first call is excluded); the
+same with the evaluation functions of the fallback as they were before (``--before``: copied
+below from commit 3c6a08d and patched in for the measurement: an AutoDiff pass for every
+evaluation, values included; per-sample AutoDiff arguments of the mechanical terms; a fresh
+``MultibodyForces`` per bias term); the symbolic fast path for reference; and one closed-loop
+simulation of the same window (plant + LQR around ``x_d`` + feedforward ``u_d``, Drake's
+``runge_kutta3`` at accuracy 1e-6, best of ``--repeat``), the convention of
+``bench_nonlinear.py`` and ``bench_multibody.py``.  Also printed: the plant calls per inverse
+(``CalcTimeDerivatives`` of the plant or the mechanical terms, counted) against the
+simulation's derivative evaluations, and the largest difference of ``u_d`` to the fast path.
+
+Cases: the Python cart-pole of ``tests/systems.py`` (the ``cart-pole/autodiff`` row of
+``bench_nonlinear.py``), and Drake's cart-pole SDF as a MultibodyPlant (output the cart, also
+with the Diagram inverted as a generic system, ``reference_dynamics="system"``, and a point on
+the pole), as in ``bench_multibody.py`` (``--all``: also its acrobot and 3-link chain).
+
+    python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--json PATH]
+"""
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.multibody.tree import MultibodyForces_
+
+if __package__ in (None, ""):  # run as a script: the repository root holds tests/ and benchmarks/
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import drake_stableinv as dsi  # noqa: E402
+from benchmarks.bench_nonlinear import ClosedLoop, _Gain  # noqa: E402
+from drake_stableinv.inversion import evaluation, mechanical_view  # noqa: E402
+from drake_stableinv.multibody import PointOutput  # noqa: E402
+from drake_stableinv.trajectories import Cycloidal  # noqa: E402
+from tests.inversion.multibody_systems import (  # noqa: E402
+    ACROBOT_URL,
+    CART_POLE_URL,
+    LoadChain,
+    LoadPlant,
+    LqrReplay,
+    Problem,
+)
+from tests.systems import CartPole, CartPoleParams  # noqa: E402
+
+# ------------------------------------------------------------------------------------------
+# the fallback's evaluation functions before (commit 3c6a08d), for the side-by-side timing
+# ------------------------------------------------------------------------------------------
+
+
+def _BeforeADLinearize(self, x, u, with_x):
+    n, m = self.state_size, self.num_inputs
+    K = x.shape[1]
+    nd = n + m if with_x else m
+    off = n if with_x else 0
+    ctx = self._ctx_ad
+    port = self._u_port_ad
+    gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
+    gu = np.eye(m, nd, off)
+    X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
+                           np.tile(gx, (K, 1))).reshape(K, n)
+    U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
+                           np.tile(gu, (K, 1))).reshape(K, m)
+    out = np.empty((K, n), dtype=object)
+    for k in range(K):
+        ctx.SetContinuousState(X[k])
+        port.FixValue(ctx, U[k])
+        self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
+        out[k] = self._xdot_ad.CopyToVector()
+    flat = out.reshape(-1, 1)
+    F = ExtractValue(flat).reshape(K, n).T.copy()
+    grad = ExtractGradient(flat).reshape(K, n, nd)
+    if with_x:
+        return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
+    return F, None, grad
+
+
+def _BeforeAutoDiffTerms(self, q, v, derivs):
+    nq = self.num_positions
+    K = q.shape[1]
+    M = np.empty((nq, nq, K))
+    c = np.empty((nq, K))
+    if not derivs:
+        for k in range(K):
+            M[:, :, k] = self.model.MassMatrix(q[:, k])
+            c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
+        return M, c
+    dM = np.empty((nq, nq, nq, K))
+    cq = np.empty((nq, nq, K))
+    cv = np.empty((nq, nq, K))
+    for k in range(K):
+        qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
+        va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
+        Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
+        ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
+        M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
+        dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
+        c[:, k] = ExtractValue(ca).reshape(nq)
+        gc = ExtractGradient(ca)
+        cq[:, :, k] = gc[:, :nq]
+        cv[:, :, k] = gc[:, nq:]
+    return M, c, dM, cq, cv
+
+
+def _BeforeBiasTerm(self, q, v):
+    plant, ctx, T = self._For([q, v])
+    plant.SetPositions(ctx, np.asarray(q).reshape(-1))
+    plant.SetVelocities(ctx, np.asarray(v).reshape(-1))
+    forces = MultibodyForces_[T](plant)
+    plant.CalcForceElementsContribution(ctx, forces)
+    zero = np.zeros(self._nq) if T is float else np.array([T(0.0)] * self._nq)
+    c = plant.CalcInverseDynamics(ctx, zero, forces)
+    if np.any(self._tau_ext):
+        c = c - self._tau_ext
+    return c
+
+
+@contextlib.contextmanager
+def Before():
+    """The fallback's evaluation functions as they were before, patched in."""
+    lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
+    mech = mechanical_view.MultibodyMechanics
+    saved = (lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm)
+    lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm = (
+        _BeforeADLinearize, _BeforeAutoDiffTerms, _BeforeBiasTerm)
+    try:
+        yield
+    finally:
+        lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm = saved
+
+
+# ------------------------------------------------------------------------------------------
+# counting the plant calls
+# ------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def Counted(system):
+    """Count ``CalcTimeDerivatives`` calls of ``system`` and its AutoDiff copies made inside
+    the block, and the mechanical terms ``MassMatrix`` calls; yields a dict ``{"calls": n}``."""
+    box = {"calls": 0}
+    lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
+    saved = (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms)
+
+    def float_affine(self, x, u):
+        box["calls"] += x.shape[1] * (1 + self.num_inputs)
+        return saved[0](self, x, u)
+
+    every = saved[1] is _BeforeADLinearize  # before, values were an AutoDiff pass too
+
+    def ad(self, x, u, with_x):
+        box["calls"] += x.shape[1] if with_x or every else 0
+        return saved[1](self, x, u, with_x)
+
+    def terms_ad(self, q, v, derivs):
+        box["calls"] += q.shape[1]
+        return saved[2](self, q, v, derivs)
+
+    lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms = float_affine, ad, terms_ad
+    try:
+        yield box
+    finally:
+        lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms = saved
+
+
+# ------------------------------------------------------------------------------------------
+# cases and measurement
+# ------------------------------------------------------------------------------------------
+
+
+def _PythonCartPole():
+    """``(system, context, reference, simulate)`` of the Python cart-pole (no batch hooks)."""
+    plant = CartPole(CartPoleParams(), False)
+    ctx = plant.CreateDefaultContext()
+    plant.get_input_port(0).FixValue(ctx, np.zeros(1))
+    gain = _Gain(plant, ctx)
+
+    def simulate(result):
+        loop = ClosedLoop(CartPole(CartPoleParams(), False), result, gain)
+        wall = loop.Simulate()
+        return wall, loop._sim.get_integrator().get_num_derivative_evaluations()
+
+    return plant, ctx, Cycloidal(0.0, 1.5, [0.0], [1.0]), simulate, {}
+
+
+def _Multibody(load, outputs, positions, ref, options=None):
+    def make():
+        return Problem(load, outputs, positions)
+
+    def case():
+        diagram, _, ctx = make()
+
+        def simulate(result):
+            return LqrReplay(make, result, extra=0.0)[1], None
+
+        return diagram, ctx, ref, simulate, options or {}
+
+    return case
+
+
+def _Cart():
+    return LoadPlant(CART_POLE_URL)
+
+
+_CART_REF = Cycloidal(0.0, 2.0, [0.0], [0.5])
+CASES = {
+    "cart-pole (Python LeafSystem)": _PythonCartPole,
+    "cart-pole SDF (cart x)": _Multibody(_Cart, ["CartSlider"], {"PolePin": np.pi}, _CART_REF),
+    "cart-pole SDF (cart x), Diagram as a system": _Multibody(
+        _Cart, ["CartSlider"], {"PolePin": np.pi}, _CART_REF, {"reference_dynamics": "system"}),
+    "cart-pole SDF (point on the pole)": _Multibody(
+        _Cart, [PointOutput("Pole", "x", (0.0, 0.0, 0.25))], {"PolePin": np.pi}, _CART_REF),
+}
+#: With ``--all``: the slower simulations of bench_multibody.py's other models.
+MORE = {
+    "acrobot URDF (shoulder)": _Multibody(lambda: LoadPlant(ACROBOT_URL), ["shoulder"],
+                                          {"shoulder": np.pi},
+                                          Cycloidal(0.0, 2.0, [np.pi], [np.pi + 0.3])),
+    "3-link chain (joints 1, 2)": _Multibody(LoadChain, ["joint1", "joint2"], {"joint0": np.pi},
+                                             Cycloidal(0.0, 2.0, [0.0, 0.0], [0.2, -0.1])),
+}
+
+
+def _Best(fn, repeat):
+    best, value = np.inf, None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        value = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, value
+
+
+def Measure(case, repeat, before):
+    """One row (dict) of a case."""
+    system, ctx, ref, simulate, options = case()
+
+    def inverse(fast_path="none"):
+        return dsi.ComputeStableInverse(system, ref, context=ctx, fast_path=fast_path, **options)
+
+    fast = inverse("auto")
+    _Best(inverse, 1)  # the first call (set-up, reused by the later ones)
+    with Counted(system) as count:
+        after = inverse()
+    t_after, after = _Best(inverse, repeat)
+    row = {"samples": int(after.times.size), "iterations": int(after.iterations),
+           "fast_path": after.info["fast_path"], "plant_calls_after": count["calls"],
+           "inverse_after_s": t_after, "fast_path_s": _Best(lambda: inverse("auto"), repeat)[0],
+           "u_difference_to_fast_path": float(np.abs(
+               after.u_d.vector_values(after.times) - fast.u_d.vector_values(after.times)).max())
+           if after.times.size == fast.times.size else None,
+           "error_estimate": float(after.info["verification"]["error_estimate"]),
+           "error_bound": float(after.info["verification"]["bound"]),
+           "verification_model": after.info["verification"]["model"]}
+    if before:
+        with Before():
+            with Counted(system) as count:
+                old = inverse()
+            row["inverse_before_s"] = _Best(inverse, repeat)[0]
+        row["plant_calls_before"] = count["calls"]
+        row["u_difference_before_after"] = float(np.abs(
+            old.u_d.vector_values(after.times) - after.u_d.vector_values(after.times)).max())
+    sims = [simulate(fast) for _ in range(repeat)]
+    row["simulation_s"] = min(s[0] for s in sims)
+    row["simulation_derivative_evaluations"] = sims[0][1]
+    for key in ("after", "before"):
+        if f"inverse_{key}_s" in row:
+            row[f"ratio_{key}"] = row[f"inverse_{key}_s"] / row["simulation_s"]
+    row["ratio_fast_path"] = row["fast_path_s"] / row["simulation_s"]
+    return row
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3, help="timed calls per point (best)")
+    parser.add_argument("--no-before", action="store_true",
+                        help="skip the evaluation functions as they were before")
+    parser.add_argument("--all", action="store_true",
+                        help="also the acrobot and the 3-link chain (slow simulations)")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.repeat < 1:
+        parser.error("--repeat must be >= 1")
+    print(f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
+    head = ("| case | N | it | plant calls before / after (simulation) | inverse before / after "
+            "[s] | one simulation [s] | ratio before / after (fast path) | max du_d to fast path |")
+    print(head)
+    print("|" + "---|" * 8)
+    rows = {}
+    for name, case in {**CASES, **(MORE if args.all else {})}.items():
+        r = Measure(case, args.repeat, not args.no_before)
+        rows[name] = r
+        sim_calls = r["simulation_derivative_evaluations"]
+        print(f"| {name} | {r['samples']} | {r['iterations']} | "
+              f"{r.get('plant_calls_before', '-')} / {r['plant_calls_after']} "
+              f"({sim_calls if sim_calls is not None else '-'}) | "
+              f"{r.get('inverse_before_s', float('nan')):.3f} / {r['inverse_after_s']:.3f} | "
+              f"{r['simulation_s']:.3f} | {r.get('ratio_before', float('nan')):.2f} / "
+              f"{r['ratio_after']:.2f} ({r['ratio_fast_path']:.2f}) | "
+              f"{r['u_difference_to_fast_path']:.1e} |", flush=True)
+    met = all(r["ratio_after"] <= 1.0 for r in rows.values())
+    print(f"goal fallback inverse <= one simulation: {'met' if met else 'NOT met'} "
+          f"(load average {os.getloadavg()[0]:.2f})")
+    if args.json is not None:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
