@@ -3,13 +3,15 @@ symbolic support) against one closed-loop simulation, before and after its rewor
 
 For each case, in one process: the inverse (``method="auto"``, the engine's default grid) on the
 fallback, best of ``--repeat`` calls on the same plant object (the first call is excluded); the
-same with the evaluation functions of the fallback as they were before (``--before``: copied
-below from commit 3c6a08d and patched in for the measurement: an AutoDiff pass for every
-evaluation, values included; per-sample AutoDiff arguments of the mechanical terms; a fresh
-``MultibodyForces`` per bias term); the symbolic fast path for reference; and one closed-loop
-simulation of the same window (plant + LQR around ``x_d`` + feedforward ``u_d``, Drake's
-``runge_kutta3`` at accuracy 1e-6, best of ``--repeat``), the convention of
-``bench_nonlinear.py`` and ``bench_multibody.py``.  Also printed: the plant calls per inverse
+same with the evaluation functions of the fallback as they were before (copied below from commit
+3c6a08d and patched in for the measurement: an AutoDiff pass for every evaluation, values
+included; per-sample AutoDiff arguments of the mechanical terms and AutoDiff derivatives of a
+MultibodyPlant's; a fresh ``MultibodyForces`` per bias term; ``--no-before`` skips it); the
+symbolic fast path for reference; and one closed-loop simulation of the same window (plant + LQR
+around ``x_d`` + feedforward ``u_d``, Drake's ``runge_kutta3`` at accuracy 1e-6, best of
+``2 --repeat``), the convention of ``bench_nonlinear.py`` and ``bench_multibody.py``.  The
+timed calls of before, after, the fast path and the simulation are interleaved (the load of a
+shared machine drifts).  Also printed: the plant calls per inverse
 (``CalcTimeDerivatives`` of the plant or the mechanical terms, counted) against the
 simulation's derivative evaluations, and the largest difference of ``u_d`` to the fast path.
 
@@ -128,13 +130,17 @@ def Before():
     """The fallback's evaluation functions as they were before, patched in."""
     lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
     mech = mechanical_view.MultibodyMechanics
-    saved = (lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm)
-    lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm = (
-        _BeforeADLinearize, _BeforeAutoDiffTerms, _BeforeBiasTerm)
+    saved = (lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm)
+
+    def autodiff_derivatives(self, q, v):
+        return self._AutoDiffTerms(q, v, True)
+
+    (lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm) = (
+        _BeforeADLinearize, _BeforeAutoDiffTerms, autodiff_derivatives, _BeforeBiasTerm)
     try:
         yield
     finally:
-        lin._ADLinearize, terms._AutoDiffTerms, mech.BiasTerm = saved
+        lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm = saved
 
 
 # ------------------------------------------------------------------------------------------
@@ -143,18 +149,19 @@ def Before():
 
 
 @contextlib.contextmanager
-def Counted(system):
-    """Count ``CalcTimeDerivatives`` calls of ``system`` and its AutoDiff copies made inside
-    the block, and the mechanical terms ``MassMatrix`` calls; yields a dict ``{"calls": n}``."""
+def Counted():
+    """Count the model evaluations inside the block (float or AutoDiffXd, per sample): a
+    ``CalcTimeDerivatives`` of the system, or ``M`` and ``c`` of a mechanical model, or ``c``
+    alone; yields a dict ``{"calls": n}``."""
     box = {"calls": 0}
     lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
-    saved = (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms)
+    saved = (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms)
+    every = saved[1] is _BeforeADLinearize  # before, values were an AutoDiff pass too
+    differenced = saved[3].__name__ == "_DifferenceTerms"  # (before: AutoDiff derivatives)
 
     def float_affine(self, x, u):
         box["calls"] += x.shape[1] * (1 + self.num_inputs)
         return saved[0](self, x, u)
-
-    every = saved[1] is _BeforeADLinearize  # before, values were an AutoDiff pass too
 
     def ad(self, x, u, with_x):
         box["calls"] += x.shape[1] if with_x or every else 0
@@ -164,11 +171,18 @@ def Counted(system):
         box["calls"] += q.shape[1]
         return saved[2](self, q, v, derivs)
 
-    lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms = float_affine, ad, terms_ad
+    def differences(self, q, v):
+        if differenced:
+            box["calls"] += 2 * q.shape[0] * q.shape[1]  # the c alone for dc/dv
+        return saved[3](self, q, v)
+
+    (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms,
+     terms._DifferenceTerms) = float_affine, ad, terms_ad, differences
     try:
         yield box
     finally:
-        lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms = saved
+        (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms,
+         terms._DifferenceTerms) = saved
 
 
 # ------------------------------------------------------------------------------------------
@@ -239,37 +253,48 @@ def _Best(fn, repeat):
 
 
 def Measure(case, repeat, before):
-    """One row (dict) of a case."""
+    """One row (dict) of a case; the timed calls of before and after interleaved (the load of a
+    shared machine drifts), each the best of ``repeat``."""
     system, ctx, ref, simulate, options = case()
 
     def inverse(fast_path="none"):
         return dsi.ComputeStableInverse(system, ref, context=ctx, fast_path=fast_path, **options)
 
     fast = inverse("auto")
-    _Best(inverse, 1)  # the first call (set-up, reused by the later ones)
-    with Counted(system) as count:
+    inverse()  # the first call (set-up, reused by the later ones)
+    with Counted() as count:
         after = inverse()
-    t_after, after = _Best(inverse, repeat)
     row = {"samples": int(after.times.size), "iterations": int(after.iterations),
            "fast_path": after.info["fast_path"], "plant_calls_after": count["calls"],
-           "inverse_after_s": t_after, "fast_path_s": _Best(lambda: inverse("auto"), repeat)[0],
            "u_difference_to_fast_path": float(np.abs(
-               after.u_d.vector_values(after.times) - fast.u_d.vector_values(after.times)).max())
-           if after.times.size == fast.times.size else None,
+               after.u_d.vector_values(after.times) - fast.u_d.vector_values(after.times)).max()),
            "error_estimate": float(after.info["verification"]["error_estimate"]),
            "error_bound": float(after.info["verification"]["bound"]),
            "verification_model": after.info["verification"]["model"]}
     if before:
         with Before():
-            with Counted(system) as count:
+            with Counted() as count:
                 old = inverse()
-            row["inverse_before_s"] = _Best(inverse, repeat)[0]
         row["plant_calls_before"] = count["calls"]
         row["u_difference_before_after"] = float(np.abs(
             old.u_d.vector_values(after.times) - after.u_d.vector_values(after.times)).max())
-    sims = [simulate(fast) for _ in range(repeat)]
-    row["simulation_s"] = min(s[0] for s in sims)
-    row["simulation_derivative_evaluations"] = sims[0][1]
+    times = {"after": [], "before": [], "fast": [], "simulation": []}
+    evaluations = None
+    for _ in range(repeat):
+        times["simulation"].append(simulate(fast)[0])
+        times["after"].append(_Best(inverse, 1)[0])
+        if before:
+            with Before():
+                times["before"].append(_Best(inverse, 1)[0])
+        times["fast"].append(_Best(lambda: inverse("auto"), 1)[0])
+        wall, evaluations = simulate(fast)
+        times["simulation"].append(wall)
+    row["simulation_s"] = min(times["simulation"])
+    row["simulation_derivative_evaluations"] = evaluations
+    row["inverse_after_s"] = min(times["after"])
+    row["fast_path_s"] = min(times["fast"])
+    if before:
+        row["inverse_before_s"] = min(times["before"])
     for key in ("after", "before"):
         if f"inverse_{key}_s" in row:
             row[f"ratio_{key}"] = row[f"inverse_{key}_s"] / row["simulation_s"]
@@ -289,7 +314,7 @@ def main(argv=None):
     if args.repeat < 1:
         parser.error("--repeat must be >= 1")
     print(f"load average {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
-    head = ("| case | N | it | plant calls before / after (simulation) | inverse before / after "
+    head = ("| case | N | it | model evaluations before / after (simulation) | inverse before / after "
             "[s] | one simulation [s] | ratio before / after (fast path) | max du_d to fast path |")
     print(head)
     print("|" + "---|" * 8)

@@ -32,8 +32,13 @@ this order (``fast_path="auto"``):
    compiled and ``xdot = [v; M^-1 (B u - c)]`` and its Jacobians come from one batched numeric
    solve with ``M`` per sample (the symbolic ``xdot`` of such a model holds the symbolic inverse of
    ``M``, far too large to differentiate for a large model).
-3. ``"none"``: per sample, AutoDiffXd through ``MassMatrix``/``BiasTerm`` or through one
-   AutoDiffXd context of ``system.ToAutoDiffXd()``.
+3. ``"none"``: per sample through the model itself, for the Jacobians AutoDiffXd through
+   ``MassMatrix``/``BiasTerm`` or through one AutoDiffXd context of ``system.ToAutoDiffXd()``.
+   Only the evaluations that need ``A = dF/dx`` (or ``dM/dq``, ``dc/dq``, ``dc/dv``) run in
+   AutoDiffXd: the values-only ones (midpoints, line-search trials, error estimates) are float
+   evaluations (``F`` and ``G`` from ``1 + m`` of them: ``F`` is affine in ``u``), and a
+   MultibodyPlant's derivatives of ``M`` and ``c`` are central differences of float ones (its
+   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).
 
 A fast path is checked against the per-sample evaluation at two states when the reference
 dynamics is built; a mismatch of a hook is a ``ValueError``.  :class:`DrakeEvaluator` evaluates the
@@ -51,6 +56,7 @@ from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion.analysis import _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.inversion.mechanical_view import MechanicalView, MultibodyMechanics
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
 
@@ -60,6 +66,9 @@ FAST_PATHS = ("auto", "hooks", "symbolic", "none")
 
 _FD_STEP = 6e-6  # central differences: truncation ~ step^2, round-off ~ eps / step
 _FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
+#: At most this many samples (the equilibria, whose Jacobians set the closed-form tails) keep
+#: the exact AutoDiffXd derivatives of a MultibodyPlant's M and c on the fallback path.
+_FEW_SAMPLES = 8
 
 
 class DrakeEvaluator:
@@ -224,6 +233,9 @@ class _MechanicalTerms:
         self.num_positions = nq
         self.B = B
         self.fast_path = "none"
+        # a MultibodyPlant's equations (directly or through its view)
+        self._multibody = isinstance(model, MultibodyMechanics) or (
+            isinstance(model, MechanicalView) and isinstance(model.model, MultibodyMechanics))
         has_hooks = callable(getattr(model, "MassMatrixBatch", None)) and callable(
             getattr(model, "BiasTermBatch", None))
         if fast_path == "hooks" and not has_hooks:
@@ -286,6 +298,8 @@ class _MechanicalTerms:
             return self._SymbolicTerms(q, v, derivs)
         if self.fast_path == "hooks":
             return self._HookTerms(q, v, derivs)
+        if derivs and self._multibody and q.shape[1] > _FEW_SAMPLES:
+            return self._DifferenceTerms(q, v)
         return self._AutoDiffTerms(q, v, derivs)
 
     def _SymbolicTerms(self, q, v, derivs):
@@ -360,6 +374,38 @@ class _MechanicalTerms:
         gc = ExtractGradient(ca).reshape(K, nq, 2 * nq)
         cq = gc[:, :, :nq].transpose(1, 2, 0).copy()
         cv = gc[:, :, nq:].transpose(1, 2, 0).copy()
+        return M, c, dM, cq, cv
+
+    def _DifferenceTerms(self, q, v):
+        """:meth:`Terms` with the derivatives by central differences of the float ``M`` and
+        ``c`` per sample: a MultibodyPlant's AutoDiffXd ``M`` and ``c`` cost some 25 float
+        evaluations each, these ``1 + 2 n_q`` of ``(M, c)`` and ``2 n_q`` of ``c`` (relative
+        errors ~1e-10: truncation ``~ step^2``, round-off ``~ eps / step``)."""
+        nq = self.num_positions
+        K = q.shape[1]
+        M, c = self._AutoDiffTerms(q, v, False)
+        dM = np.empty((nq, nq, nq, K))
+        cq = np.empty((nq, nq, K))
+        cv = np.empty((nq, nq, K))
+        bias = self.model.BiasTerm
+        for j in range(nq):
+            qp, qm = q.copy(), q.copy()
+            h = _FD_STEP * (1.0 + np.abs(q[j]))
+            qp[j] += h
+            qm[j] -= h
+            Mp, cp = self._AutoDiffTerms(qp, v, False)
+            Mm, cm = self._AutoDiffTerms(qm, v, False)
+            span = qp[j] - qm[j]  # the steps as represented
+            dM[:, :, j] = (Mp - Mm) / span
+            cq[:, j] = (cp - cm) / span
+            vp, vm = v.copy(), v.copy()
+            h = _FD_STEP * (1.0 + np.abs(v[j]))
+            vp[j] += h
+            vm[j] -= h
+            for k in range(K):
+                cv[:, j, k] = ((np.asarray(bias(q[:, k], vp[:, k]), dtype=float)
+                                - np.asarray(bias(q[:, k], vm[:, k]), dtype=float))
+                               / (vp[j, k] - vm[j, k]))
         return M, c, dM, cq, cv
 
     def MassBias(self, q, v):

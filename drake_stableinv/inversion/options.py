@@ -105,8 +105,9 @@ class NonlinearOptions:
         ``info["solve_window"]`` (for ``"sweep"`` the window itself).
     fast_path : {"auto", "hooks", "symbolic", "none"}
         How the model is evaluated at many samples (:mod:`~drake_stableinv.inversion.evaluation`):
-        the model's batch hooks, its equations compiled from ``Expression``, or per-sample
-        AutoDiffXd; ``"auto"`` (default) the first available.  A requested path that is not
+        the model's batch hooks, its equations compiled from ``Expression``, or per sample
+        through the model (``"none"``: AutoDiffXd where Jacobians are needed, float values);
+        ``"auto"`` (default) the first available.  A requested path that is not
         available is a ``ValueError``; a hand-made ``reference_dynamics`` ignores it.  The path
         used is ``info["fast_path"]``.
     initial_guess : StableInverseResult or None

@@ -125,7 +125,7 @@ def test_fallback_agrees_with_the_fast_path_on_the_cart_pole_sdf():
         t = np.linspace(max(fast.window[0], slow.window[0]), min(fast.window[1],
                                                                   slow.window[1]), 3001)
         u_f, u_s = fast.u_d.vector_values(t), slow.u_d.vector_values(t)
-        # to the default tolerance 1e-8 (measured 0 and 1.2e-10 of a peak 8.4 N; the grids of
+        # to the default tolerance 1e-8 (measured 3e-13 and 1.2e-10 of a peak 8.4 N; the grids of
         # the "system" construction differ by up to 1.6e-5 s, as with the AutoDiff values before)
         assert np.abs(u_s - u_f).max() < 1e-8 * np.abs(u_f).max()
         check = slow.info["verification"]
@@ -156,3 +156,29 @@ def test_multibody_bias_term_reused_forces_equal_drakes_forward_dynamics():
         ad = ExtractValue(mech.BiasTerm(InitializeAutoDiff(x[:3]).ravel(),
                                         InitializeAutoDiff(x[3:]).ravel())).ravel()
         np.testing.assert_allclose(ad, ref, rtol=0, atol=1e-12)
+
+
+def test_multibody_fallback_derivatives_by_differences_match_autodiff():
+    """For a MultibodyPlant the fallback's derivatives of M and c on more than a few samples are
+    central differences of the float ones (its AutoDiffXd evaluation costs ~25 float ones); they
+    equal the AutoDiffXd derivatives to 1e-9 relative (measured 5e-11 on the cart-pole SDF and a
+    damped chain); a few samples (the equilibria) keep AutoDiffXd."""
+    from drake_stableinv.inversion.evaluation import _MechanicalTerms
+    from drake_stableinv.inversion.mechanical_view import MultibodyMechanics
+    from tests.inversion.multibody_systems import CART_POLE_URL, LoadChain, LoadPlant
+
+    rng = np.random.default_rng(4)
+    for plant in (LoadPlant(CART_POLE_URL), LoadChain(damping=0.3)):
+        nq = plant.num_positions()
+        B = np.eye(nq)[:, :1]
+        terms = _MechanicalTerms(MultibodyMechanics(plant, plant.CreateDefaultContext(), B,
+                                                    np.zeros(nq)), nq, B, "none")
+        q, v = rng.standard_normal((nq, 12)), 2.0 * rng.standard_normal((nq, 12))
+        diff = terms.Terms(q, v, True)
+        ad = terms._AutoDiffTerms(q, v, True)
+        for a, b, c in zip(diff, ad, terms._DifferenceTerms(q, v), strict=True):
+            assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max()
+            np.testing.assert_array_equal(a, c)
+        for a, b in zip(terms.Terms(q[:, :3], v[:, :3], True),
+                        terms._AutoDiffTerms(q[:, :3], v[:, :3], True), strict=True):
+            np.testing.assert_array_equal(a, b)
