@@ -32,8 +32,13 @@ this order (``fast_path="auto"``):
    compiled and ``xdot = [v; M^-1 (B u - c)]`` and its Jacobians come from one batched numeric
    solve with ``M`` per sample (the symbolic ``xdot`` of such a model holds the symbolic inverse of
    ``M``, far too large to differentiate for a large model).
-3. ``"none"``: per sample, AutoDiffXd through ``MassMatrix``/``BiasTerm`` or through one
-   AutoDiffXd context of ``system.ToAutoDiffXd()``.
+3. ``"none"``: per sample through the model itself, for the Jacobians AutoDiffXd through
+   ``MassMatrix``/``BiasTerm`` or through one AutoDiffXd context of ``system.ToAutoDiffXd()``.
+   Only the evaluations that need ``A = dF/dx`` (or ``dM/dq``, ``dc/dq``, ``dc/dv``) run in
+   AutoDiffXd: the values-only ones (midpoints, line-search trials, error estimates) are float
+   evaluations (``F`` and ``G`` from ``1 + m`` of them: ``F`` is affine in ``u``), and a
+   MultibodyPlant's derivatives of ``M`` and ``c`` are central differences of float ones (its
+   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).
 
 A fast path is checked against the per-sample evaluation at two states when the reference
 dynamics is built; a mismatch of a hook is a ``ValueError``.  :class:`DrakeEvaluator` evaluates the
@@ -51,6 +56,7 @@ from drake_stableinv.inversion._reuse import _PerObject
 from drake_stableinv.inversion.analysis import _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
+from drake_stableinv.inversion.mechanical_view import MechanicalView, MultibodyMechanics
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
 
@@ -60,6 +66,9 @@ FAST_PATHS = ("auto", "hooks", "symbolic", "none")
 
 _FD_STEP = 6e-6  # central differences: truncation ~ step^2, round-off ~ eps / step
 _FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
+#: At most this many samples (the equilibria, whose Jacobians set the closed-form tails) keep
+#: the exact AutoDiffXd derivatives of a MultibodyPlant's M and c on the fallback path.
+_FEW_SAMPLES = 8
 
 
 class DrakeEvaluator:
@@ -216,6 +225,9 @@ class _MechanicalTerms:
         self.num_positions = nq
         self.B = B
         self.fast_path = "none"
+        # a MultibodyPlant's equations (directly or through its view)
+        self._multibody = isinstance(model, MultibodyMechanics) or (
+            isinstance(model, MechanicalView) and isinstance(model.model, MultibodyMechanics))
         has_hooks = callable(getattr(model, "MassMatrixBatch", None)) and callable(
             getattr(model, "BiasTermBatch", None))
         if fast_path == "hooks" and not has_hooks:
@@ -278,6 +290,8 @@ class _MechanicalTerms:
             return self._SymbolicTerms(q, v, derivs)
         if self.fast_path == "hooks":
             return self._HookTerms(q, v, derivs)
+        if derivs and self._multibody and q.shape[1] > _FEW_SAMPLES:
+            return self._DifferenceTerms(q, v)
         return self._AutoDiffTerms(q, v, derivs)
 
     def _SymbolicTerms(self, q, v, derivs):
@@ -332,21 +346,58 @@ class _MechanicalTerms:
                 M[:, :, k] = self.model.MassMatrix(q[:, k])
                 c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
             return M, c
-        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives.
+        # Per sample: one AutoDiff evaluation of M and c with 2 nq derivatives; the AutoDiff
+        # arguments made, and the results read, for all samples at once.
+        grad = np.eye(2 * nq)
+        qa = InitializeAutoDiff(np.ascontiguousarray(q.T).reshape(-1, 1),
+                                np.tile(grad[:nq], (K, 1))).reshape(K, nq)
+        va = InitializeAutoDiff(np.ascontiguousarray(v.T).reshape(-1, 1),
+                                np.tile(grad[nq:], (K, 1))).reshape(K, nq)
+        Ma = np.empty((K, nq * nq), dtype=object)
+        ca = np.empty((K, nq), dtype=object)
+        mass, bias = self.model.MassMatrix, self.model.BiasTerm
+        for k in range(K):
+            Ma[k] = np.asarray(mass(qa[k])).reshape(nq * nq)
+            ca[k] = np.asarray(bias(qa[k], va[k])).reshape(nq)
+        Ma, ca = Ma.reshape(-1, 1), ca.reshape(-1, 1)
+        M = ExtractValue(Ma).reshape(K, nq, nq).transpose(1, 2, 0).copy()
+        dM = ExtractGradient(Ma).reshape(K, nq, nq, 2 * nq)[..., :nq].transpose(1, 2, 3, 0).copy()
+        c = ExtractValue(ca).reshape(K, nq).T.copy()
+        gc = ExtractGradient(ca).reshape(K, nq, 2 * nq)
+        cq = gc[:, :, :nq].transpose(1, 2, 0).copy()
+        cv = gc[:, :, nq:].transpose(1, 2, 0).copy()
+        return M, c, dM, cq, cv
+
+    def _DifferenceTerms(self, q, v):
+        """:meth:`Terms` with the derivatives by central differences of the float ``M`` and
+        ``c`` per sample: a MultibodyPlant's AutoDiffXd ``M`` and ``c`` cost some 25 float
+        evaluations each, these ``1 + 2 n_q`` of ``(M, c)`` and ``2 n_q`` of ``c`` (relative
+        errors ~1e-10: truncation ``~ step^2``, round-off ``~ eps / step``)."""
+        nq = self.num_positions
+        K = q.shape[1]
+        M, c = self._AutoDiffTerms(q, v, False)
         dM = np.empty((nq, nq, nq, K))
         cq = np.empty((nq, nq, K))
         cv = np.empty((nq, nq, K))
-        for k in range(K):
-            qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
-            va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
-            Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
-            ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
-            M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
-            dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
-            c[:, k] = ExtractValue(ca).reshape(nq)
-            gc = ExtractGradient(ca)
-            cq[:, :, k] = gc[:, :nq]
-            cv[:, :, k] = gc[:, nq:]
+        bias = self.model.BiasTerm
+        for j in range(nq):
+            qp, qm = q.copy(), q.copy()
+            h = _FD_STEP * (1.0 + np.abs(q[j]))
+            qp[j] += h
+            qm[j] -= h
+            Mp, cp = self._AutoDiffTerms(qp, v, False)
+            Mm, cm = self._AutoDiffTerms(qm, v, False)
+            span = qp[j] - qm[j]  # the steps as represented
+            dM[:, :, j] = (Mp - Mm) / span
+            cq[:, j] = (cp - cm) / span
+            vp, vm = v.copy(), v.copy()
+            h = _FD_STEP * (1.0 + np.abs(v[j]))
+            vp[j] += h
+            vm[j] -= h
+            for k in range(K):
+                cv[:, j, k] = ((np.asarray(bias(q[:, k], vp[:, k]), dtype=float)
+                                - np.asarray(bias(q[:, k], vm[:, k]), dtype=float))
+                               / (vp[j, k] - vm[j, k]))
         return M, c, dM, cq, cv
 
     def MassBias(self, q, v):
@@ -525,7 +576,12 @@ class _SystemLinearizer:
         return F, A, G
 
     def _ADLinearize(self, x, u, with_x):
-        """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``."""
+        """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``.
+
+        Without ``A`` (values only), ``F`` and ``G`` come from ``1 + m`` float evaluations per
+        sample instead (:meth:`_FloatAffine`)."""
+        if not with_x:
+            return self._FloatAffine(x, u)
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
         nd = n + m if with_x else m
@@ -552,6 +608,37 @@ class _SystemLinearizer:
         if with_x:
             return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
         return F, None, grad
+
+    def _FloatAffine(self, x, u):
+        """``F (n, K)``, None, ``G (K, n, m)`` of a control-affine system from float evaluations
+        through the evaluator's context: ``F(x, u)`` and ``F(x, u + s_j e_j)``, ``s_j = 1 +
+        |u_j|``, so ``G e_j = (F(x, u + s_j e_j) - F(x, u)) / s_j`` (exact for ``F = f(x) + g(x)
+        u`` up to the rounding of ``F``).  The per-sample AutoDiff costs several float
+        evaluations of a Python system; the Jacobian ``A`` is then not needed."""
+        n, m = self.state_size, self.num_inputs
+        K = x.shape[1]
+        system, ev = self.system, self._eval
+        ctx, port, xdot = ev.context, ev._u_port, ev._xdot
+        x = np.ascontiguousarray(np.asarray(x, dtype=float).T)  # (K, n)
+        u = np.asarray(u, dtype=float)
+        s = 1.0 + np.abs(u)  # (m, K)
+        # the inputs of every evaluation, made for all samples at once: (m + 1, K, m)
+        U = np.repeat(u.T[None], m + 1, axis=0)
+        for j in range(m):
+            U[j + 1, :, j] += s[j]
+        out = np.empty((K, m + 1, n))
+        calc = system.CalcTimeDerivatives
+        for k in range(K):
+            ctx.SetContinuousState(x[k])
+            for j in range(m + 1):
+                # a fresh fixed value per evaluation: an edit of the held value in place is not
+                # seen by systems that cache what depends on their input (MultibodyPlant)
+                port.FixValue(ctx, U[j, k])
+                calc(ctx, xdot)
+                out[k, j] = xdot.CopyToVector()
+        F = out[:, 0].T.copy()
+        G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
+        return F, None, G
 
     def _TestPoints(self):
         """Two random states near the start equilibrium and two inputs."""
