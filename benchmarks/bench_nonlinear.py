@@ -150,12 +150,14 @@ def Run(quick=False, robots=True, repeat=3, factors=(1, 2, 4, 8), skip=()):
         plant.get_input_port(0).FixValue(ctx, np.zeros(plant.get_input_port(0).size()))
         K = _Gain(plant, ctx)
 
-        def inverse(method, h, plant=plant, ref=ref, ctx=ctx, options=options):
+        def inverse(method, h, plant=plant, ref=ref, ctx=ctx, options=options, **extra):
             return dsi.ComputeStableInverse(plant, ref, context=ctx, method=method, time_step=h,
-                                            **options)
+                                            **options, **extra)
 
         w0 = time.perf_counter()
-        base = inverse("auto", None)  # the default step; includes one-time set-up (compiling)
+        # the uniform grid's default step (the error-controlled grid's info["time_step"] is its
+        # largest step, too coarse as a uniform one); includes one-time set-up (compiling)
+        base = inverse("auto", None, mesh="uniform")
         first_s = time.perf_counter() - w0
         h = base.info["time_step"]
         loop = ClosedLoop(make_plant(), base, K)
