@@ -87,6 +87,7 @@ from drake_stableinv.inversion.equilibria import _FindEquilibrium, _Rates, _Rest
 from drake_stableinv.inversion.linear import _CheckRestToRest
 from drake_stableinv.inversion.newton import _Fmt, _Monitor
 from drake_stableinv.inversion.result import StableInverseResult
+from drake_stableinv.inversion.spectral_result import _ComputeHP
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
 from drake_stableinv.inversion.tradeoff import _PreviewZeros, _ToleranceTable
 from drake_stableinv.trajectories import _EndJumps
@@ -165,6 +166,9 @@ def ComputeNonlinearStableInverse(system, ref, *, report, u_port, y_port, contex
     start = _time.perf_counter()
     problem = _Setup(system, ref, report, u_port, y_port, context, options)
     (t_a, t_b), preview = _ReturnedWindow(problem)
+    if options.discretization == "hp":  # Legendre-Gauss-Lobatto hp collocation (spectral.py)
+        return _ComputeHP(system, context, u_port, y_port, problem, report, (t_a, t_b), preview,
+                          start)
     tails = None
     if options.exact_tails:
         sol, tails, (t_a, t_b), decay = _SolveWithTails(problem, t_a, t_b)

@@ -140,6 +140,13 @@ class NonlinearOptions:
         collocated.  ``"auto"`` (default): exact for ``"sweep"`` with an adaptive mesh, else
         collocated.  Recorded as ``info["tails"]`` (junctions, pieces) and
         ``info["collocated_window"]``.
+    discretization : {"hermite-simpson", "hp"}
+        The collocation of the reference dynamics.  ``"hermite-simpson"`` (default): 4th-order
+        Hermite-Simpson on the grid of ``mesh``.  ``"hp"``: Legendre-Gauss-Lobatto collocation of
+        a degree chosen per interval from the decay of its Legendre coefficients, intervals split
+        where that degree would be too high (:mod:`~drake_stableinv.inversion.spectral`); with
+        ``method="sweep"``, closed-form tails and no ``time_step`` only (``ValueError``
+        otherwise).  Recorded in ``info["mesh"]`` (intervals, degrees, nodes).
 
     Raises
     ------
@@ -163,6 +170,7 @@ class NonlinearOptions:
     initial_guess: object = None
     mesh: str = "auto"
     tails: str = "auto"
+    discretization: str = "hermite-simpson"
 
     def __post_init__(self):
         if self.method not in NONLINEAR_METHODS:
@@ -191,6 +199,13 @@ class NonlinearOptions:
         if self.tails == "exact" and self.method != "sweep":
             raise ValueError("tails='exact' is an option of method 'sweep' (the minimum-energy "
                              "problem is posed on its solve window)")
+        if self.discretization not in ("hermite-simpson", "hp"):
+            raise ValueError("discretization must be 'hermite-simpson' or 'hp', got "
+                             f"{self.discretization!r}")
+        if self.discretization == "hp" and (self.method != "sweep" or self.time_step is not None
+                                            or self.mesh == "uniform" or self.tails == "collocated"):
+            raise ValueError("discretization='hp' is an option of method 'sweep' with closed-form "
+                             "tails and no time_step or uniform mesh (it places its own nodes)")
         if self.initial_guess is not None and not isinstance(self.initial_guess,
                                                              StableInverseResult):
             raise ValueError("initial_guess must be a StableInverseResult (a previous inverse of "
