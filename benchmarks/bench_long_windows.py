@@ -13,6 +13,12 @@ side in one run:
 - one closed-loop simulation of the window of the default inverse: Approach II with a gentle LQR
   on the linearization at the start (``Q = I``, ``R = 10 I``), ``runge_kutta3`` at accuracy 1e-6,
   output logged at 100 Hz, from ``x_d(t_a)``; its largest tip-angle error is the replay error;
+- with ``--hp``: the hp collocation (``discretization="hp"``, :mod:`drake_stableinv.inversion.spectral`)
+  at the same tolerances: its collocation nodes, output samples, time, a-posteriori estimate, the
+  largest difference of its ``(x_d, u_d)`` from the Hermite-Simpson inverse (relative to each
+  state's and input's excursion, on 20,000 points of the shorter collocated span plus the
+  tails), the closed-loop replay from its ``x_d(t_a)`` at each tolerance (``--hp-replay``), and
+  the fitted laws of both engines' nodes against ``log(1/tol)`` and ``1/tol``;
 - optionally (``--uniform TOL``) the engine with the uniform default step and collocated tails
   (``mesh="uniform", tails="collocated"``), as before issue 21, at that tolerance (at 1e-8 it
   needs about 10 GB of memory and minutes).
@@ -20,7 +26,8 @@ side in one run:
 ::
 
     python benchmarks/bench_long_windows.py [--tolerances 1e-3 ... 1e-8] [--repeat N]
-                                            [--no-simulation] [--uniform TOL] [--json PATH|-]
+                                            [--no-simulation] [--uniform TOL] [--hp]
+                                            [--hp-replay] [--json PATH|-]
 
 The goals (issue 21): the default inverse costs at most 0.2 of the simulation (both the wall and
 the CPU ratio; the CPU ratio is the one less disturbed by other load), the replay tracks to 1e-6
@@ -96,7 +103,62 @@ def Simulate(plant_params, result, K):
     return seconds, float(max(err))
 
 
-def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None) -> dict:
+def Difference(a, b):
+    """The largest difference of two inverses' ``(x_d, u_d)``, each component relative to its
+    excursion in ``b``, on points spread over the common window (denser in the move)."""
+    lo, hi = max(a.window[0], b.window[0]), min(a.window[1], b.window[1])
+    t0, tf = THREE_LINK_MOVE.t0, THREE_LINK_MOVE.tf
+    t = np.unique(np.concatenate([np.linspace(lo, hi, 20000), np.linspace(t0, tf, 3000),
+                                  np.linspace(tf, min(hi, tf + 10.0), 3000)]))
+    out = 0.0
+    for name in ("x_d", "u_d"):
+        va = np.asarray(getattr(a, name).vector_values(t))
+        vb = np.asarray(getattr(b, name).vector_values(t))
+        span = np.maximum(vb.max(axis=1) - vb.min(axis=1), 1e-12)
+        span = np.maximum(span, 1e-6 * span.max())
+        out = max(out, float((np.abs(va - vb).max(axis=1) / span).max()))
+    return out
+
+
+def Fit(tolerances, counts):
+    """Exponents of ``counts`` against ``log(1/tol)`` and ``1/tol`` (log-log least squares)."""
+    logs = [math.log(1.0 / t) for t in tolerances]
+    return {"exponent_in_log_1_over_tol": float(np.polyfit(np.log(logs), np.log(counts), 1)[0]),
+            "exponent_in_1_over_tol": float(np.polyfit(np.log(1.0 / np.array(tolerances)),
+                                                       np.log(counts), 1)[0])}
+
+
+def MeasureHP(plant, params, context, tolerances, hs_results, K, replay, repeat=1):
+    """The hp rows (module docstring), next to the Hermite-Simpson ones."""
+    rows = {}
+    for tol in tolerances:
+        best = None
+        for _ in range(repeat):
+            result, seconds = Inverse(plant, context, tol, discretization="hp")
+            if best is None or seconds[1] < best[1][1]:
+                best = (result, seconds)
+        result, seconds = best
+        mesh = result.info["mesh"]
+        row = {"seconds": seconds[0], "cpu_seconds": seconds[1],
+               "collocation_nodes": int(mesh["nodes"]), "samples": int(result.times.size),
+               "intervals": int(mesh["intervals"]),
+               "degrees": [int(mesh["min_degree"]), int(mesh["max_degree"])],
+               "iterations": int(result.iterations), "estimated_error": mesh["estimated_error"],
+               "a_posteriori_estimate": float(result.error_estimate),
+               "window": [float(v) for v in result.window],
+               "collocated_window": [float(v) for v in result.info["collocated_window"]],
+               "difference_from_hermite_simpson": Difference(result, hs_results[tol])}
+        if replay and K is not None:
+            sim_s, err = Simulate(params, result, K)
+            row["replay_max_error_rad"] = err
+            row["simulation_seconds"] = sim_s[0]
+            row["simulation_cpu_seconds"] = sim_s[1]
+        rows[f"{tol:g}"] = row
+    return rows
+
+
+def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None, hp=False,
+            hp_replay=False) -> dict:
     """Run the benchmark; returns its record."""
     params = ThreeLinkArmParams()
     plant = FlexibleArm(params)
@@ -152,6 +214,18 @@ def Measure(tolerances=TOLERANCES, repeat=1, simulate=True, uniform=None) -> dic
         worst = max(inv_s / sim_s[0], inv_cpu / sim_s[1])
         rec["goals"] = {"ratio_at_most_0_2": worst <= RATIO_GOAL,
                         "replay_within_1e-6_rad": err <= REPLAY_GOAL}
+    if hp:
+        K = LqrGain(plant, context)
+        rec["hp"] = MeasureHP(plant, params, context, tolerances, results, K, hp_replay, repeat)
+        if len(tolerances) >= 2:
+            rec["hp_fit"] = Fit(tolerances, [rec["hp"][f"{t:g}"]["collocation_nodes"]
+                                             for t in tolerances])
+            rec["hermite_simpson_fit"] = Fit(tolerances, counts)
+        if simulate:
+            inv = rec["hp"][f"{min(tolerances):g}"]
+            rec["hp_ratio_inverse_to_simulation"] = inv["seconds"] / rec["simulation"]["seconds"]
+            rec["hp_ratio_inverse_to_simulation_cpu"] = (inv["cpu_seconds"]
+                                                         / rec["simulation"]["cpu_seconds"])
     if uniform is not None:
         result, seconds = Inverse(plant, context, uniform, mesh="uniform", tails="collocated")
         rec["uniform"] = {"tolerance": uniform, **Record(result, seconds)}
@@ -168,6 +242,10 @@ def main(argv=None) -> int:
     parser.add_argument("--no-simulation", action="store_true", help="skip the simulation")
     parser.add_argument("--uniform", type=float, metavar="TOL",
                         help="also the uniform default step with collocated tails at TOL")
+    parser.add_argument("--hp", action="store_true",
+                        help="also the hp collocation (discretization='hp') at each tolerance")
+    parser.add_argument("--hp-replay", action="store_true",
+                        help="with --hp: a closed-loop replay of the hp inverse at each tolerance")
     parser.add_argument("--json", metavar="PATH", help="write the record (- for stdout)")
     args = parser.parse_args(argv)
     if args.repeat < 1:
@@ -175,7 +253,7 @@ def main(argv=None) -> int:
     if any(not 0 < t < 1 for t in args.tolerances):
         parser.error("--tolerances must be in (0, 1)")
     rec = Measure(tuple(sorted(args.tolerances, reverse=True)), args.repeat,
-                  not args.no_simulation, args.uniform)
+                  not args.no_simulation, args.uniform, args.hp, args.hp_replay)
     print(f"three-link arm ({rec['states']} states); preview zeros {rec['preview_zeros']}")
     print(f"{'tol':>8} {'inverse [s]':>11} {'cpu [s]':>8} {'samples':>8} {'nodes':>7} "
           f"{'predicted':>9} "
@@ -197,6 +275,27 @@ def main(argv=None) -> int:
         print(f"inverse / simulation: {rec['ratio_inverse_to_simulation']:.3f} wall, "
               f"{rec['ratio_inverse_to_simulation_cpu']:.3f} CPU (goal <= {RATIO_GOAL}); "
               f"goals {rec['goals']}")
+    if "hp" in rec:
+        print("hp collocation (discretization='hp'):")
+        print(f"{'tol':>8} {'inverse [s]':>11} {'cpu [s]':>8} {'nodes':>7} {'HS nodes':>8} "
+              f"{'samples':>8} {'degrees':>8} {'estimate':>9} {'vs HS':>9} {'replay [rad]':>12}")
+        for tol, r in rec["hp"].items():
+            hs = rec["inverse"][tol]["collocation_nodes"]
+            rep = r.get("replay_max_error_rad")
+            degrees = f"{r['degrees'][0]}-{r['degrees'][1]}"
+            print(f"{tol:>8} {r['seconds']:>11.2f} {r['cpu_seconds']:>8.2f} "
+                  f"{r['collocation_nodes']:>7} {hs:>8} {r['samples']:>8} "
+                  f"{degrees:>8} {r['a_posteriori_estimate']:>9.2e} "
+                  f"{r['difference_from_hermite_simpson']:>9.2e} "
+                  f"{'-' if rep is None else f'{rep:.2e}':>12}")
+        if "hp_fit" in rec:
+            for name in ("hp_fit", "hermite_simpson_fit"):
+                f = rec[name]
+                print(f"{name}: nodes ~ log(1/tol)^{f['exponent_in_log_1_over_tol']:.2f} ~ "
+                      f"(1/tol)^{f['exponent_in_1_over_tol']:.3f}")
+        if "hp_ratio_inverse_to_simulation" in rec:
+            print(f"hp inverse / simulation: {rec['hp_ratio_inverse_to_simulation']:.3f} wall, "
+                  f"{rec['hp_ratio_inverse_to_simulation_cpu']:.3f} CPU")
     if "uniform" in rec:
         u = rec["uniform"]
         print(f"uniform step, collocated tails at {u['tolerance']:g}: {u['seconds']:.1f} s "

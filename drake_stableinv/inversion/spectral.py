@@ -167,43 +167,58 @@ def _Defects(grid, z, zdot):
 
 
 def _Jacobian(grid, J, C_s, C_u):
-    """The sparse Newton matrix ``[C_s; dR/dz; C_u]`` (CSC) for the node Jacobians ``J (K, d,
-    d)`` of ``Phi`` at the evaluation points."""
+    """The sparse Newton matrix ``[C_s; dR/dz; C_u]`` (CSR, built row by row without sorting)
+    for the node Jacobians ``J (K, d, d)`` of ``Phi`` at the evaluation points."""
     d = J.shape[1]
     N = grid.times.size
     ns, nu = C_s.shape[0], C_u.shape[0]
-    rows, cols, vals = [], [], []
+    size = d * N
+    # rows: [C_s (ns); interval i, node j = 1..p_i, component a; C_u (nu)], each interval row
+    # with the (p_i + 1) d columns of its nodes, in increasing order
+    row_nnz = np.empty(size, dtype=np.int64)
+    row_nnz[:ns] = d
+    row_nnz[size - nu:] = d
+    row_nnz[ns : size - nu] = np.repeat((grid.degrees + 1) * d, grid.degrees * d)
+    indptr = np.concatenate([[0], np.cumsum(row_nnz)])
+    data = np.empty(indptr[-1])
+    indices = np.empty(indptr[-1], dtype=np.int32)
+    if ns:
+        data[: ns * d] = C_s.ravel()
+        indices[: ns * d] = np.tile(np.arange(d), ns)
+    if nu:
+        data[indptr[size - nu]:] = C_u.ravel()
+        indices[indptr[size - nu]:] = d * (N - 1) + np.tile(np.arange(d), nu)
     eye = np.eye(d)
     for p, idx in _Groups(grid).items():
         _, A, _ = _LGL(p)
         H = (grid.breaks[idx + 1] - grid.breaks[idx])
         E = grid.first[idx][:, None] + np.arange(p + 1)[None, :]
-        Jg = J[E]  # (n, p+1, d, d)
-        B = -(H / 2.0)[:, None, None, None, None] * np.einsum("jk,nkab->njakb", A[1:], Jg)
+        B = -(H / 2.0)[:, None, None, None, None] * np.einsum("jk,nkab->njakb", A[1:], J[E])
         for j in range(p):
             B[:, j, :, j + 1, :] += eye
         B[:, :, :, 0, :] -= eye
-        n = idx.size
-        r = ns + d * (grid.start[idx][:, None] + np.arange(p)[None, :])  # (n, p)
-        r = (r[:, :, None] + np.arange(d)[None, None, :])  # (n, p, d)
-        c = d * (grid.start[idx][:, None] + np.arange(p + 1)[None, :])
-        c = (c[:, :, None] + np.arange(d)[None, None, :])  # (n, p+1, d)
-        R = np.broadcast_to(r[:, :, :, None, None], (n, p, d, p + 1, d))
-        C = np.broadcast_to(c[:, None, None, :, :], (n, p, d, p + 1, d))
-        rows.append(R.ravel())
-        cols.append(C.ravel())
-        vals.append(B.ravel())
-    if ns:
-        rows.append(np.repeat(np.arange(ns), d))
-        cols.append(np.tile(np.arange(d), ns))
-        vals.append(C_s.ravel())
-    if nu:
-        rows.append(ns + d * (N - 1) + np.repeat(np.arange(nu), d))
-        cols.append(d * (N - 1) + np.tile(np.arange(d), nu))
-        vals.append(C_u.ravel())
-    size = d * N
-    return scipy.sparse.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size))
+        w = (p + 1) * d  # nonzeros per row
+        first_row = ns + d * grid.start[idx]  # (n,)
+        offs = indptr[first_row]  # each interval's rows are consecutive
+        pos = offs[:, None] + np.arange(p * d * w)[None, :]
+        data[pos.ravel()] = B.ravel()
+        cols = d * grid.start[idx][:, None] + np.arange(w)[None, :]  # (n, w)
+        indices[pos.ravel()] = np.broadcast_to(cols[:, None, :], (idx.size, p * d, w)).ravel()
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(size, size))
+
+
+class _Factor:
+    """The sparse LU of a Newton matrix (SuperLU of its transpose, which is the CSR matrix read
+    as CSC: no conversion), solving with the matrix itself."""
+
+    def __init__(self, mat):
+        # the natural order keeps the fill in the blocks (measured faster than COLAMD here)
+        self._lu = scipy.sparse.linalg.splu(scipy.sparse.csc_matrix(
+            (mat.data, mat.indices, mat.indptr), shape=mat.shape), permc_spec="NATURAL")
+
+    def Solve(self, rhs):
+        """``mat^-1 rhs``."""
+        return self._lu.solve(rhs, trans="T")
 
 
 @dataclass
@@ -250,7 +265,9 @@ def _Raise(it, grid, monitor, context, where):
     if kind == "decoupling":
         ratio = float(it.ev.sigma[k] / monitor.sigma0)
         _RaiseDecoupling((t, x, ratio, bool(it.ev.det_sign[k] != monitor.sign0)), context)
-    raise ConvergenceError(f"{context}: the iterate has {'non-finite values' if kind == 'finite' else 'a failed coordinate map'} at t = {t:.6g} s, state x = {_Fmt(x)}", time=t, state=x)
+    what = "non-finite values" if kind == "finite" else "a failed coordinate map"
+    raise ConvergenceError(f"{context}: the iterate has {what} at t = {t:.6g} s, state x = "
+                           f"{_Fmt(x)}", time=t, state=x)
 
 
 def _NewtonHP(problem, grid, z, bc, tol):
@@ -266,23 +283,31 @@ def _NewtonHP(problem, grid, z, bc, tol):
     scale_min = 1e-14 * (1.0 + float(np.abs(z).max()))
     history = []
     d = z.shape[0]
+    chord = None  # a kept factorization (the quadratic regime): values-only steps
     for k in range(1, opts.max_iterations + 1):
-        mat = _Jacobian(grid, it.ev.zdot_z, bc[0], bc[2])
-        try:
-            lu = scipy.sparse.linalg.splu(mat)
-        except RuntimeError:  # exactly singular
-            j = int(np.argmax(np.abs(it.F)))
-            raise ConvergenceError(
-                f"{context}: the linearized problem of iteration {k} is singular", history=history,
-                time=float(grid.times[min(j // max(d, 1), grid.times.size - 1)])) from None
-        dz = lu.solve(-it.F).reshape(-1, d).T
+        fac = chord
+        if fac is None:
+            try:
+                fac = _Factor(_Jacobian(grid, it.ev.zdot_z, bc[0], bc[2]))
+            except RuntimeError:  # exactly singular
+                j = int(np.argmax(np.abs(it.F)))
+                raise ConvergenceError(
+                    f"{context}: the linearized problem of iteration {k} is singular",
+                    history=history,
+                    time=float(grid.times[min(j // max(d, 1), grid.times.size - 1)])) from None
+        dz = fac.Solve(-it.F).reshape(-1, d).T
         if not np.all(np.isfinite(dz)):
             raise ConvergenceError(f"{context}: the Newton step of iteration {k} is not finite",
                                    history=history)
+        if chord is None:
+            pred = float(np.abs(dz).max()) / max(float(np.abs(it.z - z_ref[:, None]).max()),
+                                                 scale_min)
+            if pred < 1e-2:
+                chord = fac
         merit0 = 0.5 * float(it.F @ it.F)
         alpha, accepted = 1.0, None
-        for _ in range(14):
-            trial = _EvaluateHP(rd, grid, it.z + alpha * dz, bc, True, guess=it)
+        for _ in range(1 if chord is not None else 14):
+            trial = _EvaluateHP(rd, grid, it.z + alpha * dz, bc, chord is None, guess=it)
             if _Bad(trial, monitor) is None:
                 merit = 0.5 * float(trial.F @ trial.F)
                 floor = (1e-13 * (1.0 + float(np.abs(trial.z).max()))) ** 2 * trial.z.size
@@ -291,6 +316,11 @@ def _NewtonHP(problem, grid, z, bc, tol):
                     accepted = trial
                     break
             alpha *= 0.5
+        if accepted is None and chord is not None:  # back to Newton steps
+            chord = None
+            if it.ev.zdot_z is None:
+                it = _EvaluateHP(rd, grid, it.z, bc, True, guess=it)
+            continue
         if accepted is None:
             j = int(np.argmax(np.abs(dz).max(axis=0)))
             raise ConvergenceError(
@@ -300,10 +330,16 @@ def _NewtonHP(problem, grid, z, bc, tol):
                 state=it.ev.x[:, 0].copy())
         scale = max(float(np.abs(accepted.z - z_ref[:, None]).max()), scale_min)
         rel = alpha * float(np.abs(dz).max()) / scale
+        if chord is not None and history and rel > 0.25 * history[-1] and rel > tol:
+            chord = None  # contracting too slowly
         history.append(rel)
         it = accepted
+        if chord is None and it.ev.zdot_z is None:
+            it = _EvaluateHP(rd, grid, it.z, bc, True, guess=it)
         rho = rel / history[-2] if len(history) >= 2 and history[-2] > 0 else 1.0
         if rel <= tol or (rho < 0.5 and rho / (1.0 - rho) * rel <= tol):
+            if it.ev.zdot_z is None:
+                it = _EvaluateHP(rd, grid, it.z, bc, True, guess=it)
             return it, k, history
     raise ConvergenceError(
         f"{context}: no convergence to {tol:g} in {opts.max_iterations} iterations (relative "

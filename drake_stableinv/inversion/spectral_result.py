@@ -31,10 +31,10 @@ from drake_stableinv.inversion.verification import VerifySystemInverse
 __all__ = []
 
 #: Highest degree of a segment's local polynomial.
-_LOCAL_DEGREE = 12
+_LOCAL_DEGREE = 10
 #: Output samples are added between the nodes until the two-point Gauss rule of the a-posteriori
 #: check integrates a segment to this fraction of the tolerance (:func:`_Substeps`).
-_CHECK_MARGIN = 0.1
+_CHECK_MARGIN = 0.3
 
 
 def _SegmentCoefficients(grid, values):
@@ -90,7 +90,7 @@ def _EvalSeries(grid, coefs, times, owner, deriv=0):
     ``owner``: ``(c, S)`` (``deriv``: the time derivative of that order)."""
     c = coefs[0][2].shape[0]
     out = np.empty((c, times.size))
-    for p, idx, a in coefs:
+    for _, idx, a in coefs:
         pos = np.full(grid.degrees.size, -1)
         pos[idx] = np.arange(idx.size)
         sel = np.nonzero(pos[owner] >= 0)[0]
