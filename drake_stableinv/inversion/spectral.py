@@ -23,7 +23,8 @@ relative to their excursions) decay like ``rho^-k`` where the interval resolves 
 estimate is ``max(|a_(p-1)|, |a_p|)`` and the decay rate is fitted to the upper half of the
 coefficients.  An interval whose estimate is above ``_MARGIN`` times the tolerance gets the degree
 the rate predicts; if that is above ``_P_MAX`` (or the coefficients do not decay) it is split in
-two.  Intervals far below it get a lower degree (once, on the first pass).  The first partition
+two, each of about half that degree.  Intervals far below it get a lower degree (once, on the
+first pass).  The first partition
 follows the time scales excited (the eigenvalues of the zero dynamics: in the move all of them,
 in the tails those whose closed-form amplitude is not negligible there).
 
@@ -271,8 +272,8 @@ def _Raise(it, grid, monitor, context, where):
 
 
 def _NewtonHP(problem, grid, z, bc, tol):
-    """Newton iterations on the hp collocation from ``z``; ``(iterate with Jacobians,
-    iterations, history)``."""
+    """Newton iterations on the hp collocation from ``z``: ``(iterate, iterations, history)``
+    (the iterate's Jacobians None after a chord step)."""
     rd, monitor, opts = problem.rd, problem.monitor, problem.options
     context = problem.context + " (hp collocation)"
     it = _EvaluateHP(rd, grid, z, bc, True)
@@ -338,9 +339,7 @@ def _NewtonHP(problem, grid, z, bc, tol):
             it = _EvaluateHP(rd, grid, it.z, bc, True, guess=it)
         rho = rel / history[-2] if len(history) >= 2 and history[-2] > 0 else 1.0
         if rel <= tol or (rho < 0.5 and rho / (1.0 - rho) * rel <= tol):
-            if it.ev.zdot_z is None:
-                it = _EvaluateHP(rd, grid, it.z, bc, True, guess=it)
-            return it, k, history
+            return it, k, history  # (the Jacobians of a chord step's iterate are not needed)
     raise ConvergenceError(
         f"{context}: no convergence to {tol:g} in {opts.max_iterations} iterations (relative "
         f"changes {_Fmt(history[-6:])})", history=history)
@@ -423,9 +422,10 @@ def _Refined(grid, est, rate, tol, lower):
             if need <= _P_MAX:
                 breaks.append(b)
                 degrees.append(need)
-            else:  # split in two of the same degree
+            else:  # split in two, each of about half the degree the rate predicts
+                half = int(np.clip(math.ceil(min(need, 2 * _P_MAX) / 2) + 2, _P_MIN, _P_MAX))
                 breaks += [0.5 * (a + b), b]
-                degrees += [p, p]
+                degrees += [half, half]
             changed = True
             continue
         if lower and decays and e > 0 and p > _P_MIN:

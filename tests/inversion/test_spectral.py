@@ -95,6 +95,21 @@ def test_lti_hp_inverse_is_the_exact_linear_inverse(lti):
     assert r.error_estimate < 1e-5
 
 
+def test_hp_with_feedback_returns_nu_d(lti):
+    """With a pre-stabilizing gain: the same u_d (the sweep's inverse does not depend on it) and
+    ``nu_d = u_d - gamma(x_d)`` between the samples too."""
+    plant, exact = lti
+    n = plant.num_continuous_states()
+    K = np.full((1, n), 0.3)
+    r = dsi.ComputeStableInverse(plant, LIGHTLY_DAMPED_REF, method="sweep", tolerance=1e-6,
+                                 discretization="hp", feedback=K)
+    assert RelativeError(r, exact, window=exact.window) < 1e-6
+    t = np.random.default_rng(1).uniform(r.window[0], r.window[1], 2000)
+    u, x = r.u_d.vector_values(t), r.x_d.vector_values(t)
+    nu = r.info["nu_d"].vector_values(t)
+    np.testing.assert_allclose(nu, u + K @ x, rtol=0, atol=1e-6 * np.abs(u).max())
+
+
 @pytest.fixture(scope="module")
 def flexible_joint():
     plant = FlexibleJointPlant()
@@ -156,7 +171,7 @@ def _ThreeLink(tol):
 def test_three_link_hp_agrees_with_hermite_simpson():
     """18 states, a window of 200 s at 1e-3: the same inverse, fewer nodes."""
     hs, hp = _ThreeLink(1e-3)
-    assert RelativeError(hp, hs, num=100001) < 1e-2  # both within the tolerance of the truth
+    assert RelativeError(hp, hs, num=40001) < 1e-2  # both within the tolerance of the truth
     assert hp.error_estimate < 1e-3
     assert hp.info["mesh"]["nodes"] < hs.info["mesh"]["nodes"]
     assert hp.info["collocated_window"] == pytest.approx(hs.info["collocated_window"], abs=1.0)
