@@ -78,6 +78,24 @@ def Inverse(plant, context, tol, **options):
     return result, (time.perf_counter() - tic, time.process_time() - cpu)
 
 
+def Where(result):
+    """Collocation nodes before, in and after the move: ``{"pre", "move", "post"}`` (the
+    Hermite-Simpson nodes are the samples in the collocated window; the hp nodes follow from its
+    intervals and degrees)."""
+    t0, tf = THREE_LINK_MOVE.t0, THREE_LINK_MOVE.tf
+    mesh = result.info["mesh"]
+    if mesh["kind"] == "hp":
+        b, p = np.array(mesh["breaks"]), np.array(mesh["degrees"])
+        mid = 0.5 * (b[:-1] + b[1:])
+        return {"pre": int(p[mid < t0].sum()), "move": int(p[(mid >= t0) & (mid <= tf)].sum()),
+                "post": int(p[mid > tf].sum())}
+    lo, hi = result.info["collocated_window"]
+    t = np.asarray(result.times)
+    t = t[(t >= lo) & (t <= hi)]
+    return {"pre": int(np.sum(t < t0)), "move": int(np.sum((t >= t0) & (t <= tf))),
+            "post": int(np.sum(t > tf))}
+
+
 def Record(result, seconds):
     """The benchmark record of one inverse (``seconds``: wall and CPU)."""
     info = result.info
@@ -85,7 +103,7 @@ def Record(result, seconds):
             "collocation_nodes": int(info["mesh"]["nodes"]), "iterations": int(result.iterations),
             "window": [float(v) for v in result.window],
             "collocated_window": [float(v) for v in info["collocated_window"]],
-            "mesh": info["mesh"], "tails": info["tails"]}
+            "mesh": info["mesh"], "tails": info["tails"], "nodes_by_part": Where(result)}
 
 
 def Simulate(plant_params, result, K):
@@ -147,7 +165,8 @@ def MeasureHP(plant, params, context, tolerances, hs_results, K, replay, repeat=
                "a_posteriori_estimate": float(result.error_estimate),
                "window": [float(v) for v in result.window],
                "collocated_window": [float(v) for v in result.info["collocated_window"]],
-               "difference_from_hermite_simpson": Difference(result, hs_results[tol])}
+               "difference_from_hermite_simpson": Difference(result, hs_results[tol]),
+               "nodes_by_part": Where(result)}
         if replay and K is not None:
             sim_s, err = Simulate(params, result, K)
             row["replay_max_error_rad"] = err
@@ -288,6 +307,10 @@ def main(argv=None) -> int:
                   f"{degrees:>8} {r['a_posteriori_estimate']:>9.2e} "
                   f"{r['difference_from_hermite_simpson']:>9.2e} "
                   f"{'-' if rep is None else f'{rep:.2e}':>12}")
+        for tol, r in rec["hp"].items():
+            hs = rec["inverse"][tol]["nodes_by_part"]
+            print(f"  {tol}: nodes pre / move / post: hp {r['nodes_by_part']}, "
+                  f"Hermite-Simpson {hs}")
         if "hp_fit" in rec:
             for name in ("hp_fit", "hermite_simpson_fit"):
                 f = rec[name]
