@@ -32,6 +32,9 @@ __all__ = []
 
 #: Highest degree of a segment's local polynomial.
 _LOCAL_DEGREE = 10
+#: The terms left out of a segment's polynomial sum to at most this fraction of the tolerance
+#: (the a-posteriori check adds up the defects of all segments).
+_DROP = 1e-5
 #: Output samples are added between the nodes until the two-point Gauss rule of the a-posteriori
 #: check integrates a segment to this fraction of the tolerance (:func:`_Substeps`).
 _CHECK_MARGIN = 0.3
@@ -107,8 +110,18 @@ def _EvalSeries(grid, coefs, times, owner, deriv=0):
     return out
 
 
-def _Trajectory(grid, coefs, times, owner):
-    """The ``PiecewisePolynomial`` with a segment per gap of ``times`` (module docstring)."""
+def _Ranges(v):
+    """The range of each row of ``v (c, K)``, floored at ``1e-6`` of the largest (as the
+    a-posteriori check floors its state ranges)."""
+    r = np.ptp(v, axis=1)
+    return np.maximum(r, max(1e-6 * float(r.max()), 1e-300))
+
+
+def _Trajectory(grid, coefs, times, owner, drop):
+    """The ``PiecewisePolynomial`` with a segment per gap of ``times`` (module docstring); on each
+    segment the trailing monomial terms whose sum is at most ``drop`` over the segment are left
+    out, ``drop (c,)`` per component (a segment of a smooth solution needs far fewer than the
+    interval's degree, and a ``TrajectorySource`` evaluates every term)."""
     L = min(_LOCAL_DEGREE, int(grid.degrees.max()))
     cheb = 0.5 * (1.0 - np.cos(np.pi * (np.arange(L + 1) + 0.5) / (L + 1)))  # in (0, 1)
     V = np.vander(cheb, L + 1, increasing=True)
@@ -119,9 +132,10 @@ def _Trajectory(grid, coefs, times, owner):
     c = vals.shape[0]
     vals = vals.reshape(c, h.size, L + 1)
     coef = np.linalg.solve(V[None], vals.transpose(1, 2, 0))  # (S-1, L+1, c) in sigma
+    tail = np.cumsum(np.abs(coef[:, ::-1, :]), axis=1)[:, ::-1, :]  # sum of the terms j..L
+    keep = np.maximum(1, (tail > drop[None, None, :]).sum(axis=1))  # (S-1, c) terms kept (tail decreasing)
     coef = coef / (h[:, None, None] ** np.arange(L + 1)[None, :, None])  # in t - t_j
-    # trailing coefficients that are zero to rounding are dropped (a lower degree is cheaper)
-    polys = [np.array([[Polynomial(coef[k, :, r])] for r in range(c)], dtype=object)
+    polys = [np.array([[Polynomial(coef[k, : keep[k, r], r])] for r in range(c)], dtype=object)
              for k in range(h.size)]
     return PiecewisePolynomial(polys, list(times))
 
@@ -141,13 +155,14 @@ def _AssembleHP(system, context, u_port, y_port, problem, sol, report, tails, wi
     x = _EvalSeries(grid, coef_x, times, owner)
     u = _EvalSeries(grid, coef_u, times, owner)
     # the last sample: the left value of the last interval (owner is that interval)
-    x_d = _Trajectory(grid, coef_x, times, owner)
-    u_d = _Trajectory(grid, coef_u, times, owner)
+    x_d = _Trajectory(grid, coef_x, times, owner, _DROP * tol * _Ranges(ev.x))
+    u_d = _Trajectory(grid, coef_u, times, owner, _DROP * tol * _Ranges(ev.u))
     info = {"nu_d": None}
     if problem.gamma is not None:
         gamma = problem.gamma[0]
         coef_nu = _SegmentCoefficients(grid, ev.u - gamma(ev.x))
-        info["nu_d"] = _Trajectory(grid, coef_nu, times, owner)
+        info["nu_d"] = _Trajectory(grid, coef_nu, times, owner,
+                                   _DROP * tol * _Ranges(ev.u - gamma(ev.x)))
     # the Drake system at the nodes: its xdot against the derivative of x_d, its output
     checker = DrakeEvaluator(system, context, u_port, y_port)
     xdot = _EvalSeries(grid, coef_x, grid.eval_times, _EvalOwner(grid), deriv=1)
