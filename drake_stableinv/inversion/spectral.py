@@ -5,7 +5,7 @@ junctions of the closed-form tails, :mod:`drake_stableinv.inversion.tails`) is d
 intervals ``[a_i, b_i]`` (the breaks of the reference among their ends); on each, ``z`` is the
 polynomial of degree ``p_i`` through its values at the ``p_i + 1`` Legendre-Gauss-Lobatto nodes
 ``t_ij = a_i + (b_i - a_i) (1 + tau_j) / 2``, and the reference dynamics (2.29) holds at every
-node in the integral form of the Lobatto IIIA method
+node in the integral form of the Lobatto IIIA method::
 
     z_ij - z_i0 = (b_i - a_i) / 2  sum_k A_jk Phi(Y_d(t_ik), z_ik),   j = 1 .. p_i,
 
@@ -24,8 +24,7 @@ estimate is ``max(|a_(p-1)|, |a_p|)`` and the decay rate is fitted to the upper 
 coefficients.  An interval whose estimate is above ``_MARGIN`` times the tolerance gets the degree
 the rate predicts; if that is above ``_P_MAX`` (or the coefficients do not decay) it is split in
 two, each of about half that degree.  Intervals far below it get a lower degree (once, on the
-first pass).  The first partition
-follows the time scales excited (the eigenvalues of the zero dynamics: in the move all of them,
+first pass).  The first partition follows the time scales excited (the eigenvalues of the zero dynamics: in the move all of them,
 in the tails those whose closed-form amplitude is not negligible there).
 
 The driver (:func:`_SolveHP`) is that of the Hermite-Simpson engine with closed-form tails
@@ -492,7 +491,7 @@ def _MoveSpeed(problem):
     return max([2.0 * np.pi / (ref.tf - ref.t0)] + [float(np.abs(eig).max())] * bool(eig.size))
 
 
-def _TailSpeed(tail, scales, tol, t_of_distance_sign):
+def _TailSpeed(tail, scales, tol):
     """``s -> the fastest eigenvalue [rad/s]`` whose closed-form amplitude is above ``tol`` at
     the distance ``s`` from the junction of ``tail``."""
     _, s_u, s_x = scales
@@ -641,7 +640,7 @@ def _FirstBreaks(problem, lo, hi, tails=None, scales=None, keep=None):
     pre, post = tails
     parts_b, parts_p = [], []
     if lo < k_lo:
-        sp = _TailSpeed(pre, scales, tol, -1)
+        sp = _TailSpeed(pre, scales, tol)
         b = k_lo - _Partition(0.0, k_lo - lo, sp, [])[::-1]
         b[0], b[-1] = lo, k_lo
         parts_b.append(b[:-1])
@@ -649,7 +648,7 @@ def _FirstBreaks(problem, lo, hi, tails=None, scales=None, keep=None):
     parts_b.append(keep.breaks[:-1])
     parts_p.append(keep.degrees)
     if k_hi < hi:
-        sp = _TailSpeed(post, scales, tol, 1)
+        sp = _TailSpeed(post, scales, tol)
         b = k_hi + _Partition(0.0, hi - k_hi, sp, [])
         b[0], b[-1] = k_hi, hi
         parts_b.append(b[:-1])
