@@ -24,7 +24,8 @@ def test_methods_are_a_plain_dispatch():
         dsi.ComputeStableInverse(plant, MASS_REF, method="newton")
     with pytest.raises(ValueError, match=re.escape(
             "unknown options ['tolerence']; valid options of the nonlinear methods: ['continuation', "
-            "'decoupling_tolerance', 'extend_window', 'fast_path', 'feedback', 'initial_guess', "
+            "'decoupling_tolerance', 'discretization', 'extend_window', 'fast_path', 'feedback', "
+            "'initial_guess', "
             "'max_iterations', 'mesh', 'reference_dynamics', 'solve_window', 'tails']")):
         dsi.ComputeStableInverse(plant, MASS_REF, method="min_energy", tolerence=1e-3)
     with pytest.raises(ValueError, match=re.escape("unknown options for method 'linear': ['feedback']")):
