@@ -24,8 +24,9 @@ estimate is ``max(|a_(p-1)|, |a_p|)`` and the decay rate is fitted to the upper 
 coefficients.  An interval whose estimate is above ``_MARGIN`` times the tolerance gets the degree
 the rate predicts; if that is above ``_P_MAX`` (or the coefficients do not decay) it is split in
 two, each of about half that degree.  Intervals far below it get a lower degree (once, on the
-first pass).  The first partition follows the time scales excited (the eigenvalues of the zero dynamics: in the move all of them,
-in the tails those whose closed-form amplitude is not negligible there).
+first pass).  The first partition follows the time scales excited (the eigenvalues of the zero
+dynamics: in the move all of them, in the tails those whose closed-form amplitude is not
+negligible there).
 
 The driver (:func:`_SolveHP`) is that of the Hermite-Simpson engine with closed-form tails
 (:func:`drake_stableinv.inversion.adaptive._SolveWithTails`): the move alone first (its starting
