@@ -35,7 +35,9 @@ system itself, through its batch hook or its compiled symbolic dynamics (checked
 ``CalcTimeDerivatives`` when built, :mod:`~drake_stableinv.inversion.evaluation`), else one
 ``CalcTimeDerivatives`` per check point, and its output port (its ``CalcOutputBatch``, else
 ``OutputMatrix()`` of a MechanicalModel at every check point plus the output port itself at up to
-:data:`_PORT_SAMPLES` check points: the steps with the largest defects and a uniform spread).
+:data:`_PORT_SAMPLES_MECHANICAL` check points and where each state component is largest and
+smallest, else the port at up to :data:`_PORT_SAMPLES`: the steps with the largest defects and a
+uniform spread).
 
 The estimate must not exceed :func:`ErrorBound` of the tolerance; otherwise
 :class:`~drake_stableinv.exceptions.AccuracyError` is raised with the worst time, the estimate,
@@ -56,6 +58,10 @@ __all__ = ["InverseVerification", "ErrorBound", "VerifyLinearInverse", "VerifySy
 _GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
 #: At most this many check points go through the output port one at a time (no batch hook).
 _PORT_SAMPLES = 256
+#: The same for a MechanicalModel, whose ``OutputMatrix() q`` is checked at every check point:
+#: the port then only confirms that it computes ``C q``, at the worst and a spread of steps and
+#: where each state component is extreme (2 n points more).
+_PORT_SAMPLES_MECHANICAL = 32
 #: Relative floor of a state component's range (components that barely move).
 _STATE_FLOOR = 1e-6
 #: The estimate may exceed the tolerance by this factor (see :func:`ErrorBound`).
@@ -332,25 +338,34 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
         if evaluator.has_output_batch:
             y_err = float(np.max(np.abs(evaluator.Output(x, u) - y_d)))
         else:
+            limit = _PORT_SAMPLES
             if IsMechanicalModel(system):
                 C = np.asarray(system.OutputMatrix(), dtype=float)
                 if C.shape == (y_d.shape[0], system.num_positions()):
                     y_err = float(np.max(np.abs(C @ x[: C.shape[1]] - y_d)))
-            idx = _PortSamples(_Defects(result, tau, h, xdot), _StateScale(result), tau.size)
+                    limit = _PORT_SAMPLES_MECHANICAL
+            idx = _PortSamples(_Defects(result, tau, h, xdot), _StateScale(result), tau.size,
+                               limit, x if limit == _PORT_SAMPLES_MECHANICAL else None)
             y = evaluator.Output(x[:, idx], u[:, idx])
             y_err = max(y_err, float(np.max(np.abs(y - y_d[:, idx]))))
         y_err /= scale
     return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic)
 
 
-def _PortSamples(rho, S, num_points):
+def _PortSamples(rho, S, num_points, limit=_PORT_SAMPLES, x=None):
     """Indices of the check points evaluated through the output port one at a time: both Gauss
-    points of the steps with the largest relative defects and of a uniform spread of steps."""
+    points of the steps with the largest relative defects and of a uniform spread of steps, at
+    most ``limit`` points, and with the states ``x (n, num_points)`` the points where each state
+    component is largest and smallest (where a smooth function of the state that the output
+    matrix misses peaks)."""
     steps = rho.shape[1]
-    if 2 * steps <= _PORT_SAMPLES:
+    if 2 * steps <= limit:
         return np.arange(num_points)
     per_step = (np.abs(rho) / S[:, None]).max(axis=0)
-    worst = np.argsort(per_step)[-_PORT_SAMPLES // 4 :]
-    spread = np.linspace(0, steps - 1, _PORT_SAMPLES // 4).astype(int)
+    worst = np.argsort(per_step)[-limit // 4 :]
+    spread = np.linspace(0, steps - 1, limit // 4).astype(int)
     chosen = np.unique(np.concatenate([worst, spread]))
-    return np.sort(np.concatenate([2 * chosen, 2 * chosen + 1]))
+    points = [2 * chosen, 2 * chosen + 1]
+    if x is not None and x.size:
+        points += [np.argmax(x, axis=1), np.argmin(x, axis=1)]
+    return np.unique(np.concatenate(points))

@@ -104,3 +104,49 @@ def test_nonlinear_methods_check_through_the_drake_system():
     again = dsi.ComputeStableInverse(plant, ThesisReference(), context=context,
                                      output_port_index="y", time_step=step)
     assert again.error_estimate <= ErrorBound(1e-8)
+
+
+def _BadOutputTwoMass(eps):
+    """The two-mass chain whose output port adds ``eps v1^2`` to its ``OutputMatrix() q`` (a
+    model whose port and output matrix disagree during the move only), counting its
+    evaluations."""
+    from tests.systems import TwoMassParams, TwoMassPlant
+
+    class BadOutput(TwoMassPlant):
+        calls = 0
+
+        def _CalcY(self, context, output):
+            BadOutput.calls += 1
+            x = context.get_continuous_state_vector().CopyToVector()
+            output.SetAtIndex(0, x[0] - self._p.c * x[1] + eps * x[2] ** 2)
+
+    return BadOutput(TwoMassParams(), False)
+
+
+def test_a_mechanical_models_output_port_is_checked_at_a_few_well_spread_points():
+    """For a MechanicalModel ``OutputMatrix() q`` is checked at every check point and the output
+    port itself at 32 of them (the 8 worst steps and 8 spread ones, both Gauss points) and where
+    each state component is extreme: a port that disagrees with ``C q`` during the move is still
+    caught, with an output residual within a factor 1.2 of the largest disagreement over all
+    3552 check points (32 spread points alone: 1.37)."""
+    from drake_stableinv.inversion.verification import VerifySystemInverse, _CheckPoints
+    from tests.inversion.nonlinear_systems import MASS_REF
+    from tests.systems import TwoMassParams, TwoMassPlant
+
+    result = dsi.ComputeStableInverse(TwoMassPlant(TwoMassParams(), False), MASS_REF,
+                                      time_step=1e-2)
+    assert result.times.size > 100 and result.error_estimate < 1e-6
+    eps = 1e-2
+    bad = _BadOutputTwoMass(eps)
+    tau, _ = _CheckPoints(result.times)
+    v1 = result.x_d.vector_values(tau)[2]
+    y_d = MASS_REF.value(tau)
+    scale = max(float(np.ptp(y_d)), float(np.max(np.abs(MASS_REF.yf - MASS_REF.y0))))
+    worst = eps * float(np.max(v1**2)) / scale
+    assert worst > 100 * ErrorBound(1e-8)
+    type(bad).calls = 0
+    with pytest.raises(dsi.AccuracyError, match="output residual") as info:
+        VerifySystemInverse(result, bad, None, bad.GetInputPort("u"), bad.GetOutputPort("y"),
+                            1e-8)
+    assert type(bad).calls <= 32 + 2 * 4
+    assert worst / 1.2 < info.value.error_estimate <= worst * (1 + 1e-9)
