@@ -102,6 +102,57 @@ def _MatVec(A, x):
     return out
 
 
+#: Largest ``m n k`` of one BLAS product in the ``*Blas`` functions below: under OpenBLAS's
+#: threading threshold (``65536 * 4``), so a product never wakes its threads (on a loaded
+#: machine they cost milliseconds where the product costs microseconds).
+_GEMM_LIMIT = 1 << 17
+
+
+def _LinBlas(C, X):
+    """:func:`_Lin` by BLAS (``C (a, b)`` times ``X (b, ...)``, in column blocks under
+    :data:`_GEMM_LIMIT`): the same product in another order of summation (rounding differs)."""
+    a, b = C.shape
+    rest = X.shape[1:]
+    if b == 0 or a == 0:
+        return np.zeros((a,) + rest)
+    X2 = X.reshape(b, -1)
+    n = X2.shape[1]
+    step = max(1, _GEMM_LIMIT // (a * b))
+    if n <= step:
+        return (C @ X2).reshape((a,) + rest)
+    out = np.empty((a, n))
+    for s in range(0, n, step):
+        np.matmul(C, X2[:, s : s + step], out=out[:, s : s + step])
+    return out.reshape((a,) + rest)
+
+
+def _MatConstBlas(A, C):
+    """:func:`_MatConst` by BLAS (``A (a, b, K)``, ``C (b, c)``; blocks of samples under
+    :data:`_GEMM_LIMIT`)."""
+    a, b, K = A.shape
+    c = C.shape[1]
+    if b == 0 or c == 0:
+        return np.zeros((a, c, K))
+    step = max(1, _GEMM_LIMIT // (b * c))
+    if K <= step:
+        return np.matmul(C.T, A)
+    out = np.empty((a, c, K))
+    for s in range(0, K, step):
+        np.matmul(C.T, A[:, :, s : s + step], out=out[:, :, s : s + step])
+    return out
+
+
+def _MatMatStack(A, B):
+    """:func:`_MatMat` as one stacked product of the ``K`` small matrices (a view ``(a, c, K)``
+    of a ``(K, a, c)`` array)."""
+    return np.matmul(_KFirst(A), _KFirst(B)).transpose(1, 2, 0)
+
+
+def _MatVecStack(A, x):
+    """:func:`_MatVec` as one stacked product (a view ``(a, K)``)."""
+    return np.matmul(_KFirst(A), x.T[:, :, None])[:, :, 0].T
+
+
 def _BatchSigmaOfInverse(G):
     """Smallest singular values and determinant signs of the inverses of a stack of square
     matrices ``G (K, k, k)`` (``1 / sigma_max(G)``; closed forms for ``k <= 3``)."""

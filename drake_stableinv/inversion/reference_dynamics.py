@@ -53,9 +53,10 @@ from drake_stableinv.inversion._batch import (
     _InBlocks,
     _KFirst,
     _Lin,
-    _MatConst,
-    _MatMat,
-    _MatVec,
+    _LinBlas,
+    _MatConstBlas,
+    _MatMatStack,
+    _MatVecStack,
     _SafeInverse,
     _SafeSolve,
     _Singular,
@@ -470,30 +471,30 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         nq, ne, m = self._nq, self._ne, self.num_inputs
         N, Cp, Bp, Bplus, E = self._N, self._Cp, self._Bperp, self._Bplus, self._E
         K = z.shape[1]
-        # Samples on the last axis and explicit sums over the small dimensions: no BLAS call
-        # (whose threads only add overhead for matrices this small), no transposes.
-        q = _Lin(Cp, self._Y0(Y)) + _Lin(N, z[:ne])
-        v = _Lin(Cp, Y[1]) + _Lin(N, z[ne:])
+        # Samples on the last axis; the small products by BLAS in blocks below its threading
+        # threshold (_batch._GEMM_LIMIT) and as stacked products of the K small matrices.
+        q = _LinBlas(Cp, self._Y0(Y)) + _LinBlas(N, z[:ne])
+        v = _LinBlas(Cp, Y[1]) + _LinBlas(N, z[ne:])
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
         else:
             M, c = self._terms.Terms(q, v, False)
-        ay = _Lin(Cp, Y[2])  # (nq, K)
+        ay = _LinBlas(Cp, Y[2])  # (nq, K)
         # One batched inverse of S = B_perp^T M N (ne x ne) serves the internal dynamics, the
         # Jacobians and the decoupling matrix: with x = M^-1 B = N a + C^+ b the rows B_perp^T
         # and B^+ of M x = B give a = H b, H = -S^-1 B_perp^T M C^+, and beta^-1 = B^+ M (C^+ +
         # N H), so beta = C M^-1 B = b needs no solve with the full M.
-        ME = _MatConst(M, E)  # M [N, C^+], (nq, nq, K)
+        ME = _MatConstBlas(M, E)  # M [N, C^+], (nq, nq, K)
         MN, MCp = ME[:, :ne], ME[:, ne:]
-        Sinv, singular = _SafeInverse(_KFirst(_Lin(Bp.T, MN)))
+        Sinv, singular = _SafeInverse(_KFirst(_LinBlas(Bp.T, MN)))
         Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
-        H = -_MatMat(Sinv, _Lin(Bp.T, MCp))  # (ne, m, K)
-        beta_inv = _Lin(Bplus, MCp + _MatMat(MN, H))  # (m, m, K)
+        H = -_MatMatStack(Sinv, _LinBlas(Bp.T, MCp))  # (ne, m, K)
+        beta_inv = _LinBlas(Bplus, MCp + _MatMatStack(MN, H))  # (m, m, K)
         sigma, sign = _BatchSigmaOfInverse(_KFirst(beta_inv))
         sigma[singular] = 0.0
-        etadd = -_MatVec(Sinv, _Lin(Bp.T, _MatVec(M, ay) + c))  # (ne, K)
-        qdd = ay + _Lin(N, etadd)
-        u = _Lin(Bplus, _MatVec(M, qdd) + c)
+        etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
+        qdd = ay + _LinBlas(N, etadd)
+        u = _LinBlas(Bplus, _MatVecStack(M, qdd) + c)
         zdot = np.concatenate([z[ne:], etadd])
         x = np.concatenate([q, v])
         ev = ReferenceEvaluation(zdot=zdot, u=u, x=x, sigma=sigma, det_sign=sign,
@@ -505,9 +506,9 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         Tq = cq.copy()
         for b in range(nq):
             Tq += dM[:, b] * qdd[b]
-        X = np.concatenate([_MatConst(Tq, E), _MatConst(cv, E)], axis=1)  # (nq, 2 nq, K)
-        WX = -_MatMat(Sinv, _Lin(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
-        UX = _Lin(Bplus, X + _MatMat(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
+        X = np.concatenate([_MatConstBlas(Tq, E), _MatConstBlas(cv, E)], axis=1)  # (nq, 2 nq, K)
+        WX = -_MatMatStack(Sinv, _LinBlas(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
+        UX = _LinBlas(Bplus, X + _MatMatStack(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
         d = 2 * ne
         zdot_z = np.zeros((K, d, d))
         zdot_z[:, :ne, ne:] = np.eye(ne)
