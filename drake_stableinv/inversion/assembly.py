@@ -142,14 +142,38 @@ def _Hermite(times, segs, values_r, values_l, dR, dL):
     return _HermiteFromSamples(pieces)
 
 
+#: Nodes checked one sample at a time, equally spaced in the arc length of the trajectory.
+_SPREAD_NODES = 32
+
+
+def _CheckNodes(x, u):
+    """The nodes checked through the Drake system one sample at a time: :data:`_SPREAD_NODES`
+    equally spaced in the arc length of ``(x, u)`` (each component scaled by its range: the
+    nodes go where the trajectory moves, not to the tails at rest) and those where a component
+    of ``x (n, K)`` or ``u (m, K)`` is largest or smallest; a model that disagrees with the
+    system does so as a function of the state and input, and, agreeing at the start equilibrium,
+    where they have moved.  In increasing order."""
+    K = x.shape[1]
+    if K <= _SPREAD_NODES:
+        return np.arange(K)
+    xu = np.concatenate([x, u])
+    span = xu.max(axis=1) - xu.min(axis=1)
+    scale = np.maximum(span, max(1e-12 * float(span.max()), 1e-300))
+    steps = np.sqrt(((np.diff(xu, axis=1) / scale[:, None]) ** 2).sum(axis=0))
+    arc = np.concatenate([[0.0], np.cumsum(steps)])
+    spread = np.searchsorted(arc, np.linspace(0.0, arc[-1], _SPREAD_NODES))
+    return np.unique(np.concatenate([np.minimum(spread, K - 1), [0, K - 1],
+                                     np.argmax(xu, axis=1), np.argmin(xu, axis=1)]))
+
+
 def _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl, x, uR, xdR):
-    """``(dynamics residual, output residual)`` through the Drake system on (a subsample of) the
-    nodes: its xdot at ``(x_d, u_d)`` against the derivative of ``x_d``, its output against
-    ``y_d``; a ``ValueError`` where they disagree."""
+    """``(dynamics residual, output residual)`` through the Drake system on the nodes (without a
+    batch hook on those of :func:`_CheckNodes`): its xdot at ``(x_d, u_d)`` against the derivative
+    of ``x_d``, its output against ``y_d``; a ``ValueError`` where they disagree."""
     rd, ref, p = problem.rd, problem.ref, problem.rd.max_order
     K = x.shape[1]
     checker = DrakeEvaluator(system, context, u_port, y_port)
-    sub = np.unique(np.linspace(0, K - 1, min(K, 64)).astype(int))
+    sub = _CheckNodes(x, uR)
     idx = np.arange(K) if checker.has_batch else sub
     fx = checker.Derivatives(x[:, idx], uR[:, idx])
     xdot_scale = max(float(np.abs(xdR).max()), 1e-300)
