@@ -143,7 +143,7 @@ def _Hermite(times, segs, values_r, values_l, dR, dL):
 
 
 #: Nodes checked one sample at a time, equally spaced in the arc length of the trajectory.
-_SPREAD_NODES = 32
+_SPREAD_NODES = 16
 
 
 def _CheckNodes(x, u):

@@ -53,9 +53,10 @@ def _Residual(k3):
 def test_a_model_that_disagrees_with_the_system_along_the_move_is_refused(monkeypatch):
     """A MechanicalModel whose BiasTerm has another cubic spring than the system's dynamics: the
     start equilibrium, its linearization and the compiled model agree, so only the check through
-    the system's own CalcTimeDerivatives along the inverse sees it, on at most 16 + 2 (n + m) =
-    26 of the ~1800 nodes, with a residual within 10% of the one over every node; the same
-    model with the system's spring passes."""
+    the system's own CalcTimeDerivatives along the inverse sees it, on at most 16 + 2 + 2 (n +
+    m) = 28 of the ~1800 nodes, with a residual within 10% of the one over every node (2.00e-3
+    against 2.03e-3; 8 nodes in arc length would give 1.26e-3); the same model with the
+    system's spring passes."""
     from drake_stableinv.inversion import assembly
 
     right = dsi.ComputeStableInverse(_WrongModel(TwoMassParams().k3), MASS_REF, time_step=1e-2)
