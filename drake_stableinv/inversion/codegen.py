@@ -30,6 +30,9 @@ _BINARY = {
 _MAX_LINES = 200_000
 _STACK_LIMIT = 200
 _TOKEN = re.compile(r"\bt\d+\b")
+_NAME = re.compile(r"t\d+|X\[\d+\]")
+_CONSTANT = re.compile(r"-?\d+(\.\d*)?(e[-+]?\d+)?")
+_GROUPED = re.compile(r"    out\[\[([\d, ]+)\]\] = (.+)")
 _SCALAR_NAMES = {
     "np.sin": "math.sin", "np.cos": "math.cos", "np.tan": "math.tan", "np.arcsin": "math.asin",
     "np.arccos": "math.acos", "np.arctan": "math.atan", "np.exp": "math.exp", "np.log": "math.log",
@@ -88,9 +91,10 @@ def _Emit(expressions, index):
         if depth > _STACK_LIMIT:
             raise ValueError("symbolic expression too deep to compile")
         _, args = e.Unapply()
-        code, is_operation = _Code(kind, args, lambda a: emit(a, depth + 1))
-        if not is_operation:
-            return code
+        code, is_operation = _Code(kind, args, lambda a: emit(a, depth + 1), op)
+        return op(code) if is_operation else code
+
+    def op(code):
         if code in memo:
             return memo[code]
         if len(lines) > _MAX_LINES:
@@ -104,32 +108,55 @@ def _Emit(expressions, index):
     return lines, outs
 
 
-def _Code(kind, args, sub):
-    """``(code, is_operation)`` of one node with operands ``args`` (``sub`` emits an operand)."""
+def _IsName(code):
+    """Whether ``code`` is a temporary ``tN`` or an argument ``X[i]``."""
+    return bool(_NAME.fullmatch(code))
+
+
+def _IsNegated(code):
+    """Whether ``code`` is the negation ``-tN`` / ``-X[i]`` of a name."""
+    return code.startswith("-") and _IsName(code[1:])
+
+
+def _Code(kind, args, sub, emit_op):
+    """``(code, is_operation)`` of one node with operands ``args`` (``sub`` emits an operand,
+    ``emit_op(code)`` an operation of its own, returning its name)."""
+
+    def arg(a):  # an operand; a negated name in parentheses (``-t5 ** 2.0`` is ``-(t5 ** 2)``)
+        code = sub(a)
+        return f"({code})" if _IsNegated(code) else code
+
     if kind == ExpressionKind.Add:
         terms = [sub(a) for a in args]
         terms = [t for t in terms if t != "0.0"] or ["0.0"]  # Drake's constant term
         if len(terms) == 1:
             return terms[0], False
-        return "(" + " + ".join(terms) + ")", True
+        # a negated operand ``-t5`` (a product with the factor -1, see below) is subtracted:
+        # ``a - b`` is exactly ``a + (-b)``, one numpy operation fewer, in the same order
+        code = terms[0] + "".join(" - " + t[1:] if _IsNegated(t) else " + " + t
+                                  for t in terms[1:])
+        return "(" + code + ")", True
     if kind == ExpressionKind.Mul:
-        factors = [sub(a) for a in args]
-        sign = ""
+        factors = [arg(a) for a in args]
+        negate = False
         if len(factors) > 1 and factors[0] in ("1.0", "-1.0"):
-            sign = "-" if factors[0] == "-1.0" else ""
+            negate = factors[0] == "-1.0"
             factors = factors[1:]
-        if len(factors) == 1 and not sign:
-            return factors[0], False
-        return sign + "(" + " * ".join(factors) + ")", True
+        code = factors[0] if len(factors) == 1 else emit_op("(" + " * ".join(factors) + ")")
+        if not negate:
+            return code, False
+        if _IsName(code):  # the product is shared; its negation is folded into the parent
+            return "-" + code, False
+        return "(-" + code + ")", True
     if kind == ExpressionKind.Div:
-        return f"({sub(args[0])} / {sub(args[1])})", True
+        return f"({arg(args[0])} / {arg(args[1])})", True
     if kind == ExpressionKind.Pow:
-        base = sub(args[0])
+        base = arg(args[0])
         ex = args[1]
         if not isinstance(ex, Expression) or ex.get_kind() == ExpressionKind.Constant:
             p = float(ex if not isinstance(ex, Expression) else ex.Evaluate())
             return (f"({base} * {base})" if p == 2.0 else f"({base} ** {p!r})"), True
-        return f"np.power({base}, {sub(ex)})", True
+        return f"np.power({base}, {arg(ex)})", True
     if kind in _UNARY:
         return f"{_UNARY[kind]}({sub(args[0])})", True
     if kind in _BINARY:
@@ -149,20 +176,28 @@ def _Program(lines, outs):
     stores = {}
     late = []
     for i, o in enumerate(outs):
-        if o.startswith("t") and o[1:].isdigit():
-            stores.setdefault(o, []).append(i)
+        name = o[1:] if _IsNegated(o) else o
+        if name.startswith("t") and name[1:].isdigit():  # stored as soon as it is computed
+            stores.setdefault(name, []).append((i, o))
         else:
             late.append((i, o))
     body = ["    K = X.shape[1]", f"    out = np.empty(({len(outs)}, K))"]
     for j, (name, code) in enumerate(lines):
         body.append(f"    {name} = {code}")
-        body.extend(f"    out[{i}] = {name}" for i in stores.get(name, ()))
+        body.extend(f"    out[{i}] = {o}" for i, o in stores.get(name, ()))
         dead = [ref for ref in sorted(set(_TOKEN.findall(code))) if last[ref] == j]
         if name not in last:
             dead.append(name)
         if dead:
             body.append("    del " + ", ".join(dead))
-    body.extend(f"    out[{i}] = {o}" for i, o in late)
+    constant = {}  # outputs that are constants (zeros of a Jacobian), one store per value
+    for i, o in late:
+        if _CONSTANT.fullmatch(o):
+            constant.setdefault(o, []).append(i)
+        else:
+            body.append(f"    out[{i}] = {o}")
+    body.extend(f"    out[{idx}] = {o}" if len(idx) > 1 else f"    out[{idx[0]}] = {o}"
+                for o, idx in constant.items())
     return body
 
 
@@ -171,7 +206,14 @@ def _Build(body, num_outputs):
     src = "def _f(X):\n" + "\n".join(body) + "\n    return out\n"
     # The same program on Python floats for one sample (equilibria, start points): a numpy
     # operation on a length-1 array costs far more than a float operation.
-    scalar = ["    X = X[:, 0].tolist()", f"    out = [0.0] * {num_outputs}"] + body[2:]
+    scalar = ["    X = X[:, 0].tolist()", f"    out = [0.0] * {num_outputs}"]
+    for line in body[2:]:
+        grouped = _GROUPED.fullmatch(line)
+        if grouped:  # out[[i, j, ...]] = c: one store per index on a list
+            scalar.extend(f"    out[{i}] = {grouped.group(2)}"
+                          for i in grouped.group(1).split(", "))
+        else:
+            scalar.append(line)
     src_1 = "def _f1(X):\n" + "\n".join(_ToScalar(line) for line in scalar) + "\n    return out\n"
     namespace = {"np": np, "math": math, "_fmin": _FMin, "_fmax": _FMax}
     exec(compile(src, "<drake_stableinv symbolic>", "exec"), namespace)  # noqa: S102

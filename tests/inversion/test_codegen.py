@@ -52,3 +52,31 @@ def test_symbolic_compiler_one_sample_keeps_numpy_semantics():
         for point in ([0.0, -1.0], [np.nan, 2.0], [1.0, np.nan]):
             X = np.array(point)[:, None]
             np.testing.assert_array_equal(f(X)[:, 0], f(np.repeat(X, 3, axis=1))[:, 0])
+
+
+def test_negations_are_subtracted_and_constant_outputs_stored_at_once():
+    """``a - b * c`` (Drake: ``a + (-1) b c``) is one subtraction, not a negation and an addition;
+    negated products keep their sign inside powers and function arguments; constant outputs
+    (the zeros of a Jacobian) are one store per value; values as Drake evaluates them."""
+    import pydrake.symbolic as sym
+
+    from drake_stableinv.inversion import codegen
+
+    x = sym.MakeVectorVariable(3, "x")
+    exprs = [x[0] - x[1] * x[2], -(x[1] * x[2]), x[2] - x[0] * x[1] + 2.0,
+             sym.pow(-(x[0] * x[1]), 4.0), sym.sqrt(1.0 - x[0] * x[1]), sym.cos(-(x[0] * x[2])),
+             0.0, 1.5, 0.0, -(x[0])]
+    lines, outs = codegen._Emit(exprs, {v.get_id(): i for i, v in enumerate(x)})
+    body = codegen._Program(lines, outs)
+    source = "\n".join(body)
+    assert " - " in source and "-(" not in source.replace("(-t", "")
+    assert "out[[6, 8]] = 0.0" in source
+    f = codegen.CompileExpressions(exprs, list(x))
+    X = np.random.default_rng(2).uniform(-0.9, 0.9, (3, 6))
+    for K in (6, 1):
+        out = f(X[:, :K])
+        for k in range(K):
+            env = {v: X[i, k] for i, v in enumerate(x)}
+            ref = [float(sym.Evaluate(np.array([e]), env)[0, 0]) if not isinstance(e, float)
+                   else e for e in exprs]
+            np.testing.assert_allclose(out[:, k], ref, rtol=1e-14, atol=1e-15)
