@@ -250,8 +250,12 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
                                                  z_scale_min)
             if pred < 1e-2:
                 chord = mat
+        # a chord step that will end the iteration if accepted is evaluated with the Jacobians
+        # the solution needs (instead of values now and the Jacobians at the same point next)
+        final = chord is not None and not rd.jacobian_uses_u_guess and _Converged(
+            _RelativeStep(it.z + dz, dz, 1.0, z_ref, z_scale_min), history, tol)
         accepted, alpha, last_trial = _LineSearch(rd, grid, it, dz, merit, merit0, slope,
-                                                  monitor, chord is not None)
+                                                  monitor, chord is not None, final)
         if accepted is None and chord is not None:
             chord = None
             it = _WithJacobians(rd, grid, it)
@@ -259,18 +263,14 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
         if accepted is None:
             _FailNewton(it, last_trial, dz, grid, monitor, history, context,
                         f"the line search of iteration {k} failed")
-        scale = max(float(np.abs(accepted.z - z_ref[:, None]).max()), z_scale_min)
-        rel = alpha * float(np.abs(dz).max()) / scale
+        rel = _RelativeStep(accepted.z, dz, alpha, z_ref, z_scale_min)
         if chord is not None and history and rel > 0.25 * history[-1] and rel > tol:
             chord = None  # contracting too slowly: back to Newton from the accepted point
             accepted = _WithJacobians(rd, grid, accepted)
         history.append(rel)
         defects.append(float(np.abs(accepted.D).max()) if accepted.D.size else 0.0)
         it = accepted
-        # converged: the step is below the tolerance, or (with a contraction rate rho from the
-        # last two steps) the predicted remaining error rho / (1 - rho) * rel is
-        rho = rel / history[-2] if len(history) >= 2 and history[-2] > 0 else 1.0
-        if rel <= tol or (rho < 0.5 and rho / (1.0 - rho) * rel <= tol):
+        if _Converged(rel, history[:-1], tol):
             if it.nodes.zdot_z is None:  # Jacobians at the solution (for du_d/dt)
                 it = _WithJacobians(rd, grid, it)
             return it, k, history, defects
@@ -280,14 +280,28 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
                 f"no convergence to {tol:g} in {max_iterations} iterations")
 
 
-def _LineSearch(rd, grid, it, dz, merit, merit0, slope, monitor, chord):
+def _RelativeStep(z_new, dz, alpha, z_ref, z_scale_min):
+    """The relative change ``alpha max |dz| / max |z_new - z_ref|`` of a step."""
+    scale = max(float(np.abs(z_new - z_ref[:, None]).max()), z_scale_min)
+    return alpha * float(np.abs(dz).max()) / scale
+
+
+def _Converged(rel, history, tol):
+    """Whether a step of relative change ``rel`` after the steps ``history`` ends the iteration:
+    it is below the tolerance, or (with a contraction rate rho from the last two steps) the
+    predicted remaining error ``rho / (1 - rho) * rel`` is."""
+    rho = rel / history[-1] if history and history[-1] > 0 else 1.0
+    return rel <= tol or (rho < 0.5 and rho / (1.0 - rho) * rel <= tol)
+
+
+def _LineSearch(rd, grid, it, dz, merit, merit0, slope, monitor, chord, final=False):
     """Backtracking on the merit function: ``(accepted iterate or None, alpha, last trial)``; a
-    ``chord`` step is tried once (values only)."""
+    ``chord`` step is tried once (values only, unless it is the ``final`` one)."""
     alpha = 1.0
     trial = None
     for _ in range(14):
         zt = it.z + alpha * dz
-        trial = _Evaluate(rd, grid, zt, not chord, guess=it)
+        trial = _Evaluate(rd, grid, zt, not chord or final, guess=it)
         if not monitor.Bad(trial, grid):
             value, floor = merit.Trial(trial, zt, merit0)
             if np.isfinite(value) and (value <= merit0 + 1e-4 * alpha * min(slope, 0.0)
