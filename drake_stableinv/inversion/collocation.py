@@ -152,8 +152,19 @@ def _NewtonMatrices(it, grid):
         # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
         # Jc = (JR + JL) / 2
         Jc2 = JR + JL  # 2 Jc
-        it.Dm[a:b] = (hh / -6.0) * (JR + Jc2 + (0.25 * hh) * (Jc2 @ JR)) - I
-        it.Dp[a:b] = (hh / -6.0) * (JL + Jc2 - (0.25 * hh) * (Jc2 @ JL)) + I
+        # the same operations in the same order as (hh / -6) * (JR + Jc2 + (hh / 4) (Jc2 JR))
+        # - I, in place (fewer temporaries of the block's size)
+        q, c = 0.25 * hh, hh / -6.0
+        for out, J, sign in ((it.Dm, JR, -1.0), (it.Dp, JL, 1.0)):
+            T = J + Jc2
+            P = Jc2 @ J
+            P *= q
+            if sign < 0:
+                T += P
+            else:
+                T -= P
+            T *= c
+            np.add(T, sign * I, out=out[a:b])
 
 
 def _WithJacobians(rd, grid, it):
