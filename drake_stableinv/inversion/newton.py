@@ -251,8 +251,10 @@ def _Newton(method, rd, grid, z, *, z_ref, bc, cost, tol, max_iterations, monito
             if pred < 1e-2:
                 chord = mat
         # a chord step that will end the iteration if accepted is evaluated with the Jacobians
-        # the solution needs (instead of values now and the Jacobians at the same point next)
-        final = chord is not None and not rd.jacobian_uses_u_guess and _Converged(
+        # the solution needs (instead of values now and the Jacobians at the same point next);
+        # only where no value depends on u_guess (the previous iterate's input here, the new
+        # one's in _WithJacobians: the same values to rounding, which must not change)
+        final = chord is not None and not getattr(rd, "values_use_u_guess", True) and _Converged(
             _RelativeStep(it.z + dz, dz, 1.0, z_ref, z_scale_min), history, tol)
         accepted, alpha, last_trial = _LineSearch(rd, grid, it, dz, merit, merit0, slope,
                                                   monitor, chord is not None, final)

@@ -348,6 +348,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
 
     name = "mechanical"
     jacobian_uses_u_guess = False
+    values_use_u_guess = False  # (newton: a final chord step is evaluated with Jacobians)
 
     def __init__(self, model, fast_path="auto"):
         nq, B, C = _MechanicalMatrices(model)
