@@ -237,10 +237,34 @@ def _Offsets(side, s, R, eq):
         I1 = np.where(small, D * D * (0.5 + z / 3), D * D * (E * (zs - 1) + 1) / (zs * zs))
         slope = (gp[:, 1:] - gp[:, :-1]) / D
         inc = gp[:, :-1] * I0 + slope * I1
-        for j in range(gp.shape[1] - 2, -1, -1):
-            cp[:, j] = E[:, j] * cp[:, j + 1] + inc[:, j]
+        _BackwardRecurrence(cp, mu[:, 0], s, inc)
         c[pick] = cp
     return np.real(V @ c)
+
+
+#: Largest ``|Re mu| (s_b - s_a)`` of a block of :func:`_BackwardRecurrence`: its scaled
+#: exponentials stay within ``exp(+-64)``, far from overflow.
+_BLOCK_DECAY = 64.0
+
+
+def _BackwardRecurrence(cp, mu, s, inc):
+    """Fill ``cp[:, :-1]`` from ``cp[:, -1]`` by ``cp_j = exp(mu (s_(j+1) - s_j)) cp_(j+1) +
+    inc_j`` (``Re mu <= 0``) without a loop over ``j``: ``cp_j = exp(mu (s_b - s_j)) cp_b +
+    sum_(j <= k < b) exp(mu (s_k - s_j)) inc_k`` in blocks ``[a, b]`` short enough that the
+    exponentials scaled to ``s_a`` stay finite (:data:`_BLOCK_DECAY`), one reverse cumulative sum
+    per block."""
+    K = s.size
+    rate = max(float(np.max(np.abs(mu.real))) if mu.size else 0.0, 1e-300)
+    b = K - 1
+    while b > 0:
+        a = int(np.searchsorted(s, s[b] - _BLOCK_DECAY / rate, side="left"))
+        a = min(max(a, 0), b - 1)
+        d = s[a:b + 1] - s[a]  # (L + 1,) from the block's start
+        w = np.exp(mu[:, None] * d[None, :])  # exp(mu (s_k - s_a))
+        terms = w[:, :-1] * inc[:, a:b]
+        tail = np.cumsum(terms[:, ::-1], axis=1)[:, ::-1]  # sum over a <= j <= k < b
+        cp[:, a:b] = (tail + w[:, -1:] * cp[:, b:b + 1]) / w[:, :-1]
+        b = a
 
 
 def _Criterion(tail, s, eq, scales):
@@ -334,13 +358,33 @@ def _PieceLengths(tail, length, sx, su, tol):
     target = _PIECE_MARGIN * tol
     s = 0.0
     out = [0.0]
+    bound = _FourthDerivativeBound(tail, sx, su)
     while s < length * (1 - 1e-12):
-        B = max(float(_RowMax(tail.Envelope(s, tail.Xz, 4), sx).max()),
-                float(_RowMax(tail.Envelope(s, tail.Uz, 4), su).max()), 1e-300)
+        B = max(bound(s), 1e-300)
         H = (384.0 * target / B) ** 0.25
         s = min(length, s + max(H, 1e-9 * max(1.0, length)))
         out.append(s)
     return np.array(out)
+
+
+def _FourthDerivativeBound(tail, sx, su):
+    """``B(s)``: ``max`` of :meth:`_Tail.Envelope` of order 4 of ``x`` and ``u`` relative to
+    ``(sx, su)`` at one distance ``s``, with the modal gains computed once (the same numbers as
+    the envelope; :func:`_PieceLengths` asks for it once per piece)."""
+    lam, V, c = tail._Modes()
+    if lam is None:
+        return lambda s: max(float(_RowMax(tail.Envelope(s, tail.Xz, 4), sx).max()),
+                             float(_RowMax(tail.Envelope(s, tail.Uz, 4), su).max()))
+    Gx = np.abs((tail.Xz @ tail.Q) @ (V * c[None, :]))
+    Gu = np.abs((tail.Uz @ tail.Q) @ (V * c[None, :]))
+    rate, gain = np.real(lam) * tail.sign, (np.abs(lam) ** 4)[:, None]
+
+    def bound(s):
+        decay = np.exp(np.outer(rate, np.atleast_1d(float(s))))
+        return max(float(_RowMax(Gx @ (gain * decay), sx).max()),
+                   float(_RowMax(Gu @ (gain * decay), su).max()))
+
+    return bound
 
 
 def _TailPieces(tail, t_end, sx, su, tol, gamma=None):

@@ -153,3 +153,27 @@ def test_options_of_the_grid_and_the_tails():
                                  time_step=0.05)
     assert r.info["mesh"]["kind"] == "uniform" and r.info["tails"] == {"kind": "collocated"}
     assert r.info["time_step"] == 0.05
+
+
+def test_the_blocked_backward_recurrence_equals_the_loop():
+    """``_BackwardRecurrence`` (blocks, one cumulative sum each) against the plain loop
+    ``c_j = exp(mu (s_(j+1) - s_j)) c_(j+1) + inc_j``, with the arm's zero-dynamics rates
+    (slow lightly damped to fast) over a 500 s profile: many blocks for the fast modes."""
+    from drake_stableinv.inversion.tails import _BackwardRecurrence
+
+    rng = np.random.default_rng(3)
+    K = 2500
+    s = np.sort(np.concatenate([[0.0], rng.uniform(0.0, 500.0, K - 1)]))
+    mu = np.array([-0.036 + 2.70j, -0.036 - 2.70j, -27.3 + 68.6j, -65.3, -0.78 + 6.57j])
+    inc = (rng.normal(size=(mu.size, K - 1)) + 1j * rng.normal(size=(mu.size, K - 1))) * np.exp(
+        -0.05 * s[:-1])[None, :]
+    ref = np.empty((mu.size, K), dtype=complex)
+    ref[:, -1] = rng.normal(size=mu.size)
+    E = np.exp(mu[:, None] * np.diff(s)[None, :])
+    for j in range(K - 2, -1, -1):
+        ref[:, j] = E[:, j] * ref[:, j + 1] + inc[:, j]
+    out = np.empty_like(ref)
+    out[:, -1] = ref[:, -1]
+    _BackwardRecurrence(out, mu, s, inc)
+    scale = np.abs(ref).max(axis=1, keepdims=True)
+    assert np.max(np.abs(out - ref) / scale) < 1e-12
