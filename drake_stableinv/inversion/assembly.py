@@ -12,6 +12,7 @@ import numpy as np
 from drake_stableinv.inversion.adaptive import _TailScales
 from drake_stableinv.inversion.collocation import _SampleRates
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
+from drake_stableinv.inversion.mechanical_view import MechanicalView
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.tails import _TailPieces
 from drake_stableinv.inversion.verification import VerifySystemInverse
@@ -74,7 +75,13 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         reference=problem.ref,
         zero_dynamics=report,
         info=info,
-    ), system, context, u_port, y_port, problem.options.tolerance)
+    ), system, context, u_port, y_port, problem.options.tolerance, view=_ViewOf(rd))
+
+
+def _ViewOf(rd):
+    """The MechanicalView a reference dynamics was built on (a MultibodyPlant's), or None."""
+    model = getattr(rd, "model", None)
+    return model if isinstance(model, MechanicalView) else None
 
 
 def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, trajs, samples, xdot_scale):

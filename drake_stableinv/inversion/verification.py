@@ -283,7 +283,7 @@ def VerifyLinearInverse(result, lin, tolerance):
     return _Finish(result, tau, h, xdot, y_err, "linearization", tolerance, tic)
 
 
-def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
+def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view=None):
     """Check ``result`` through the Drake system itself; return it (nonlinear methods).
 
     Parameters
@@ -296,6 +296,13 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
         Other inputs and parameters (as given to the inverse).
     u_port, y_port : InputPort, OutputPort
     tolerance : float
+    view : MechanicalView, optional
+        The mechanical structure the inverse used for a system that is not a MechanicalModel (a
+        ``MultibodyPlant`` in a Diagram): its compiled ``M``, ``c`` give the dynamics at the check
+        points (as a symbolic system's compiled program does; a view's ``M``, ``c`` agree with the
+        system's own derivatives to rounding, checked when the view is made and again by the
+        result's checks at nodes through the system), and a linear output ``C q + d`` is
+        compared at every check point, the port one sample at a time at a few of them.
 
     Returns
     -------
@@ -322,7 +329,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
         try:
             x0, u0 = result.x_samples[:, 0], result.u_samples[:, 0]
             fast = _ReusedLinearizer(system, context, u_port, y_port, x0, u0, lambda: (
-                _SystemLinearizer(system, context, u_port, y_port, x0, u0, "auto")))
+                _SystemLinearizer(system, context, u_port, y_port, x0, u0, "auto", view=view)))
         except (ValueError, RuntimeError, TypeError):
             fast = None
         if fast is not None and fast.fast_path != "none":
@@ -339,11 +346,15 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance):
             y_err = float(np.max(np.abs(evaluator.Output(x, u) - y_d)))
         else:
             limit = _PORT_SAMPLES
+            C = d = None
             if IsMechanicalModel(system):
                 C = np.asarray(system.OutputMatrix(), dtype=float)
-                if C.shape == (y_d.shape[0], system.num_positions()):
-                    y_err = float(np.max(np.abs(C @ x[: C.shape[1]] - y_d)))
-                    limit = _PORT_SAMPLES_MECHANICAL
+                d = np.zeros(C.shape[0])
+            elif view is not None and view.linear_output:
+                C, d = np.asarray(view.OutputMatrix(), float), np.asarray(view.OutputOffset(), float)
+            if C is not None and C.shape[0] == y_d.shape[0] and C.shape[1] <= x.shape[0]:
+                y_err = float(np.max(np.abs(C @ x[: C.shape[1]] + d[:, None] - y_d)))
+                limit = _PORT_SAMPLES_MECHANICAL
             idx = _PortSamples(_Defects(result, tau, h, xdot), _StateScale(result), tau.size,
                                limit, x if limit == _PORT_SAMPLES_MECHANICAL else None)
             y = evaluator.Output(x[:, idx], u[:, idx])

@@ -150,3 +150,36 @@ def test_a_mechanical_models_output_port_is_checked_at_a_few_well_spread_points(
                             1e-8)
     assert type(bad).calls <= 32 + 2 * 4
     assert worst / 1.2 < info.value.error_estimate <= worst * (1 + 1e-9)
+
+
+def test_a_multibody_inverse_is_checked_with_its_mechanical_view():
+    """A MultibodyPlant in a Diagram (the cart-pole SDF): the check takes the view's compiled
+    ``M``, ``c`` (as a symbolic system's program) instead of the plant one sample at a time, with
+    the same estimate, and still fails an input off by 0.1 %, with and without the view."""
+    import dataclasses
+
+    from drake_stableinv.inversion.mechanical_view import MechanicalViewOf
+    from drake_stableinv.inversion.verification import VerifySystemInverse
+    from tests.inversion.multibody_systems import CART_POLE_URL, LoadPlant, Problem
+
+    diagram, _, ctx = Problem(lambda: LoadPlant(CART_POLE_URL), ["CartSlider"], {"PolePin": np.pi})
+    result = dsi.ComputeStableInverse(diagram, MOVE, context=ctx)
+    assert result.info["verification"]["model"] == "system (symbolic)"
+    u_port, y_port = diagram.get_input_port(0), diagram.GetOutputPort("y")
+    plain = VerifySystemInverse(result, diagram, ctx, u_port, y_port, 1e-8)
+    assert plain.info["verification"]["model"] == "system (per sample)"
+    assert plain.error_estimate == pytest.approx(result.error_estimate, rel=1e-5)
+
+    class Scaled:
+        def __init__(self, traj, k):
+            self._traj, self._k = traj, k
+
+        def vector_values(self, t):
+            return self._k * self._traj.vector_values(t)
+
+    bad = dataclasses.replace(result, u_d=Scaled(result.u_d, 1.001))
+    view = MechanicalViewOf(diagram, ctx, u_port, y_port, result.zero_dynamics.linearization)
+    assert view is not None
+    for kwargs in ({}, {"view": view}):
+        with pytest.raises(dsi.AccuracyError, match="not accurate"):
+            VerifySystemInverse(bad, diagram, ctx, u_port, y_port, 1e-8, **kwargs)
