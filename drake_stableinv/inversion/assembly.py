@@ -79,9 +79,13 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
 
 
 def _ViewOf(rd):
-    """The MechanicalView a reference dynamics was built on (a MultibodyPlant's), or None."""
+    """The MechanicalView a reference dynamics was built on (a MultibodyPlant's) when the inverse
+    used its compiled fast path, or None (``fast_path="none"``: checked through the system one
+    sample at a time, as it was solved)."""
     model = getattr(rd, "model", None)
-    return model if isinstance(model, MechanicalView) else None
+    if not isinstance(model, MechanicalView) or getattr(rd, "fast_path", "none") == "none":
+        return None
+    return model
 
 
 def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, trajs, samples, xdot_scale):
