@@ -196,3 +196,24 @@ def test_options():
         NonlinearOptions("sweep", time_step=1e-3, discretization="hp")
     with pytest.raises(ValueError, match="discretization='hp'"):
         NonlinearOptions("sweep", tails="collocated", discretization="hp")
+
+
+def test_hp_on_drakes_cart_pole_sdf_and_a_reference_from_data():
+    """A system nobody here wrote (Drake's cart-pole SDF in a Diagram) and a reference made from
+    samples (``SmoothReference``): the hp inverse agrees with the Hermite-Simpson one to the
+    tolerance and passes its own a-posteriori check."""
+    from drake_stableinv.trajectories import Cycloidal, SmoothReference
+    from tests.inversion.multibody_systems import CART_POLE_URL, LoadPlant, Problem
+
+    diagram, _, ctx = Problem(lambda: LoadPlant(CART_POLE_URL), ["CartSlider"], {"PolePin": np.pi})
+    ts = np.linspace(0.0, 2.0, 21)
+    data = SmoothReference(ts, Cycloidal(0.0, 2.0, [0.0], [0.5]).value(ts).reshape(1, -1), order=2)
+    hs = dsi.ComputeStableInverse(diagram, data, context=ctx)
+    hp = dsi.ComputeStableInverse(diagram, data, context=ctx, method="sweep",
+                                  discretization="hp")
+    check = hp.info["verification"]
+    assert check["error_estimate"] <= check["bound"]
+    t = np.linspace(max(hs.window[0], hp.window[0]), min(hs.window[1], hp.window[1]), 4001)
+    u_hs, u_hp = hs.u_d.vector_values(t), hp.u_d.vector_values(t)
+    # to the default tolerance 1e-8 (measured 2.8e-10 of the peak)
+    assert np.abs(u_hp - u_hs).max() < 1e-8 * np.abs(u_hs).max()
