@@ -83,6 +83,26 @@ def _BytesPerSample(rd):
     return 800.0 * (n + m) + 24.0 * n * n
 
 
+def _WindowForTails(pre, post, s_x, s_u, tol, window, opts):
+    """``((t_a, t_b), dev)``: the window with the closed-form tails decayed to ``tol`` (relative
+    to ``(s_x, s_u)``) at its ends, and their deviations there; lengthened where they have not
+    decayed, or :func:`_WindowError` when the window is the caller's or may not be extended."""
+    t_a, t_b = window
+    dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
+           float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    if dev[0] > tol or dev[1] > tol:
+        needed = (pre.t_join - _DecayedDistance(pre, s_x, s_u, tol, pre.t_join - t_a),
+                  post.t_join + _DecayedDistance(post, s_x, s_u, tol, t_b - post.t_join))
+        needed = (min(needed[0], t_a), max(needed[1], t_b))
+        if opts.window is not None or not opts.extend_window:
+            raise _WindowError(tol, (t_a, t_b), dev, needed)
+        t_a = needed[0] if dev[0] > tol else t_a
+        t_b = needed[1] if dev[1] > tol else t_b
+        dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
+               float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    return (t_a, t_b), dev
+
+
 def _WindowError(tolerance, window, dev, needed):
     """The ``PreviewWindowError`` of a window on which the inverse has not decayed."""
     (t_a, t_b), (dev_a, dev_b), (new_a, new_b) = window, dev, needed
@@ -301,16 +321,5 @@ def _SolveWithTails(problem, t_a, t_b):
     sol.mesh["collocated_spans"] = spans
     pre, post = _Tails(problem, sol)
     _, s_u, s_x = _ScalesOf(problem, sol)
-    dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
-           float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
-    if dev[0] > tol or dev[1] > tol:
-        needed = (pre.t_join - _DecayedDistance(pre, s_x, s_u, tol, pre.t_join - t_a),
-                  post.t_join + _DecayedDistance(post, s_x, s_u, tol, t_b - post.t_join))
-        needed = (min(needed[0], t_a), max(needed[1], t_b))
-        if opts.window is not None or not opts.extend_window:
-            raise _WindowError(tol, (t_a, t_b), dev, needed)
-        t_a = needed[0] if dev[0] > tol else t_a
-        t_b = needed[1] if dev[1] > tol else t_b
-        dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
-               float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    (t_a, t_b), dev = _WindowForTails(pre, post, s_x, s_u, tol, (t_a, t_b), opts)
     return sol, (pre, post), (t_a, t_b), dev

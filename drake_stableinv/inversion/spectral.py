@@ -50,8 +50,6 @@ from drake_stableinv.inversion.mesh import _InterpolateZ
 from drake_stableinv.inversion.newton import _Fmt, _RaiseDecoupling
 from drake_stableinv.inversion.sweep import SplitBoundaryRows
 from drake_stableinv.inversion.tails import (
-    _DecayedDistance,
-    _Deviation,
     _JunctionDistance,
     _MakeTail,
 )
@@ -687,18 +685,7 @@ def _SolveHP(problem, t_a, t_b):
     sol.per_step = per_step
     pre, post = _Tails(problem, sol)
     s_z, s_u, s_x = _Scales(problem, sol.it, x_b, u_b)
-    dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
-           float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
-    if dev[0] > tol or dev[1] > tol:
-        from drake_stableinv.inversion.adaptive import _WindowError
+    from drake_stableinv.inversion.adaptive import _WindowForTails
 
-        needed = (pre.t_join - _DecayedDistance(pre, s_x, s_u, tol, pre.t_join - t_a),
-                  post.t_join + _DecayedDistance(post, s_x, s_u, tol, t_b - post.t_join))
-        needed = (min(needed[0], t_a), max(needed[1], t_b))
-        if opts.window is not None or not opts.extend_window:
-            raise _WindowError(tol, (t_a, t_b), dev, needed)
-        t_a = needed[0] if dev[0] > tol else t_a
-        t_b = needed[1] if dev[1] > tol else t_b
-        dev = (float(_Deviation(pre, [pre.t_join - t_a], s_x, s_u)[0]),
-               float(_Deviation(post, [t_b - post.t_join], s_x, s_u)[0]))
+    (t_a, t_b), dev = _WindowForTails(pre, post, s_x, s_u, tol, (t_a, t_b), opts)
     return sol, (pre, post), (t_a, t_b), dev, spans

@@ -22,7 +22,7 @@ from numpy.polynomial import legendre as _leg
 from pydrake.polynomial import Polynomial
 from pydrake.trajectories import PiecewisePolynomial
 
-from drake_stableinv.inversion.assembly import _JoinTails
+from drake_stableinv.inversion.assembly import _JoinTails, _ViewOf
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.result import StableInverseResult
 from drake_stableinv.inversion.spectral import _LGL, _Groups, _SolveHP
@@ -189,7 +189,7 @@ def _AssembleHP(system, context, u_port, y_port, problem, sol, report, tails, wi
         u_d=u_d, x_d=x_d, window=(float(times[0]), float(times[-1])),
         method=problem.options.method, iterations=0, history=[], residual=dyn, times=times,
         x_samples=x, u_samples=u, reference=problem.ref, zero_dynamics=report, info=info,
-    ), system, context, u_port, y_port, tol)
+    ), system, context, u_port, y_port, tol, view=_ViewOf(problem.rd))
 
 
 def _EvalOwner(grid):
