@@ -356,9 +356,11 @@ def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tole
     while calls < repeats or (short_repeats and best < SHORT_S and calls < SHORT_REPEATS):
         calls += 1
         tic, cpu = time.perf_counter(), time.process_time()
+        if time_step is not None:  # None: the default call's error-controlled mesh
+            extra["time_step"] = time_step
         new = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
                                        output_port_index="y", method=method, window=window,
-                                       time_step=time_step, **METHODS[method], **extra)
+                                       **METHODS[method], **extra)
         best = min(best, time.perf_counter() - tic)
         best_cpu = min(best_cpu, time.process_time() - cpu)
         # replaced after the clock stops: freeing the previous result's trajectories (Drake
@@ -410,6 +412,9 @@ class Settings:
         counts are skipped once a solve is predicted to exceed it).
     casadi_knots : dict
         ``robot -> knot counts`` of the CasADi + IPOPT peer (:mod:`benchmarks.casadi_collocation`).
+    tolerances : tuple of float
+        The default call (error-controlled mesh, no ``time_step``) on the common window at each
+        of these ``tolerance`` values, replayed: rows with ``mesh == "adaptive"``.
     """
 
     label: str
@@ -426,6 +431,7 @@ class Settings:
     planning_repeats: int
     budget_s: float = COLLOCATION_BUDGET_S
     casadi_knots: dict = dataclasses.field(default_factory=dict)
+    tolerances: tuple = ()
 
 
 FULL = Settings(
@@ -438,7 +444,8 @@ FULL = Settings(
                   ("transcription", "ipopt"): (240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 2,
     casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240),
-                  "cart-pole": (100, 200, 400, 800, 1600)})
+                  "cart-pole": (100, 200, 400, 800, 1600)},
+    tolerances=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8))
 QUICK = Settings(
     "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
@@ -447,13 +454,14 @@ QUICK = Settings(
                   ("collocation", "ipopt"): (60, 120, 240, 480)}},
     True, 1e-10, REPLAY_PERIOD, False, "window", 1,
     casadi_knots={"flexible-joint": (100, 400, 800), "two-link": (60, 120),
-                  "cart-pole": (100, 400, 800)})
+                  "cart-pole": (100, 400, 800)},
+    tolerances=(1e-2, 1e-4, 1e-6, 1e-8))
 TINY = Settings(
     "tiny", (1 / 8, 1 / 4), (1 / 8, 1 / 4), 1, 1,
     {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
      "two-link": {("collocation", "ipopt"): (120,)}},
     False, 1e-8, 0.05, False, "slice", 1,
-    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)})
+    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)}, tolerances=(1e-2,))
 
 
 def _Progress(msg):
@@ -546,7 +554,36 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
             progress(f"[{robot.name}] {method:10s} N = {row['N']:6d}  {t:7.3f} s  {rep}  "
                      f"u_L2 {row['u_l2']:.4f}")
     timing["base_rows"] = {m: rows[(m, base)] for m in METHODS}
+    for tol in settings.tolerances:
+        cases.append(_DefaultCallRow(robot, settings, window, tol, progress))
     return timing
+
+
+def _DefaultCallRow(robot: Robot, settings: Settings, window, tolerance, progress) -> dict:
+    """The default call at ``tolerance`` (error-controlled mesh: no ``time_step``) on the common
+    ``window``, best of :func:`TimeInverse`'s repeats, replayed like the uniform sizes."""
+    row = {"robot": robot.name, "kind": "inverse", "method": "auto", "mesh": "adaptive",
+           "factor": None, "tolerance": float(tolerance), "evaluations": None}
+    try:
+        t, cpu, res, k = TimeInverse(robot, "auto", window, None, settings.repeats_scaling,
+                                     tolerance)
+    except StableInversionError as exc:  # a result too: recorded, not hidden
+        row.update(used=None, N=None, time_s=None, repeats=1, iterations=None,
+                   replay_max_error=None, u_l2=None, success=False,
+                   status=f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}")
+        progress(f"[{robot.name}] auto (tolerance {tolerance:g}): {row['status']}")
+        return row
+    err, replay_s = Replay(robot, res.u_d, res.x_d.value(window[0]).ravel(), window,
+                           settings.replay_accuracy, settings.replay_period, x_traj=res.x_d)
+    mesh = res.info.get("mesh") or {}
+    row.update(used=res.method, N=int(res.times.size), collocated_nodes=mesh.get("nodes"),
+               time_s=float(t), cpu_s=float(cpu), repeats=k, iterations=int(res.iterations),
+               replay_max_error=err, replay_s=replay_s, u_l2=_L2(res.u_d, window),
+               success=True, status=f"ok (tolerance {tolerance:g}, adaptive mesh)",
+               fast_path=res.info.get("fast_path"))
+    progress(f"[{robot.name}] auto (tolerance {tolerance:g}, adaptive) N = {row['N']:6d} "
+             f"({row['collocated_nodes']} collocated)  {t:7.4f} s  replay {err:.2e}")
+    return row
 
 
 def _TimeWithRetry(robot, method, window, time_step, repeats, *, short_repeats=True,
