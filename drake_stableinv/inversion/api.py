@@ -13,7 +13,7 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 from drake_stableinv._limits import CheckArguments, CheckLinearization
-from drake_stableinv.inversion._reuse import _ReusedLinearization
+from drake_stableinv.inversion._reuse import _Reused, _ReusedLinearization
 from drake_stableinv.inversion.analysis import (
     SelectPorts,
     _ContextWithInputs,
@@ -47,10 +47,16 @@ def _ResolveMethod(system, method, context, u_port, y_port, lin):
     symbolically), else the sweep for a mechanical system, else min_energy."""
     if method != "auto":
         return method
-    affine, view = _IsAffineSystem(system, context, u_port, y_port, lin)
-    if affine:
-        return "linear"
-    return "sweep" if view is not None else "min_energy"
+
+    def build():
+        affine, view = _IsAffineSystem(system, context, u_port, y_port, lin)
+        if affine:
+            return "linear"
+        return "sweep" if view is not None else "min_energy"
+
+    # decided by the system and the context alone (lin is the linearization at the context)
+    key = ("resolved method", u_port.get_index(), y_port.get_index())
+    return _Reused(system, context, key, build, immutable=True)
 
 
 def _IsAffineSystem(system, context, u_port, y_port, lin):
