@@ -23,7 +23,10 @@ with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
   warm calls, at least 5 for calls under 0.2 s (the first call on a plant also compiles its
   symbolic equations: reported as ``inverse_first_call_s`` in ``ratios``).  ``"min_energy"`` is run with
   ``reference_dynamics="auto"`` (the mechanical construction, as the other methods use; its own
-  default is the general ``"system"`` construction, not measured here).
+  default is the general ``"system"`` construction, not measured here).  Besides these uniform
+  grids, the default call (``tolerance`` only: the error-controlled mesh and the closed-form
+  tails) on the same window at each of ``Settings.tolerances``: rows with ``mesh ==
+  "adaptive"``, replayed like the others and taking part in every comparison at equal accuracy.
 - **Trajectory optimization**: ``DirectCollocation`` + SNOPT and + IPOPT (and, in the full run,
   ``DirectTranscription``) on the thesis's minimum-energy exact-tracking problem (OCP I)
   (:mod:`benchmarks.collocation`) at growing numbers of knots, while a solve is expected to
@@ -445,7 +448,7 @@ FULL = Settings(
     True, 1e-10, REPLAY_PERIOD, False, "window", 2,
     casadi_knots={"flexible-joint": (100, 200, 400, 800, 1600), "two-link": (60, 120, 240),
                   "cart-pole": (100, 200, 400, 800, 1600)},
-    tolerances=(1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8))
+    tolerances=(1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8))
 QUICK = Settings(
     "quick", (1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1), (1 / 4, 1 / 2, 1), 3, 2,
     {"flexible-joint": {("collocation", "snopt"): (100, 200, 400),
