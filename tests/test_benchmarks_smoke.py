@@ -69,9 +69,12 @@ def report(tmp_path_factory):
     return data
 
 
-def _Rows(report, robot, method=None, kind=None):
+def _Rows(report, robot, method=None, kind=None, mesh="uniform"):
+    """The cases of ``robot``; ours on the uniform grids unless ``mesh`` is "adaptive" (the default
+    call's series) or None (both)."""
     return [c for c in report["cases"] if c["robot"] == robot
-            and (method is None or c["method"] == method) and (kind is None or c["kind"] == kind)]
+            and (method is None or c["method"] == method) and (kind is None or c["kind"] == kind)
+            and (mesh is None or c["kind"] != "inverse" or c.get("mesh", "uniform") == mesh)]
 
 
 def test_report_schema(report):
@@ -113,6 +116,18 @@ def test_every_method_runs_at_two_sizes_and_the_finer_one_is_replayed(report):
     assert not _Rows(report, "cart-pole", kind="collocation")
     methods = {c["method"] for c in report["cases"]}
     assert {"dircol+snopt", "dircol+ipopt"} <= methods
+
+
+def test_the_default_call_is_in_the_race_and_tracks_to_its_tolerance(report):
+    for robot in ROBOTS:
+        rows = _Rows(report, robot, "auto", mesh="adaptive")
+        assert [c["tolerance"] for c in rows] == [1e-2], rows
+        for c in rows:
+            assert c["success"] and c["factor"] is None, c
+            assert 0 < c["collocated_nodes"] <= c["N"], c
+            # the replay of the default call at 1e-2 on the common window: the estimate's bound
+            # (1000 x the tolerance) is far looser than what it reaches
+            assert _Positive(c["replay_max_error"]) and c["replay_max_error"] < 1e-2, c
 
 
 def test_collocation_tracks_and_solves_the_same_problem(report):
