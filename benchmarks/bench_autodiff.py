@@ -4,9 +4,8 @@ symbolic support) against one closed-loop simulation, before and after its rewor
 For each case, in one process: the inverse (``method="auto"``, the engine's default grid) on the
 fallback, best of ``--repeat`` calls on the same plant object (the first call is excluded); the
 same with the evaluation functions of the fallback as they were before (copied below from commit
-3c6a08d and patched in for the measurement: an AutoDiff pass for every evaluation, values
-included; per-sample AutoDiff arguments of the mechanical terms and AutoDiff derivatives of a
-MultibodyPlant's; a fresh ``MultibodyForces`` per bias term; ``--no-before`` skips it); the
+51285e7 and patched in for the measurement: a fresh ``FixValue`` per plant call, repeated samples
+evaluated again; ``--no-before`` skips it); the
 symbolic fast path for reference; and one closed-loop simulation of the same window (plant + LQR
 around ``x_d`` + feedforward ``u_d``, Drake's ``runge_kutta3`` at accuracy 1e-6, best of
 ``2 --repeat``), the convention of ``bench_nonlinear.py`` and ``bench_multibody.py``.  The
@@ -33,14 +32,13 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.multibody.tree import MultibodyForces_
 
 if __package__ in (None, ""):  # run as a script: the repository root holds tests/ and benchmarks/
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import drake_stableinv as dsi  # noqa: E402
 from benchmarks.bench_nonlinear import ClosedLoop, _Gain  # noqa: E402
-from drake_stableinv.inversion import evaluation, mechanical_view  # noqa: E402
+from drake_stableinv.inversion import evaluation  # noqa: E402
 from drake_stableinv.multibody import PointOutput  # noqa: E402
 from drake_stableinv.trajectories import Cycloidal  # noqa: E402
 from tests.inversion.multibody_systems import (  # noqa: E402
@@ -54,23 +52,22 @@ from tests.inversion.multibody_systems import (  # noqa: E402
 from tests.systems import CartPole, CartPoleParams  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
-# the fallback's evaluation functions before (commit 3c6a08d), for the side-by-side timing
+# the fallback's evaluation functions before (commit 51285e7), for the side-by-side timing
 # ------------------------------------------------------------------------------------------
 
 
 def _BeforeADLinearize(self, x, u, with_x):
+    if not with_x:
+        return self._FloatAffine(x, u)
     n, m = self.state_size, self.num_inputs
     K = x.shape[1]
-    nd = n + m if with_x else m
-    off = n if with_x else 0
+    nd = n + m
     ctx = self._ctx_ad
     port = self._u_port_ad
-    gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
-    gu = np.eye(m, nd, off)
     X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
-                           np.tile(gx, (K, 1))).reshape(K, n)
+                           np.tile(np.eye(n, nd), (K, 1))).reshape(K, n)
     U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
-                           np.tile(gu, (K, 1))).reshape(K, m)
+                           np.tile(np.eye(m, nd, n), (K, 1))).reshape(K, m)
     out = np.empty((K, n), dtype=object)
     for k in range(K):
         ctx.SetContinuousState(X[k])
@@ -80,67 +77,42 @@ def _BeforeADLinearize(self, x, u, with_x):
     flat = out.reshape(-1, 1)
     F = ExtractValue(flat).reshape(K, n).T.copy()
     grad = ExtractGradient(flat).reshape(K, n, nd)
-    if with_x:
-        return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
-    return F, None, grad
+    return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
 
 
-def _BeforeAutoDiffTerms(self, q, v, derivs):
-    nq = self.num_positions
-    K = q.shape[1]
-    M = np.empty((nq, nq, K))
-    c = np.empty((nq, K))
-    if not derivs:
-        for k in range(K):
-            M[:, :, k] = self.model.MassMatrix(q[:, k])
-            c[:, k] = self.model.BiasTerm(q[:, k], v[:, k])
-        return M, c
-    dM = np.empty((nq, nq, nq, K))
-    cq = np.empty((nq, nq, K))
-    cv = np.empty((nq, nq, K))
+def _BeforeFloatAffine(self, x, u):
+    n, m = self.state_size, self.num_inputs
+    K = x.shape[1]
+    system, ev = self.system, self._eval
+    ctx, port, xdot = ev.context, ev._u_port, ev._xdot
+    x = np.ascontiguousarray(np.asarray(x, dtype=float).T)
+    u = np.asarray(u, dtype=float)
+    s = 1.0 + np.abs(u)
+    U = np.repeat(u.T[None], m + 1, axis=0)
+    for j in range(m):
+        U[j + 1, :, j] += s[j]
+    out = np.empty((K, m + 1, n))
     for k in range(K):
-        qa = InitializeAutoDiff(q[:, k], 2 * nq, 0).reshape(-1)
-        va = InitializeAutoDiff(v[:, k], 2 * nq, nq).reshape(-1)
-        Ma = np.asarray(self.model.MassMatrix(qa)).reshape(nq * nq)
-        ca = np.asarray(self.model.BiasTerm(qa, va)).reshape(nq)
-        M[:, :, k] = ExtractValue(Ma).reshape(nq, nq)
-        dM[:, :, :, k] = ExtractGradient(Ma)[:, :nq].reshape(nq, nq, nq)
-        c[:, k] = ExtractValue(ca).reshape(nq)
-        gc = ExtractGradient(ca)
-        cq[:, :, k] = gc[:, :nq]
-        cv[:, :, k] = gc[:, nq:]
-    return M, c, dM, cq, cv
-
-
-def _BeforeBiasTerm(self, q, v):
-    plant, ctx, T = self._For([q, v])
-    plant.SetPositions(ctx, np.asarray(q).reshape(-1))
-    plant.SetVelocities(ctx, np.asarray(v).reshape(-1))
-    forces = MultibodyForces_[T](plant)
-    plant.CalcForceElementsContribution(ctx, forces)
-    zero = np.zeros(self._nq) if T is float else np.array([T(0.0)] * self._nq)
-    c = plant.CalcInverseDynamics(ctx, zero, forces)
-    if np.any(self._tau_ext):
-        c = c - self._tau_ext
-    return c
+        ctx.SetContinuousState(x[k])
+        for j in range(m + 1):
+            port.FixValue(ctx, U[j, k])
+            system.CalcTimeDerivatives(ctx, xdot)
+            out[k, j] = xdot.CopyToVector()
+    F = out[:, 0].T.copy()
+    G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
+    return F, None, G
 
 
 @contextlib.contextmanager
 def Before():
     """The fallback's evaluation functions as they were before, patched in."""
-    lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
-    mech = mechanical_view.MultibodyMechanics
-    saved = (lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm)
-
-    def autodiff_derivatives(self, q, v):
-        return self._AutoDiffTerms(q, v, True)
-
-    (lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm) = (
-        _BeforeADLinearize, _BeforeAutoDiffTerms, autodiff_derivatives, _BeforeBiasTerm)
+    lin = evaluation._SystemLinearizer
+    saved = (lin._ADLinearize, lin._FloatAffine)
+    lin._ADLinearize, lin._FloatAffine = _BeforeADLinearize, _BeforeFloatAffine
     try:
         yield
     finally:
-        lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms, mech.BiasTerm = saved
+        lin._ADLinearize, lin._FloatAffine = saved
 
 
 # ------------------------------------------------------------------------------------------
@@ -155,34 +127,43 @@ def Counted():
     alone; yields a dict ``{"calls": n}``."""
     box = {"calls": 0}
     lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
-    saved = (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms, terms._DifferenceTerms)
-    every = saved[1] is _BeforeADLinearize  # before, values were an AutoDiff pass too
-    differenced = saved[3].__name__ == "_DifferenceTerms"  # (before: AutoDiff derivatives)
+    names = ("_FloatAffine", "_ADJacobians", "_ADLinearize")
+    saved = {name: getattr(lin, name) for name in names}
+    saved_terms = (terms._AutoDiffTerms, terms._DifferenceTerms)
+    before = saved["_ADLinearize"] is _BeforeADLinearize
 
     def float_affine(self, x, u):
         box["calls"] += x.shape[1] * (1 + self.num_inputs)
-        return saved[0](self, x, u)
+        return saved["_FloatAffine"](self, x, u)
 
-    def ad(self, x, u, with_x):
-        box["calls"] += x.shape[1] if with_x or every else 0
-        return saved[1](self, x, u, with_x)
+    def ad_jacobians(self, x, u):
+        box["calls"] += x.shape[1]
+        return saved["_ADJacobians"](self, x, u)
+
+    def ad_before(self, x, u, with_x):
+        box["calls"] += x.shape[1] if with_x else 0
+        return saved["_ADLinearize"](self, x, u, with_x)
 
     def terms_ad(self, q, v, derivs):
         box["calls"] += q.shape[1]
-        return saved[2](self, q, v, derivs)
+        return saved_terms[0](self, q, v, derivs)
 
     def differences(self, q, v):
-        if differenced:
-            box["calls"] += 2 * q.shape[0] * q.shape[1]  # the c alone for dc/dv
-        return saved[3](self, q, v)
+        box["calls"] += 2 * q.shape[0] * q.shape[1]  # the c alone for dc/dv
+        return saved_terms[1](self, q, v)
 
-    (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms,
-     terms._DifferenceTerms) = float_affine, ad, terms_ad, differences
+    lin._FloatAffine = float_affine
+    if before:
+        lin._ADLinearize = ad_before
+    else:
+        lin._ADJacobians = ad_jacobians
+    terms._AutoDiffTerms, terms._DifferenceTerms = terms_ad, differences
     try:
         yield box
     finally:
-        (lin._FloatAffine, lin._ADLinearize, terms._AutoDiffTerms,
-         terms._DifferenceTerms) = saved
+        for name, fn in saved.items():
+            setattr(lin, name, fn)
+        terms._AutoDiffTerms, terms._DifferenceTerms = saved_terms
 
 
 # ------------------------------------------------------------------------------------------

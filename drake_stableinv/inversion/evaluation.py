@@ -71,6 +71,28 @@ _FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
 _FEW_SAMPLES = 8
 
 
+def _Refix(fixed, value):
+    """Set the value of an input port fixed by ``FixValue`` (``fixed``, its
+    ``FixedInputPortValue``): through ``GetMutableData`` on every change, which notifies the
+    dependents of the port (the caches of a MultibodyPlant), as a fresh ``FixValue`` does, at
+    half its cost.  ``fixed`` is valid until the port is fixed again: hold it only within one
+    evaluation loop."""
+    fixed.GetMutableData().get_mutable_value().SetFromVector(value)
+
+
+def _OncePerDistinct(evaluate, x, u):
+    """``evaluate(x, u) -> (F (n, K), A (K, n, n) or None, G (K, n, m))`` with each distinct
+    sample (column of ``x`` and ``u``, compared bit for bit) evaluated once."""
+    xu = np.ascontiguousarray(np.concatenate([x, u]).T, dtype=float)  # (K, n + m)
+    keys = xu.view(np.dtype((np.void, xu.dtype.itemsize * xu.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    if first.size == keys.size:
+        return evaluate(x, u)
+    F, A, G = evaluate(np.ascontiguousarray(x[:, first]), np.ascontiguousarray(u[:, first]))
+    inverse = inverse.ravel()
+    return F[:, inverse], None if A is None else A[inverse], G[inverse]
+
+
 class DrakeEvaluator:
     """Float evaluations of a Drake system at many ``(x, u)``: the batch hooks when present, else
     one sample at a time through a context (other input ports at the context's values).
@@ -579,35 +601,35 @@ class _SystemLinearizer:
         """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``.
 
         Without ``A`` (values only), ``F`` and ``G`` come from ``1 + m`` float evaluations per
-        sample instead (:meth:`_FloatAffine`)."""
-        if not with_x:
-            return self._FloatAffine(x, u)
+        sample instead (:meth:`_FloatAffine`).  Samples that repeat (the same ``x`` and ``u``
+        bit for bit: the equilibria before and after the move of an initial guess) are
+        evaluated once."""
+        return _OncePerDistinct(self._FloatAffine if not with_x else self._ADJacobians, x, u)
+
+    def _ADJacobians(self, x, u):
+        """``F``, ``A``, ``G`` from one AutoDiffXd evaluation per sample (derivatives along
+        ``x`` and ``u``)."""
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
-        nd = n + m if with_x else m
-        off = n if with_x else 0
-        ctx = self._ctx_ad
-        port = self._u_port_ad
-        gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
-        gu = np.eye(m, nd, off)
+        nd = n + m
+        ctx, calc, xdot = self._ctx_ad, self._ad.CalcTimeDerivatives, self._xdot_ad
         # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
         # system's own evaluation stays per sample.
         X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
-                               np.tile(gx, (K, 1))).reshape(K, n)
+                               np.tile(np.eye(n, nd), (K, 1))).reshape(K, n)
         U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
-                               np.tile(gu, (K, 1))).reshape(K, m)
+                               np.tile(np.eye(m, nd, n), (K, 1))).reshape(K, m)
         out = np.empty((K, n), dtype=object)
+        fixed = self._u_port_ad.FixValue(ctx, U[0])
         for k in range(K):
             ctx.SetContinuousState(X[k])
-            port.FixValue(ctx, U[k])  # a fresh value: never an edit in place (caching systems)
-            self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
-            out[k] = self._xdot_ad.CopyToVector()
+            _Refix(fixed, U[k])
+            calc(ctx, xdot)
+            out[k] = xdot.CopyToVector()
         flat = out.reshape(-1, 1)
         F = ExtractValue(flat).reshape(K, n).T.copy()
         grad = ExtractGradient(flat).reshape(K, n, nd)
-        if with_x:
-            return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
-        return F, None, grad
+        return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
 
     def _FloatAffine(self, x, u):
         """``F (n, K)``, None, ``G (K, n, m)`` of a control-affine system from float evaluations
@@ -628,12 +650,11 @@ class _SystemLinearizer:
             U[j + 1, :, j] += s[j]
         out = np.empty((K, m + 1, n))
         calc = system.CalcTimeDerivatives
+        fixed = port.FixValue(ctx, U[0, 0])
         for k in range(K):
             ctx.SetContinuousState(x[k])
             for j in range(m + 1):
-                # a fresh fixed value per evaluation: an edit of the held value in place is not
-                # seen by systems that cache what depends on their input (MultibodyPlant)
-                port.FixValue(ctx, U[j, k])
+                _Refix(fixed, U[j, k])
                 calc(ctx, xdot)
                 out[k, j] = xdot.CopyToVector()
         F = out[:, 0].T.copy()
