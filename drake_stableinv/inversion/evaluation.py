@@ -80,16 +80,37 @@ def _Refix(fixed, value):
     fixed.GetMutableData().get_mutable_value().SetFromVector(value)
 
 
-def _OncePerDistinct(evaluate, x, u):
-    """``evaluate(x, u) -> (F (n, K), A (K, n, n) or None, G (K, n, m))`` with each distinct
-    sample (column of ``x`` and ``u``, compared bit for bit) evaluated once."""
+def _Reader(xdot):
+    """A function returning the values of the time derivatives ``xdot`` (a ContinuousState)
+    just computed: a numpy view of its storage when it is one BasicVector (a LeafSystem's),
+    which the caller copies out, else ``CopyToVector``."""
+    vector = xdot.get_mutable_vector()
+    if callable(getattr(vector, "get_mutable_value", None)):
+        view = vector.get_mutable_value()
+        return lambda: view
+    return xdot.CopyToVector
+
+
+def _Distinct(x, u):
+    """``(first, inverse)``: the first sample of each distinct one (columns of ``x (n, K)`` and
+    ``u (m, K)``, compared bit for bit) and the index of each sample among those; None when no
+    sample repeats."""
     xu = np.ascontiguousarray(np.concatenate([x, u]).T, dtype=float)  # (K, n + m)
     keys = xu.view(np.dtype((np.void, xu.dtype.itemsize * xu.shape[1]))).ravel()
     _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
     if first.size == keys.size:
+        return None
+    return first, inverse.ravel()
+
+
+def _OncePerDistinct(evaluate, x, u):
+    """``evaluate(x, u) -> (F (n, K), A (K, n, n) or None, G (K, n, m))`` with each distinct
+    sample (:func:`_Distinct`) evaluated once."""
+    distinct = _Distinct(x, u)
+    if distinct is None:
         return evaluate(x, u)
+    first, inverse = distinct
     F, A, G = evaluate(np.ascontiguousarray(x[:, first]), np.ascontiguousarray(u[:, first]))
-    inverse = inverse.ravel()
     return F[:, inverse], None if A is None else A[inverse], G[inverse]
 
 
@@ -140,10 +161,19 @@ class DrakeEvaluator:
         -------
         (n, K) ndarray
         """
-        out = np.empty_like(np.asarray(x, dtype=float))
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        out = np.empty_like(x)
+        if not x.shape[1]:
+            return out
+        ctx, calc, xdot = self.context, self.system.CalcTimeDerivatives, self._xdot
+        read = _Reader(xdot)
+        fixed = self._u_port.FixValue(ctx, u[:, 0])
         for k in range(x.shape[1]):
-            self.system.CalcTimeDerivatives(self._SetSample(x[:, k], u[:, k]), self._xdot)
-            out[:, k] = self._xdot.CopyToVector()
+            ctx.SetContinuousState(x[:, k])  # invalidates the state-dependent caches
+            _Refix(fixed, u[:, k])  # (notifies what depends on the input)
+            calc(ctx, xdot)
+            out[:, k] = read()
         return out
 
     def Derivatives(self, x, u):
@@ -312,9 +342,16 @@ class _MechanicalTerms:
             return self._SymbolicTerms(q, v, derivs)
         if self.fast_path == "hooks":
             return self._HookTerms(q, v, derivs)
-        if derivs and self._multibody and q.shape[1] > _FEW_SAMPLES:
-            return self._DifferenceTerms(q, v)
-        return self._AutoDiffTerms(q, v, derivs)
+        # (decided on all the samples, before the repeated ones are left out)
+        differences = derivs and self._multibody and q.shape[1] > _FEW_SAMPLES
+        distinct = _Distinct(q, v)
+        if distinct is not None:  # each distinct sample once (the equilibria of a first guess)
+            first, inverse = distinct
+            q, v = np.ascontiguousarray(q[:, first]), np.ascontiguousarray(v[:, first])
+        out = self._DifferenceTerms(q, v) if differences else self._AutoDiffTerms(q, v, derivs)
+        if distinct is None:
+            return out
+        return tuple(a[..., inverse] for a in out)
 
     def _SymbolicTerms(self, q, v, derivs):
         """:meth:`Terms` from the compiled functions."""
@@ -650,13 +687,14 @@ class _SystemLinearizer:
             U[j + 1, :, j] += s[j]
         out = np.empty((K, m + 1, n))
         calc = system.CalcTimeDerivatives
+        read = _Reader(xdot)
         fixed = port.FixValue(ctx, U[0, 0])
         for k in range(K):
             ctx.SetContinuousState(x[k])
             for j in range(m + 1):
                 _Refix(fixed, U[j, k])
                 calc(ctx, xdot)
-                out[k, j] = xdot.CopyToVector()
+                out[k, j] = read()
         F = out[:, 0].T.copy()
         G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
         return F, None, G
