@@ -15,7 +15,9 @@ shared machine drifts).  Also printed: the plant calls per inverse
 simulation's derivative evaluations, and the largest difference of ``u_d`` to the fast path.
 
 Cases: the Python cart-pole of ``tests/systems.py`` (the ``cart-pole/autodiff`` row of
-``bench_nonlinear.py``), and Drake's cart-pole SDF as a MultibodyPlant (output the cart, also
+``bench_nonlinear.py``; its result checked through its symbolic form), the same cart-pole
+without a symbolic form (``NumericCartPole``: "auto" is the fallback, checked through the plant
+one sample at a time; the fast-path column is the symbolic one's), and Drake's cart-pole SDF as a MultibodyPlant (output the cart, also
 with the Diagram inverted as a generic system, ``reference_dynamics="system"``, and a point on
 the pole), as in ``bench_multibody.py`` (``--all``: also its acrobot and 3-link chain).
 
@@ -49,7 +51,7 @@ from tests.inversion.multibody_systems import (  # noqa: E402
     LqrReplay,
     Problem,
 )
-from tests.systems import CartPole, CartPoleParams  # noqa: E402
+from tests.systems import CartPole, CartPoleParams, NumericCartPole  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
 # the fallback's evaluation functions before (commit 51285e7), for the side-by-side timing
@@ -186,6 +188,26 @@ def _PythonCartPole():
     return plant, ctx, Cycloidal(0.0, 1.5, [0.0], [1.0]), simulate, {}
 
 
+def _NumericCartPole():
+    """The same cart-pole as Python code without a symbolic form (``NumericCartPole``): its
+    "auto" is the fallback, whose result is then checked through the plant one sample at a time
+    (the fast-path column: the symbolic ``CartPole``'s inverse)."""
+    plant = NumericCartPole()
+    ctx = plant.CreateDefaultContext()
+    plant.get_input_port(0).FixValue(ctx, np.zeros(1))
+    gain = _Gain(plant, ctx)
+    twin = CartPole(CartPoleParams(), False)
+    twin_ctx = twin.CreateDefaultContext()
+    twin.get_input_port(0).FixValue(twin_ctx, np.zeros(1))
+
+    def simulate(result):
+        loop = ClosedLoop(NumericCartPole(), result, gain)
+        wall = loop.Simulate()
+        return wall, loop._sim.get_integrator().get_num_derivative_evaluations()
+
+    return plant, ctx, Cycloidal(0.0, 1.5, [0.0], [1.0]), simulate, {}, (twin, twin_ctx)
+
+
 def _Multibody(load, outputs, positions, ref, options=None):
     def make():
         return Problem(load, outputs, positions)
@@ -208,6 +230,7 @@ def _Cart():
 _CART_REF = Cycloidal(0.0, 2.0, [0.0], [0.5])
 CASES = {
     "cart-pole (Python LeafSystem)": _PythonCartPole,
+    "cart-pole (Python LeafSystem, no symbolic form)": _NumericCartPole,
     "cart-pole SDF (cart x)": _Multibody(_Cart, ["CartSlider"], {"PolePin": np.pi}, _CART_REF),
     "cart-pole SDF (cart x), Diagram as a system": _Multibody(
         _Cart, ["CartSlider"], {"PolePin": np.pi}, _CART_REF, {"reference_dynamics": "system"}),
@@ -236,9 +259,11 @@ def _Best(fn, repeat):
 def Measure(case, repeat, before):
     """One row (dict) of a case; the timed calls of before and after interleaved (the load of a
     shared machine drifts), each the best of ``repeat``."""
-    system, ctx, ref, simulate, options = case()
+    system, ctx, ref, simulate, options, *twin = case()
 
     def inverse(fast_path="none"):
+        if twin and fast_path != "none":  # the same plant with a symbolic form
+            return dsi.ComputeStableInverse(twin[0][0], ref, context=twin[0][1], **options)
         return dsi.ComputeStableInverse(system, ref, context=ctx, fast_path=fast_path, **options)
 
     fast = inverse("auto")

@@ -2,7 +2,8 @@
 
 - random LTI systems with prescribed invariant zeros (the linear stable-inverse tests);
 - a cart-pole balancing upright with the non-collocated output ``y = x_c + L theta`` (open-loop
-  unstable, generic TemplateSystem: no mechanical protocol);
+  unstable, generic TemplateSystem: no mechanical protocol), also for float and AutoDiffXd only
+  (``NumericCartPole``: no symbolic form, the inverse's per-sample fallback);
 - a 2-DOF mass-spring chain with a configuration-dependent inertia coupling ``mu(q)``, a cubic
   spring, a constant load ``G`` (drift) and the non-collocated output ``y = q1 - 2 q2``: both
   nonlinear methods apply, and the decoupling matrix is singular at ``y = 2``;
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.signal
+from pydrake.autodiffutils import AutoDiffXd
 from pydrake.systems.framework import ContinuousStateIndex, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -349,3 +351,42 @@ def ThreeLinkStartContext(plant, y0=None):
     context.SetContinuousState(np.r_[y0, np.zeros(n - N), np.zeros(n)])
     plant.GetInputPort("u").FixValue(context, np.zeros(N))
     return context
+
+
+# ---------------------------------------------------------------------------------------------
+# A plant without a symbolic form (the per-sample fallback of the nonlinear inverses)
+# ---------------------------------------------------------------------------------------------
+
+
+@TemplateSystem.define("NumericCartPole_", T_list=(float, AutoDiffXd))
+def NumericCartPole_(T):
+    """The cart-pole of ``tests.systems.CartPole`` for float and AutoDiffXd only: no symbolic
+    form, so the inverse evaluates it one sample at a time."""
+
+    class Impl(LeafSystem_[T]):
+        def _construct(self, params=CartPoleParams(), converter=None):  # noqa: B008
+            LeafSystem_[T].__init__(self, converter)
+            self._p = params
+            self.DeclareContinuousState(2, 2, 0)
+            self.DeclareVectorInputPort("u", 1)
+            self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
+            self.DeclareVectorOutputPort("y", 1, self._CalcY,
+                                         prerequisites_of_calc={self.all_state_ticket()})
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, other._p, converter=converter)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            x = context.get_continuous_state_vector().CopyToVector()
+            u = self.get_input_port(0).Eval(context)[0]
+            a = CartPoleAccelerations(self._p, x[:2], x[2:], u)
+            derivatives.get_mutable_vector().SetFromVector(np.array([x[2], x[3], a[0], a[1]]))
+
+        def _CalcY(self, context, output):
+            x = context.get_continuous_state_vector().CopyToVector()
+            output.SetAtIndex(0, x[0] + self._p.L * x[1])
+
+    return Impl
+
+
+NumericCartPole = NumericCartPole_[None]

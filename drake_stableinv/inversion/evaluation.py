@@ -49,7 +49,9 @@ checks of an inverse.
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common import Parallelism
 from pydrake.symbolic import Jacobian, MakeVectorVariable
+from pydrake.systems.analysis import BatchEvalTimeDerivatives
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion._reuse import _PerObject
@@ -69,26 +71,17 @@ _FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
 #: At most this many samples (the equilibria, whose Jacobians set the closed-form tails) keep
 #: the exact AutoDiffXd derivatives of a MultibodyPlant's M and c on the fallback path.
 _FEW_SAMPLES = 8
+_SERIAL = Parallelism(1)
 
 
-def _Refix(fixed, value):
-    """Set the value of an input port fixed by ``FixValue`` (``fixed``, its
-    ``FixedInputPortValue``): through ``GetMutableData`` on every change, which notifies the
-    dependents of the port (the caches of a MultibodyPlant), as a fresh ``FixValue`` does, at
-    half its cost.  ``fixed`` is valid until the port is fixed again: hold it only within one
-    evaluation loop."""
-    fixed.GetMutableData().get_mutable_value().SetFromVector(value)
-
-
-def _Reader(xdot):
-    """A function returning the values of the time derivatives ``xdot`` (a ContinuousState)
-    just computed: a numpy view of its storage when it is one BasicVector (a LeafSystem's),
-    which the caller copies out, else ``CopyToVector``."""
-    vector = xdot.get_mutable_vector()
-    if callable(getattr(vector, "get_mutable_value", None)):
-        view = vector.get_mutable_value()
-        return lambda: view
-    return xdot.CopyToVector
+def _BatchDerivatives(system, context, u_index, x, u):
+    """``xdot (n, K)`` of ``system`` at the states ``x (n, K)`` and inversion inputs ``u (m, K)``
+    (float or AutoDiffXd arrays; time, parameters and other inputs from ``context``): Drake's
+    ``BatchEvalTimeDerivatives``, one thread (Python systems hold the GIL), i.e. one
+    ``EvalTimeDerivatives`` per sample on a clone of ``context`` with the input fixed afresh
+    (what the per-sample loop in Python did, without its overhead)."""
+    times = np.full(x.shape[1], context.get_time(), dtype=x.dtype)
+    return BatchEvalTimeDerivatives(system, context, times, x, u, u_index, _SERIAL)
 
 
 def _Distinct(x, u):
@@ -162,19 +155,10 @@ class DrakeEvaluator:
         (n, K) ndarray
         """
         x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        out = np.empty_like(x)
         if not x.shape[1]:
-            return out
-        ctx, calc, xdot = self.context, self.system.CalcTimeDerivatives, self._xdot
-        read = _Reader(xdot)
-        fixed = self._u_port.FixValue(ctx, u[:, 0])
-        for k in range(x.shape[1]):
-            ctx.SetContinuousState(x[:, k])  # invalidates the state-dependent caches
-            _Refix(fixed, u[:, k])  # (notifies what depends on the input)
-            calc(ctx, xdot)
-            out[:, k] = read()
-        return out
+            return np.empty_like(x)
+        return _BatchDerivatives(self.system, self.context, self._u_port.get_index(), x,
+                                 np.asarray(u, dtype=float))
 
     def Derivatives(self, x, u):
         """``xdot (n, K)``: ``CalcTimeDerivativesBatch(x, u)`` if the system has it, else
@@ -649,21 +633,14 @@ class _SystemLinearizer:
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
         nd = n + m
-        ctx, calc, xdot = self._ctx_ad, self._ad.CalcTimeDerivatives, self._xdot_ad
         # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
         # system's own evaluation stays per sample.
         X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
                                np.tile(np.eye(n, nd), (K, 1))).reshape(K, n)
         U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
                                np.tile(np.eye(m, nd, n), (K, 1))).reshape(K, m)
-        out = np.empty((K, n), dtype=object)
-        fixed = self._u_port_ad.FixValue(ctx, U[0])
-        for k in range(K):
-            ctx.SetContinuousState(X[k])
-            _Refix(fixed, U[k])
-            calc(ctx, xdot)
-            out[k] = xdot.CopyToVector()
-        flat = out.reshape(-1, 1)
+        out = _BatchDerivatives(self._ad, self._ctx_ad, self._u_index, X.T, U.T).T  # (K, n)
+        flat = np.ascontiguousarray(out).reshape(-1, 1)
         F = ExtractValue(flat).reshape(K, n).T.copy()
         grad = ExtractGradient(flat).reshape(K, n, nd)
         return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
@@ -676,27 +653,19 @@ class _SystemLinearizer:
         evaluations of a Python system; the Jacobian ``A`` is then not needed."""
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
-        system, ev = self.system, self._eval
-        ctx, port, xdot = ev.context, ev._u_port, ev._xdot
-        x = np.ascontiguousarray(np.asarray(x, dtype=float).T)  # (K, n)
+        x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         s = 1.0 + np.abs(u)  # (m, K)
-        # the inputs of every evaluation, made for all samples at once: (m + 1, K, m)
-        U = np.repeat(u.T[None], m + 1, axis=0)
+        # every evaluation at once: the inputs u, u + s_1 e_1, ..., u + s_m e_m at each state
+        U = np.repeat(u[:, None, :], m + 1, axis=1)  # (m, m + 1, K)
         for j in range(m):
-            U[j + 1, :, j] += s[j]
-        out = np.empty((K, m + 1, n))
-        calc = system.CalcTimeDerivatives
-        read = _Reader(xdot)
-        fixed = port.FixValue(ctx, U[0, 0])
-        for k in range(K):
-            ctx.SetContinuousState(x[k])
-            for j in range(m + 1):
-                _Refix(fixed, U[j, k])
-                calc(ctx, xdot)
-                out[k, j] = read()
-        F = out[:, 0].T.copy()
-        G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
+            U[j, j + 1] += s[j]
+        X = np.repeat(x[:, None, :], m + 1, axis=1)
+        ev = self._eval
+        out = _BatchDerivatives(self.system, ev.context, self._u_index, X.reshape(n, -1),
+                                U.reshape(m, -1)).reshape(n, m + 1, K)
+        F = out[:, 0].copy()
+        G = (out[:, 1:] - out[:, :1]).transpose(2, 0, 1) / s.T[:, None, :]
         return F, None, G
 
     def _TestPoints(self):

@@ -5,7 +5,7 @@ in place seen by a MultibodyPlant's caches."""
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.systems.framework import ContinuousStateIndex, LeafSystem_
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.primitives import LinearSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -14,46 +14,12 @@ from drake_stableinv.inversion.analysis import SelectPorts
 from drake_stableinv.inversion.evaluation import _MechanicalTerms, _SystemLinearizer
 from drake_stableinv.trajectories import Cycloidal
 from tests.inversion.nonlinear_systems import Grid, RelDiff
-from tests.systems import CartPole, CartPoleAccelerations, CartPoleParams, TwoMassParams, TwoMassPlant
+from tests.systems import CartPole, CartPoleParams, NumericCartPole, TwoMassParams, TwoMassPlant
 
 # the README's LTI plant: a zero at s = +1 (non-minimum phase), relative degree 2
 _A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-6.0, -11.0, -6.0]])
 _B = np.array([[0.0], [0.0], [1.0]])
 _C = np.array([[1.0, -1.0, 0.0]])
-
-
-@TemplateSystem.define("NumericCartPole_", T_list=(float, AutoDiffXd))
-def NumericCartPole_(T):
-    """The cart-pole of ``tests.systems.CartPole`` for float and AutoDiffXd only: no symbolic
-    form, so the inverse evaluates it one sample at a time."""
-
-    class Impl(LeafSystem_[T]):
-        def _construct(self, params=CartPoleParams(), converter=None):  # noqa: B008
-            LeafSystem_[T].__init__(self, converter)
-            self._p = params
-            self.DeclareContinuousState(2, 2, 0)
-            self.DeclareVectorInputPort("u", 1)
-            self.DeclareStateOutputPort("state", ContinuousStateIndex(0))
-            self.DeclareVectorOutputPort("y", 1, self._CalcY,
-                                         prerequisites_of_calc={self.all_state_ticket()})
-
-        def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other._p, converter=converter)
-
-        def DoCalcTimeDerivatives(self, context, derivatives):
-            x = context.get_continuous_state_vector().CopyToVector()
-            u = self.get_input_port(0).Eval(context)[0]
-            a = CartPoleAccelerations(self._p, x[:2], x[2:], u)
-            derivatives.get_mutable_vector().SetFromVector(np.array([x[2], x[3], a[0], a[1]]))
-
-        def _CalcY(self, context, output):
-            x = context.get_continuous_state_vector().CopyToVector()
-            output.SetAtIndex(0, x[0] + self._p.L * x[1])
-
-    return Impl
-
-
-NumericCartPole = NumericCartPole_[None]
 
 
 @TemplateSystem.define("NumericLti_", T_list=(float, AutoDiffXd))
