@@ -1,7 +1,7 @@
 """The per-sample fallback (``fast_path="none"``) on plants whose dynamics are Python code without
 symbolic support: the same inverse as the compiled symbolic path of the same plant, the exact
-linear inverse of an LTI plant, each repeated sample evaluated once, and the inversion input set
-in place seen by a MultibodyPlant's caches."""
+linear inverse of an LTI plant, each repeated sample evaluated once, and the batch evaluation
+at one state with several inputs seen by a MultibodyPlant's caches."""
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
@@ -136,10 +136,10 @@ def test_repeated_samples_are_evaluated_once():
             assert all(np.array_equal(a[..., k], b[..., 0]) for a, b in zip(out, alone, strict=True))
 
 
-def test_input_set_in_place_is_seen_by_a_multibody_plant():
-    """The fallback sets the inversion input through the fixed value (``GetMutableData``) between
-    evaluations at the same state: a MultibodyPlant, which caches what depends on its input, sees
-    every value (Drake's answer from a fresh context per sample)."""
+def test_batch_evaluation_at_one_state_sees_every_input_of_a_multibody_plant():
+    """The fallback evaluates the plant at many samples in one Drake batch (one context, the
+    input fixed afresh per sample): a MultibodyPlant, which caches what depends on its input,
+    sees every input at one state (Drake's answer from a fresh context per sample)."""
     from tests.inversion.multibody_systems import CART_POLE_URL, LoadPlant, Problem
 
     diagram, mbp, ctx = Problem(lambda: LoadPlant(CART_POLE_URL), ["CartSlider"],
