@@ -17,9 +17,10 @@ simulation's derivative evaluations, and the largest difference of ``u_d`` to th
 Cases: the Python cart-pole of ``tests/systems.py`` (the ``cart-pole/autodiff`` row of
 ``bench_nonlinear.py``; its result checked through its symbolic form), the same cart-pole
 without a symbolic form (``NumericCartPole``: "auto" is the fallback, checked through the plant
-one sample at a time; the fast-path column is the symbolic one's), and Drake's cart-pole SDF as a MultibodyPlant (output the cart, also
-with the Diagram inverted as a generic system, ``reference_dynamics="system"``, and a point on
-the pole), as in ``bench_multibody.py`` (``--all``: also its acrobot and 3-link chain).
+one sample at a time; the fast-path column is the symbolic one's), and Drake's cart-pole SDF
+as a MultibodyPlant (output the cart, also with the Diagram inverted as a generic system,
+``reference_dynamics="system"``, and a point on the pole), as in ``bench_multibody.py``
+(``--all``: also its acrobot and 3-link chain).
 
     python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--json PATH]
 """
@@ -65,7 +66,8 @@ def _BeforeADLinearize(self, x, u, with_x):
     K = x.shape[1]
     nd = n + m
     ctx = self._ctx_ad
-    port = self._u_port_ad
+    port = self._ad.get_input_port(self._u_index)
+    xdot_ad = self._ad.AllocateTimeDerivatives()
     X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
                            np.tile(np.eye(n, nd), (K, 1))).reshape(K, n)
     U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
@@ -74,8 +76,8 @@ def _BeforeADLinearize(self, x, u, with_x):
     for k in range(K):
         ctx.SetContinuousState(X[k])
         port.FixValue(ctx, U[k])
-        self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
-        out[k] = self._xdot_ad.CopyToVector()
+        self._ad.CalcTimeDerivatives(ctx, xdot_ad)
+        out[k] = xdot_ad.CopyToVector()
     flat = out.reshape(-1, 1)
     F = ExtractValue(flat).reshape(K, n).T.copy()
     grad = ExtractGradient(flat).reshape(K, n, nd)
@@ -86,7 +88,7 @@ def _BeforeFloatAffine(self, x, u):
     n, m = self.state_size, self.num_inputs
     K = x.shape[1]
     system, ev = self.system, self._eval
-    ctx, port, xdot = ev.context, ev._u_port, ev._xdot
+    ctx, port, xdot = ev.context, ev._u_port, system.AllocateTimeDerivatives()
     x = np.ascontiguousarray(np.asarray(x, dtype=float).T)
     u = np.asarray(u, dtype=float)
     s = 1.0 + np.abs(u)

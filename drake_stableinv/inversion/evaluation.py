@@ -38,7 +38,11 @@ this order (``fast_path="auto"``):
    AutoDiffXd: the values-only ones (midpoints, line-search trials, error estimates) are float
    evaluations (``F`` and ``G`` from ``1 + m`` of them: ``F`` is affine in ``u``), and a
    MultibodyPlant's derivatives of ``M`` and ``c`` are central differences of float ones (its
-   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).
+   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).  A Drake system is
+   evaluated at all the samples of a call in one ``BatchEvalTimeDerivatives`` (the loop over
+   the samples in C++), and samples that repeat bit for bit (the equilibria of a first guess)
+   once.  A Python plant then costs its own code per sample: ``1 + m`` calls at a values-only
+   sample, one AutoDiffXd call (about two float ones) where Jacobians are needed.
 
 A fast path is checked against the per-sample evaluation at two states when the reference
 dynamics is built; a mismatch of a hook is a ``ValueError``.  :class:`DrakeEvaluator` evaluates the
@@ -125,7 +129,6 @@ class DrakeEvaluator:
         self.context = _ContextWithInputs(system, context)
         self._u_port = system.get_input_port(self._u_index)
         self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
-        self._xdot = system.AllocateTimeDerivatives()
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
 
@@ -140,8 +143,9 @@ class DrakeEvaluator:
     def PerSampleDerivatives(self, x, u):
         """``xdot (n, K)`` through the context.
 
-        One ``CalcTimeDerivatives`` per sample on the evaluator's own copy of the context (time,
-        parameters and other input ports as given), ignoring the batch hook.
+        One ``EvalTimeDerivatives`` per sample on a copy of the evaluator's own context (time,
+        parameters and other input ports as given; Drake's ``BatchEvalTimeDerivatives`` on one
+        thread), ignoring the batch hook.
 
         Parameters
         ----------
@@ -524,8 +528,6 @@ class _SystemLinearizer:
         self._ctx_ad = self._ad.CreateDefaultContext()
         self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
         self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
-        self._u_port_ad = self._ad.get_input_port(self._u_index)
-        self._xdot_ad = self._ad.AllocateTimeDerivatives()
 
     def _Compile(self):
         """Vectorized ``(F, G)`` and ``(F, A, G)`` of ``F(x, u) = f(x) + g(x) u`` from the
