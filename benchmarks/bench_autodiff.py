@@ -12,7 +12,8 @@ around ``x_d`` + feedforward ``u_d``, Drake's ``runge_kutta3`` at accuracy 1e-6,
 timed calls of before, after, the fast path and the simulation are interleaved (the load of a
 shared machine drifts).  Also printed: the plant calls per inverse
 (``CalcTimeDerivatives`` of the plant or the mechanical terms, counted) against the
-simulation's derivative evaluations, and the largest difference of ``u_d`` to the fast path.
+simulation's derivative evaluations, the largest difference of ``u_d`` to the fast path, and
+with ``--phases`` the plant calls per phase (Newton, mesh error estimates, verification, ...).
 
 Cases: the Python cart-pole of ``tests/systems.py`` (the ``cart-pole/autodiff`` row of
 ``bench_nonlinear.py``; its result checked through its symbolic form), the same cart-pole
@@ -22,7 +23,7 @@ as a MultibodyPlant (output the cart, also with the Diagram inverted as a generi
 ``reference_dynamics="system"``, and a point on the pole), as in ``bench_multibody.py``
 (``--all``: also its acrobot and 3-link chain).
 
-    python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--json PATH]
+    python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--phases] [--json PATH]
 """
 
 import argparse
@@ -31,6 +32,7 @@ import json
 import os
 import sys
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -170,6 +172,56 @@ def Counted():
         terms._AutoDiffTerms, terms._DifferenceTerms = saved_terms
 
 
+#: Phases of an inverse by the function on the call stack (the innermost one named wins).
+_PHASES = (("VerifySystemInverse", "verification"), ("_IndependentChecks", "checks"),
+           ("_CheckNodes", "checks"), ("_JoinTails", "tails"), ("_SolveWithTails", "tails"),
+           ("_Errors", "mesh error estimates"), ("_FindEquilibrium", "equilibria"),
+           ("_Newton", "Newton"))
+
+
+def _Phase():
+    names = [f.name for f in traceback.extract_stack()]
+    for name in reversed(names):
+        for fn, phase in _PHASES:
+            if name == fn:
+                return phase
+    return "set-up"
+
+
+@contextlib.contextmanager
+def Phases():
+    """Plant calls per phase of the inverse inside the block (the system path of the fallback):
+    yields a dict ``{phase: {"values": calls, "jacobians": calls, "checks": calls}}`` (values:
+    ``1 + m`` float calls at a values-only sample; jacobians: one AutoDiffXd call at a sample
+    with ``A``; checks: one float call per sample of ``PerSampleDerivatives``)."""
+    box = {}
+    lin, ev = evaluation._SystemLinearizer, evaluation.DrakeEvaluator
+    saved = (lin._FloatAffine, lin._ADJacobians, ev.PerSampleDerivatives)
+
+    def add(kind, calls):
+        entry = box.setdefault(_Phase(), {"values": 0, "jacobians": 0, "checks": 0})
+        entry[kind] += calls
+
+    def float_affine(self, x, u):
+        add("values", x.shape[1] * (1 + self.num_inputs))
+        return saved[0](self, x, u)
+
+    def ad_jacobians(self, x, u):
+        add("jacobians", x.shape[1])
+        return saved[1](self, x, u)
+
+    def per_sample(self, x, u):
+        add("checks", x.shape[1])
+        return saved[2](self, x, u)
+
+    lin._FloatAffine, lin._ADJacobians, ev.PerSampleDerivatives = (
+        float_affine, ad_jacobians, per_sample)
+    try:
+        yield box
+    finally:
+        lin._FloatAffine, lin._ADJacobians, ev.PerSampleDerivatives = saved
+
+
 # ------------------------------------------------------------------------------------------
 # cases and measurement
 # ------------------------------------------------------------------------------------------
@@ -272,13 +324,15 @@ def Measure(case, repeat, before):
     inverse()  # the first call (set-up, reused by the later ones)
     with Counted() as count:
         after = inverse()
+    with Phases() as phases:
+        inverse()
     row = {"samples": int(after.times.size), "iterations": int(after.iterations),
            "fast_path": after.info["fast_path"], "plant_calls_after": count["calls"],
            "u_difference_to_fast_path": float(np.abs(
                after.u_d.vector_values(after.times) - fast.u_d.vector_values(after.times)).max()),
            "error_estimate": float(after.info["verification"]["error_estimate"]),
            "error_bound": float(after.info["verification"]["bound"]),
-           "verification_model": after.info["verification"]["model"]}
+           "verification_model": after.info["verification"]["model"], "phases": phases}
     if before:
         with Before():
             with Counted() as count:
@@ -317,6 +371,8 @@ def main(argv=None):
                         help="skip the evaluation functions as they were before")
     parser.add_argument("--all", action="store_true",
                         help="also the acrobot and the 3-link chain (slow simulations)")
+    parser.add_argument("--phases", action="store_true",
+                        help="print the plant calls per phase of the inverse (system path)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.repeat < 1:
@@ -338,6 +394,13 @@ def main(argv=None):
               f"{r['simulation_s']:.3f} | {r.get('ratio_before', float('nan')):.2f} / "
               f"{r['ratio_after']:.2f} ({r['ratio_fast_path']:.2f}) | "
               f"{r['u_difference_to_fast_path']:.1e} |", flush=True)
+    if args.phases:
+        print("\nplant calls per phase (after; values = 1 + m float calls per sample, jacobians "
+              "= one AutoDiffXd call, checks = one float call):")
+        for name, r in rows.items():
+            parts = [f"{phase} {c['values']} + {c['jacobians']} + {c['checks']}"
+                     for phase, c in r["phases"].items() if any(c.values())]
+            print(f"- {name}: " + ("; ".join(parts) or "none (mechanical terms only)"))
     met = all(r["ratio_after"] <= 1.0 for r in rows.values())
     print(f"goal fallback inverse <= one simulation: {'met' if met else 'NOT met'} "
           f"(load average {os.getloadavg()[0]:.2f})")
