@@ -4,8 +4,8 @@ symbolic support) against one closed-loop simulation, before and after its rewor
 For each case, in one process: the inverse (``method="auto"``, the engine's default grid) on the
 fallback, best of ``--repeat`` calls on the same plant object (the first call is excluded); the
 same with the evaluation functions of the fallback as they were before (copied below from commit
-51285e7 and patched in for the measurement: a fresh ``FixValue`` per plant call, repeated samples
-evaluated again; ``--no-before`` skips it); the
+51285e7 and patched in for the measurement: a loop in Python over the samples with a fresh
+``FixValue`` per plant call, repeated samples evaluated again; ``--no-before`` skips it); the
 symbolic fast path for reference; and one closed-loop simulation of the same window (plant + LQR
 around ``x_d`` + feedforward ``u_d``, Drake's ``runge_kutta3`` at accuracy 1e-6, best of
 ``2 --repeat``), the convention of ``bench_nonlinear.py`` and ``bench_multibody.py``.  The
@@ -109,16 +109,36 @@ def _BeforeFloatAffine(self, x, u):
     return F, None, G
 
 
+def _BeforePerSampleDerivatives(self, x, u):
+    out = np.empty_like(np.asarray(x, dtype=float))
+    xdot = self.system.AllocateTimeDerivatives()
+    for k in range(x.shape[1]):
+        self.system.CalcTimeDerivatives(self._SetSample(x[:, k], u[:, k]), xdot)
+        out[:, k] = xdot.CopyToVector()
+    return out
+
+
+def _BeforeTerms(self, q, v, derivs):
+    if self.fast_path == "symbolic":
+        return self._SymbolicTerms(q, v, derivs)
+    if self.fast_path == "hooks":
+        return self._HookTerms(q, v, derivs)
+    if derivs and self._multibody and q.shape[1] > evaluation._FEW_SAMPLES:
+        return self._DifferenceTerms(q, v)
+    return self._AutoDiffTerms(q, v, derivs)
+
+
 @contextlib.contextmanager
 def Before():
     """The fallback's evaluation functions as they were before, patched in."""
-    lin = evaluation._SystemLinearizer
-    saved = (lin._ADLinearize, lin._FloatAffine)
-    lin._ADLinearize, lin._FloatAffine = _BeforeADLinearize, _BeforeFloatAffine
+    lin, ev, terms = evaluation._SystemLinearizer, evaluation.DrakeEvaluator, evaluation._MechanicalTerms
+    saved = (lin._ADLinearize, lin._FloatAffine, ev.PerSampleDerivatives, terms.Terms)
+    (lin._ADLinearize, lin._FloatAffine, ev.PerSampleDerivatives, terms.Terms) = (
+        _BeforeADLinearize, _BeforeFloatAffine, _BeforePerSampleDerivatives, _BeforeTerms)
     try:
         yield
     finally:
-        lin._ADLinearize, lin._FloatAffine = saved
+        lin._ADLinearize, lin._FloatAffine, ev.PerSampleDerivatives, terms.Terms = saved
 
 
 # ------------------------------------------------------------------------------------------
