@@ -13,7 +13,9 @@ timed calls of before, after, the fast path and the simulation are interleaved (
 shared machine drifts).  Also printed: the plant calls per inverse
 (``CalcTimeDerivatives`` of the plant or the mechanical terms, counted) against the
 simulation's derivative evaluations, the largest difference of ``u_d`` to the fast path, and
-with ``--phases`` the plant calls per phase (Newton, mesh error estimates, verification, ...).
+with ``--phases`` the plant calls per phase (Newton, mesh error estimates, verification, ...);
+``--tolerances``: the default call with a tolerance (1e-8 .. 1e-2) on the cart-pole without a
+symbolic form against the same simulation.
 
 Cases: the Python cart-pole of ``tests/systems.py`` (the ``cart-pole/autodiff`` row of
 ``bench_nonlinear.py``; its result checked through its symbolic form), the same cart-pole
@@ -23,7 +25,8 @@ as a MultibodyPlant (output the cart, also with the Diagram inverted as a generi
 ``reference_dynamics="system"``, and a point on the pole), as in ``bench_multibody.py``
 (``--all``: also its acrobot and 3-link chain).
 
-    python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--phases] [--json PATH]
+    python benchmarks/bench_autodiff.py [--repeat R] [--no-before] [--all] [--phases] [--tolerances]
+        [--json PATH]
 """
 
 import argparse
@@ -149,14 +152,21 @@ def Before():
 @contextlib.contextmanager
 def Counted():
     """Count the model evaluations inside the block (float or AutoDiffXd, per sample): a
-    ``CalcTimeDerivatives`` of the system, or ``M`` and ``c`` of a mechanical model, or ``c``
-    alone; yields a dict ``{"calls": n}``."""
+    ``CalcTimeDerivatives`` of the system (also those of the checks and the verification through
+    the system), or ``M`` and ``c`` of a mechanical model, or ``c`` alone; yields a dict
+    ``{"calls": n}``."""
     box = {"calls": 0}
     lin, terms = evaluation._SystemLinearizer, evaluation._MechanicalTerms
     names = ("_FloatAffine", "_ADJacobians", "_ADLinearize")
     saved = {name: getattr(lin, name) for name in names}
     saved_terms = (terms._AutoDiffTerms, terms._DifferenceTerms)
+    ev = evaluation.DrakeEvaluator
+    saved_checks = ev.PerSampleDerivatives
     before = saved["_ADLinearize"] is _BeforeADLinearize
+
+    def checks(self, x, u):
+        box["calls"] += x.shape[1]
+        return saved_checks(self, x, u)
 
     def float_affine(self, x, u):
         box["calls"] += x.shape[1] * (1 + self.num_inputs)
@@ -184,12 +194,14 @@ def Counted():
     else:
         lin._ADJacobians = ad_jacobians
     terms._AutoDiffTerms, terms._DifferenceTerms = terms_ad, differences
+    ev.PerSampleDerivatives = checks
     try:
         yield box
     finally:
         for name, fn in saved.items():
             setattr(lin, name, fn)
         terms._AutoDiffTerms, terms._DifferenceTerms = saved_terms
+        ev.PerSampleDerivatives = saved_checks
 
 
 #: Phases of an inverse by the function on the call stack (the innermost one named wins).
@@ -384,6 +396,34 @@ def Measure(case, repeat, before):
     return row
 
 
+def ToleranceSweep(repeat, tolerances=(1e-8, 1e-6, 1e-4, 1e-2)):
+    """Rows ``{tolerance: {...}}`` of the default call ``ComputeStableInverse(plant, ref,
+    context=..., output_port_index="y", tolerance=tol)`` on the cart-pole without a symbolic form
+    (the fallback) against one closed-loop simulation (runge_kutta3 at accuracy 1e-6), timed
+    interleaved, each the best of ``repeat``."""
+    system, ctx, ref, simulate, _, _ = _NumericCartPole()
+    result = dsi.ComputeStableInverse(system, ref, context=ctx)
+    sims, rows = [simulate(result)[0]], {}
+    for tol in tolerances:
+        def inverse(tol=tol):
+            return dsi.ComputeStableInverse(system, ref, context=ctx, output_port_index="y",
+                                            tolerance=tol)
+        inverse()
+        with Counted() as count:
+            r = inverse()
+        best = np.inf
+        for _ in range(repeat):
+            best = min(best, _Best(inverse, 1)[0])
+            sims.append(simulate(result)[0])
+        rows[tol] = {"samples": int(r.times.size), "plant_calls": count["calls"],
+                     "inverse_s": best,
+                     "error_estimate": float(r.info["verification"]["error_estimate"])}
+    for row in rows.values():
+        row["simulation_s"] = min(sims)
+        row["ratio"] = row["inverse_s"] / row["simulation_s"]
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="timed calls per point (best)")
@@ -393,6 +433,9 @@ def main(argv=None):
                         help="also the acrobot and the 3-link chain (slow simulations)")
     parser.add_argument("--phases", action="store_true",
                         help="print the plant calls per phase of the inverse (system path)")
+    parser.add_argument("--tolerances", action="store_true",
+                        help="also the default call with tolerance 1e-8 .. 1e-2 on the cart-pole "
+                             "without a symbolic form")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.repeat < 1:
@@ -421,7 +464,17 @@ def main(argv=None):
             parts = [f"{phase} {c['values']} + {c['jacobians']} + {c['checks']}"
                      for phase, c in r["phases"].items() if any(c.values())]
             print(f"- {name}: " + ("; ".join(parts) or "none (mechanical terms only)"))
-    met = all(r["ratio_after"] <= 1.0 for r in rows.values())
+    if args.tolerances:
+        sweep = ToleranceSweep(args.repeat)
+        print("\ndefault call with a tolerance, cart-pole without a symbolic form (fallback):")
+        print("| tolerance | N | plant calls | estimated error | inverse [s] | one simulation [s] "
+              "| ratio |")
+        print("|" + "---|" * 7)
+        for tol, r in sweep.items():
+            print(f"| {tol:g} | {r['samples']} | {r['plant_calls']} | {r['error_estimate']:.1e} | "
+                  f"{r['inverse_s']:.4f} | {r['simulation_s']:.4f} | {r['ratio']:.2f} |")
+        rows["tolerance_sweep"] = {f"{tol:g}": r for tol, r in sweep.items()}
+    met = all(r["ratio_after"] <= 1.0 for r in rows.values() if "ratio_after" in r)
     print(f"goal fallback inverse <= one simulation: {'met' if met else 'NOT met'} "
           f"(load average {os.getloadavg()[0]:.2f})")
     if args.json is not None:
