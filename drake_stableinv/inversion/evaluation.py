@@ -38,7 +38,11 @@ this order (``fast_path="auto"``):
    AutoDiffXd: the values-only ones (midpoints, line-search trials, error estimates) are float
    evaluations (``F`` and ``G`` from ``1 + m`` of them: ``F`` is affine in ``u``), and a
    MultibodyPlant's derivatives of ``M`` and ``c`` are central differences of float ones (its
-   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).
+   AutoDiffXd evaluation costs far more than the ``1 + 4 n_q`` float ones).  A Drake system is
+   evaluated at all the samples of a call in one ``BatchEvalTimeDerivatives`` (the loop over
+   the samples in C++), and samples that repeat bit for bit (the equilibria of a first guess)
+   once.  A Python plant then costs its own code per sample: ``1 + m`` calls at a values-only
+   sample, one AutoDiffXd call (about two float ones) where Jacobians are needed.
 
 A fast path is checked against the per-sample evaluation at two states when the reference
 dynamics is built; a mismatch of a hook is a ``ValueError``.  :class:`DrakeEvaluator` evaluates the
@@ -49,7 +53,9 @@ checks of an inverse.
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common import Parallelism
 from pydrake.symbolic import Jacobian, MakeVectorVariable
+from pydrake.systems.analysis import BatchEvalTimeDerivatives
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion._reuse import _PerObject
@@ -69,6 +75,40 @@ _FALLBACK_ERRORS = (ValueError, RuntimeError, TypeError, RecursionError)
 #: At most this many samples (the equilibria, whose Jacobians set the closed-form tails) keep
 #: the exact AutoDiffXd derivatives of a MultibodyPlant's M and c on the fallback path.
 _FEW_SAMPLES = 8
+_SERIAL = Parallelism(1)
+
+
+def _BatchDerivatives(system, context, u_index, x, u):
+    """``xdot (n, K)`` of ``system`` at the states ``x (n, K)`` and inversion inputs ``u (m, K)``
+    (float or AutoDiffXd arrays; time, parameters and other inputs from ``context``): Drake's
+    ``BatchEvalTimeDerivatives``, one thread (Python systems hold the GIL), i.e. one
+    ``EvalTimeDerivatives`` per sample on a clone of ``context`` with the input fixed afresh
+    (what the per-sample loop in Python did, without its overhead)."""
+    times = np.full(x.shape[1], context.get_time(), dtype=x.dtype)
+    return BatchEvalTimeDerivatives(system, context, times, x, u, u_index, _SERIAL)
+
+
+def _Distinct(x, u):
+    """``(first, inverse)``: the first sample of each distinct one (columns of ``x (n, K)`` and
+    ``u (m, K)``, compared bit for bit) and the index of each sample among those; None when no
+    sample repeats."""
+    xu = np.ascontiguousarray(np.concatenate([x, u]).T, dtype=float)  # (K, n + m)
+    keys = xu.view(np.dtype((np.void, xu.dtype.itemsize * xu.shape[1]))).ravel()
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    if first.size == keys.size:
+        return None
+    return first, inverse.ravel()
+
+
+def _OncePerDistinct(evaluate, x, u):
+    """``evaluate(x, u) -> (F (n, K), A (K, n, n) or None, G (K, n, m))`` with each distinct
+    sample (:func:`_Distinct`) evaluated once."""
+    distinct = _Distinct(x, u)
+    if distinct is None:
+        return evaluate(x, u)
+    first, inverse = distinct
+    F, A, G = evaluate(np.ascontiguousarray(x[:, first]), np.ascontiguousarray(u[:, first]))
+    return F[:, inverse], None if A is None else A[inverse], G[inverse]
 
 
 class DrakeEvaluator:
@@ -89,7 +129,6 @@ class DrakeEvaluator:
         self.context = _ContextWithInputs(system, context)
         self._u_port = system.get_input_port(self._u_index)
         self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
-        self._xdot = system.AllocateTimeDerivatives()
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
 
@@ -104,8 +143,9 @@ class DrakeEvaluator:
     def PerSampleDerivatives(self, x, u):
         """``xdot (n, K)`` through the context.
 
-        One ``CalcTimeDerivatives`` per sample on the evaluator's own copy of the context (time,
-        parameters and other input ports as given), ignoring the batch hook.
+        One ``EvalTimeDerivatives`` per sample on a copy of the evaluator's own context (time,
+        parameters and other input ports as given; Drake's ``BatchEvalTimeDerivatives`` on one
+        thread), ignoring the batch hook.
 
         Parameters
         ----------
@@ -118,11 +158,11 @@ class DrakeEvaluator:
         -------
         (n, K) ndarray
         """
-        out = np.empty_like(np.asarray(x, dtype=float))
-        for k in range(x.shape[1]):
-            self.system.CalcTimeDerivatives(self._SetSample(x[:, k], u[:, k]), self._xdot)
-            out[:, k] = self._xdot.CopyToVector()
-        return out
+        x = np.asarray(x, dtype=float)
+        if not x.shape[1]:
+            return np.empty_like(x)
+        return _BatchDerivatives(self.system, self.context, self._u_port.get_index(), x,
+                                 np.asarray(u, dtype=float))
 
     def Derivatives(self, x, u):
         """``xdot (n, K)``: ``CalcTimeDerivativesBatch(x, u)`` if the system has it, else
@@ -290,9 +330,16 @@ class _MechanicalTerms:
             return self._SymbolicTerms(q, v, derivs)
         if self.fast_path == "hooks":
             return self._HookTerms(q, v, derivs)
-        if derivs and self._multibody and q.shape[1] > _FEW_SAMPLES:
-            return self._DifferenceTerms(q, v)
-        return self._AutoDiffTerms(q, v, derivs)
+        # (decided on all the samples, before the repeated ones are left out)
+        differences = derivs and self._multibody and q.shape[1] > _FEW_SAMPLES
+        distinct = _Distinct(q, v)
+        if distinct is not None:  # each distinct sample once (the equilibria of a first guess)
+            first, inverse = distinct
+            q, v = np.ascontiguousarray(q[:, first]), np.ascontiguousarray(v[:, first])
+        out = self._DifferenceTerms(q, v) if differences else self._AutoDiffTerms(q, v, derivs)
+        if distinct is None:
+            return out
+        return tuple(a[..., inverse] for a in out)
 
     def _SymbolicTerms(self, q, v, derivs):
         """:meth:`Terms` from the compiled functions."""
@@ -481,8 +528,6 @@ class _SystemLinearizer:
         self._ctx_ad = self._ad.CreateDefaultContext()
         self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
         self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
-        self._u_port_ad = self._ad.get_input_port(self._u_index)
-        self._xdot_ad = self._ad.AllocateTimeDerivatives()
 
     def _Compile(self):
         """Vectorized ``(F, G)`` and ``(F, A, G)`` of ``F(x, u) = f(x) + g(x) u`` from the
@@ -579,35 +624,28 @@ class _SystemLinearizer:
         """Per-sample AutoDiff: ``F (n, K)``, ``A (K, n, n)`` (or None), ``G (K, n, m)``.
 
         Without ``A`` (values only), ``F`` and ``G`` come from ``1 + m`` float evaluations per
-        sample instead (:meth:`_FloatAffine`)."""
-        if not with_x:
-            return self._FloatAffine(x, u)
+        sample instead (:meth:`_FloatAffine`).  Samples that repeat (the same ``x`` and ``u``
+        bit for bit: the equilibria before and after the move of an initial guess) are
+        evaluated once."""
+        return _OncePerDistinct(self._FloatAffine if not with_x else self._ADJacobians, x, u)
+
+    def _ADJacobians(self, x, u):
+        """``F``, ``A``, ``G`` from one AutoDiffXd evaluation per sample (derivatives along
+        ``x`` and ``u``)."""
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
-        nd = n + m if with_x else m
-        off = n if with_x else 0
-        ctx = self._ctx_ad
-        port = self._u_port_ad
-        gx = np.eye(n, nd) if with_x else np.zeros((n, nd))
-        gu = np.eye(m, nd, off)
+        nd = n + m
         # The AutoDiff inputs made, and the outputs read, for all samples at once: only the
         # system's own evaluation stays per sample.
         X = InitializeAutoDiff(np.asarray(x, dtype=float).T.reshape(-1, 1),
-                               np.tile(gx, (K, 1))).reshape(K, n)
+                               np.tile(np.eye(n, nd), (K, 1))).reshape(K, n)
         U = InitializeAutoDiff(np.asarray(u, dtype=float).T.reshape(-1, 1),
-                               np.tile(gu, (K, 1))).reshape(K, m)
-        out = np.empty((K, n), dtype=object)
-        for k in range(K):
-            ctx.SetContinuousState(X[k])
-            port.FixValue(ctx, U[k])  # a fresh value: never an edit in place (caching systems)
-            self._ad.CalcTimeDerivatives(ctx, self._xdot_ad)
-            out[k] = self._xdot_ad.CopyToVector()
-        flat = out.reshape(-1, 1)
+                               np.tile(np.eye(m, nd, n), (K, 1))).reshape(K, m)
+        out = _BatchDerivatives(self._ad, self._ctx_ad, self._u_index, X.T, U.T).T  # (K, n)
+        flat = np.ascontiguousarray(out).reshape(-1, 1)
         F = ExtractValue(flat).reshape(K, n).T.copy()
         grad = ExtractGradient(flat).reshape(K, n, nd)
-        if with_x:
-            return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
-        return F, None, grad
+        return F, grad[:, :, :n].copy(), grad[:, :, n:].copy()
 
     def _FloatAffine(self, x, u):
         """``F (n, K)``, None, ``G (K, n, m)`` of a control-affine system from float evaluations
@@ -617,27 +655,19 @@ class _SystemLinearizer:
         evaluations of a Python system; the Jacobian ``A`` is then not needed."""
         n, m = self.state_size, self.num_inputs
         K = x.shape[1]
-        system, ev = self.system, self._eval
-        ctx, port, xdot = ev.context, ev._u_port, ev._xdot
-        x = np.ascontiguousarray(np.asarray(x, dtype=float).T)  # (K, n)
+        x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         s = 1.0 + np.abs(u)  # (m, K)
-        # the inputs of every evaluation, made for all samples at once: (m + 1, K, m)
-        U = np.repeat(u.T[None], m + 1, axis=0)
+        # every evaluation at once: the inputs u, u + s_1 e_1, ..., u + s_m e_m at each state
+        U = np.repeat(u[:, None, :], m + 1, axis=1)  # (m, m + 1, K)
         for j in range(m):
-            U[j + 1, :, j] += s[j]
-        out = np.empty((K, m + 1, n))
-        calc = system.CalcTimeDerivatives
-        for k in range(K):
-            ctx.SetContinuousState(x[k])
-            for j in range(m + 1):
-                # a fresh fixed value per evaluation: an edit of the held value in place is not
-                # seen by systems that cache what depends on their input (MultibodyPlant)
-                port.FixValue(ctx, U[j, k])
-                calc(ctx, xdot)
-                out[k, j] = xdot.CopyToVector()
-        F = out[:, 0].T.copy()
-        G = (out[:, 1:] - out[:, :1]).transpose(0, 2, 1) / s.T[:, None, :]
+            U[j, j + 1] += s[j]
+        X = np.repeat(x[:, None, :], m + 1, axis=1)
+        ev = self._eval
+        out = _BatchDerivatives(self.system, ev.context, self._u_index, X.reshape(n, -1),
+                                U.reshape(m, -1)).reshape(n, m + 1, K)
+        F = out[:, 0].copy()
+        G = (out[:, 1:] - out[:, :1]).transpose(2, 0, 1) / s.T[:, None, :]
         return F, None, G
 
     def _TestPoints(self):
