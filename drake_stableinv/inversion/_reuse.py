@@ -9,9 +9,14 @@ to its system, which a weak-keyed table would then keep alive forever) under a k
 never of object identities:
 
 - the context's :func:`_Fingerprint`: time, continuous and discrete state, the values of the fixed
-  input ports and of the numeric parameters (as bytes).  A context with abstract parameters or
-  abstract state (e.g. a ``MultibodyPlant``'s), or no context (the default one), has no
-  fingerprint: nothing is reused for it, since what those hold cannot be compared by value;
+  input ports (the system's, and those fixed on a subsystem's own context inside a Diagram) and
+  of the numeric parameters (as bytes), and the abstract parameters of every leaf system
+  (:func:`_AbstractParameterValues`): those Python can read as a number, bool or string by value;
+  the two opaque constraint maps of a continuous ``MultibodyPlant`` without constraints by the
+  proof given there.  A context holding anything else (abstract state, another opaque parameter
+  such as a ``SceneGraph``'s geometry state, an abstract value fixed on an input), or no
+  context (the default one), has no fingerprint: nothing is reused for it, since what it holds
+  cannot be compared by value;
 - whatever else the value depends on (ports, options, the output ends of the move), as given by
   the caller.
 
@@ -26,6 +31,8 @@ import copy
 from collections import OrderedDict
 
 import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, InputPortIndex, PortDataType
 
 __all__ = []
 
@@ -51,7 +58,8 @@ def _StoreOf(system, create=False):
 
 def _Fingerprint(system, context):
     """Bytes of every value in ``context`` a cached result may depend on, or None when the
-    context holds values that cannot be compared (abstract parameters or state).
+    context holds values that cannot be compared (abstract state, an opaque abstract parameter
+    other than an unconstrained MultibodyPlant's constraint maps, an abstract fixed input).
 
     ``context`` None (the system's default context, whose values the caller does not see) has
     none either."""
@@ -66,7 +74,7 @@ def _Fingerprint(system, context):
 def _Values(system, context):
     """The bytes of :func:`_Fingerprint` (raises for a context that is not ``system``'s)."""
     system.ValidateContext(context)
-    if context.num_abstract_parameters() or context.num_abstract_states():
+    if context.num_abstract_states():
         return None
     parts = [np.float64(context.get_time()).tobytes(),
              context.get_continuous_state_vector().CopyToVector().tobytes()]
@@ -75,15 +83,109 @@ def _Values(system, context):
     for i in range(context.num_numeric_parameter_groups()):
         parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
     for i in range(system.num_input_ports()):
-        port = system.get_input_port(i)
-        if not port.HasValue(context):
-            parts.append(b"-")
-            continue
-        try:
-            parts.append(np.asarray(port.Eval(context), dtype=float).tobytes())
-        except (TypeError, ValueError, RuntimeError):
-            return None  # an abstract-valued input: not comparable by value
+        value = _InputValue(system.get_input_port(i), context)
+        if value is None:
+            return None
+        parts.append(value)
+    inner = _InnerValues(system, context)
+    if inner is None:
+        return None
+    parts.extend(inner)
     return b"|".join(parts)
+
+
+def _InputValue(port, context):
+    """The bytes of the value of ``port`` in ``context`` (``b"-"`` without one), or None for an
+    abstract value (not comparable by value)."""
+    if not port.HasValue(context):
+        return b"-"
+    if port.get_data_type() != PortDataType.kVectorValued:
+        return None
+    return np.asarray(port.Eval(context), dtype=float).tobytes()
+
+
+def _InnerValues(system, context):
+    """What a Diagram's subsystems hold beyond the root context's state and numeric parameters
+    (which aggregate theirs): the values fixed on input ports of a subsystem that the Diagram
+    neither connects nor exports (``port.FixValue(subsystem_context, ...)``), and the abstract
+    parameters of each leaf (:func:`_AbstractParameterValues`).  A list of bytes, or None when
+    one of them cannot be compared by value."""
+    parts = []
+    stack = [(system, context)]
+    while stack:
+        s, c = stack.pop()
+        if not isinstance(s, Diagram):
+            values = _AbstractParameterValues(s, c)
+            if values is None:
+                return None
+            parts.extend(values)
+            continue
+        bound = {(sub.get_name(), int(i)) for sub, i in s.connection_map()}
+        for k in range(s.num_input_ports()):
+            bound.update((sub.get_name(), int(i))
+                         for sub, i in s.GetInputPortLocators(InputPortIndex(k)))
+        for sub in s.GetSystems():
+            sub_context = s.GetSubsystemContext(sub, c)
+            for i in range(sub.num_input_ports()):
+                if (sub.get_name(), i) in bound:
+                    continue
+                value = _InputValue(sub.get_input_port(i), sub_context)
+                if value is None:
+                    return None
+                parts.append(value)
+            stack.append((sub, sub_context))
+    return parts
+
+
+#: What pydrake names (in the error of ``AbstractValue.get_value``) as the C++ types of a
+#: MultibodyPlant's two opaque abstract parameters, the constraint maps.
+_CONSTRAINT_MAPS = ("drake::multibody::internal::ConstraintActiveStatusMap",
+                    "drake::multibody::internal::DistanceConstraintParamsMap")
+
+
+def _AbstractParameterValues(system, context):
+    """The abstract parameters of the leaf ``system`` as bytes, or None when one of them can
+    neither be read nor shown constant.
+
+    A value Python reads as a ``bool``, ``int``, ``float`` or ``str`` (a MultibodyPlant's joint
+    locks, ``Joint.Lock`` / ``Unlock``) goes in by value.  The only opaque ones accepted are the
+    two constraint maps of a continuous MultibodyPlant with ``num_constraints() == 0``
+    (``ConstraintActiveStatusMap``, ``DistanceConstraintParamsMap``), which are then empty and
+    irrelevant (Drake's ``multibody_plant.cc``): they are made at ``Finalize`` from the plant's
+    constraint specifications, and ``SetConstraintActiveStatus`` / ``SetDistanceConstraintParams``
+    throw for an id the plant does not have, and constraints can only be added before
+    ``Finalize``; their readers (the discrete update manager, the convex integrator, inverse
+    kinematics) look up the ids of the plant's specifications, of which there are none, and the
+    continuous time derivatives and output ports of the plant do not read them at all.  Anything
+    else opaque (a ``SceneGraph``'s geometry state, which ``AssignRole`` or ``ChangeShape``
+    change in a context) gives None."""
+    n = context.num_abstract_parameters()
+    if n == 0:
+        return []
+    parts, opaque = [], []
+    for i in range(n):
+        try:
+            value = context.get_abstract_parameter(i).get_value()
+        except RuntimeError as err:  # a C++ type pydrake does not bind
+            opaque.append(str(err))
+            continue
+        if not isinstance(value, bool | int | float | str | np.bool_ | np.number):
+            return None
+        parts.append(repr((type(value).__name__, value)).encode())
+    if opaque and not _EmptyConstraintMaps(system, opaque):
+        return None
+    return parts
+
+
+def _EmptyConstraintMaps(system, errors):
+    """Whether the opaque abstract parameters of ``system`` (the ``get_value`` errors
+    ``errors`` that name their C++ types) are exactly the constraint maps of a continuous
+    MultibodyPlant without constraints (see :func:`_AbstractParameterValues`)."""
+    if not isinstance(system, MultibodyPlant) or system.time_step() != 0 \
+            or system.num_constraints() != 0 or len(errors) != len(_CONSTRAINT_MAPS):
+        return False
+    named = [[name for name in _CONSTRAINT_MAPS if f"drake::Value<{name}>" in e] for e in errors]
+    return sorted(sum(named, [])) == sorted(_CONSTRAINT_MAPS) and all(len(k) == 1 for k in named)
 
 
 #: The attribute of an object that holds :func:`_PerObject` values.

@@ -10,7 +10,8 @@ import weakref
 import numpy as np
 import pytest
 from pydrake.examples import PendulumPlant
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
 
 import drake_stableinv as dsi
 from drake_stableinv.inversion import _reuse
@@ -92,17 +93,20 @@ def test_fingerprint_sees_parameters_state_time_and_inputs():
 
 
 def test_nothing_is_reused_without_a_comparable_context():
-    """No context (the default one), or one with abstract parameters (a MultibodyPlant's): always
-    built afresh."""
-    mbp = MultibodyPlant(0.0)
+    """No context (the default one), or one with an opaque abstract parameter (a SceneGraph's
+    geometry state): always built afresh.  (An unconstrained MultibodyPlant's context is
+    comparable: tests/inversion/test_reuse_multibody.py.)"""
+    builder = DiagramBuilder()
+    mbp, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
     mbp.Finalize()
-    ctx = mbp.CreateDefaultContext()
-    assert ctx.num_abstract_parameters() > 0 and _reuse._Fingerprint(mbp, ctx) is None
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    assert ctx.num_abstract_parameters() > 0 and _reuse._Fingerprint(diagram, ctx) is None
     assert _reuse._Fingerprint(mbp, None) is None
     calls = []
     for _ in range(3):
-        _reuse._Reused(mbp, ctx, ("test",), lambda: calls.append(1))
-    assert len(calls) == 3 and _reuse._StoreOf(mbp) is None
+        _reuse._Reused(diagram, ctx, ("test",), lambda: calls.append(1))
+    assert len(calls) == 3 and _reuse._StoreOf(diagram) is None
 
 
 def test_a_context_of_another_system_has_no_fingerprint():
