@@ -21,14 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-from pydrake.systems.framework import (
-    Context,
-    InputPortIndex,
-    OutputPortIndex,
-    PortDataType,
-    System,
-)
-from pydrake.systems.primitives import FirstOrderTaylorApproximation
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiffTuple
+from pydrake.systems.framework import Context, PortDataType, System
 
 from drake_stableinv._limits import CheckContext, CheckPortIndex
 from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
@@ -215,13 +209,11 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
     Linearization
     """
     context = _PrepareContext(system, context, u_port)
+    x0 = context.get_continuous_state_vector().CopyToVector()
+    u0 = np.asarray(u_port.Eval(context), dtype=float).copy()
+    y0 = np.asarray(y_port.Eval(context), dtype=float).copy()
     try:
-        affine = FirstOrderTaylorApproximation(
-            system,
-            context,
-            input_port_index=InputPortIndex(u_port.get_index()),
-            output_port_index=OutputPortIndex(y_port.get_index()),
-        )
+        xdot, y = _AutoDiffAt(system, context, u_port, y_port, x0, u0)
     except RuntimeError as err:
         port_error = _UnconnectedPortError(system, err)
         if port_error is not None:
@@ -230,20 +222,48 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
             f"cannot linearize system {system.get_name()!r}: {err}. The system must convert to "
             "AutoDiffXd (e.g. a TemplateSystem plant) and be continuous-time"
         ) from err
-    x0 = context.get_continuous_state_vector().CopyToVector()
-    u0 = np.asarray(u_port.Eval(context), dtype=float).copy()
-    y0 = np.asarray(y_port.Eval(context), dtype=float).copy()
-    A = np.atleast_2d(affine.A())
-    B = np.atleast_2d(affine.B())
-    C = np.atleast_2d(affine.C())
-    D = np.atleast_2d(affine.D())
-    n = x0.size
-    A = A.reshape(n, n)
-    B = B.reshape(n, u0.size)
-    C = C.reshape(y0.size, n)
-    D = D.reshape(y0.size, u0.size)
-    f0 = A @ x0 + B @ u0 + np.asarray(affine.f0()).reshape(n)
-    return Linearization(A, B, C, D, x0, u0, y0, f0)
+    n, m = x0.size, u0.size
+    AB = _Gradient(xdot, n + m)
+    CD = _Gradient(y, n + m)
+    f0 = np.array([v.value() for v in xdot], dtype=float).reshape(n)
+    return Linearization(AB[:, :n].copy(), AB[:, n:].copy(), CD[:, :n].copy(), CD[:, n:].copy(),
+                         x0, u0, y0, f0)
+
+
+def _AutoDiffSystem(system):
+    """``system.ToAutoDiffXd()``, converted once per system object (kept on it,
+    :func:`~drake_stableinv.inversion._reuse._PerObject`; a system that does not convert raises
+    the same ``RuntimeError`` again).  The converted system holds no context values: every use
+    makes its own context from the float one."""
+    from drake_stableinv.inversion._reuse import _PerObject
+
+    return _PerObject(system, ("autodiff",), system.ToAutoDiffXd, failures=(RuntimeError,))
+
+
+def _AutoDiffAt(system, context, u_port, y_port, x0, u0):
+    """``(xdot, y)`` as AutoDiffXd arrays with the derivatives with respect to ``(x, u)`` at
+    ``context`` (``x0``, ``u0`` its state and inversion input): what Drake's
+    ``FirstOrderTaylorApproximation`` computes, in the same order, on the system converted once
+    (:func:`_AutoDiffSystem`) instead of on every call."""
+    ad = _AutoDiffSystem(system)
+    ad_context = ad.CreateDefaultContext()
+    ad_context.SetTimeStateAndParametersFrom(context)
+    ad.FixInputPortsFrom(system, context, ad_context)
+    x_ad, u_ad = InitializeAutoDiffTuple(x0, u0)
+    ad.get_input_port(u_port.get_index()).FixValue(ad_context, u_ad.reshape(-1))
+    ad_context.get_mutable_continuous_state_vector().SetFromVector(x_ad.reshape(-1))
+    xdot = ad.EvalTimeDerivatives(ad_context).CopyToVector()
+    y = np.asarray(ad.get_output_port(y_port.get_index()).Eval(ad_context)).copy()
+    return xdot, y
+
+
+def _Gradient(values, num):
+    """The ``(len(values), num)`` derivatives of an AutoDiffXd array (zeros where none)."""
+    values = np.asarray(values, dtype=object).reshape(-1)
+    if values.size == 0:
+        return np.zeros((0, num))
+    grad = np.asarray(ExtractGradient(values.reshape(-1, 1)), dtype=float)
+    return grad if grad.shape[1] == num else np.zeros((values.size, num))
 
 
 @dataclass

@@ -52,8 +52,8 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from pydrake.symbolic import Jacobian, MakeVectorVariable
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
-from drake_stableinv.inversion._reuse import _PerObject
-from drake_stableinv.inversion.analysis import _ContextWithInputs
+from drake_stableinv.inversion._reuse import _InnerValues, _PerObject
+from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 from drake_stableinv.inversion.mechanical_view import MechanicalView, MultibodyMechanics
@@ -170,7 +170,8 @@ class DrakeEvaluator:
 
 def _ContextKey(system, context):
     """What the compiled dynamics of ``system`` depends on besides ``(x, u)``: the values of the
-    fixed input ports and the numeric parameters of ``context`` (as bytes)."""
+    fixed input ports, the numeric parameters of ``context`` and what its subsystems hold that
+    compares by value (:func:`_reuse._InnerValues`) (as bytes)."""
     parts = []
     for i in range(system.num_input_ports()):
         port = system.get_input_port(i)
@@ -181,6 +182,8 @@ def _ContextKey(system, context):
                 parts.append(repr(port.Eval(context)).encode())
     for i in range(context.num_numeric_parameter_groups()):
         parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
+    inner = _InnerValues(system, context)  # a MultibodyPlant's joint locks, subsystems' inputs
+    parts.append(b"?" if inner is None else b"|".join(inner))
     return b"|".join(parts)
 
 
@@ -472,7 +475,7 @@ class _SystemLinearizer:
         """One AutoDiffXd context of the system (inputs, time and parameters from the float one)."""
         system = self.system
         try:
-            self._ad = system.ToAutoDiffXd()
+            self._ad = _AutoDiffSystem(system)  # converted once per system object
         except RuntimeError as err:
             raise ValueError(
                 f"system {system.get_name()!r} does not convert to AutoDiffXd ({err}); "
