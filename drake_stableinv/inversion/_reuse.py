@@ -28,6 +28,7 @@ not cached (the next call raises again).  Each system keeps at most :data:`_MAX_
 """
 
 import copy
+import functools
 from collections import OrderedDict
 
 import numpy as np
@@ -120,21 +121,28 @@ def _InnerValues(system, context):
                 return None
             parts.extend(values)
             continue
-        bound = {(sub.get_name(), int(i)) for sub, i in s.connection_map()}
-        for k in range(s.num_input_ports()):
-            bound.update((sub.get_name(), int(i))
-                         for sub, i in s.GetInputPortLocators(InputPortIndex(k)))
-        for sub in s.GetSystems():
+        free_ports = _PerObject(s, ("free ports",), functools.partial(_FreePorts, s))
+        for sub, free in zip(s.GetSystems(), free_ports, strict=True):
             sub_context = s.GetSubsystemContext(sub, c)
-            for i in range(sub.num_input_ports()):
-                if (sub.get_name(), i) in bound:
-                    continue
+            for i in free:
                 value = _InputValue(sub.get_input_port(i), sub_context)
                 if value is None:
                     return None
                 parts.append(value)
             stack.append((sub, sub_context))
     return parts
+
+
+def _FreePorts(diagram):
+    """Per subsystem of ``diagram`` (in the order of ``GetSystems()``), the indices of its input
+    ports that the Diagram neither connects nor exports (a tuple of tuples: the Diagram's
+    structure, fixed when it is built)."""
+    bound = {(sub.get_name(), int(i)) for sub, i in diagram.connection_map()}
+    for k in range(diagram.num_input_ports()):
+        bound.update((sub.get_name(), int(i))
+                     for sub, i in diagram.GetInputPortLocators(InputPortIndex(k)))
+    return tuple(tuple(i for i in range(sub.num_input_ports()) if (sub.get_name(), i) not in bound)
+                 for sub in diagram.GetSystems())
 
 
 #: What pydrake names (in the error of ``AbstractValue.get_value``) as the C++ types of a
@@ -162,19 +170,36 @@ def _AbstractParameterValues(system, context):
     n = context.num_abstract_parameters()
     if n == 0:
         return []
-    parts, opaque = [], []
+    opaque = _PerObject(system, ("opaque parameters",),
+                        functools.partial(_OpaqueParameters, system, context))
+    if opaque is None:
+        return None
+    parts = []
     for i in range(n):
-        try:
-            value = context.get_abstract_parameter(i).get_value()
-        except RuntimeError as err:  # a C++ type pydrake does not bind
-            opaque.append(str(err))
+        if i in opaque:
             continue
+        value = context.get_abstract_parameter(i).get_value()
         if not isinstance(value, bool | int | float | str | np.bool_ | np.number):
             return None
         parts.append(repr((type(value).__name__, value)).encode())
-    if opaque and not _EmptyConstraintMaps(system, opaque):
-        return None
     return parts
+
+
+def _OpaqueParameters(system, context):
+    """The indices of the abstract parameters of ``system`` that pydrake cannot read (their C++
+    types, fixed by the system's declarations, are the same in every context of it), as a
+    frozenset, when they are the proven-constant ones of :func:`_EmptyConstraintMaps`; else
+    None."""
+    opaque, errors = [], []
+    for i in range(context.num_abstract_parameters()):
+        try:
+            context.get_abstract_parameter(i).get_value()
+        except RuntimeError as err:  # a C++ type pydrake does not bind
+            opaque.append(i)
+            errors.append(str(err))
+    if errors and not _EmptyConstraintMaps(system, errors):
+        return None
+    return frozenset(opaque)
 
 
 def _EmptyConstraintMaps(system, errors):
