@@ -336,3 +336,11 @@ def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build):
     only its own scratch context between evaluations)."""
     key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0))
     return _Reused(system, context, key, build, immutable=True)
+
+
+def _ReusedAffinity(system, context, u_port, y_port, lin, build):
+    """``build()`` of ``api._IsAffineSystem`` at the start ``lin.x0``, ``lin.u0``: ``(affine,
+    view)`` (shared: the view is itself kept per system object and not changed after it is
+    made)."""
+    key = ("affinity", u_port.get_index(), y_port.get_index(), _Key(lin.x0, lin.u0))
+    return _Reused(system, context, key, build, immutable=True)

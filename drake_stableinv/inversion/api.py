@@ -13,7 +13,7 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 from drake_stableinv._limits import CheckArguments, CheckLinearization
-from drake_stableinv.inversion._reuse import _ReusedLinearization
+from drake_stableinv.inversion._reuse import _ReusedAffinity, _ReusedLinearization
 from drake_stableinv.inversion.analysis import (
     SelectPorts,
     _ContextWithInputs,
@@ -47,7 +47,8 @@ def _ResolveMethod(system, method, context, u_port, y_port, lin):
     symbolically), else the sweep for a mechanical system, else min_energy."""
     if method != "auto":
         return method
-    affine, view = _IsAffineSystem(system, context, u_port, y_port, lin)
+    affine, view = _ReusedAffinity(system, context, u_port, y_port, lin, lambda: _IsAffineSystem(
+        system, context, u_port, y_port, lin))
     if affine:
         return "linear"
     return "sweep" if view is not None else "min_energy"
