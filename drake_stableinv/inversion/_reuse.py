@@ -13,10 +13,11 @@ never of object identities:
   of the numeric parameters (as bytes), and the abstract parameters of every leaf system
   (:func:`_AbstractParameterValues`): those Python can read as a number, bool or string by value;
   the two opaque constraint maps of a continuous ``MultibodyPlant`` without constraints by the
-  proof given there.  A context holding anything else (abstract state, another opaque parameter
-  such as a ``SceneGraph``'s geometry state, an abstract value fixed on an input), or no
-  context (the default one), has no fingerprint: nothing is reused for it, since what it holds
-  cannot be compared by value;
+  proof given there; a ``SceneGraph``'s context not at all when nothing reads it
+  (:func:`_UnreadSceneGraph`: it feeds only MultibodyPlants without collision geometry).  A
+  context holding anything else (abstract state, another opaque parameter, an abstract value
+  fixed on an input), or no context (the default one), has no fingerprint: nothing is reused
+  for it, since what it holds cannot be compared by value;
 - whatever else the value depends on (ports, options, the output ends of the move), as given by
   the caller.
 
@@ -32,8 +33,9 @@ import functools
 from collections import OrderedDict
 
 import numpy as np
+from pydrake.geometry import SceneGraph
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, InputPortIndex, PortDataType
+from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
 
 __all__ = []
 
@@ -121,28 +123,59 @@ def _InnerValues(system, context):
                 return None
             parts.extend(values)
             continue
-        free_ports = _PerObject(s, ("free ports",), functools.partial(_FreePorts, s))
-        for sub, free in zip(s.GetSystems(), free_ports, strict=True):
+        layout = _PerObject(s, ("layout",), functools.partial(_Layout, s))
+        for sub, (free, unread) in zip(s.GetSystems(), layout, strict=True):
             sub_context = s.GetSubsystemContext(sub, c)
             for i in free:
                 value = _InputValue(sub.get_input_port(i), sub_context)
                 if value is None:
                     return None
                 parts.append(value)
-            stack.append((sub, sub_context))
+            if not unread:
+                stack.append((sub, sub_context))
     return parts
 
 
-def _FreePorts(diagram):
-    """Per subsystem of ``diagram`` (in the order of ``GetSystems()``), the indices of its input
-    ports that the Diagram neither connects nor exports (a tuple of tuples: the Diagram's
-    structure, fixed when it is built)."""
+def _Layout(diagram):
+    """Per subsystem of ``diagram`` (in the order of ``GetSystems()``): the indices of its input
+    ports that the Diagram neither connects nor exports, and whether nothing of the Diagram
+    reads what its context holds (:func:`_UnreadSceneGraph`).  The Diagram's structure, fixed
+    when it is built (a tuple of pairs)."""
     bound = {(sub.get_name(), int(i)) for sub, i in diagram.connection_map()}
     for k in range(diagram.num_input_ports()):
         bound.update((sub.get_name(), int(i))
                      for sub, i in diagram.GetInputPortLocators(InputPortIndex(k)))
-    return tuple(tuple(i for i in range(sub.num_input_ports()) if (sub.get_name(), i) not in bound)
-                 for sub in diagram.GetSystems())
+    return tuple(
+        (tuple(i for i in range(sub.num_input_ports()) if (sub.get_name(), i) not in bound),
+         _UnreadSceneGraph(diagram, sub))
+        for sub in diagram.GetSystems())
+
+
+def _UnreadSceneGraph(diagram, sub):
+    """Whether ``sub`` is a SceneGraph whose context (its geometry state and configuration,
+    opaque abstract parameters that ``AssignRole``, ``ChangeShape`` or ``RegisterGeometry``
+    change in a context) cannot affect anything the inverses evaluate: its outputs are not
+    exported by ``diagram`` and go only to the ``geometry_query`` input of continuous
+    MultibodyPlants without collision geometry.  Such a plant never reads the query for a
+    value (Drake's ``multibody_plant.cc``: ``CalcGeometryContactData`` and the hydroelastic
+    forces return before evaluating it when ``num_collision_geometries() == 0``; the point-pair
+    contact results take the inspector but loop over no pairs); the geometry it registers goes
+    the other way (its pose output into SceneGraph)."""
+    if not isinstance(sub, SceneGraph):
+        return False
+    name = sub.get_name()
+    for k in range(diagram.num_output_ports()):
+        source, _ = diagram.get_output_port_locator(OutputPortIndex(k))
+        if source.get_name() == name:
+            return False
+    for (target, i), (source, _) in diagram.connection_map().items():
+        if source.get_name() != name:
+            continue
+        if not isinstance(target, MultibodyPlant) or target.time_step() != 0 \
+                or target.num_collision_geometries() != 0 \
+                or int(i) != target.get_geometry_query_input_port().get_index():
+            return False
+    return True
 
 
 #: What pydrake names (in the error of ``AbstractValue.get_value``) as the C++ types of a

@@ -10,7 +10,9 @@ import weakref
 import numpy as np
 import pytest
 from pydrake.examples import PendulumPlant
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.geometry import Sphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
 from pydrake.systems.framework import DiagramBuilder
 
 import drake_stableinv as dsi
@@ -93,11 +95,14 @@ def test_fingerprint_sees_parameters_state_time_and_inputs():
 
 
 def test_nothing_is_reused_without_a_comparable_context():
-    """No context (the default one), or one with an opaque abstract parameter (a SceneGraph's
-    geometry state): always built afresh.  (An unconstrained MultibodyPlant's context is
-    comparable: tests/inversion/test_reuse_multibody.py.)"""
+    """No context (the default one), or one with an opaque abstract parameter that is read (the
+    geometry state of a SceneGraph whose plant has collision geometry): always built afresh.
+    (An unconstrained MultibodyPlant's context is comparable, and so is a SceneGraph nothing
+    reads: tests/inversion/test_reuse_multibody.py.)"""
     builder = DiagramBuilder()
     mbp, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    mbp.RegisterCollisionGeometry(mbp.world_body(), RigidTransform(), Sphere(1.0), "ground",
+                                  CoulombFriction(0.5, 0.5))
     mbp.Finalize()
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()

@@ -7,8 +7,10 @@ same edit."""
 
 import numpy as np
 import pytest
+from pydrake.geometry import ProximityProperties, Sphere
+from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 
 import drake_stableinv as dsi
@@ -217,3 +219,70 @@ def test_acrobot_urdf_repeated_is_fresh_and_a_mass_change_is_seen():
     _Same(moved, _Inverse(*_Edited(make, mass), ref, **kw))
     t = np.linspace(0.0, 2.0, 101)
     assert np.abs(moved.u_d.vector_values(t) - first.u_d.vector_values(t)).max() > 1e-2
+
+
+def _SceneGraphCartPole(collision=False, export_query=False):
+    """The cart-pole registered with a SceneGraph (its visual geometry only, or also a collision
+    ball on the pole; optionally the query output exported)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    Parser(plant).AddModelsFromUrl(CART_POLE_URL)
+    if collision:
+        plant.RegisterCollisionGeometry(plant.GetBodyByName("Pole"), RigidTransform(),
+                                        Sphere(0.05), "ball", CoulombFriction(0.5, 0.5))
+    plant.Finalize()
+    out = AddMultibodyOutput(builder, plant, ["CartSlider"])
+    builder.ExportInput(plant.get_actuation_input_port(), "actuation")
+    builder.ExportOutput(out.get_output_port(0), "y")
+    if export_query:
+        builder.ExportOutput(scene_graph.get_query_output_port(), "query")
+    diagram = builder.Build()
+    return diagram, plant, MultibodyStartContext(diagram, plant, {"PolePin": np.pi})
+
+
+def _Proximity(diagram, plant, context):
+    """Every geometry of the plant made proximity geometry in ``context`` only (SceneGraph's
+    ``AssignRole`` on its context): SceneGraph then reports the pole's point mass and rod in
+    contact, but the plant, which has no collision geometry of its own, never asks."""
+    scene_graph = diagram.GetSubsystemByName("scene_graph")
+    sg_context = scene_graph.GetMyMutableContextFromRoot(context)
+    for geometry in scene_graph.model_inspector().GetAllGeometryIds():
+        scene_graph.AssignRole(sg_context, plant.get_source_id(), geometry, ProximityProperties())
+
+
+def test_a_scene_graph_that_feeds_only_a_plant_without_collision_geometry_is_not_read():
+    diagram, plant, ctx = _SceneGraphCartPole()
+    assert _reuse._Fingerprint(diagram, ctx) is not None
+    first = _Inverse(diagram, ctx)
+    assert _reuse._StoreOf(diagram)
+    _Same(_Inverse(diagram, ctx), first)
+    _Same(first, _Inverse(*_SceneGraphCartPole()[::2]))
+    _Same(first, _Inverse(*_CartPole()[::2]))  # the same plant without a SceneGraph
+    # the proof's premise, checked: contact in SceneGraph's context changes no derivative
+    touching = ctx.Clone()
+    _Proximity(diagram, plant, touching)
+    plant_context = plant.GetMyContextFromRoot(touching)
+    query = plant.get_geometry_query_input_port().Eval(plant_context)
+    assert len(query.ComputePointPairPenetration()) >= 1
+    for k, x in enumerate(np.random.default_rng(3).standard_normal((3, 4))):
+        a, b = ctx.Clone(), touching.Clone()
+        for c in (a, b):
+            c.SetContinuousState(x)
+            plant.get_actuation_input_port().FixValue(plant.GetMyMutableContextFromRoot(c), [k])
+        np.testing.assert_array_equal(
+            plant.EvalTimeDerivatives(plant.GetMyContextFromRoot(a)).CopyToVector(),
+            plant.EvalTimeDerivatives(plant.GetMyContextFromRoot(b)).CopyToVector())
+    assert _reuse._Fingerprint(diagram, touching) == _reuse._Fingerprint(diagram, ctx)
+    _Same(_Inverse(diagram, touching), first)
+    _Same(first, _Inverse(*_Edited(_SceneGraphCartPole, _Proximity)))  # uncached
+
+
+@pytest.mark.parametrize("case", ["collision geometry", "query exported"])
+def test_a_scene_graph_that_is_read_has_no_fingerprint(case):
+    diagram, _, ctx = _SceneGraphCartPole(collision=case == "collision geometry",
+                                          export_query=case == "query exported")
+    assert _reuse._Fingerprint(diagram, ctx) is None
+    if case == "collision geometry":
+        first = _Inverse(diagram, ctx)
+        assert _reuse._StoreOf(diagram) is None
+        _Same(first, _Inverse(*_SceneGraphCartPole(collision=True)[::2]))
