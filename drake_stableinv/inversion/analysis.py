@@ -234,10 +234,25 @@ def _AutoDiffSystem(system):
     """``system.ToAutoDiffXd()``, converted once per system object (kept on it,
     :func:`~drake_stableinv.inversion._reuse._PerObject`; a system that does not convert raises
     the same ``RuntimeError`` again).  The converted system holds no context values: every use
-    makes its own context from the float one."""
+    makes its own context from the float one.  Converted afresh on every call for a system
+    with a MultibodyPlant that has collision geometry: its contact settings
+    (``set_penetration_allowance``, ``set_stiction_tolerance``) may change after ``Finalize``
+    outside any context, and a converted copy would keep the old ones."""
     from drake_stableinv.inversion._reuse import _PerObject
 
+    if _PerObject(system, ("has contact",), lambda: _HasContact(system)):
+        return system.ToAutoDiffXd()
     return _PerObject(system, ("autodiff",), system.ToAutoDiffXd, failures=(RuntimeError,))
+
+
+def _HasContact(system):
+    """Whether ``system`` is, or a Diagram containing, a MultibodyPlant with collision geometry."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.framework import Diagram
+
+    if isinstance(system, MultibodyPlant):
+        return system.num_collision_geometries() > 0
+    return isinstance(system, Diagram) and any(_HasContact(s) for s in system.GetSystems())
 
 
 def _AutoDiffAt(system, context, u_port, y_port, x0, u0):

@@ -286,3 +286,16 @@ def test_a_scene_graph_that_is_read_has_no_fingerprint(case):
         first = _Inverse(diagram, ctx)
         assert _reuse._StoreOf(diagram) is None
         _Same(first, _Inverse(*_SceneGraphCartPole(collision=True)[::2]))
+
+
+def test_the_autodiff_conversion_is_kept_unless_contact_settings_can_change():
+    """``analysis._AutoDiffSystem``: once per diagram of a plant without collision geometry;
+    afresh for one with (its penetration allowance and stiction tolerance can be set after
+    ``Finalize``, outside the context, and a kept conversion would keep the old values)."""
+    from drake_stableinv.inversion.analysis import _AutoDiffSystem
+
+    diagram = _CartPole()[0]
+    assert _AutoDiffSystem(diagram) is _AutoDiffSystem(diagram)
+    touchy = _SceneGraphCartPole(collision=True)[0]
+    assert _AutoDiffSystem(touchy) is not _AutoDiffSystem(touchy)
+    assert _AutoDiffSystem(_SceneGraphCartPole()[0]) is not None
