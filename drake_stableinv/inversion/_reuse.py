@@ -364,10 +364,13 @@ def _ReusedSetup(system, context, u_port, y_port, report, request, fast_path, y0
     return (rd, *copy.deepcopy(rest))
 
 
-def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build):
-    """``build()`` of the verification's ``_SystemLinearizer`` at ``(x0, u0)`` (shared: it keeps
-    only its own scratch context between evaluations)."""
-    key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0))
+def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build, view=None):
+    """``build()`` of the verification's ``_SystemLinearizer`` at ``(x0, u0)`` with the
+    mechanical ``view`` (or None) it is built on (shared: it keeps only its own scratch context
+    between evaluations).  The view is part of the key by identity: the kept linearizer holds it,
+    so that its ``id`` cannot be taken by another object while the entry lives."""
+    key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0),
+           None if view is None else id(view))
     return _Reused(system, context, key, build, immutable=True)
 
 

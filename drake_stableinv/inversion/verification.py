@@ -329,7 +329,8 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
         try:
             x0, u0 = result.x_samples[:, 0], result.u_samples[:, 0]
             fast = _ReusedLinearizer(system, context, u_port, y_port, x0, u0, lambda: (
-                _SystemLinearizer(system, context, u_port, y_port, x0, u0, "auto", view=view)))
+                _SystemLinearizer(system, context, u_port, y_port, x0, u0, "auto", view=view)),
+                view=view)
         except (ValueError, RuntimeError, TypeError):
             fast = None
         if fast is not None and fast.fast_path != "none":
