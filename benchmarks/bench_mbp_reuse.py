@@ -9,7 +9,8 @@
 For the cart-pole SDF of :mod:`benchmarks.run` and Drake's acrobot URDF (shoulder output, upright,
 the move pi -> pi + 0.3 rad on [0, 2] s) at the smallest size of
 :mod:`benchmarks.bench_fixed_cost` (``N/16`` samples), warm calls of ``ComputeStableInverse``
-(``method="auto"``, uniform mesh) in two variants, alternated call by call:
+(``method="auto"``, uniform mesh), and of the default call (adaptive mesh, closed-form tails,
+``tolerance=1e-3``), each in two variants, alternated call by call:
 
 - **before**: as on main before this change: a MultibodyPlant context has no fingerprint (nothing
   reused: linearization, report, set-up and end equilibrium, the verification's linearizer
@@ -111,40 +112,52 @@ def _Variant(name):
 
 
 def Measure(name, repeats, progress):
+    """The rows of robot ``name``: the uniform call at ``N/16`` samples (with its phases) and
+    the default call (adaptive mesh, closed-form tails) at tolerance 1e-3."""
     robot = _MakeRobot(name)
     probe = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
                                      output_port_index="y", method="auto", mesh="uniform")
     window = tuple(float(t) for t in probe.window)
     h = float(probe.info["time_step"]) / FACTORS[0]
     tol = _Tolerance(robot, window, h)
-    results, best = {}, {"before": math.inf, "after": math.inf}
-    for variant in best:  # warm: the caches of "after" filled
-        with _Variant(variant):
-            results[variant] = _Call(robot, window, h, tol)
-    for _ in range(repeats):
-        for variant in best:
+    calls = {
+        "uniform N/16": lambda: _Call(robot, window, h, tol),
+        "default, tolerance 1e-3": lambda: dsi.ComputeStableInverse(
+            robot.plant, robot.reference, context=robot.context, output_port_index="y",
+            tolerance=1e-3),
+    }
+    rows = []
+    for call_name, call in calls.items():
+        results, best = {}, {"before": math.inf, "after": math.inf}
+        for variant in best:  # warm: the caches of "after" filled
             with _Variant(variant):
-                tic = time.process_time()
-                _Call(robot, window, h, tol)
-                best[variant] = min(best[variant], time.process_time() - tic)
-    a, b = results["before"], results["after"]
-    same = (a.iterations == b.iterations and np.array_equal(a.times, b.times)
-            and np.array_equal(a.u_samples, b.u_samples)
-            and np.array_equal(a.x_samples, b.x_samples))
-    du = 0.0 if a.u_samples.shape != b.u_samples.shape else float(
-        np.abs(a.u_samples - b.u_samples).max())
-    phases = {}
-    for variant in best:
-        with _Variant(variant):
-            phases[variant] = Phases(robot, window, h, tol, repeats)
-    row = {"robot": name, "N": int(b.times.size), "tolerance": tol,
-           "before_cpu_s": best["before"], "after_cpu_s": best["after"],
-           "before_over_after": best["before"] / best["after"], "bit_identical": bool(same),
-           "max_abs_du": du, "phases_cpu_s": phases}
-    progress(f"[{name}] N = {row['N']}: before {best['before'] * 1e3:.2f} ms, after "
-             f"{best['after'] * 1e3:.2f} ms (CPU, best of {repeats}), ratio "
-             f"{row['before_over_after']:.2f}, bit-identical {same} (max |du| {du:.3g})")
-    return row
+                results[variant] = call()
+        for _ in range(repeats):
+            for variant in best:
+                with _Variant(variant):
+                    tic = time.process_time()
+                    call()
+                    best[variant] = min(best[variant], time.process_time() - tic)
+        a, b = results["before"], results["after"]
+        same = (a.iterations == b.iterations and np.array_equal(a.times, b.times)
+                and np.array_equal(a.u_samples, b.u_samples)
+                and np.array_equal(a.x_samples, b.x_samples))
+        du = math.inf if a.u_samples.shape != b.u_samples.shape else float(
+            np.abs(a.u_samples - b.u_samples).max())
+        phases = {}
+        if call_name.startswith("uniform"):
+            for variant in best:
+                with _Variant(variant):
+                    phases[variant] = Phases(robot, window, h, tol, repeats)
+        row = {"robot": name, "call": call_name, "N": int(b.times.size),
+               "before_cpu_s": best["before"], "after_cpu_s": best["after"],
+               "before_over_after": best["before"] / best["after"], "bit_identical": bool(same),
+               "max_abs_du": du, "phases_cpu_s": phases}
+        progress(f"[{name}] {call_name}, N = {row['N']}: before {best['before'] * 1e3:.2f} ms, "
+                 f"after {best['after'] * 1e3:.2f} ms (CPU, best of {repeats}), ratio "
+                 f"{row['before_over_after']:.2f}, bit-identical {same} (max |du| {du:.3g})")
+        rows.append(row)
+    return rows
 
 
 def _PhaseText(phases):
@@ -155,10 +168,10 @@ def _PhaseText(phases):
 def Markdown(rows, load) -> str:
     lines = [f"MultibodyPlant fixed cost before / after (load {load}): "
              "`python benchmarks/bench_mbp_reuse.py`", "",
-             "| robot | N | before CPU [ms] | after CPU [ms] | before / after | bit-identical |",
-             "|---|---:|---:|---:|---:|---|"]
+             "| robot | call | N | before CPU [ms] | after CPU [ms] | before / after | "
+             "bit-identical |", "|---|---|---:|---:|---:|---:|---|"]
     for r in rows:
-        lines.append(f"| {r['robot']} | {r['N']} | {r['before_cpu_s'] * 1e3:.2f} | "
+        lines.append(f"| {r['robot']} | {r['call']} | {r['N']} | {r['before_cpu_s'] * 1e3:.2f} | "
                      f"{r['after_cpu_s'] * 1e3:.2f} | {r['before_over_after']:.2f} | "
                      f"{r['bit_identical']} |")
     lines += ["", "| robot | variant | phases (CPU ms) |", "|---|---|---|"]
@@ -178,7 +191,8 @@ def main(argv=None) -> int:
     def progress(msg):
         print(msg, file=sys.stderr, flush=True)
 
-    rows = [Measure(name, args.repeats, progress) for name in args.robot or ROBOTS]
+    rows = [row for name in args.robot or ROBOTS
+            for row in Measure(name, args.repeats, progress)]
     load = [round(v, 1) for v in os.getloadavg()]
     print(Markdown(rows, load))
     if args.json:
