@@ -226,8 +226,10 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
     AB = _Gradient(xdot, n + m)
     CD = _Gradient(y, n + m)
     f0 = np.array([v.value() for v in xdot], dtype=float).reshape(n)
-    return Linearization(AB[:, :n].copy(), AB[:, n:].copy(), CD[:, :n].copy(), CD[:, n:].copy(),
-                         x0, u0, y0, f0)
+    # column-major, as Eigen's matrices come to numpy: the normal form's products (and so the
+    # eigenvalues' last digits) depend on the memory order of A, B, C, D
+    return Linearization(AB[:, :n].copy(order="F"), AB[:, n:].copy(order="F"),
+                         CD[:, :n].copy(order="F"), CD[:, n:].copy(order="F"), x0, u0, y0, f0)
 
 
 def _AutoDiffSystem(system):

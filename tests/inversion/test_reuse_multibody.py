@@ -299,3 +299,47 @@ def test_the_autodiff_conversion_is_kept_unless_contact_settings_can_change():
     touchy = _SceneGraphCartPole(collision=True)[0]
     assert _AutoDiffSystem(touchy) is not _AutoDiffSystem(touchy)
     assert _AutoDiffSystem(_SceneGraphCartPole()[0]) is not None
+
+
+@pytest.mark.parametrize("case", ["cart-pole", "cart-pole with SceneGraph", "acrobot",
+                                  "flexible joint"])
+def test_linearize_at_is_drakes_first_order_taylor_approximation_bit_for_bit(case):
+    """``analysis.LinearizeAt`` on the AutoDiffXd system converted once equals Drake's
+    ``FirstOrderTaylorApproximation`` (which converts on every call) bit for bit and in memory
+    order (column-major: the normal form's products depend on it), at two starts in turn;
+    ``f0`` is the time derivative itself (Drake's ``f0 + A x0 + B u0`` to rounding)."""
+    from pydrake.systems.framework import InputPortIndex, OutputPortIndex
+    from pydrake.systems.primitives import FirstOrderTaylorApproximation
+
+    from drake_stableinv.inversion.analysis import LinearizeAt, SelectPorts, _PrepareContext
+
+    if case == "flexible joint":
+        from drake_stableinv.robots import FlexibleJointPlant
+
+        system = FlexibleJointPlant()
+        contexts = [system.CreateDefaultContext() for _ in range(2)]
+        x = np.random.default_rng(5).standard_normal(system.num_continuous_states())
+        contexts[1].SetContinuousState(0.1 * x)
+        for context, u in zip(contexts, (0.0, 0.7), strict=True):
+            system.get_input_port(0).FixValue(context, [u])
+    else:
+        make = {"cart-pole": _CartPole, "cart-pole with SceneGraph": _SceneGraphCartPole,
+                "acrobot": lambda: Problem(lambda: LoadPlant(ACROBOT_URL), ["shoulder"],
+                                           {"shoulder": np.pi})}[case]
+        system, plant, ctx = make()
+        moved = ctx.Clone()
+        plant.SetPositions(plant.GetMyMutableContextFromRoot(moved), [0.2, 3.0])
+        contexts = [ctx, moved]
+    u_port, y_port = SelectPorts(system, None, "y")
+    for context in contexts:
+        ours = LinearizeAt(system, context, u_port, y_port)
+        full = _PrepareContext(system, context, u_port)
+        drake = FirstOrderTaylorApproximation(
+            system, full, input_port_index=InputPortIndex(u_port.get_index()),
+            output_port_index=OutputPortIndex(y_port.get_index()))
+        for name in "ABCD":
+            mine, theirs = getattr(ours, name), np.atleast_2d(getattr(drake, name)())
+            np.testing.assert_array_equal(mine, theirs)
+            assert mine.flags.f_contiguous == theirs.flags.f_contiguous
+        f0 = ours.A @ ours.x0 + ours.B @ ours.u0 + drake.f0()
+        np.testing.assert_allclose(ours.f0, f0, rtol=0, atol=1e-12 * (1 + np.abs(ours.A).max()))
