@@ -9,9 +9,15 @@ to its system, which a weak-keyed table would then keep alive forever) under a k
 never of object identities:
 
 - the context's :func:`_Fingerprint`: time, continuous and discrete state, the values of the fixed
-  input ports and of the numeric parameters (as bytes).  A context with abstract parameters or
-  abstract state (e.g. a ``MultibodyPlant``'s), or no context (the default one), has no
-  fingerprint: nothing is reused for it, since what those hold cannot be compared by value;
+  input ports (the system's, and those fixed on a subsystem's own context inside a Diagram) and
+  of the numeric parameters (as bytes), and the abstract parameters of every leaf system
+  (:func:`_AbstractParameterValues`): those Python can read as a number, bool or string by value;
+  the two opaque constraint maps of a continuous ``MultibodyPlant`` without constraints by the
+  proof given there; a ``SceneGraph``'s context not at all when nothing reads it
+  (:func:`_UnreadSceneGraph`: it feeds only MultibodyPlants without collision geometry).  A
+  context holding anything else (abstract state, another opaque parameter, an abstract value
+  fixed on an input), or no context (the default one), has no fingerprint: nothing is reused
+  for it, since what it holds cannot be compared by value;
 - whatever else the value depends on (ports, options, the output ends of the move), as given by
   the caller.
 
@@ -23,9 +29,13 @@ not cached (the next call raises again).  Each system keeps at most :data:`_MAX_
 """
 
 import copy
+import functools
 from collections import OrderedDict
 
 import numpy as np
+from pydrake.geometry import SceneGraph
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Diagram, InputPortIndex, OutputPortIndex, PortDataType
 
 __all__ = []
 
@@ -51,7 +61,8 @@ def _StoreOf(system, create=False):
 
 def _Fingerprint(system, context):
     """Bytes of every value in ``context`` a cached result may depend on, or None when the
-    context holds values that cannot be compared (abstract parameters or state).
+    context holds values that cannot be compared (abstract state, an opaque abstract parameter
+    other than an unconstrained MultibodyPlant's constraint maps, an abstract fixed input).
 
     ``context`` None (the system's default context, whose values the caller does not see) has
     none either."""
@@ -66,7 +77,7 @@ def _Fingerprint(system, context):
 def _Values(system, context):
     """The bytes of :func:`_Fingerprint` (raises for a context that is not ``system``'s)."""
     system.ValidateContext(context)
-    if context.num_abstract_parameters() or context.num_abstract_states():
+    if context.num_abstract_states():
         return None
     parts = [np.float64(context.get_time()).tobytes(),
              context.get_continuous_state_vector().CopyToVector().tobytes()]
@@ -75,15 +86,164 @@ def _Values(system, context):
     for i in range(context.num_numeric_parameter_groups()):
         parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
     for i in range(system.num_input_ports()):
-        port = system.get_input_port(i)
-        if not port.HasValue(context):
-            parts.append(b"-")
-            continue
-        try:
-            parts.append(np.asarray(port.Eval(context), dtype=float).tobytes())
-        except (TypeError, ValueError, RuntimeError):
-            return None  # an abstract-valued input: not comparable by value
+        value = _InputValue(system.get_input_port(i), context)
+        if value is None:
+            return None
+        parts.append(value)
+    inner = _InnerValues(system, context)
+    if inner is None:
+        return None
+    parts.extend(inner)
     return b"|".join(parts)
+
+
+def _InputValue(port, context):
+    """The bytes of the value of ``port`` in ``context`` (``b"-"`` without one), or None for an
+    abstract value (not comparable by value)."""
+    if not port.HasValue(context):
+        return b"-"
+    if port.get_data_type() != PortDataType.kVectorValued:
+        return None
+    return np.asarray(port.Eval(context), dtype=float).tobytes()
+
+
+def _InnerValues(system, context):
+    """What a Diagram's subsystems hold beyond the root context's state and numeric parameters
+    (which aggregate theirs): the values fixed on input ports of a subsystem that the Diagram
+    neither connects nor exports (``port.FixValue(subsystem_context, ...)``), and the abstract
+    parameters of each leaf (:func:`_AbstractParameterValues`).  A list of bytes, or None when
+    one of them cannot be compared by value."""
+    parts = []
+    stack = [(system, context)]
+    while stack:
+        s, c = stack.pop()
+        if not isinstance(s, Diagram):
+            values = _AbstractParameterValues(s, c)
+            if values is None:
+                return None
+            parts.extend(values)
+            continue
+        layout = _PerObject(s, ("layout",), functools.partial(_Layout, s))
+        for sub, (free, unread) in zip(s.GetSystems(), layout, strict=True):
+            sub_context = s.GetSubsystemContext(sub, c)
+            for i in free:
+                value = _InputValue(sub.get_input_port(i), sub_context)
+                if value is None:
+                    return None
+                parts.append(value)
+            if not unread:
+                stack.append((sub, sub_context))
+    return parts
+
+
+def _Layout(diagram):
+    """Per subsystem of ``diagram`` (in the order of ``GetSystems()``): the indices of its input
+    ports that the Diagram neither connects nor exports, and whether nothing of the Diagram
+    reads what its context holds (:func:`_UnreadSceneGraph`).  The Diagram's structure, fixed
+    when it is built (a tuple of pairs)."""
+    bound = {(sub.get_name(), int(i)) for sub, i in diagram.connection_map()}
+    for k in range(diagram.num_input_ports()):
+        bound.update((sub.get_name(), int(i))
+                     for sub, i in diagram.GetInputPortLocators(InputPortIndex(k)))
+    return tuple(
+        (tuple(i for i in range(sub.num_input_ports()) if (sub.get_name(), i) not in bound),
+         _UnreadSceneGraph(diagram, sub))
+        for sub in diagram.GetSystems())
+
+
+def _UnreadSceneGraph(diagram, sub):
+    """Whether ``sub`` is a SceneGraph whose context (its geometry state and configuration,
+    opaque abstract parameters that ``AssignRole``, ``ChangeShape`` or ``RegisterGeometry``
+    change in a context) cannot affect anything the inverses evaluate: its outputs are not
+    exported by ``diagram`` and go only to the ``geometry_query`` input of continuous
+    MultibodyPlants without collision geometry.  Such a plant never reads the query for a
+    value (Drake's ``multibody_plant.cc``: ``CalcGeometryContactData`` and the hydroelastic
+    forces return before evaluating it when ``num_collision_geometries() == 0``; the point-pair
+    contact results take the inspector but loop over no pairs); the geometry it registers goes
+    the other way (its pose output into SceneGraph)."""
+    if not isinstance(sub, SceneGraph):
+        return False
+    name = sub.get_name()
+    for k in range(diagram.num_output_ports()):
+        source, _ = diagram.get_output_port_locator(OutputPortIndex(k))
+        if source.get_name() == name:
+            return False
+    for (target, i), (source, _) in diagram.connection_map().items():
+        if source.get_name() != name:
+            continue
+        if not isinstance(target, MultibodyPlant) or target.time_step() != 0 \
+                or target.num_collision_geometries() != 0 \
+                or int(i) != target.get_geometry_query_input_port().get_index():
+            return False
+    return True
+
+
+#: What pydrake names (in the error of ``AbstractValue.get_value``) as the C++ types of a
+#: MultibodyPlant's two opaque abstract parameters, the constraint maps.
+_CONSTRAINT_MAPS = ("drake::multibody::internal::ConstraintActiveStatusMap",
+                    "drake::multibody::internal::DistanceConstraintParamsMap")
+
+
+def _AbstractParameterValues(system, context):
+    """The abstract parameters of the leaf ``system`` as bytes, or None when one of them can
+    neither be read nor shown constant.
+
+    A value Python reads as a ``bool``, ``int``, ``float`` or ``str`` (a MultibodyPlant's joint
+    locks, ``Joint.Lock`` / ``Unlock``) goes in by value.  The only opaque ones accepted are the
+    two constraint maps of a continuous MultibodyPlant with ``num_constraints() == 0``
+    (``ConstraintActiveStatusMap``, ``DistanceConstraintParamsMap``), which are then empty and
+    irrelevant (Drake's ``multibody_plant.cc``): they are made at ``Finalize`` from the plant's
+    constraint specifications, and ``SetConstraintActiveStatus`` / ``SetDistanceConstraintParams``
+    throw for an id the plant does not have, and constraints can only be added before
+    ``Finalize``; their readers (the discrete update manager, the convex integrator, inverse
+    kinematics) look up the ids of the plant's specifications, of which there are none, and the
+    continuous time derivatives and output ports of the plant do not read them at all.  Anything
+    else opaque (a ``SceneGraph``'s geometry state, which ``AssignRole`` or ``ChangeShape``
+    change in a context) gives None."""
+    n = context.num_abstract_parameters()
+    if n == 0:
+        return []
+    opaque = _PerObject(system, ("opaque parameters",),
+                        functools.partial(_OpaqueParameters, system, context))
+    if opaque is None:
+        return None
+    parts = []
+    for i in range(n):
+        if i in opaque:
+            continue
+        value = context.get_abstract_parameter(i).get_value()
+        if not isinstance(value, bool | int | float | str | np.bool_ | np.number):
+            return None
+        parts.append(repr((type(value).__name__, value)).encode())
+    return parts
+
+
+def _OpaqueParameters(system, context):
+    """The indices of the abstract parameters of ``system`` that pydrake cannot read (their C++
+    types, fixed by the system's declarations, are the same in every context of it), as a
+    frozenset, when they are the proven-constant ones of :func:`_EmptyConstraintMaps`; else
+    None."""
+    opaque, errors = [], []
+    for i in range(context.num_abstract_parameters()):
+        try:
+            context.get_abstract_parameter(i).get_value()
+        except RuntimeError as err:  # a C++ type pydrake does not bind
+            opaque.append(i)
+            errors.append(str(err))
+    if errors and not _EmptyConstraintMaps(system, errors):
+        return None
+    return frozenset(opaque)
+
+
+def _EmptyConstraintMaps(system, errors):
+    """Whether the opaque abstract parameters of ``system`` (the ``get_value`` errors
+    ``errors`` that name their C++ types) are exactly the constraint maps of a continuous
+    MultibodyPlant without constraints (see :func:`_AbstractParameterValues`)."""
+    if not isinstance(system, MultibodyPlant) or system.time_step() != 0 \
+            or system.num_constraints() != 0 or len(errors) != len(_CONSTRAINT_MAPS):
+        return False
+    named = [[name for name in _CONSTRAINT_MAPS if f"drake::Value<{name}>" in e] for e in errors]
+    return sorted(sum(named, [])) == sorted(_CONSTRAINT_MAPS) and all(len(k) == 1 for k in named)
 
 
 #: The attribute of an object that holds :func:`_PerObject` values.
@@ -204,8 +364,19 @@ def _ReusedSetup(system, context, u_port, y_port, report, request, fast_path, y0
     return (rd, *copy.deepcopy(rest))
 
 
-def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build):
-    """``build()`` of the verification's ``_SystemLinearizer`` at ``(x0, u0)`` (shared: it keeps
-    only its own scratch context between evaluations)."""
-    key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0))
+def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build, view=None):
+    """``build()`` of the verification's ``_SystemLinearizer`` at ``(x0, u0)`` with the
+    mechanical ``view`` (or None) it is built on (shared: it keeps only its own scratch context
+    between evaluations).  The view is part of the key by identity: the kept linearizer holds it,
+    so that its ``id`` cannot be taken by another object while the entry lives."""
+    key = ("linearizer", u_port.get_index(), y_port.get_index(), _Key(x0, u0),
+           None if view is None else id(view))
+    return _Reused(system, context, key, build, immutable=True)
+
+
+def _ReusedAffinity(system, context, u_port, y_port, lin, build):
+    """``build()`` of ``api._IsAffineSystem`` at the start ``lin.x0``, ``lin.u0``: ``(affine,
+    view)`` (shared: the view is itself kept per system object and not changed after it is
+    made)."""
+    key = ("affinity", u_port.get_index(), y_port.get_index(), _Key(lin.x0, lin.u0))
     return _Reused(system, context, key, build, immutable=True)
