@@ -26,6 +26,7 @@ from drake_stableinv.inversion.continuation import (
     _Solution,
     _SolveAttempt,
     _SolveStep,
+    _StableRows,
 )
 from drake_stableinv.inversion.mesh import (
     _Errors,
@@ -36,7 +37,6 @@ from drake_stableinv.inversion.mesh import (
     _Remesh,
     _Scales,
 )
-from drake_stableinv.inversion.sweep import SplitBoundaryRows
 from drake_stableinv.inversion.tails import (
     _DecayedDistance,
     _Deviation,
@@ -213,7 +213,7 @@ def _Refine(problem, sol, ret_win):
     ``_MAX_PASSES`` times); the solution with ``sol.mesh`` recording the passes."""
     opts, ref, rd = problem.options, problem.ref, problem.rd
     tol = opts.tolerance
-    C_u = SplitBoundaryRows(problem.end.ev.zdot_z[0], "stable")
+    C_u = _StableRows(problem, problem.end.ev)
     per_pass = []
     err = None
     for _pass in range(_MAX_PASSES + 1):

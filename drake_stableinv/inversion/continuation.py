@@ -88,6 +88,9 @@ class _Problem:
     start: _Equilibrium
     end: _Equilibrium  # of the full move
     context: str  # for messages
+    #: ``(ev, C_u)``: the boundary rows (A.9) at the end equilibrium ``ev`` last asked for
+    #: (:func:`_StableRows`; recomputed when ``ev`` is another evaluation)
+    stable_rows: tuple | None = None
 
 
 @dataclass
@@ -222,7 +225,7 @@ def _StartingIterate(problem, grid, z, z_last, z_b, guess):
 def _SolveStep(problem, grid, z, ev_b, z_b, x_b, u_b, j, steps):
     """Newton on one continuation step: ``(iterate, iterations, history, defects)``."""
     rd, opts = problem.rd, problem.options
-    C_u = SplitBoundaryRows(ev_b.zdot_z[0], "stable")
+    C_u = _StableRows(problem, ev_b)
     cost = None
     if opts.method == "sweep":
         bc = (problem.C_s, problem.start.z, C_u, z_b)
@@ -236,6 +239,19 @@ def _SolveStep(problem, grid, z, ev_b, z_b, x_b, u_b, j, steps):
     context = problem.context + (f" (continuation step {j}/{steps})" if steps > 1 else "")
     return _Newton(opts.method, rd, grid, z, z_ref=problem.start.z, bc=bc, cost=cost, tol=tol_j,
                    max_iterations=opts.max_iterations, monitor=problem.monitor, context=context)
+
+
+def _StableRows(problem, ev_b):
+    """``C_u`` of (A.9) at the end equilibrium with the evaluation ``ev_b`` (:func:`sweep.
+    SplitBoundaryRows` of its zero dynamics), kept on the problem for the next solve at the same
+    equilibrium (every solve of the full move and its refinements)."""
+    cached = problem.stable_rows
+    if cached is not None and cached[0] is ev_b:
+        return cached[1]
+    C_u = SplitBoundaryRows(ev_b.zdot_z[0], "stable")
+    C_u.setflags(write=False)  # shared by the solves
+    problem.stable_rows = (ev_b, C_u)
+    return C_u
 
 
 def _MinEnergyCost(problem, grid, x_b, u_b):

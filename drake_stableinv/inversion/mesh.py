@@ -60,6 +60,9 @@ _NEIGHBOURS = 5
 _BINS = 16
 #: The quarter points where the collocation polynomial is checked.
 _QUARTERS = (0.25, 0.75)
+#: The auxiliary points of a segment's first grid (:func:`_InitialTimes`), on ``[0, 1]``:
+#: uniform, and geometric from the ends.
+_UNIFORM, _GEOMETRIC = np.linspace(0, 1, 2001), np.geomspace(1e-6, 1.0, 400)
 
 
 def _InitialFactor(tol):
@@ -79,20 +82,21 @@ def _PriorDensity(t, ref, eig_a, eig_b, factor, layers=None):
     rho = np.full(t.shape, speed / factor)
     before, after = t < ref.t0, t > ref.tf
     rho[before | after] = 0.0
+    eig_a, eig_b = np.asarray(eig_a), np.asarray(eig_b)
 
-    def decaying(lam, d, mask):
-        rho[mask] = np.maximum(rho[mask], abs(lam) * np.exp(-abs(lam.real) * d / 4.0) / factor)
+    def decaying(lam, d, mask):  # every mode at once: the largest of their densities
+        if lam.size and d.size:
+            term = np.abs(lam)[:, None] * np.exp(-np.abs(lam.real)[:, None] * d / 4.0) / factor
+            rho[mask] = np.maximum(rho[mask], term.max(axis=0))
 
-    for lam in np.asarray(eig_a):
-        if lam.real > 0:
-            decaying(lam, ref.t0 - t[before], before)
-        elif layers is not None:
-            decaying(lam, np.maximum(t[before] - layers[0], 0.0), before)
-    for lam in np.asarray(eig_b):
-        if lam.real < 0:
-            decaying(lam, t[after] - ref.tf, after)
-        elif layers is not None:
-            decaying(lam, np.maximum(layers[1] - t[after], 0.0), after)
+    if np.any(before):
+        decaying(eig_a[eig_a.real > 0], ref.t0 - t[before], before)
+        if layers is not None:
+            decaying(eig_a[~(eig_a.real > 0)], np.maximum(t[before] - layers[0], 0.0), before)
+    if np.any(after):
+        decaying(eig_b[eig_b.real < 0], t[after] - ref.tf, after)
+        if layers is not None:
+            decaying(eig_b[~(eig_b.real < 0)], np.maximum(layers[1] - t[after], 0.0), after)
     return rho
 
 
@@ -126,8 +130,8 @@ def _InitialTimes(span, breaks, density):
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         L = b - a
         # uniform points and points geometric from both ends, where the densities decay
-        geo = L * np.geomspace(1e-6, 1.0, 400)
-        t_aux = np.unique(np.concatenate([a + L * np.linspace(0, 1, 2001), a + geo, b - geo]))
+        geo = L * _GEOMETRIC
+        t_aux = np.unique(np.concatenate([a + L * _UNIFORM, a + geo, b - geo]))
         t_aux = t_aux[(t_aux >= a) & (t_aux <= b)]
         pieces.append(_NodesOf(a, b, t_aux, density(t_aux)))
     return _Assemble(pieces)
@@ -198,32 +202,34 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     # the interpolation errors of u_d and x_d at the quarter points and the midpoint (where the
     # cubic Hermite's error is largest; z_H(1/2) is the collocation midpoint, already evaluated),
     # and the error of z_H inside the interval, h |r(1/4)| / 3 at the midpoint, with its effect
-    # on u and x
+    # on u and x; both quarter points in one evaluation
     Xz = rd.StateJacobian()
+    bases = [_Hermite(tau, h) for tau in _QUARTERS]
+    u_H = [_Cubic(H, *uk) for H, _ in bases]
+    tq = np.concatenate([grid.times[:-1] + tau * grid.h for tau in _QUARTERS])
+    ev = rd.Evaluate(ref.Derivatives(tq, p), np.concatenate([_Cubic(H, *zk) for H, _ in bases],
+                                                            axis=1),
+                     jacobian=False, u_guess=np.concatenate(u_H, axis=1))
     interp_u, interp_x, r_max = np.zeros(K), np.zeros(K), np.zeros_like(z[:, :-1])
     residuals = []
-    for tau in _QUARTERS:
-        H, dH = _Hermite(tau, h)
-        zq = _Cubic(H, *zk)
-        ev = rd.Evaluate(ref.Derivatives(grid.times[:-1] + tau * grid.h, p), zq,
-                         jacobian=False, u_guess=_Cubic(H, *uk))
-        r = _Cubic(dH, *zk) - ev.zdot
+    for q, (H, dH) in enumerate(bases):
+        at = slice(q * K, (q + 1) * K)
+        r = _Cubic(dH, *zk) - ev.zdot[:, at]
         residuals.append(r)
         r_max = np.where(np.abs(r) > np.abs(r_max), r, r_max)
-        interp_u = np.maximum(interp_u, np.abs(_Cubic(H, *uk) - ev.u).max(axis=0))
-        interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - ev.x).max(axis=0))
+        interp_u = np.maximum(interp_u, np.abs(u_H[q] - ev.u[:, at]).max(axis=0))
+        interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - ev.x[:, at]).max(axis=0))
     H, _ = _Hermite(0.5, h)
     interp_u = np.maximum(interp_u, np.abs(_Cubic(H, *uk) - it.mid.u).max(axis=0))
     interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - it.mid.x).max(axis=0))
     local = np.maximum(interp_u / s_u, interp_x / s_x)
-    if z.size:
-        ez = grid.h[None, :] * r_max / 3.0
-        local = np.maximum(local, np.abs(ez).max(axis=0) / s_z)
-        local = np.maximum(local, (interp_x + np.abs(Xz @ ez).max(axis=0)) / s_x)
-        uz = np.abs(np.einsum("kab,bk->ak", it.nodes.u_z[:-1], ez)).max(axis=0)
-        local = np.maximum(local, (interp_u + uz) / s_u)
     if not z.size:
         return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0)
+    ez = grid.h[None, :] * r_max / 3.0
+    local = np.maximum(local, np.abs(ez).max(axis=0) / s_z)
+    local = np.maximum(local, (interp_x + np.abs(Xz @ ez).max(axis=0)) / s_x)
+    uz = np.abs(np.einsum("kab,bk->ak", it.nodes.u_z[:-1], ez)).max(axis=0)
+    local = np.maximum(local, (interp_u + uz) / s_u)
     delta = _Truncation(it, grid, residuals)
     Uz = it.nodes.u_z
     C_s, C_u = bc_rows
@@ -238,29 +244,42 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     # (its gradient c at that node through the adjoint S^-T c, one transposed banded solve with
     # a right-hand side per group, dotted with delta)
     d = e.shape[0]
-    parts = [np.abs(e) / s_z, np.abs(Xz @ e) / s_x,
-             np.abs(np.einsum("kab,bk->ak", Uz, e)) / s_u]
-    rel = np.max([p.max(axis=0) for p in parts], axis=0)
+    rows = np.concatenate([np.abs(e) / s_z, np.abs(Xz @ e) / s_x,
+                           np.abs(np.einsum("kab,bk->ak", Uz, e)) / s_u])  # (d + n + m, N)
+    rel = rows.max(axis=0)
     nodes = float(rel.max())
-    columns = []
-    for idx in np.array_split(np.arange(rel.size), min(_BINS, rel.size)):
-        j = int(idx[np.argmax(rel[idx])])
-        if rel[j] < 0.25 * _THETA * tol:
-            continue
-        which = int(np.argmax([p[:, j].max() for p in parts]))
-        i = int(np.argmax(parts[which][:, j]))
-        c = np.eye(d)[i] / s_z if which == 0 else Xz[i] / s_x if which == 1 else Uz[j, i] / s_u
-        col = np.zeros(S.size)
-        col[j * d : (j + 1) * d] = c
-        columns.append(col)
-    if columns:
-        lam = S.Solve(np.column_stack(columns), transpose=True)[ns : ns + K * d]
-        lam = lam.reshape(K, d, len(columns))
+    j = _BinMaxima(rel, min(_BINS, rel.size))
+    j = j[~(rel[j] < 0.25 * _THETA * tol)]
+    if j.size:
+        i = np.argmax(rows[:, j], axis=0)  # the largest relative error at node j: row i
+        grads = np.empty((j.size, d))
+        n = Xz.shape[0]
+        of_z, of_x = i < d, (i >= d) & (i < d + n)
+        of_u = ~(of_z | of_x)
+        grads[of_z] = np.eye(d)[i[of_z]] / s_z
+        grads[of_x] = Xz[i[of_x] - d] / s_x
+        grads[of_u] = Uz[j[of_u], i[of_u] - d - n] / s_u
+        cols = np.zeros((S.size, j.size))
+        cols[j[:, None] * d + np.arange(d)[None, :], np.arange(j.size)[:, None]] = grads
+        lam = S.Solve(cols, transpose=True)[ns : ns + K * d]
+        lam = lam.reshape(K, d, j.size)
         contribution = np.abs(np.einsum("kdc,dk->kc", lam, delta))
     else:
         contribution = np.zeros((K, 0))
     return _MeshError(_Finite(local), grid.h, _Finite(contribution),
                       nodes if np.isfinite(nodes) else np.inf)
+
+
+def _BinMaxima(values, bins):
+    """Index of the largest entry (the first one; NaN counts as largest) in each of ``bins``
+    consecutive groups of ``values (N,)``, the groups of ``np.array_split(range(N), bins)``."""
+    size, extra = divmod(values.size, bins)
+    starts = np.arange(bins) * size + np.minimum(np.arange(bins), extra)
+    width = size + (extra > 0)
+    idx = starts[:, None] + np.arange(width)[None, :]
+    inside = np.arange(width)[None, :] < (size + (np.arange(bins) < extra))[:, None]
+    padded = np.where(inside, values[np.minimum(idx, values.size - 1)], -np.inf)
+    return starts + np.argmax(padded, axis=1)
 
 
 def _Finite(a):
@@ -281,13 +300,16 @@ def _Truncation(it, grid, residuals):
     eye = np.eye(d)[None]
     for lo in range(0, K, _BLOCK):
         hi = min(K, lo + _BLOCK)
+        k = hi - lo
         J = 0.5 * (it.nodes.zdot_z[lo:hi] + it.left.zdot_z[lo + 1 : hi + 1])  # (k, d, d)
-        for a, r in ((0.75, residuals[0]), (0.25, residuals[1])):
-            X = J * (a * grid.h[lo:hi])[:, None, None]
-            X2 = X @ X / 12.0
-            v = r[:, lo:hi].T[:, :, None]
-            w = np.linalg.solve(eye - 0.5 * X + X2, (eye + 0.5 * X + X2) @ v)
-            out[:, lo:hi] += w[:, :, 0].T
+        # both quarter points in one stack of 2 k systems: E(3/4) r(1/4), then E(1/4) r(3/4)
+        X = np.concatenate([J * (0.75 * grid.h[lo:hi])[:, None, None],
+                            J * (0.25 * grid.h[lo:hi])[:, None, None]])
+        X2 = X @ X / 12.0
+        v = np.concatenate([residuals[0][:, lo:hi].T, residuals[1][:, lo:hi].T])[:, :, None]
+        w = np.linalg.solve(eye - 0.5 * X + X2, (eye + 0.5 * X + X2) @ v)[:, :, 0]
+        out[:, lo:hi] += w[:k].T
+        out[:, lo:hi] += w[k:].T
     return (32.0 / 90.0) * grid.h[None, :] * out
 
 
