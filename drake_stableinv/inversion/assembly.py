@@ -10,9 +10,9 @@ against the derivative of ``x_d`` and its output against ``y_d``.
 import numpy as np
 
 from drake_stableinv.inversion.adaptive import _TailScales
-from drake_stableinv.inversion.collocation import _SampleRates
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
+from drake_stableinv.inversion.mesh import _NodeRates
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
 from drake_stableinv.inversion.tails import _TailPieces
 from drake_stableinv.inversion.verification import VerifySystemInverse
@@ -32,8 +32,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
     uL = it.left.u[:, sl]
     u = uR.copy()
     u[:, -1] = uL[:, -1]
-    xdR, udR = _SampleRates(rd, it.nodes, grid.Yn, sl)
-    xdL, udL = _SampleRates(rd, it.left, grid.YL, sl)
+    xdR, udR, xdL, udL = _NodeRates(rd, grid, it, sl, getattr(sol, "errors", None))
     segs = sorted({sol.ia, sol.ib} | {s for s in grid.seg if sol.ia <= s <= sol.ib})
     segs = [s - sol.ia for s in segs]
     x_d = _Hermite(times, segs, x, x, xdR, xdL)

@@ -171,6 +171,9 @@ class _MeshError:
     h: np.ndarray  # (N-1,) the intervals
     contribution: np.ndarray  # (N-1, c) share of each interval in c large global node errors
     nodes: float  # the largest global error at the nodes
+    #: ``(it, xdot, udot, xdot_left, udot_left)``: the rates at the nodes of the iterate ``it``
+    #: the estimate was made on (:func:`_NodeRates`)
+    rates: tuple | None = None
 
     @property
     def value(self) -> float:
@@ -186,6 +189,20 @@ def _Relative(v, s_z, Xz, Uz, s_x, s_u):
     return np.maximum(out, np.abs(np.einsum("kab,bk->ak", Uz, v)).max(axis=0) / s_u)
 
 
+def _NodeRates(rd, grid, it, sl, errors=None):
+    """``(xdot, udot, xdot_left, udot_left)`` at the nodes ``sl`` of the iterate ``it`` (with the
+    node Jacobians): :func:`collocation._SampleRates` of the right and the left limits, or those
+    the error estimate ``errors`` (a :class:`_MeshError` or None) computed, when it was made on
+    this iterate and ``sl`` covers the grid (the same values)."""
+    rates = getattr(errors, "rates", None)
+    if rates is not None and rates[0] is it and sl.indices(grid.times.size) == (
+            0, grid.times.size, 1):
+        return rates[1:]
+    xd_r, ud_r = _SampleRates(rd, it.nodes, grid.Yn, sl)
+    xd_l, ud_l = _SampleRates(rd, it.left, grid.YL, sl)
+    return xd_r, ud_r, xd_l, ud_l
+
+
 def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     """Error estimates of a converged iterate ``it`` (with the node Jacobians and Newton matrices)
     on ``grid``; ``bc_rows = (C_s, C_u)``, ``scales = (s_z, s_u, s_x)`` (module docstring)."""
@@ -194,37 +211,44 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     K = grid.h.size
     h = grid.h[None, :]
     z, f_r, f_l = it.z, it.nodes.zdot, it.left.zdot
-    xd_r, ud_r = _SampleRates(rd, it.nodes, grid.Yn, slice(None))
-    xd_l, ud_l = _SampleRates(rd, it.left, grid.YL, slice(None))
-    zk = (z[:, :-1], f_r[:, :-1], z[:, 1:], f_l[:, 1:])
-    uk = (it.nodes.u[:, :-1], ud_r[:, :-1], it.left.u[:, 1:], ud_l[:, 1:])
-    xk = (it.nodes.x[:, :-1], xd_r[:, :-1], it.left.x[:, 1:], xd_l[:, 1:])
+    xd_r, ud_r, xd_l, ud_l = _NodeRates(rd, grid, it, slice(None))
+    rates = (it, xd_r, ud_r, xd_l, ud_l)
+    d, m = z.shape[0], it.nodes.u.shape[0]
+    # the cubic Hermites of z, u and x on every interval, stacked (d + m + n rows): the ends and
+    # their rates (right limits at the left ends, left limits at the right ends)
+    ends = (np.concatenate([z[:, :-1], it.nodes.u[:, :-1], it.nodes.x[:, :-1]]),
+            np.concatenate([f_r[:, :-1], ud_r[:, :-1], xd_r[:, :-1]]),
+            np.concatenate([z[:, 1:], it.left.u[:, 1:], it.left.x[:, 1:]]),
+            np.concatenate([f_l[:, 1:], ud_l[:, 1:], xd_l[:, 1:]]))
+    zk = tuple(e[:d] for e in ends)
     # the interpolation errors of u_d and x_d at the quarter points and the midpoint (where the
     # cubic Hermite's error is largest; z_H(1/2) is the collocation midpoint, already evaluated),
     # and the error of z_H inside the interval, h |r(1/4)| / 3 at the midpoint, with its effect
     # on u and x; both quarter points in one evaluation
     Xz = rd.StateJacobian()
     bases = [_Hermite(tau, h) for tau in _QUARTERS]
-    u_H = [_Cubic(H, *uk) for H, _ in bases]
+    at = [_Cubic(H, *ends) for H, _ in bases]  # (d + m + n, K) at each quarter point
     tq = np.concatenate([grid.times[:-1] + tau * grid.h for tau in _QUARTERS])
-    ev = rd.Evaluate(ref.Derivatives(tq, p), np.concatenate([_Cubic(H, *zk) for H, _ in bases],
-                                                            axis=1),
-                     jacobian=False, u_guess=np.concatenate(u_H, axis=1))
-    interp_u, interp_x, r_max = np.zeros(K), np.zeros(K), np.zeros_like(z[:, :-1])
-    residuals = []
-    for q, (H, dH) in enumerate(bases):
-        at = slice(q * K, (q + 1) * K)
-        r = _Cubic(dH, *zk) - ev.zdot[:, at]
+    ev = rd.Evaluate(ref.Derivatives(tq, p), np.concatenate([v[:d] for v in at], axis=1),
+                     jacobian=False, u_guess=np.concatenate([v[d : d + m] for v in at], axis=1))
+    r_max = np.zeros_like(z[:, :-1])
+    residuals, interp_u, interp_x = [], [], []
+    for q, (_, dH) in enumerate(bases):
+        cols = slice(q * K, (q + 1) * K)
+        r = _Cubic(dH, *zk) - ev.zdot[:, cols]
         residuals.append(r)
         r_max = np.where(np.abs(r) > np.abs(r_max), r, r_max)
-        interp_u = np.maximum(interp_u, np.abs(u_H[q] - ev.u[:, at]).max(axis=0))
-        interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - ev.x[:, at]).max(axis=0))
+        interp_u.append(np.abs(at[q][d : d + m] - ev.u[:, cols]).max(axis=0))
+        interp_x.append(np.abs(at[q][d + m :] - ev.x[:, cols]).max(axis=0))
     H, _ = _Hermite(0.5, h)
-    interp_u = np.maximum(interp_u, np.abs(_Cubic(H, *uk) - it.mid.u).max(axis=0))
-    interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - it.mid.x).max(axis=0))
+    mid = _Cubic(H, *ends)
+    interp_u.append(np.abs(mid[d : d + m] - it.mid.u).max(axis=0))
+    interp_x.append(np.abs(mid[d + m :] - it.mid.x).max(axis=0))
+    interp_u = np.maximum(np.maximum(interp_u[0], interp_u[1]), interp_u[2])
+    interp_x = np.maximum(np.maximum(interp_x[0], interp_x[1]), interp_x[2])
     local = np.maximum(interp_u / s_u, interp_x / s_x)
     if not z.size:
-        return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0)
+        return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0, rates)
     ez = grid.h[None, :] * r_max / 3.0
     local = np.maximum(local, np.abs(ez).max(axis=0) / s_z)
     local = np.maximum(local, (interp_x + np.abs(Xz @ ez).max(axis=0)) / s_x)
@@ -235,7 +259,7 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     C_s, C_u = bc_rows
     S = _SweepMatrix(it.Dm, it.Dp, C_s, C_u)
     if S.singular:
-        return _MeshError(_Finite(local), grid.h, np.full((K, 1), np.inf), np.inf)
+        return _MeshError(_Finite(local), grid.h, np.full((K, 1), np.inf), np.inf, rates)
     ns = C_s.shape[0]
     e = S.Solve(np.concatenate([np.zeros(ns), delta.T.ravel(), np.zeros(C_u.shape[0])]))
     e = e.reshape(grid.times.size, -1).T
@@ -243,7 +267,6 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     # theta tol / 4, the contribution of each interval's truncation error to its largest value
     # (its gradient c at that node through the adjoint S^-T c, one transposed banded solve with
     # a right-hand side per group, dotted with delta)
-    d = e.shape[0]
     rows = np.concatenate([np.abs(e) / s_z, np.abs(Xz @ e) / s_x,
                            np.abs(np.einsum("kab,bk->ak", Uz, e)) / s_u])  # (d + n + m, N)
     rel = rows.max(axis=0)
@@ -267,7 +290,7 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     else:
         contribution = np.zeros((K, 0))
     return _MeshError(_Finite(local), grid.h, _Finite(contribution),
-                      nodes if np.isfinite(nodes) else np.inf)
+                      nodes if np.isfinite(nodes) else np.inf, rates)
 
 
 def _BinMaxima(values, bins):
