@@ -103,7 +103,9 @@ def _PriorDensity(t, ref, eig_a, eig_b, factor, layers=None):
 def _NodesOf(lo, hi, t_aux, rho_aux):
     """Nodes on ``[lo, hi]`` (both included) at equal quantiles of the density ``rho_aux`` given at
     the increasing points ``t_aux`` (from ``lo`` to ``hi``; trapezoidal rule)."""
-    C = np.concatenate([[0.0], np.cumsum(0.5 * (rho_aux[1:] + rho_aux[:-1]) * np.diff(t_aux))])
+    C = np.empty(t_aux.size)
+    C[0] = 0.0
+    np.cumsum(0.5 * (rho_aux[1:] + rho_aux[:-1]) * np.diff(t_aux), out=C[1:])
     n = max(1, math.ceil(C[-1] - 1e-9))
     times = np.interp(np.linspace(0.0, C[-1], n + 1), C, t_aux) if C[-1] > 0 else \
         lo + (hi - lo) * np.arange(n + 1) / n
@@ -131,10 +133,20 @@ def _InitialTimes(span, breaks, density):
         L = b - a
         # uniform points and points geometric from both ends, where the densities decay
         geo = L * _GEOMETRIC
-        t_aux = np.unique(np.concatenate([a + L * _UNIFORM, a + geo, b - geo]))
+        t_aux = _SortedUnique(np.concatenate([a + L * _UNIFORM, a + geo, b - geo]))
         t_aux = t_aux[(t_aux >= a) & (t_aux <= b)]
         pieces.append(_NodesOf(a, b, t_aux, density(t_aux)))
     return _Assemble(pieces)
+
+
+def _SortedUnique(v):
+    """The distinct values of ``v (K,)``, increasing (``np.unique`` by one sort: ``v`` is three
+    sorted runs here)."""
+    v = np.sort(v, kind="stable")
+    keep = np.empty(v.size, dtype=bool)
+    keep[:1] = True
+    np.not_equal(v[1:], v[:-1], out=keep[1:])
+    return v[keep]
 
 
 def _Hermite(tau, h):
