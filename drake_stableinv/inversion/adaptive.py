@@ -217,8 +217,6 @@ def _Refine(problem, sol, ret_win):
     per_pass = []
     err = None
     for _pass in range(_MAX_PASSES + 1):
-        if rd.num_states == 0:
-            break
         err = _Errors(rd, ref, sol.grid, sol.it, (problem.C_s, C_u), _ScalesOf(problem, sol),
                       tol)
         if err.value <= tol or _pass == _MAX_PASSES:

@@ -78,7 +78,7 @@ def _PriorDensity(t, ref, eig_a, eig_b, factor, layers=None):
     ``T_a``, decaying forward, the unstable ones of the end at ``T_b``, decaying backward)."""
     t = np.asarray(t, dtype=float)
     eig = np.concatenate([np.asarray(eig_a), np.asarray(eig_b)])
-    speed = max([2.0 * np.pi / (ref.tf - ref.t0)] + [float(np.abs(eig).max())] * bool(eig.size))
+    speed = max([2.0 * np.pi / (ref.tf - ref.t0)] + ([float(np.abs(eig).max())] if eig.size else []))
     rho = np.full(t.shape, speed / factor)
     before, after = t < ref.t0, t > ref.tf
     rho[before | after] = 0.0
