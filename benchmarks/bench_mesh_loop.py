@@ -24,8 +24,8 @@ times each:
 
 The answers of both variants are compared: ``u_d``, ``x_d`` at the sample times and between them
 (relative to their peaks), the sample times, ``info["mesh"]`` (integers and lists equal, floats
-relative) and the error estimate.  Progress to stderr, a markdown table to stdout, the numbers to
-``--json PATH``.
+relative) and the a-posteriori error estimate.  Progress to stderr, a markdown table to stdout,
+the numbers to ``--json PATH``.
 """
 
 import argparse
@@ -214,7 +214,7 @@ def _Compare(a, b):
             exact = exact and x == y
     out["mesh_equal"] = exact
     out["mesh_float_rel_diff"] = rel
-    ea, eb = a.info.get("error_estimate"), b.info.get("error_estimate")
+    ea, eb = getattr(a, "error_estimate", None), getattr(b, "error_estimate", None)
     if ea is not None and eb is not None:
         out["error_estimate_rel_diff"] = abs(ea - eb) / max(abs(ea), 1e-300)
     return out
