@@ -60,6 +60,9 @@ _NEIGHBOURS = 5
 _BINS = 16
 #: The quarter points where the collocation polynomial is checked.
 _QUARTERS = (0.25, 0.75)
+#: The auxiliary points of a segment's first grid (:func:`_InitialTimes`), on ``[0, 1]``:
+#: uniform, and geometric from the ends.
+_UNIFORM, _GEOMETRIC = np.linspace(0, 1, 2001), np.geomspace(1e-6, 1.0, 400)
 
 
 def _InitialFactor(tol):
@@ -75,31 +78,34 @@ def _PriorDensity(t, ref, eig_a, eig_b, factor, layers=None):
     ``T_a``, decaying forward, the unstable ones of the end at ``T_b``, decaying backward)."""
     t = np.asarray(t, dtype=float)
     eig = np.concatenate([np.asarray(eig_a), np.asarray(eig_b)])
-    speed = max([2.0 * np.pi / (ref.tf - ref.t0)] + [float(np.abs(eig).max())] * bool(eig.size))
+    speed = max([2.0 * np.pi / (ref.tf - ref.t0)] + ([float(np.abs(eig).max())] if eig.size else []))
     rho = np.full(t.shape, speed / factor)
     before, after = t < ref.t0, t > ref.tf
     rho[before | after] = 0.0
+    eig_a, eig_b = np.asarray(eig_a), np.asarray(eig_b)
 
-    def decaying(lam, d, mask):
-        rho[mask] = np.maximum(rho[mask], abs(lam) * np.exp(-abs(lam.real) * d / 4.0) / factor)
+    def decaying(lam, d, mask):  # every mode at once: the largest of their densities
+        if lam.size and d.size:
+            term = np.abs(lam)[:, None] * np.exp(-np.abs(lam.real)[:, None] * d / 4.0) / factor
+            rho[mask] = np.maximum(rho[mask], term.max(axis=0))
 
-    for lam in np.asarray(eig_a):
-        if lam.real > 0:
-            decaying(lam, ref.t0 - t[before], before)
-        elif layers is not None:
-            decaying(lam, np.maximum(t[before] - layers[0], 0.0), before)
-    for lam in np.asarray(eig_b):
-        if lam.real < 0:
-            decaying(lam, t[after] - ref.tf, after)
-        elif layers is not None:
-            decaying(lam, np.maximum(layers[1] - t[after], 0.0), after)
+    if np.any(before):
+        decaying(eig_a[eig_a.real > 0], ref.t0 - t[before], before)
+        if layers is not None:
+            decaying(eig_a[~(eig_a.real > 0)], np.maximum(t[before] - layers[0], 0.0), before)
+    if np.any(after):
+        decaying(eig_b[eig_b.real < 0], t[after] - ref.tf, after)
+        if layers is not None:
+            decaying(eig_b[~(eig_b.real < 0)], np.maximum(layers[1] - t[after], 0.0), after)
     return rho
 
 
 def _NodesOf(lo, hi, t_aux, rho_aux):
     """Nodes on ``[lo, hi]`` (both included) at equal quantiles of the density ``rho_aux`` given at
     the increasing points ``t_aux`` (from ``lo`` to ``hi``; trapezoidal rule)."""
-    C = np.concatenate([[0.0], np.cumsum(0.5 * (rho_aux[1:] + rho_aux[:-1]) * np.diff(t_aux))])
+    C = np.empty(t_aux.size)
+    C[0] = 0.0
+    np.cumsum(0.5 * (rho_aux[1:] + rho_aux[:-1]) * np.diff(t_aux), out=C[1:])
     n = max(1, math.ceil(C[-1] - 1e-9))
     times = np.interp(np.linspace(0.0, C[-1], n + 1), C, t_aux) if C[-1] > 0 else \
         lo + (hi - lo) * np.arange(n + 1) / n
@@ -126,11 +132,21 @@ def _InitialTimes(span, breaks, density):
     for a, b in zip(pts[:-1], pts[1:], strict=True):
         L = b - a
         # uniform points and points geometric from both ends, where the densities decay
-        geo = L * np.geomspace(1e-6, 1.0, 400)
-        t_aux = np.unique(np.concatenate([a + L * np.linspace(0, 1, 2001), a + geo, b - geo]))
+        geo = L * _GEOMETRIC
+        t_aux = _SortedUnique(np.concatenate([a + L * _UNIFORM, a + geo, b - geo]))
         t_aux = t_aux[(t_aux >= a) & (t_aux <= b)]
         pieces.append(_NodesOf(a, b, t_aux, density(t_aux)))
     return _Assemble(pieces)
+
+
+def _SortedUnique(v):
+    """The distinct values of ``v (K,)``, increasing (``np.unique`` by one sort: ``v`` is three
+    sorted runs here)."""
+    v = np.sort(v, kind="stable")
+    keep = np.empty(v.size, dtype=bool)
+    keep[:1] = True
+    np.not_equal(v[1:], v[:-1], out=keep[1:])
+    return v[keep]
 
 
 def _Hermite(tau, h):
@@ -167,6 +183,9 @@ class _MeshError:
     h: np.ndarray  # (N-1,) the intervals
     contribution: np.ndarray  # (N-1, c) share of each interval in c large global node errors
     nodes: float  # the largest global error at the nodes
+    #: ``(it, xdot, udot, xdot_left, udot_left)``: the rates at the nodes of the iterate ``it``
+    #: the estimate was made on (:func:`_NodeRates`)
+    rates: tuple | None = None
 
     @property
     def value(self) -> float:
@@ -182,6 +201,20 @@ def _Relative(v, s_z, Xz, Uz, s_x, s_u):
     return np.maximum(out, np.abs(np.einsum("kab,bk->ak", Uz, v)).max(axis=0) / s_u)
 
 
+def _NodeRates(rd, grid, it, sl, errors=None):
+    """``(xdot, udot, xdot_left, udot_left)`` at the nodes ``sl`` of the iterate ``it`` (with the
+    node Jacobians): :func:`collocation._SampleRates` of the right and the left limits, or those
+    the error estimate ``errors`` (a :class:`_MeshError` or None) computed, when it was made on
+    this iterate and ``sl`` covers the grid (the same values)."""
+    rates = getattr(errors, "rates", None)
+    if rates is not None and rates[0] is it and sl.indices(grid.times.size) == (
+            0, grid.times.size, 1):
+        return rates[1:]
+    xd_r, ud_r = _SampleRates(rd, it.nodes, grid.Yn, sl)
+    xd_l, ud_l = _SampleRates(rd, it.left, grid.YL, sl)
+    return xd_r, ud_r, xd_l, ud_l
+
+
 def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     """Error estimates of a converged iterate ``it`` (with the node Jacobians and Newton matrices)
     on ``grid``; ``bc_rows = (C_s, C_u)``, ``scales = (s_z, s_u, s_x)`` (module docstring)."""
@@ -190,46 +223,55 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     K = grid.h.size
     h = grid.h[None, :]
     z, f_r, f_l = it.z, it.nodes.zdot, it.left.zdot
-    xd_r, ud_r = _SampleRates(rd, it.nodes, grid.Yn, slice(None))
-    xd_l, ud_l = _SampleRates(rd, it.left, grid.YL, slice(None))
-    zk = (z[:, :-1], f_r[:, :-1], z[:, 1:], f_l[:, 1:])
-    uk = (it.nodes.u[:, :-1], ud_r[:, :-1], it.left.u[:, 1:], ud_l[:, 1:])
-    xk = (it.nodes.x[:, :-1], xd_r[:, :-1], it.left.x[:, 1:], xd_l[:, 1:])
+    xd_r, ud_r, xd_l, ud_l = _NodeRates(rd, grid, it, slice(None))
+    rates = (it, xd_r, ud_r, xd_l, ud_l)
+    d, m = z.shape[0], it.nodes.u.shape[0]
+    # the cubic Hermites of z, u and x on every interval, stacked (d + m + n rows): the ends and
+    # their rates (right limits at the left ends, left limits at the right ends)
+    ends = (np.concatenate([z[:, :-1], it.nodes.u[:, :-1], it.nodes.x[:, :-1]]),
+            np.concatenate([f_r[:, :-1], ud_r[:, :-1], xd_r[:, :-1]]),
+            np.concatenate([z[:, 1:], it.left.u[:, 1:], it.left.x[:, 1:]]),
+            np.concatenate([f_l[:, 1:], ud_l[:, 1:], xd_l[:, 1:]]))
+    zk = tuple(e[:d] for e in ends)
     # the interpolation errors of u_d and x_d at the quarter points and the midpoint (where the
     # cubic Hermite's error is largest; z_H(1/2) is the collocation midpoint, already evaluated),
     # and the error of z_H inside the interval, h |r(1/4)| / 3 at the midpoint, with its effect
-    # on u and x
+    # on u and x; both quarter points in one evaluation
     Xz = rd.StateJacobian()
-    interp_u, interp_x, r_max = np.zeros(K), np.zeros(K), np.zeros_like(z[:, :-1])
-    residuals = []
-    for tau in _QUARTERS:
-        H, dH = _Hermite(tau, h)
-        zq = _Cubic(H, *zk)
-        ev = rd.Evaluate(ref.Derivatives(grid.times[:-1] + tau * grid.h, p), zq,
-                         jacobian=False, u_guess=_Cubic(H, *uk))
-        r = _Cubic(dH, *zk) - ev.zdot
+    bases = [_Hermite(tau, h) for tau in _QUARTERS]
+    at = [_Cubic(H, *ends) for H, _ in bases]  # (d + m + n, K) at each quarter point
+    tq = np.concatenate([grid.times[:-1] + tau * grid.h for tau in _QUARTERS])
+    ev = rd.Evaluate(ref.Derivatives(tq, p), np.concatenate([v[:d] for v in at], axis=1),
+                     jacobian=False, u_guess=np.concatenate([v[d : d + m] for v in at], axis=1))
+    r_max = np.zeros_like(z[:, :-1])
+    residuals, interp_u, interp_x = [], [], []
+    for q, (_, dH) in enumerate(bases):
+        cols = slice(q * K, (q + 1) * K)
+        r = _Cubic(dH, *zk) - ev.zdot[:, cols]
         residuals.append(r)
         r_max = np.where(np.abs(r) > np.abs(r_max), r, r_max)
-        interp_u = np.maximum(interp_u, np.abs(_Cubic(H, *uk) - ev.u).max(axis=0))
-        interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - ev.x).max(axis=0))
+        interp_u.append(np.abs(at[q][d : d + m] - ev.u[:, cols]).max(axis=0))
+        interp_x.append(np.abs(at[q][d + m :] - ev.x[:, cols]).max(axis=0))
     H, _ = _Hermite(0.5, h)
-    interp_u = np.maximum(interp_u, np.abs(_Cubic(H, *uk) - it.mid.u).max(axis=0))
-    interp_x = np.maximum(interp_x, np.abs(_Cubic(H, *xk) - it.mid.x).max(axis=0))
+    mid = _Cubic(H, *ends)
+    interp_u.append(np.abs(mid[d : d + m] - it.mid.u).max(axis=0))
+    interp_x.append(np.abs(mid[d + m :] - it.mid.x).max(axis=0))
+    interp_u = np.maximum(np.maximum(interp_u[0], interp_u[1]), interp_u[2])
+    interp_x = np.maximum(np.maximum(interp_x[0], interp_x[1]), interp_x[2])
     local = np.maximum(interp_u / s_u, interp_x / s_x)
-    if z.size:
-        ez = grid.h[None, :] * r_max / 3.0
-        local = np.maximum(local, np.abs(ez).max(axis=0) / s_z)
-        local = np.maximum(local, (interp_x + np.abs(Xz @ ez).max(axis=0)) / s_x)
-        uz = np.abs(np.einsum("kab,bk->ak", it.nodes.u_z[:-1], ez)).max(axis=0)
-        local = np.maximum(local, (interp_u + uz) / s_u)
     if not z.size:
-        return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0)
+        return _MeshError(_Finite(local), grid.h, np.zeros((K, 0)), 0.0, rates)
+    ez = grid.h[None, :] * r_max / 3.0
+    local = np.maximum(local, np.abs(ez).max(axis=0) / s_z)
+    local = np.maximum(local, (interp_x + np.abs(Xz @ ez).max(axis=0)) / s_x)
+    uz = np.abs(np.einsum("kab,bk->ak", it.nodes.u_z[:-1], ez)).max(axis=0)
+    local = np.maximum(local, (interp_u + uz) / s_u)
     delta = _Truncation(it, grid, residuals)
     Uz = it.nodes.u_z
     C_s, C_u = bc_rows
     S = _SweepMatrix(it.Dm, it.Dp, C_s, C_u)
     if S.singular:
-        return _MeshError(_Finite(local), grid.h, np.full((K, 1), np.inf), np.inf)
+        return _MeshError(_Finite(local), grid.h, np.full((K, 1), np.inf), np.inf, rates)
     ns = C_s.shape[0]
     e = S.Solve(np.concatenate([np.zeros(ns), delta.T.ravel(), np.zeros(C_u.shape[0])]))
     e = e.reshape(grid.times.size, -1).T
@@ -237,30 +279,42 @@ def _Errors(rd, ref, grid, it, bc_rows, scales, tol) -> _MeshError:
     # theta tol / 4, the contribution of each interval's truncation error to its largest value
     # (its gradient c at that node through the adjoint S^-T c, one transposed banded solve with
     # a right-hand side per group, dotted with delta)
-    d = e.shape[0]
-    parts = [np.abs(e) / s_z, np.abs(Xz @ e) / s_x,
-             np.abs(np.einsum("kab,bk->ak", Uz, e)) / s_u]
-    rel = np.max([p.max(axis=0) for p in parts], axis=0)
+    rows = np.concatenate([np.abs(e) / s_z, np.abs(Xz @ e) / s_x,
+                           np.abs(np.einsum("kab,bk->ak", Uz, e)) / s_u])  # (d + n + m, N)
+    rel = rows.max(axis=0)
     nodes = float(rel.max())
-    columns = []
-    for idx in np.array_split(np.arange(rel.size), min(_BINS, rel.size)):
-        j = int(idx[np.argmax(rel[idx])])
-        if rel[j] < 0.25 * _THETA * tol:
-            continue
-        which = int(np.argmax([p[:, j].max() for p in parts]))
-        i = int(np.argmax(parts[which][:, j]))
-        c = np.eye(d)[i] / s_z if which == 0 else Xz[i] / s_x if which == 1 else Uz[j, i] / s_u
-        col = np.zeros(S.size)
-        col[j * d : (j + 1) * d] = c
-        columns.append(col)
-    if columns:
-        lam = S.Solve(np.column_stack(columns), transpose=True)[ns : ns + K * d]
-        lam = lam.reshape(K, d, len(columns))
+    j = _BinMaxima(rel, min(_BINS, rel.size))
+    j = j[~(rel[j] < 0.25 * _THETA * tol)]
+    if j.size:
+        i = np.argmax(rows[:, j], axis=0)  # the largest relative error at node j: row i
+        grads = np.empty((j.size, d))
+        n = Xz.shape[0]
+        of_z, of_x = i < d, (i >= d) & (i < d + n)
+        of_u = ~(of_z | of_x)
+        grads[of_z] = np.eye(d)[i[of_z]] / s_z
+        grads[of_x] = Xz[i[of_x] - d] / s_x
+        grads[of_u] = Uz[j[of_u], i[of_u] - d - n] / s_u
+        cols = np.zeros((S.size, j.size))
+        cols[j[:, None] * d + np.arange(d)[None, :], np.arange(j.size)[:, None]] = grads
+        lam = S.Solve(cols, transpose=True)[ns : ns + K * d]
+        lam = lam.reshape(K, d, j.size)
         contribution = np.abs(np.einsum("kdc,dk->kc", lam, delta))
     else:
         contribution = np.zeros((K, 0))
     return _MeshError(_Finite(local), grid.h, _Finite(contribution),
-                      nodes if np.isfinite(nodes) else np.inf)
+                      nodes if np.isfinite(nodes) else np.inf, rates)
+
+
+def _BinMaxima(values, bins):
+    """Index of the largest entry (the first one; NaN counts as largest) in each of ``bins``
+    consecutive groups of ``values (N,)``, the groups of ``np.array_split(range(N), bins)``."""
+    size, extra = divmod(values.size, bins)
+    starts = np.arange(bins) * size + np.minimum(np.arange(bins), extra)
+    width = size + (extra > 0)
+    idx = starts[:, None] + np.arange(width)[None, :]
+    inside = np.arange(width)[None, :] < (size + (np.arange(bins) < extra))[:, None]
+    padded = np.where(inside, values[np.minimum(idx, values.size - 1)], -np.inf)
+    return starts + np.argmax(padded, axis=1)
 
 
 def _Finite(a):
@@ -281,13 +335,16 @@ def _Truncation(it, grid, residuals):
     eye = np.eye(d)[None]
     for lo in range(0, K, _BLOCK):
         hi = min(K, lo + _BLOCK)
+        k = hi - lo
         J = 0.5 * (it.nodes.zdot_z[lo:hi] + it.left.zdot_z[lo + 1 : hi + 1])  # (k, d, d)
-        for a, r in ((0.75, residuals[0]), (0.25, residuals[1])):
-            X = J * (a * grid.h[lo:hi])[:, None, None]
-            X2 = X @ X / 12.0
-            v = r[:, lo:hi].T[:, :, None]
-            w = np.linalg.solve(eye - 0.5 * X + X2, (eye + 0.5 * X + X2) @ v)
-            out[:, lo:hi] += w[:, :, 0].T
+        # both quarter points in one stack of 2 k systems: E(3/4) r(1/4), then E(1/4) r(3/4)
+        X = np.concatenate([J * (0.75 * grid.h[lo:hi])[:, None, None],
+                            J * (0.25 * grid.h[lo:hi])[:, None, None]])
+        X2 = X @ X / 12.0
+        v = np.concatenate([residuals[0][:, lo:hi].T, residuals[1][:, lo:hi].T])[:, :, None]
+        w = np.linalg.solve(eye - 0.5 * X + X2, (eye + 0.5 * X + X2) @ v)[:, :, 0]
+        out[:, lo:hi] += w[:k].T
+        out[:, lo:hi] += w[k:].T
     return (32.0 / 90.0) * grid.h[None, :] * out
 
 
