@@ -300,8 +300,9 @@ def _SolveWithTails(problem, t_a, t_b):
         span = (t_a, t_b)
         sol = _SolveOn(problem, span, span)
     spans, before = [list(span)], (0, [], [])  # what the solves on shorter spans did
+    tails = None  # the closed forms of ``sol``
     for _ in range(_MAX_EXTENSIONS):
-        pre, post = _Tails(problem, sol)
+        pre, post = tails = _Tails(problem, sol)
         scales = _TailScales(problem, sol)
         d_pre = _JunctionDistance(pre, span[0] - t_a, problem.start, scales, tol)
         d_post = _JunctionDistance(post, t_b - span[1], problem.end, scales, tol)
@@ -313,13 +314,16 @@ def _SolveWithTails(problem, t_a, t_b):
         before = (before[0] + sol.iterations, before[1] + sol.history, before[2] + sol.defects)
         sol = _SolveOn(problem, new, new, guess=_Continued(sol, pre, post), keep=sol.grid,
                        tails=(pre, post, scales))
+        tails = None
         span = new
         spans.append(list(span))
     sol.iterations += before[0]  # every Newton iteration of every solve, in order
     sol.history = before[1] + sol.history
     sol.defects = before[2] + sol.defects
     sol.mesh["collocated_spans"] = spans
-    pre, post = _Tails(problem, sol)
+    # those the junction criterion profiled (kept on them for the tolerance table), unless the
+    # last lengthening was solved after it
+    pre, post = tails if tails is not None else _Tails(problem, sol)
     _, s_u, s_x = _ScalesOf(problem, sol)
     (t_a, t_b), dev = _WindowForTails(pre, post, s_x, s_u, tol, (t_a, t_b), opts)
     return sol, (pre, post), (t_a, t_b), dev

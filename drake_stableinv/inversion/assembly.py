@@ -14,7 +14,7 @@ from drake_stableinv.inversion.collocation import _SampleRates
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
 from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
-from drake_stableinv.inversion.tails import _TailPieces
+from drake_stableinv.inversion.tails import _ModelDerivatives, _TailPieces
 from drake_stableinv.inversion.verification import VerifySystemInverse
 
 __all__ = []
@@ -117,16 +117,25 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
         times = np.concatenate([times, after[3][1:]])
         x = np.concatenate([x, after[4][:, 1:]], axis=1)
         u = np.concatenate([u, after[5][:, 1:]], axis=1)
-    # the Drake system at the tail samples: its xdot against the closed form's
+    # the system at the tail samples: its xdot against the closed form's; through the Drake
+    # system itself (its batch hook, else one sample at a time) where the inverse was solved
+    # without a fast path, else batched through the model the reference dynamics compiled
+    # (checked against the system on the collocated nodes) and through the Drake system at
+    # the junction and the window end of each tail
     dyn = 0.0
     checker = DrakeEvaluator(system, context, u_port, y_port)
-    for tail, pieces in ((pre, before), (post, after)):
+    for pieces in (before, after):
         if pieces is None:
             continue
-        s = np.abs(pieces[3] - tail.t_join)
-        xs, us = tail.XU(s)
-        fx = checker.Derivatives(xs, us)
-        dyn = max(dyn, float(np.abs(fx - tail.XRate(s)).max()) / xdot_scale)
+        xs, us, xdot = pieces[4], pieces[5], pieces[6]
+        fx = None if checker.has_batch else _ModelDerivatives(problem.rd, xs, us)
+        if fx is None:
+            fx = checker.Derivatives(xs, us)
+        else:
+            ends = [0, xs.shape[1] - 1]
+            fx_ends = checker.PerSampleDerivatives(xs[:, ends], us[:, ends])
+            dyn = max(dyn, float(np.abs(fx_ends - xdot[:, ends]).max()) / xdot_scale)
+        dyn = max(dyn, float(np.abs(fx - xdot).max()) / xdot_scale)
     # the tails are the linearization: their residual is that of the junction criterion
     if dyn > max(1e-6, 10.0 * tol):
         raise ValueError(

@@ -46,7 +46,12 @@ import numpy as np
 import scipy.linalg
 from pydrake.trajectories import PiecewisePolynomial
 
+from drake_stableinv.inversion._batch import _KFirst, _LinBlas
 from drake_stableinv.inversion.equilibria import _RestStack
+from drake_stableinv.inversion.reference_dynamics import (
+    MechanicalReferenceDynamics,
+    SystemReferenceDynamics,
+)
 
 __all__ = []
 
@@ -85,25 +90,25 @@ class _Tail:
             return np.zeros((self.z_eq.size, s.size))
         lam, V, c = self._Modes()
         if lam is not None:
-            W = np.real(V @ (c[:, None] * np.exp(np.outer(lam, self.sign * s))))
+            W = np.real(_Product(V, c[:, None] * np.exp(np.outer(lam, self.sign * s))))
         else:
             W = np.column_stack([scipy.linalg.expm(self.T * (self.sign * si)) @ self.w
                                  for si in s])
-        return self.Q @ W
+        return _LinBlas(self.Q, W)
 
     def XU(self, s, rates=False):
         """``(x (n, K), u (m, K))`` at the distances ``s`` from the junction (with ``rates`` also
         ``(xdot, udot)``): ``x`` affine in ``z``, ``u = U(rest, z)`` of the reference dynamics."""
         dz = self.Z(s)
-        x = self.x_eq[:, None] + self.Xz @ dz
+        x = self.x_eq[:, None] + _LinBlas(self.Xz, dz)
         K = dz.shape[1]
         ev = self.rd.Evaluate(np.repeat(_RestStack(self.rd, self.y_eq), K, axis=2),
                               self.z_eq[:, None] + dz, jacobian=rates,
                               u_guess=self.u_eq[:, None] + self.Uz @ dz)
         if not rates:
             return x, ev.u
-        zdot = self.Q @ (self.T @ (self.Q.T @ dz))
-        return x, ev.u, self.Xz @ zdot, np.einsum("kab,bk->ak", ev.u_z, zdot)
+        zdot = _LinBlas(self.Q, self.T @ _LinBlas(self.Q.T, dz))
+        return x, ev.u, _LinBlas(self.Xz, zdot), np.einsum("kab,bk->ak", ev.u_z, zdot)
 
     def XRate(self, s) -> np.ndarray:
         """``xdot (n, K)`` of the closed form at the distances ``s`` (``zdot = Q T Q^T (z -
@@ -174,6 +179,50 @@ def _RowMax(v, scale) -> np.ndarray:
         np.zeros(v.shape[1])
 
 
+#: Largest ``a b K`` of one complex product ``(a, b) @ (b, K)`` of :func:`_Product`: a larger one
+#: wakes OpenBLAS's threads (its complex threshold is lower than the real one of
+#: :data:`~drake_stableinv.inversion._batch._GEMM_LIMIT`), which costs milliseconds (more on a
+#: loaded machine) where the product costs microseconds.
+_COMPLEX_GEMM_LIMIT = 1 << 15
+
+
+def _Product(A, B) -> np.ndarray:
+    """``A @ B`` of ``A (a, b)`` and ``B (b, K)`` in blocks of columns under the threading
+    thresholds (real: :func:`~drake_stableinv.inversion._batch._LinBlas`): each column is the
+    same product as in one call, so the values are those of ``A @ B``."""
+    if not (np.iscomplexobj(A) or np.iscomplexobj(B)):
+        return _LinBlas(A, B)
+    a, b = A.shape
+    K = B.shape[1]
+    step = max(1, _COMPLEX_GEMM_LIMIT // max(1, a * b))
+    if K <= step:
+        return A @ B
+    out = np.empty((a, K), dtype=np.result_type(A, B))
+    for s in range(0, K, step):
+        np.matmul(A, B[:, s : s + step], out=out[:, s : s + step])
+    return out
+
+
+#: Modal decompositions of the linearized zero dynamics (:func:`_ModesOf`), by value.
+_MODES = {}
+_MODES_KEPT = 32
+
+
+def _ModesOf(A):
+    """``(lambda, V)`` of ``A = V diag(lambda) V^-1``, or ``(lambda, None)`` when ``V`` is ill
+    conditioned (``cond > 1e8``); kept by the value of ``A`` (the same two equilibria serve every
+    criterion of a call)."""
+    key = (A.shape, A.tobytes())
+    hit = _MODES.get(key)
+    if hit is None:
+        lam, V = np.linalg.eig(A)
+        hit = (lam, None if np.linalg.cond(V) > 1e8 else V)
+        if len(_MODES) >= _MODES_KEPT:
+            _MODES.clear()
+        _MODES[key] = hit
+    return hit
+
+
 def _SchurPart(A, side):
     """``(Q (d, k), T (k, k))``: the unstable (``"pre"``) or stable (``"post"``) invariant subspace
     of ``A`` from an ordered real Schur decomposition."""
@@ -204,7 +253,7 @@ def _Remainder(dz, tail, eq):
     ev = tail.rd.Evaluate(np.repeat(_RestStack(tail.rd, tail.y_eq), K, axis=2),
                           eq.z[:, None] + dz, jacobian=False,
                           u_guess=tail.u_eq[:, None] + tail.Uz @ dz)
-    return ev.zdot - eq.ev.zdot[:, :1] - eq.ev.zdot_z[0] @ dz
+    return ev.zdot - eq.ev.zdot[:, :1] - _LinBlas(eq.ev.zdot_z[0], dz)
 
 
 def _Offsets(side, s, R, eq):
@@ -216,9 +265,8 @@ def _Offsets(side, s, R, eq):
     piecewise linear), which the boundary condition leaves out; in the other modes the
     quasi-static response ``R / lambda``.  Ill-conditioned eigenvectors: ``|R| / min |lambda|``
     in every component."""
-    A = eq.ev.zdot_z[0]
-    lam, V = np.linalg.eig(A)
-    if np.linalg.cond(V) > 1e8:
+    lam, V = _ModesOf(eq.ev.zdot_z[0])
+    if V is None:
         return np.abs(R) / max(float(np.min(np.abs(lam))), 1e-12)
     g = np.linalg.solve(V, R.astype(complex))  # modal remainders
     pick = lam.real < 0 if side == "pre" else lam.real > 0
@@ -239,7 +287,7 @@ def _Offsets(side, s, R, eq):
         inc = gp[:, :-1] * I0 + slope * I1
         _BackwardRecurrence(cp, mu[:, 0], s, inc)
         c[pick] = cp
-    return np.real(V @ c)
+    return np.real(_Product(V, c))
 
 
 #: Largest ``|Re mu| (s_b - s_a)`` of a block of :func:`_BackwardRecurrence`: its scaled
@@ -273,14 +321,17 @@ def _Criterion(tail, s, eq, scales):
     return _CriterionAt(tail.side, s, tail.Z(s), tail, eq, scales)
 
 
-def _CriterionAt(side, s, dz, tail, eq, scales):
+def _CriterionAt(side, s, dz, tail, eq, scales, R=None):
     """The same for the deviations ``dz (d, K)`` from the equilibrium ``eq`` at the distances
     ``s`` from the move (increasing): ``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` of the
-    offsets ``q`` (:func:`_Offsets`)."""
+    offsets ``q`` (:func:`_Offsets`) of the remainders ``R (d, K)`` there (None: evaluated,
+    :func:`_Remainder`)."""
     s_z, s_u, s_x = scales
-    q = _Offsets(side, np.asarray(s, dtype=float), _Remainder(dz, tail, eq), eq)
-    out = np.maximum(np.abs(q).max(axis=0) / s_z, _RowMax(tail.Uz @ q, s_u))
-    out = np.maximum(out, _RowMax(tail.Xz @ q, s_x))
+    if R is None:
+        R = _Remainder(dz, tail, eq)
+    q = _Offsets(side, np.asarray(s, dtype=float), R, eq)
+    out = np.maximum(np.abs(q).max(axis=0) / s_z, _RowMax(_LinBlas(tail.Uz, q), s_u))
+    out = np.maximum(out, _RowMax(_LinBlas(tail.Xz, q), s_x))
     return np.where(np.isfinite(out), out, np.inf)
 
 
@@ -304,11 +355,43 @@ def _ProfileGrid(tail, length, max_points=8000):
     return out
 
 
+#: Closed-form profiles kept per tail (:func:`_ClosedForm`).
+_PROFILES_KEPT = 4
+
+
+def _ClosedForm(tail, length, eq):
+    """``(s, dz, R)``: the distances ``s = _ProfileGrid(tail, length)``, the closed form's ``z -
+    z_eq`` and the remainders :func:`_Remainder` there; the last few are kept on the tail (the
+    tolerance table profiles the closed form of the final tails again, up to the window of the
+    smallest tolerance: the same profile when the junction criterion of the solve went as far,
+    a window of that tolerance given)."""
+    kept = tail.__dict__.setdefault("_profiles", [])
+    for key, prof in kept:
+        if key == (length, id(eq)):
+            return prof
+    s = _ProfileGrid(tail, length)
+    dz = tail.Z(s)
+    prof = (s, dz, _Remainder(dz, tail, eq))
+    kept.append(((length, id(eq)), prof))
+    del kept[:-_PROFILES_KEPT]
+    return prof
+
+
+def _KeptLength(tail, length, eq):
+    """A length of a profile kept on ``tail`` (:func:`_ClosedForm`) that equals ``length`` to
+    rounding (a window end minus the move's end against the window's own length), else
+    ``length``."""
+    for (L, eq_id), _ in tail.__dict__.get("_profiles", []):
+        if eq_id == id(eq) and abs(L - length) <= 8.0 * np.finfo(float).eps * abs(length):
+            return L
+    return length
+
+
 def _CriterionProfile(tail, length, eq, scales):
     """``(s, c)``: the estimated relative error ``c`` of the linear tail from the distances ``s``
     from ``tail.t_join`` (up to ``length``) on, on the closed form."""
-    s = _ProfileGrid(tail, length)
-    return s, _Criterion(tail, s, eq, scales)
+    s, dz, R = _ClosedForm(tail, length, eq)
+    return s, _CriterionAt(tail.side, s, dz, tail, eq, scales, R)
 
 
 def _DistanceOf(s, c, tol):
@@ -377,21 +460,25 @@ def _FourthDerivativeBound(tail, sx, su):
                              float(_RowMax(tail.Envelope(s, tail.Uz, 4), su).max()))
     Gx = np.abs((tail.Xz @ tail.Q) @ (V * c[None, :]))
     Gu = np.abs((tail.Uz @ tail.Q) @ (V * c[None, :]))
-    rate, gain = np.real(lam) * tail.sign, (np.abs(lam) ** 4)[:, None]
+    # one product for the rows of x and u, each against its own scale (the gains are >= 0)
+    G = np.vstack([Gx, Gu])
+    scale = np.concatenate([np.broadcast_to(np.asarray(sx, dtype=float).ravel(), Gx.shape[:1]),
+                            np.broadcast_to(np.asarray(su, dtype=float).ravel(), Gu.shape[:1])])
+    rate, gain = np.real(lam) * tail.sign, np.abs(lam) ** 4
+    if not G.shape[0]:
+        return lambda s: 0.0
 
     def bound(s):
-        decay = np.exp(np.outer(rate, np.atleast_1d(float(s))))
-        return max(float(_RowMax(Gx @ (gain * decay), sx).max()),
-                   float(_RowMax(Gu @ (gain * decay), su).max()))
+        return float((G @ (gain * np.exp(rate * float(s))) / scale).max())
 
     return bound
 
 
 def _TailPieces(tail, t_end, sx, su, tol, gamma=None):
-    """``(x_pp, u_pp, nu_pp or None, times, x, u)``: cubic-Hermite ``PiecewisePolynomial`` of the
-    tail between the junction and the window end ``t_end``, with the closed form's values and
-    derivatives at the ``times`` (increasing); None for an empty tail.  ``nu = u - gamma(x)`` with
-    a feedback ``gamma = (gamma(x), gamma_x(x))``."""
+    """``(x_pp, u_pp, nu_pp or None, times, x, u, xdot)``: cubic-Hermite ``PiecewisePolynomial``
+    of the tail between the junction and the window end ``t_end``, with the closed form's values
+    and derivatives at the ``times`` (increasing); None for an empty tail.  ``nu = u - gamma(x)``
+    with a feedback ``gamma = (gamma(x), gamma_x(x))``."""
     length = abs(t_end - tail.t_join)
     if length <= 0:
         return None
@@ -411,4 +498,23 @@ def _TailPieces(tail, t_end, sx, su, tol, gamma=None):
         nu = u - gamma[0](x)
         nudot = udot - np.einsum("kab,bk->ak", gamma[1](x), xdot)
         nu_pp = PiecewisePolynomial.CubicHermite(times, nu, nudot)
-    return x_pp, u_pp, nu_pp, times, x, u
+    return x_pp, u_pp, nu_pp, times, x, u, xdot
+
+
+def _ModelDerivatives(rd, x, u):
+    """``xdot (n, K)`` at the states ``x (n, K)`` and inputs ``u (m, K)`` of the model the
+    reference dynamics ``rd`` evaluates, batched on its fast path: ``[v; M^-1 (B u - c)]`` of a
+    mechanical model (its compiled or batch-hook ``M``, ``c``), ``F(x, u)`` of a Drake system's;
+    None on the per-sample path (``fast_path="none"``) or for another reference dynamics."""
+    if getattr(rd, "fast_path", "none") == "none":
+        return None
+    if isinstance(rd, MechanicalReferenceDynamics):
+        terms = rd._terms
+        nq = terms.num_positions
+        M, c = terms.Terms(x[:nq], x[nq:], False)
+        rhs = _LinBlas(terms.B, u) - c
+        a = np.linalg.solve(_KFirst(M), rhs.T[:, :, None])[:, :, 0].T
+        return np.concatenate([x[nq:], a])
+    if isinstance(rd, SystemReferenceDynamics):
+        return rd._lin.Linearize(x, u, False)[0]
+    return None

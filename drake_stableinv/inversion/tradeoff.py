@@ -18,10 +18,12 @@ from drake_stableinv.inversion.adaptive import _ScalesOf, _TimeStep
 from drake_stableinv.inversion.mesh import _Densities, _PredictedNodes, _Ratios
 from drake_stableinv.inversion.tails import (
     _JUNCTION_MARGIN,
+    _ClosedForm,
     _CriterionAt,
     _DecayedDistance,
     _Deviation,
-    _ProfileGrid,
+    _KeptLength,
+    _Remainder,
 )
 from drake_stableinv.inversion.windows import (
     TOLERANCES,
@@ -53,16 +55,19 @@ def _JunctionProfile(side, tail, problem, scales, inside):
     if not tail.w.size:
         return None
     length = math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0
-    s_out = _ProfileGrid(tail, max(length, 1e-3))
+    # the closed form as the solve's junction criterion profiled it, if it went as far
+    s_out, dz_out, R_out = _ClosedForm(tail, _KeptLength(tail, max(length, 1e-3), eq), eq)
     t_in, dz_in = inside
     # the distances from the move, increasing: the collocated nodes, then the closed form
     dist = np.concatenate([sign * (t_in - edge), sign * (tail.t_join - edge) + s_out])
-    dz = np.concatenate([dz_in, tail.Z(s_out)], axis=1)
+    dz = np.concatenate([dz_in, dz_out], axis=1)
+    R_in = _Remainder(dz_in, tail, eq) if dz_in.shape[1] else np.zeros((dz_in.shape[0], 0))
+    R = np.concatenate([R_in, R_out], axis=1)
     order = np.argsort(dist, kind="stable")
-    dist, dz = dist[order], dz[:, order]
+    dist, dz, R = dist[order], dz[:, order], R[:, order]
     keep = np.concatenate([[True], np.diff(dist) > 0])
-    dist, dz = dist[keep], dz[:, keep]
-    return edge + sign * dist, _CriterionAt(side, dist, dz, tail, eq, scales)
+    dist, dz, R = dist[keep], dz[:, keep], R[:, keep]
+    return edge + sign * dist, _CriterionAt(side, dist, dz, tail, eq, scales, R)
 
 
 def _Junction(profile, edge, tol):
@@ -106,12 +111,15 @@ def _ToleranceTable(problem, sol, tails):
                     _JunctionProfile("post", tails[1], problem, scales,
                                      _Inside(problem, sol, tails[1], "post"))]
     rows = []
-    for tol in TOLERANCES:
-        win = _DefaultWindow(ref, lam_u, mu_s, tol)
+    windows = [_DefaultWindow(ref, lam_u, mu_s, tol) for tol in TOLERANCES]
+    if tails is not None:
+        pre, post = tails
+        need_pre = _Needed(pre, [pre.t_join - w[0] for w in windows], scales, TOLERANCES)
+        need_post = _Needed(post, [w[1] - post.t_join for w in windows], scales, TOLERANCES)
+    for k, tol in enumerate(TOLERANCES):
+        win = windows[k]
         if tails is not None:
-            pre, post = tails
-            win = (min(win[0], pre.t_join - _Needed(pre, pre.t_join - win[0], scales, tol)),
-                   max(win[1], post.t_join + _Needed(post, win[1] - post.t_join, scales, tol)))
+            win = (min(win[0], pre.t_join - need_pre[k]), max(win[1], post.t_join + need_post[k]))
             lo = max(win[0], _Junction(profiles[0], ref.t0, tol))
             hi = min(win[1], _Junction(profiles[1], ref.tf, tol))
         else:
@@ -129,15 +137,20 @@ def _ToleranceTable(problem, sol, tails):
     return rows
 
 
-def _Needed(tail, length, scales, tol):
-    """The distance from the junction the closed form needs to decay to ``tol`` (at least
-    ``length``; ``length`` when the window ends inside the collocated span)."""
-    if length <= 0:
-        return length
+def _Needed(tail, lengths, scales, tols):
+    """For each ``(length, tol)``: the distance from the junction the closed form needs to decay
+    to ``tol`` (at least ``length``; ``length`` when the window ends inside the collocated
+    span); the deviations at all lengths in one evaluation."""
     _, s_u, s_x = scales
-    if _Deviation(tail, [length], s_x, s_u)[0] <= tol:
-        return length
-    return _DecayedDistance(tail, s_x, s_u, tol, length)
+    out = list(lengths)
+    ahead = [k for k, L in enumerate(lengths) if L > 0]
+    if not ahead:
+        return out
+    dev = _Deviation(tail, [lengths[k] for k in ahead], s_x, s_u)
+    for j, k in enumerate(ahead):
+        if not dev[j] <= tols[k]:
+            out[k] = _DecayedDistance(tail, s_x, s_u, tols[k], lengths[k])
+    return out
 
 
 def _Extension(grid, err, tol, lo, hi, lam_u, mu_s):
