@@ -256,7 +256,7 @@ def _Remainder(dz, tail, eq):
     return ev.zdot - eq.ev.zdot[:, :1] - _LinBlas(eq.ev.zdot_z[0], dz)
 
 
-def _Offsets(side, s, R, eq):
+def _Offsets(side, s, R, eq, modal=False):
     """The error ``(d, K)`` of a linear tail from each distance ``s_j`` (increasing) on, for the
     remainders ``R (d, K)`` at the distances ``s``: in the modes the junction's boundary condition
     fixes (before the move the stable ones, after it the unstable ones) the response of the
@@ -264,18 +264,30 @@ def _Offsets(side, s, R, eq):
     ds`` (``mu = lambda`` forward from the past, ``-lambda`` backward from the future; ``R``
     piecewise linear), which the boundary condition leaves out; in the other modes the
     quasi-static response ``R / lambda``.  Ill-conditioned eigenvectors: ``|R| / min |lambda|``
-    in every component."""
+    in every component.  With ``modal``: ``(q, c)``, ``c (d, K)`` the offsets in the modes (None
+    for ill-conditioned eigenvectors)."""
     lam, V = _ModesOf(eq.ev.zdot_z[0])
     if V is None:
-        return np.abs(R) / max(float(np.min(np.abs(lam))), 1e-12)
+        q = np.abs(R) / max(float(np.min(np.abs(lam))), 1e-12)
+        return (q, None) if modal else q
     g = np.linalg.solve(V, R.astype(complex))  # modal remainders
+    c = _ModalOffsets(side, s, g, lam)
+    q = np.real(_Product(V, c))
+    return (q, c) if modal else q
+
+
+def _ModalOffsets(side, s, g, lam, end=None):
+    """The offsets ``c (d, K)`` in the modes of :func:`_Offsets` for the modal remainders ``g
+    (d, K)`` at the distances ``s``; ``end``: those of the modes the boundary condition fixes
+    at the last distance (None: a constant remainder beyond it)."""
     pick = lam.real < 0 if side == "pre" else lam.real > 0
     mu = np.where(side == "pre", lam, -lam)[pick][:, None]
     c = -g / lam[:, None]
     gp = g[pick]
     if gp.size:
         cp = np.empty_like(gp)
-        cp[:, -1] = gp[:, -1] / -mu[:, 0]  # beyond the profile: a constant remainder
+        # beyond the profile: a constant remainder
+        cp[:, -1] = gp[:, -1] / -mu[:, 0] if end is None else end
         D = np.diff(s)[None, :]
         z = mu * D
         E = np.exp(z)
@@ -287,7 +299,25 @@ def _Offsets(side, s, R, eq):
         inc = gp[:, :-1] * I0 + slope * I1
         _BackwardRecurrence(cp, mu[:, 0], s, inc)
         c[pick] = cp
-    return np.real(_Product(V, c))
+    return c
+
+
+def _JoinedOffsets(side, s_in, R_in, s_out, profile, eq):
+    """The offsets :func:`_Offsets` ``(d, K_in + K_out - 1)`` on the distances ``s_in``
+    (increasing, the last one ``s_out[0]``) followed by ``s_out[1:]``, with the remainders
+    ``R_in`` at ``s_in`` and a closed-form profile (:func:`_ClosedForm`, its offsets computed)
+    at ``s_out``: beyond ``s_out[0]`` the offsets depend on the remainders there only, so they
+    are the profile's (its recurrence continued over ``s_in``)."""
+    q_out, c_out, R_out = profile["q"], profile["c"], profile["R"]
+    lam, V = _ModesOf(eq.ev.zdot_z[0])
+    if V is None:
+        q_in = np.abs(R_in) / max(float(np.min(np.abs(lam))), 1e-12)
+        return np.concatenate([q_in, q_out[:, 1:]], axis=1)
+    pick = lam.real < 0 if side == "pre" else lam.real > 0
+    s = np.concatenate([s_in, s_out[1:2]])
+    g = np.linalg.solve(V, np.concatenate([R_in, R_out[:, 1:2]], axis=1).astype(complex))
+    c = _ModalOffsets(side, s, g, lam, end=c_out[pick, 1])
+    return np.concatenate([np.real(_Product(V, c[:, :-1])), q_out[:, 1:]], axis=1)
 
 
 #: Largest ``|Re mu| (s_b - s_a)`` of a block of :func:`_BackwardRecurrence`: its scaled
@@ -326,10 +356,14 @@ def _CriterionAt(side, s, dz, tail, eq, scales, R=None):
     ``s`` from the move (increasing): ``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` of the
     offsets ``q`` (:func:`_Offsets`) of the remainders ``R (d, K)`` there (None: evaluated,
     :func:`_Remainder`)."""
-    s_z, s_u, s_x = scales
     if R is None:
         R = _Remainder(dz, tail, eq)
-    q = _Offsets(side, np.asarray(s, dtype=float), R, eq)
+    return _CriterionOf(_Offsets(side, np.asarray(s, dtype=float), R, eq), tail, scales)
+
+
+def _CriterionOf(q, tail, scales):
+    """``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` ``(K,)`` of the offsets ``q (d, K)``."""
+    s_z, s_u, s_x = scales
     out = np.maximum(np.abs(q).max(axis=0) / s_z, _RowMax(_LinBlas(tail.Uz, q), s_u))
     out = np.maximum(out, _RowMax(_LinBlas(tail.Xz, q), s_x))
     return np.where(np.isfinite(out), out, np.inf)
@@ -360,18 +394,19 @@ _PROFILES_KEPT = 4
 
 
 def _ClosedForm(tail, length, eq):
-    """``(s, dz, R)``: the distances ``s = _ProfileGrid(tail, length)``, the closed form's ``z -
-    z_eq`` and the remainders :func:`_Remainder` there; the last few are kept on the tail (the
-    tolerance table profiles the closed form of the final tails again, up to the window of the
-    smallest tolerance: the same profile when the junction criterion of the solve went as far,
-    a window of that tolerance given)."""
+    """``{"s", "dz", "R"}``: the distances ``s = _ProfileGrid(tail, length)``, the closed form's
+    ``z - z_eq`` and the remainders :func:`_Remainder` there (and ``"q"``, ``"c"``, the offsets
+    of :func:`_Offsets`, once :func:`_CriterionProfile` computed them); the last few are kept on
+    the tail (the tolerance table profiles the closed form of the final tails again, up to the
+    window of the smallest tolerance: the same profile when the junction criterion of the solve
+    went as far, a window of that tolerance given)."""
     kept = tail.__dict__.setdefault("_profiles", [])
     for key, prof in kept:
         if key == (length, id(eq)):
             return prof
     s = _ProfileGrid(tail, length)
     dz = tail.Z(s)
-    prof = (s, dz, _Remainder(dz, tail, eq))
+    prof = {"s": s, "dz": dz, "R": _Remainder(dz, tail, eq)}
     kept.append(((length, id(eq)), prof))
     del kept[:-_PROFILES_KEPT]
     return prof
@@ -390,8 +425,10 @@ def _KeptLength(tail, length, eq):
 def _CriterionProfile(tail, length, eq, scales):
     """``(s, c)``: the estimated relative error ``c`` of the linear tail from the distances ``s``
     from ``tail.t_join`` (up to ``length``) on, on the closed form."""
-    s, dz, R = _ClosedForm(tail, length, eq)
-    return s, _CriterionAt(tail.side, s, dz, tail, eq, scales, R)
+    prof = _ClosedForm(tail, length, eq)
+    if "q" not in prof:
+        prof["q"], prof["c"] = _Offsets(tail.side, prof["s"], prof["R"], eq, modal=True)
+    return prof["s"], _CriterionOf(prof["q"], tail, scales)
 
 
 def _DistanceOf(s, c, tol):

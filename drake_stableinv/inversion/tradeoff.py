@@ -20,8 +20,10 @@ from drake_stableinv.inversion.tails import (
     _JUNCTION_MARGIN,
     _ClosedForm,
     _CriterionAt,
+    _CriterionOf,
     _DecayedDistance,
     _Deviation,
+    _JoinedOffsets,
     _KeptLength,
     _Remainder,
 )
@@ -56,10 +58,21 @@ def _JunctionProfile(side, tail, problem, scales, inside):
         return None
     length = math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0
     # the closed form as the solve's junction criterion profiled it, if it went as far
-    s_out, dz_out, R_out = _ClosedForm(tail, _KeptLength(tail, max(length, 1e-3), eq), eq)
+    prof = _ClosedForm(tail, _KeptLength(tail, max(length, 1e-3), eq), eq)
+    s_out, dz_out, R_out = prof["s"], prof["dz"], prof["R"]
     t_in, dz_in = inside
     # the distances from the move, increasing: the collocated nodes, then the closed form
-    dist = np.concatenate([sign * (t_in - edge), sign * (tail.t_join - edge) + s_out])
+    d_join = sign * (tail.t_join - edge)
+    d_in = sign * (t_in - edge)
+    if "q" in prof and d_in.size and d_in.max() == d_join:  # the junction is a collocated node
+        order = np.argsort(d_in, kind="stable")
+        d_in, dz_in = d_in[order], dz_in[:, order]
+        keep = np.concatenate([[True], np.diff(d_in) > 0])
+        d_in, dz_in = d_in[keep], dz_in[:, keep]
+        q = _JoinedOffsets(side, d_in, _Remainder(dz_in, tail, eq), d_join + s_out, prof, eq)
+        dist = np.concatenate([d_in, d_join + s_out[1:]])
+        return edge + sign * dist, _CriterionOf(q, tail, scales)
+    dist = np.concatenate([d_in, d_join + s_out])
     dz = np.concatenate([dz_in, dz_out], axis=1)
     R_in = _Remainder(dz_in, tail, eq) if dz_in.shape[1] else np.zeros((dz_in.shape[0], 0))
     R = np.concatenate([R_in, R_out], axis=1)
