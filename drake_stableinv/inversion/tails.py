@@ -212,15 +212,55 @@ def _ModesOf(A):
     """``(lambda, V)`` of ``A = V diag(lambda) V^-1``, or ``(lambda, None)`` when ``V`` is ill
     conditioned (``cond > 1e8``); kept by the value of ``A`` (the same two equilibria serve every
     criterion of a call)."""
+    return _ModalData(A)[:2]
+
+
+def _ModalData(A):
+    """``(lambda, V, sel, weight, W)``: :func:`_ModesOf`, the modes ``sel`` that represent a real
+    ``V diag(.) V^-1 R`` (one of each conjugate pair, of weight 2, and the real ones, of weight
+    1: ``V c = Re(V[:, sel] (weight c[sel]))`` for the modal coefficients of a real vector) and
+    their rows ``W = (V^-1)[sel]``; kept by the value of ``A``."""
     key = (A.shape, A.tobytes())
     hit = _MODES.get(key)
     if hit is None:
         lam, V = np.linalg.eig(A)
-        hit = (lam, None if np.linalg.cond(V) > 1e8 else V)
+        if np.linalg.cond(V) > 1e8:
+            hit = (lam, None, None, None, None)
+        else:
+            sel = np.arange(lam.size)
+            if np.iscomplexobj(V):  # eig pairs a complex eigenvalue with its conjugate next
+                upper = np.nonzero(lam.imag > 0)[0]
+                paired = upper.size and upper[-1] + 1 < lam.size and np.all(
+                    lam[upper + 1] == np.conj(lam[upper])) and np.all(
+                    V[:, upper + 1] == np.conj(V[:, upper]))
+                if paired:
+                    sel = np.nonzero(lam.imag >= 0)[0]
+            weight = np.where(lam[sel].imag > 0, 2.0, 1.0) if sel.size < lam.size else \
+                np.ones(sel.size)
+            hit = (lam, V, sel, weight, np.linalg.inv(V)[sel])
         if len(_MODES) >= _MODES_KEPT:
             _MODES.clear()
         _MODES[key] = hit
     return hit
+
+
+def _RealOfModes(V, sel, weight, c):
+    """``Re(V[:, sel] (weight c))`` ``(d, K)`` by real products (:func:`_ModalData`)."""
+    Vs = V[:, sel]
+    wc = weight[:, None] * c
+    out = _LinBlas(np.ascontiguousarray(Vs.real), np.ascontiguousarray(wc.real))
+    if np.iscomplexobj(Vs):
+        out -= _LinBlas(np.ascontiguousarray(Vs.imag), np.ascontiguousarray(wc.imag))
+    return out
+
+
+def _ModalOf(W, R):
+    """``W R`` ``(k, K)`` of complex rows ``W (k, d)`` and a real ``R (d, K)`` by real products."""
+    R = np.ascontiguousarray(R, dtype=float)
+    out = np.empty((W.shape[0], R.shape[1]), dtype=complex)
+    out.real = _LinBlas(np.ascontiguousarray(W.real), R)
+    out.imag = _LinBlas(np.ascontiguousarray(W.imag), R)
+    return out
 
 
 def _SchurPart(A, side):
@@ -266,13 +306,13 @@ def _Offsets(side, s, R, eq, modal=False):
     quasi-static response ``R / lambda``.  Ill-conditioned eigenvectors: ``|R| / min |lambda|``
     in every component.  With ``modal``: ``(q, c)``, ``c (d, K)`` the offsets in the modes (None
     for ill-conditioned eigenvectors)."""
-    lam, V = _ModesOf(eq.ev.zdot_z[0])
+    lam, V, sel, weight, W = _ModalData(eq.ev.zdot_z[0])
     if V is None:
         q = np.abs(R) / max(float(np.min(np.abs(lam))), 1e-12)
         return (q, None) if modal else q
-    g = np.linalg.solve(V, R.astype(complex))  # modal remainders
-    c = _ModalOffsets(side, s, g, lam)
-    q = np.real(_Product(V, c))
+    # the modal remainders of one mode of each conjugate pair (R is real)
+    c = _ModalOffsets(side, s, _ModalOf(W, R), lam[sel])
+    q = _RealOfModes(V, sel, weight, c)
     return (q, c) if modal else q
 
 
@@ -309,15 +349,16 @@ def _JoinedOffsets(side, s_in, R_in, s_out, profile, eq):
     at ``s_out``: beyond ``s_out[0]`` the offsets depend on the remainders there only, so they
     are the profile's (its recurrence continued over ``s_in``)."""
     q_out, c_out, R_out = profile["q"], profile["c"], profile["R"]
-    lam, V = _ModesOf(eq.ev.zdot_z[0])
+    lam, V, sel, weight, W = _ModalData(eq.ev.zdot_z[0])
     if V is None:
         q_in = np.abs(R_in) / max(float(np.min(np.abs(lam))), 1e-12)
         return np.concatenate([q_in, q_out[:, 1:]], axis=1)
+    lam = lam[sel]
     pick = lam.real < 0 if side == "pre" else lam.real > 0
     s = np.concatenate([s_in, s_out[1:2]])
-    g = np.linalg.solve(V, np.concatenate([R_in, R_out[:, 1:2]], axis=1).astype(complex))
+    g = _ModalOf(W, np.concatenate([R_in, R_out[:, 1:2]], axis=1))
     c = _ModalOffsets(side, s, g, lam, end=c_out[pick, 1])
-    return np.concatenate([np.real(_Product(V, c[:, :-1])), q_out[:, 1:]], axis=1)
+    return np.concatenate([_RealOfModes(V, sel, weight, c[:, :-1]), q_out[:, 1:]], axis=1)
 
 
 #: Largest ``|Re mu| (s_b - s_a)`` of a block of :func:`_BackwardRecurrence`: its scaled
