@@ -110,15 +110,6 @@ class _Tail:
         zdot = _LinBlas(self.Q, self.T @ _LinBlas(self.Q.T, dz))
         return x, ev.u, _LinBlas(self.Xz, zdot), np.einsum("kab,bk->ak", ev.u_z, zdot)
 
-    def XRate(self, s) -> np.ndarray:
-        """``xdot (n, K)`` of the closed form at the distances ``s`` (``zdot = Q T Q^T (z -
-        z_eq)``)."""
-        return self.Xz @ self._ZRate(s)
-
-    def _ZRate(self, s):
-        """``zdot (d, K)``."""
-        return self.Q @ (self.T @ (self.Q.T @ self.Z(s)))
-
     def _Modes(self):
         """``(lambda, V, c)`` with ``T = V diag(lambda) V^-1``, ``c = V^-1 w`` (None when ``V`` is
         ill conditioned: then ``Z`` uses matrix exponentials)."""
@@ -386,15 +377,10 @@ def _BackwardRecurrence(cp, mu, s, inc):
         b = a
 
 
-def _Criterion(tail, s, eq, scales):
-    """Estimated relative error ``(K,)`` of the closed form from the distances ``s``
-    (increasing) on (module docstring)."""
-    return _CriterionAt(tail.side, s, tail.Z(s), tail, eq, scales)
-
-
 def _CriterionAt(side, s, dz, tail, eq, scales, R=None):
-    """The same for the deviations ``dz (d, K)`` from the equilibrium ``eq`` at the distances
-    ``s`` from the move (increasing): ``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` of the
+    """Estimated relative error ``(K,)`` of the closed form (module docstring) from the
+    distances ``s`` from the move (increasing) on, for the deviations ``dz (d, K)`` from the
+    equilibrium ``eq`` there: ``max(|q| / s_z, |X_z q| / s_x, |U_z q| / s_u)`` of the
     offsets ``q`` (:func:`_Offsets`) of the remainders ``R (d, K)`` there (None: evaluated,
     :func:`_Remainder`)."""
     if R is None:
