@@ -120,11 +120,11 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
     # the system at the tail samples: its xdot against the closed form's; through the Drake
     # system itself (its batch hook, else one sample at a time) where the inverse was solved
     # without a fast path, else batched through the model the reference dynamics compiled
-    # (checked against the system on the collocated nodes) and through the Drake system at
-    # the junction and the window end of each tail
+    # (checked against the system on the collocated nodes, the junctions among them) and
+    # through the Drake system at the window end of each tail
     dyn = 0.0
     checker = DrakeEvaluator(system, context, u_port, y_port)
-    for pieces in (before, after):
+    for pieces, end in ((before, 0), (after, -1)):
         if pieces is None:
             continue
         xs, us, xdot = pieces[4], pieces[5], pieces[6]
@@ -132,9 +132,8 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
         if fx is None:
             fx = checker.Derivatives(xs, us)
         else:
-            ends = [0, xs.shape[1] - 1]
-            fx_ends = checker.PerSampleDerivatives(xs[:, ends], us[:, ends])
-            dyn = max(dyn, float(np.abs(fx_ends - xdot[:, ends]).max()) / xdot_scale)
+            fx_end = checker.PerSampleDerivatives(xs[:, [end]], us[:, [end]])
+            dyn = max(dyn, float(np.abs(fx_end - xdot[:, [end]]).max()) / xdot_scale)
         dyn = max(dyn, float(np.abs(fx - xdot).max()) / xdot_scale)
     # the tails are the linearization: their residual is that of the junction criterion
     if dyn > max(1e-6, 10.0 * tol):
