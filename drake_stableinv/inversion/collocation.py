@@ -54,17 +54,21 @@ def _MakeGrid(ref, window, extra_breaks, time_step, p):
 def _GridOn(ref, times, seg, p):
     """The grid of the nodes ``times`` (increasing; the breaks of ``ref`` inside among them) with
     the smooth-segment boundaries ``seg`` (node indices, first 0 and last ``N - 1``)."""
-    Yn = ref.Derivatives(times, p + 1)
+    # one call of the reference for the nodes, the left limits at the segment boundaries and
+    # the midpoints (each time's values do not depend on the others evaluated with it)
+    N = times.size
+    ends = list(seg[1:])
+    span = ref.tf - ref.t0
+    t_left = [times[b] - 1e-11 * max(1.0, abs(times[b]), span) for b in ends]
+    tc = 0.5 * (times[:-1] + times[1:])
+    Y = ref.Derivatives(np.concatenate([times, np.array(t_left, dtype=float), tc]), p + 1)
+    Yn = Y[:, :, :N].copy()
     YL = Yn.copy()
-    for b in seg[1:]:
-        t = times[b]
-        eps = 1e-11 * max(1.0, abs(t), ref.tf - ref.t0)
-        YL[:, :, b] = ref.Derivatives(np.array([t - eps]), p + 1)[:, :, 0]
+    YL[:, :, ends] = Y[:, :, N : N + len(ends)]
+    Yc = Y[: p + 1, :, N + len(ends) :].copy()
     diff = np.abs(YL[: p + 1] - Yn[: p + 1]).max(axis=(0, 1))
     left = np.nonzero(diff > 0.0)[0]
     left = left[left > 0]
-    tc = 0.5 * (times[:-1] + times[1:])
-    Yc = ref.Derivatives(tc, p)
     return _Grid(times, np.diff(times), list(seg), Yn, YL, left, tc, Yc)
 
 

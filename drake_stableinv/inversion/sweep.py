@@ -28,6 +28,8 @@ almost-block-diagonal system well conditioned, and it cannot suffer the finite e
 Riccati solution ``S(t)`` of (A.16).
 """
 
+import functools
+
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dgbtrf, dgbtrs
@@ -82,9 +84,25 @@ class _BandedMatrix:
         return x
 
 
+@functools.lru_cache(maxsize=64)
+def _BandIndex(d, ns, off):
+    """Index grids ``(I, J, R)`` (each ``(d, d)``, ``[i, j]``, read-only) of the band storage:
+    entry ``(i, j)`` of a ``D_k`` block lies at ``abT[k, j, R[i, j]]``, ``R = off + ns + i - j``."""
+    I, J = np.indices((d, d))
+    R = off + ns + I - J
+    for a in (I, J, R):
+        a.flags.writeable = False
+    return I, J, R
+
+
 def _SweepMatrix(Dm, Dp, C_s, C_u) -> "_BandedMatrix":
     """The factorized banded matrix ``[C_s; dD/dz; C_u]`` (rows ``[C_s; D_0 .. D_(N-2); C_u]``,
     columns ``[z_0 .. z_(N-1)]``) of ``Dm, Dp (N-1, d, d)``, ``C_s (n_s, d)``, ``C_u (n_u, d)``."""
+    return _BandedMatrix(*_SweepBand(Dm, Dp, C_s, C_u))
+
+
+def _SweepBand(Dm, Dp, C_s, C_u):
+    """``(ab, kl, ku)``: the matrix of :func:`_SweepMatrix` in LAPACK band storage (unfactorized)."""
     K, d, _ = Dm.shape
     N = K + 1
     ns, nu = C_s.shape[0], C_u.shape[0]
@@ -96,15 +114,14 @@ def _SweepMatrix(Dm, Dp, C_s, C_u) -> "_BandedMatrix":
     rows = 2 * kl + ku + 1
     # abT[k, j, r] = ab[r, k d + j]: C-ordered (N, d, rows) is the Fortran-ordered (rows, N d)
     abT = np.zeros((N, d, rows))
-    off = kl + ku
-    for j in range(d):
-        # entry (i, j) of a block at rows R0 + i, columns k d + j is at r = off + R0 - k d + i - j
-        abT[:K, j, off + ns - j : off + ns - j + d] = Dm[:, :, j]  # rows ns + k d + i
-        abT[1:, j, off + ns - d - j : off + ns - j] = Dp[:, :, j]  # columns (k + 1) d + j
-        abT[0, j, off - j : off - j + ns] = C_s[:, j]  # rows 0 .. ns - 1
-        abT[K, j, off + ns - j : off + ns - j + nu] = C_u[:, j]  # rows ns + K d + i
-    ab = abT.reshape(N * d, rows).T
-    return _BandedMatrix(ab, kl, ku)
+    # entry (i, j) of a block at rows R0 + i, columns k d + j is at r = off + R0 - k d + i - j:
+    # one fancy-index assignment per block type (the same values as a loop over j)
+    I, J, R = _BandIndex(d, ns, kl + ku)
+    abT[:K, J, R] = Dm[:, I, J]  # rows ns + k d + i
+    abT[1:, J, R - d] = Dp[:, I, J]  # columns (k + 1) d + j
+    abT[0, J[:ns], R[:ns] - ns] = C_s  # rows 0 .. ns - 1
+    abT[K, J[:nu], R[:nu]] = C_u  # rows ns + K d + i
+    return abT.reshape(N * d, rows).T, kl, ku
 
 
 def _SolveSweepStep(Dm, Dp, D, C_s, r_s, C_u, r_u):
