@@ -28,8 +28,6 @@ almost-block-diagonal system well conditioned, and it cannot suffer the finite e
 Riccati solution ``S(t)`` of (A.16).
 """
 
-import functools
-
 import numpy as np
 import scipy.linalg
 from scipy.linalg.lapack import dgbtrf, dgbtrs
@@ -84,17 +82,6 @@ class _BandedMatrix:
         return x
 
 
-@functools.lru_cache(maxsize=64)
-def _BandIndex(d, ns, off):
-    """Index grids ``(I, J, R)`` (each ``(d, d)``, ``[i, j]``, read-only) of the band storage:
-    entry ``(i, j)`` of a ``D_k`` block lies at ``abT[k, j, R[i, j]]``, ``R = off + ns + i - j``."""
-    I, J = np.indices((d, d))
-    R = off + ns + I - J
-    for a in (I, J, R):
-        a.flags.writeable = False
-    return I, J, R
-
-
 def _SweepMatrix(Dm, Dp, C_s, C_u) -> "_BandedMatrix":
     """The factorized banded matrix ``[C_s; dD/dz; C_u]`` (rows ``[C_s; D_0 .. D_(N-2); C_u]``,
     columns ``[z_0 .. z_(N-1)]``) of ``Dm, Dp (N-1, d, d)``, ``C_s (n_s, d)``, ``C_u (n_u, d)``."""
@@ -114,13 +101,17 @@ def _SweepBand(Dm, Dp, C_s, C_u):
     rows = 2 * kl + ku + 1
     # abT[k, j, r] = ab[r, k d + j]: C-ordered (N, d, rows) is the Fortran-ordered (rows, N d)
     abT = np.zeros((N, d, rows))
-    # entry (i, j) of a block at rows R0 + i, columns k d + j is at r = off + R0 - k d + i - j:
-    # one fancy-index assignment per block type (the same values as a loop over j)
-    I, J, R = _BandIndex(d, ns, kl + ku)
-    abT[:K, J, R] = Dm[:, I, J]  # rows ns + k d + i
-    abT[1:, J, R - d] = Dp[:, I, J]  # columns (k + 1) d + j
-    abT[0, J[:ns], R[:ns] - ns] = C_s  # rows 0 .. ns - 1
-    abT[K, J[:nu], R[:nu]] = C_u  # rows ns + K d + i
+    # entry (i, j) of a block at rows R0 + i, columns k d + j is at r = off + R0 - k d + i - j,
+    # i.e. at the flat position k (d rows) + i + j (rows - 1) + const of abT: each block type
+    # is one strided view of abT, filled by one assignment (the same values as a loop over j);
+    # the rows of Dm_k and Dp_k are ns + k d + i, the columns of Dp_k (k + 1) d + j
+    off, s = kl + ku, abT.itemsize
+    if K:  # (a view of no blocks past the buffer's end is refused)
+        strides = (s * d * rows, s, s * (rows - 1))
+        np.ndarray((K, d, d), float, abT, s * (off + ns), strides)[...] = Dm  # columns k d + j
+        np.ndarray((K, d, d), float, abT, s * (d * rows + off + ns - d), strides)[...] = Dp
+    np.ndarray((ns, d), float, abT, s * off, (s, s * (rows - 1)))[...] = C_s  # rows 0 .. ns - 1
+    np.ndarray((nu, d), float, abT, s * (K * d * rows + off + ns), (s, s * (rows - 1)))[...] = C_u
     return abT.reshape(N * d, rows).T, kl, ku
 
 

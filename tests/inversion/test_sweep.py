@@ -36,7 +36,8 @@ def test_sweep_band_equals_plain_loop_construction_bit_for_bit():
     from drake_stableinv.inversion.sweep import _SweepBand
 
     rng = np.random.default_rng(5)
-    for d, ns, K in [(4, 1, 6), (3, 3, 5), (2, 0, 4), (5, 2, 1), (1, 1, 3), (6, 4, 7)]:
+    for d, ns, K in [(4, 1, 6), (3, 3, 5), (2, 0, 4), (5, 2, 1), (1, 1, 3), (6, 4, 7), (3, 1, 0),
+                     (2, 2, 0), (7, 0, 2)]:
         Dm = rng.standard_normal((K, d, d))
         Dp = rng.standard_normal((K, d, d))
         C_s = rng.standard_normal((ns, d))
