@@ -89,7 +89,8 @@ def _SweepMatrix(Dm, Dp, C_s, C_u) -> "_BandedMatrix":
 
 
 def _SweepBand(Dm, Dp, C_s, C_u):
-    """``(ab, kl, ku)``: the matrix of :func:`_SweepMatrix` in LAPACK band storage (unfactorized)."""
+    """``(ab, kl, ku)``: the matrix of :func:`_SweepMatrix` in LAPACK band storage, unfactorized
+    (``ab (2 kl + ku + 1, N d)``, Fortran order)."""
     K, d, _ = Dm.shape
     N = K + 1
     ns, nu = C_s.shape[0], C_u.shape[0]
