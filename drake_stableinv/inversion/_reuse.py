@@ -29,6 +29,7 @@ not cached (the next call raises again).  Each system keeps at most :data:`_MAX_
 """
 
 import copy
+import dataclasses
 import functools
 from collections import OrderedDict
 
@@ -351,8 +352,10 @@ def _ReusedSetup(system, context, u_port, y_port, report, request, fast_path, y0
     the linearization ``report`` there: part of the key) and the output ends ``y0``, ``yf`` of the
     move: ``(rd, start, monitor, C_s, end)``.
 
-    The reference dynamics ``rd`` is shared (it is not changed after it is made), the rest
-    copied.  A hand-made ``request`` (a ``ReferenceDynamics`` object) is not reused."""
+    Shared, not copied: the reference dynamics ``rd`` is not changed after it is made, and the
+    arrays of the rest (internal to the inverse, never handed to the caller) are made read-only
+    when they are kept, so that an edit in place would raise instead of changing the next call's
+    set-up.  A hand-made ``request`` (a ``ReferenceDynamics`` object) is not reused."""
     if not isinstance(request, str) or not isinstance(fast_path, str):
         return build()
     lin = report.linearization
@@ -360,8 +363,33 @@ def _ReusedSetup(system, context, u_port, y_port, report, request, fast_path, y0
            float(decoupling_tol), report.relative_degree,
            _Key(np.asarray(y0, dtype=float), np.asarray(yf, dtype=float), lin.A, lin.B, lin.C,
                 lin.D, lin.x0, lin.u0))
-    rd, *rest = _Reused(system, context, key, build, immutable=True)
-    return (rd, *copy.deepcopy(rest))
+
+    def frozen():
+        rd, *rest = build()
+        _Freeze(rest)
+        return (rd, *rest)
+
+    return _Reused(system, context, key, frozen, immutable=True)
+
+
+def _Freeze(value, _seen=None):
+    """Make every numpy array reachable from ``value`` (through lists, tuples, dicts and the
+    fields of dataclass instances) read-only, in place."""
+    seen = set() if _seen is None else _seen
+    if id(value) in seen:
+        return
+    seen.add(id(value))
+    if isinstance(value, np.ndarray):
+        value.flags.writeable = False
+    elif isinstance(value, list | tuple):
+        for v in value:
+            _Freeze(v, seen)
+    elif isinstance(value, dict):
+        for v in value.values():
+            _Freeze(v, seen)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            _Freeze(getattr(value, f.name), seen)
 
 
 def _ReusedLinearizer(system, context, u_port, y_port, x0, u0, build, view=None):
