@@ -144,3 +144,19 @@ def test_the_values_go_with_the_system():
     del plant, ctx
     gc.collect()
     assert gone() is None
+
+
+def test_the_kept_set_up_is_shared_read_only():
+    """The set-up (start and end equilibria, boundary rows) is handed out shared, not copied: its
+    arrays are read-only, so an edit in place raises instead of changing the next call."""
+    plant = TwoMassPlant(P, True)
+    first = _Inverse(plant, 0.0, 0.3)
+    setups = [v for k, v in _reuse._StoreOf(plant).items() if k[1][0] == "setup"]
+    assert len(setups) == 1
+    _, start, _, C_s, end = setups[0]
+    for arr in (start.z, end.z, C_s, start.ev.zdot, end.ev.u):
+        assert isinstance(arr, np.ndarray) and not arr.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            arr[...] = 0.0
+    _Same(_Inverse(plant, 0.0, 0.3), first)
+    _Same(first, _Inverse(TwoMassPlant(P, True), 0.0, 0.3))
