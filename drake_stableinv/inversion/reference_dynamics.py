@@ -190,6 +190,28 @@ class ReferenceEvaluation:
         return out
 
 
+@dataclass
+class _Values:
+    """The values ``zdot (d, K)`` and ``u (m, K)`` of an evaluation (None: not computed)."""
+
+    zdot: np.ndarray | None = None
+    u: np.ndarray | None = None
+
+
+def _EvaluateValues(rd, Y, z, need=("zdot", "u"), u_guess=None) -> _Values:
+    """``zdot`` and/or ``u`` (the names in ``need``) of ``rd.Evaluate(Y, z, u_guess=u_guess)``,
+    bit for bit, without what the caller does not use (the decoupling matrix, its singular
+    values, the state, ``consistency``) where ``rd`` has a values-only path (its
+    ``_ValuesBlock(Y, z, need)``, in the same blocks as :meth:`ReferenceDynamics.Evaluate`);
+    otherwise from the full evaluation."""
+    block = getattr(rd, "_ValuesBlock", None)
+    if block is None:
+        ev = rd.Evaluate(Y, z, jacobian=False, u_guess=u_guess)
+        return _Values(zdot=ev.zdot if "zdot" in need else None,
+                       u=ev.u if "u" in need else None)
+    return _InBlocks(lambda Yb, zb, _, ub: block(Yb, zb, need, ub), Y, z, False, u_guess)
+
+
 class ReferenceDynamics:
     """Protocol of a reference dynamics ``zdot = Phi(Y, z)``, ``u = U(Y, z)``, ``x = X(Y, z)``.
 
@@ -467,11 +489,12 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         """
         return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
 
-    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
-        del u_guess
-        nq, ne, m = self._nq, self._ne, self.num_inputs
-        N, Cp, Bp, Bplus, E = self._N, self._Cp, self._Bperp, self._Bplus, self._E
-        K = z.shape[1]
+    def _Accelerations(self, Y, z, jacobian):
+        """The part of :meth:`_EvaluateBlock` that both it and :meth:`_ValuesBlock` need (the
+        same operations, so the values agree bit for bit): ``(q, v, M, c, dM, cq, cv, ME, Sinv,
+        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``)."""
+        N, Cp, Bp, E = self._N, self._Cp, self._Bperp, self._E
+        ne = self._ne
         # Samples on the last axis; the small products by BLAS in blocks below its threading
         # threshold (_batch._GEMM_LIMIT) and as stacked products of the K small matrices.
         q = _LinBlas(Cp, self._Y0(Y)) + _LinBlas(N, z[:ne])
@@ -479,22 +502,40 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
         else:
-            M, c = self._terms.Terms(q, v, False)
+            (M, c), dM, cq, cv = self._terms.Terms(q, v, False), None, None, None
         ay = _LinBlas(Cp, Y[2])  # (nq, K)
         # One batched inverse of S = B_perp^T M N (ne x ne) serves the internal dynamics, the
         # Jacobians and the decoupling matrix: with x = M^-1 B = N a + C^+ b the rows B_perp^T
         # and B^+ of M x = B give a = H b, H = -S^-1 B_perp^T M C^+, and beta^-1 = B^+ M (C^+ +
         # N H), so beta = C M^-1 B = b needs no solve with the full M.
         ME = _MatConstBlas(M, E)  # M [N, C^+], (nq, nq, K)
-        MN, MCp = ME[:, :ne], ME[:, ne:]
-        Sinv, singular = _SafeInverse(_KFirst(_LinBlas(Bp.T, MN)))
+        Sinv, singular = _SafeInverse(_KFirst(_LinBlas(Bp.T, ME[:, :ne])))
         Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
+        etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
+        qdd = ay + _LinBlas(N, etadd)
+        return q, v, M, c, dM, cq, cv, ME, Sinv, singular, etadd, qdd
+
+    def _ValuesBlock(self, Y, z, need, u_guess=None):
+        """``_Values`` with ``zdot`` and/or ``u`` (the names in ``need``), equal bit for bit to
+        :meth:`_EvaluateBlock`'s, without the decoupling matrix and its singular values."""
+        del u_guess
+        q, v, M, c, _, _, _, _, _, _, etadd, qdd = self._Accelerations(Y, z, False)
+        zdot = np.concatenate([z[self._ne:], etadd]) if "zdot" in need else None
+        u = _LinBlas(self._Bplus, _MatVecStack(M, qdd) + c) if "u" in need else None
+        return _Values(zdot=zdot, u=u)
+
+    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
+        del u_guess
+        nq, ne, m = self._nq, self._ne, self.num_inputs
+        Bp, Bplus, E = self._Bperp, self._Bplus, self._E
+        K = z.shape[1]
+        q, v, M, c, dM, cq, cv, ME, Sinv, singular, etadd, qdd = self._Accelerations(
+            Y, z, jacobian)
+        MN, MCp = ME[:, :ne], ME[:, ne:]
         H = -_MatMatStack(Sinv, _LinBlas(Bp.T, MCp))  # (ne, m, K)
         beta_inv = _LinBlas(Bplus, MCp + _MatMatStack(MN, H))  # (m, m, K)
         sigma, sign = _BatchSigmaOfInverse(_KFirst(beta_inv))
         sigma[singular] = 0.0
-        etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
-        qdd = ay + _LinBlas(N, etadd)
         u = _LinBlas(Bplus, _MatVecStack(M, qdd) + c)
         zdot = np.concatenate([z[ne:], etadd])
         x = np.concatenate([q, v])
@@ -704,7 +745,10 @@ class SystemReferenceDynamics(ReferenceDynamics):
         """
         return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
 
-    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
+    def _Inputs(self, Y, z, jacobian, u_guess):
+        """The part of :meth:`_EvaluateBlock` that :meth:`_ValuesBlock` shares (the same
+        operations, so the values agree bit for bit): ``(x, A, G, beta, sigma, sign, bad, u,
+        F)``."""
         m = self.num_inputs
         r = self.relative_degree
         K = z.shape[1]
@@ -718,10 +762,25 @@ class SystemReferenceDynamics(ReferenceDynamics):
         Fg, A, G = self._lin.Linearize(x, u_guess, jacobian and per_sample)
         f = Fg - (G @ u_guess.T[:, :, None])[:, :, 0].T
         beta = self._R @ G  # (K, m, m)
-        sigma, sign = _BatchSigma(beta)
+        sigma, sign = _BatchSigma(beta)  # (sigma also decides which beta are singular)
         bad = _Singular(sigma, beta)
         u = _SafeSolve(beta, (vr - _Lin(self._R, f)).T[:, :, None], bad)[:, :, 0].T
         F = f + (G @ u.T[:, :, None])[:, :, 0].T
+        return x, A, G, beta, sigma, sign, bad, u, F
+
+    def _ValuesBlock(self, Y, z, need, u_guess=None):
+        """``_Values`` with ``zdot`` and/or ``u`` (the names in ``need``), equal bit for bit to
+        :meth:`_EvaluateBlock`'s, without ``consistency``."""
+        u, F = self._Inputs(Y, z, False, u_guess)[-2:]
+        return _Values(zdot=_Lin(self._N.T, F) if "zdot" in need else None,
+                       u=u if "u" in need else None)
+
+    def _EvaluateBlock(self, Y, z, jacobian, u_guess):
+        m = self.num_inputs
+        r = self.relative_degree
+        K = z.shape[1]
+        per_sample = self.fast_path == "none"
+        x, A, G, beta, sigma, sign, bad, u, F = self._Inputs(Y, z, jacobian, u_guess)
         zdot = _Lin(self._N.T, F)
         if self._low.size:
             xidot = self._XiFromY(Y, shift=1)[self._low]

@@ -51,6 +51,7 @@ from drake_stableinv.inversion.equilibria import _RestStack
 from drake_stableinv.inversion.reference_dynamics import (
     MechanicalReferenceDynamics,
     SystemReferenceDynamics,
+    _EvaluateValues,
 )
 
 __all__ = []
@@ -102,11 +103,11 @@ class _Tail:
         dz = self.Z(s)
         x = self.x_eq[:, None] + _LinBlas(self.Xz, dz)
         K = dz.shape[1]
-        ev = self.rd.Evaluate(np.repeat(_RestStack(self.rd, self.y_eq), K, axis=2),
-                              self.z_eq[:, None] + dz, jacobian=rates,
-                              u_guess=self.u_eq[:, None] + self.Uz @ dz)
-        if not rates:
-            return x, ev.u
+        Y = np.repeat(_RestStack(self.rd, self.y_eq), K, axis=2)
+        u_guess = self.u_eq[:, None] + self.Uz @ dz
+        if not rates:  # the values only (bit for bit those of the full evaluation)
+            return x, _EvaluateValues(self.rd, Y, self.z_eq[:, None] + dz, ("u",), u_guess).u
+        ev = self.rd.Evaluate(Y, self.z_eq[:, None] + dz, jacobian=True, u_guess=u_guess)
         zdot = _LinBlas(self.Q, self.T @ _LinBlas(self.Q.T, dz))
         return x, ev.u, _LinBlas(self.Xz, zdot), np.einsum("kab,bk->ak", ev.u_z, zdot)
 
@@ -281,10 +282,9 @@ def _MakeTail(side, t_join, z_join, eq, rd, x_eq, u_eq, y_eq):
 def _Remainder(dz, tail, eq):
     """``R = Phi(rest, z_eq + dz) - Phi(rest, z_eq) - A dz`` ``(d, K)``: the nonlinear part."""
     K = dz.shape[1]
-    ev = tail.rd.Evaluate(np.repeat(_RestStack(tail.rd, tail.y_eq), K, axis=2),
-                          eq.z[:, None] + dz, jacobian=False,
-                          u_guess=tail.u_eq[:, None] + tail.Uz @ dz)
-    return ev.zdot - eq.ev.zdot[:, :1] - _LinBlas(eq.ev.zdot_z[0], dz)
+    zdot = _EvaluateValues(tail.rd, np.repeat(_RestStack(tail.rd, tail.y_eq), K, axis=2),
+                           eq.z[:, None] + dz, ("zdot",), tail.u_eq[:, None] + tail.Uz @ dz).zdot
+    return zdot - eq.ev.zdot[:, :1] - _LinBlas(eq.ev.zdot_z[0], dz)
 
 
 def _Offsets(side, s, R, eq, modal=False):
