@@ -208,6 +208,12 @@ def _SafeInverse(S):
     K, k, _ = S.shape
     if k == 0:
         return np.zeros((K, 0, 0)), np.zeros(K, dtype=bool)
+    if k == 1:  # one division per sample, as LAPACK's (the same bits), without its call per
+        # sample; a zero sends np.linalg.inv down the path below, which flags |s| <= 1e-300
+        s = S[:, 0, 0]
+        bad = ~np.isfinite(s) | (np.abs(s) <= 1e-300) if np.any(s == 0) else np.zeros(K, bool)
+        with np.errstate(divide="ignore", over="ignore", under="ignore", invalid="ignore"):
+            return (1.0 / np.where(bad, 1.0, s))[:, None, None], bad
     try:
         return np.linalg.inv(S), np.zeros(K, dtype=bool)
     except np.linalg.LinAlgError:

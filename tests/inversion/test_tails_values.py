@@ -65,3 +65,23 @@ def test_values_only_equal_the_full_evaluation_bit_for_bit(monkeypatch, case):
     out = reference_dynamics._EvaluateValues(rd, Y, z)
     _SameBits(out.zdot, full.zdot)
     _SameBits(out.u, full.u)
+
+
+def test_one_by_one_safe_inverse_equals_lapack_bit_for_bit():
+    """The 1 x 1 inverses of _batch._SafeInverse (one division per sample) against
+    np.linalg.inv (LAPACK), over the whole exponent range, with zeros, tiny, infinite and NaN
+    entries (which send np.linalg.inv to the path that flags and replaces them)."""
+    from drake_stableinv.inversion._batch import _SafeInverse
+
+    rng = np.random.default_rng(1)
+    n = 20000
+    with np.errstate(over="ignore", under="ignore"):
+        a = rng.standard_normal(n) * 10.0 ** rng.uniform(-310, 308, n)
+        _SameBits(_SafeInverse(a[:, None, None])[0], np.linalg.inv(a[:, None, None]))
+    a[::97], a[5], a[7], a[9] = 0.0, 1e-301, np.inf, np.nan
+    inv, bad = _SafeInverse(a[:, None, None])
+    expect_bad = (a == 0) | (np.abs(a) <= 1e-300) | ~np.isfinite(a)
+    assert np.array_equal(bad, expect_bad)
+    assert np.all(inv[bad] == 1.0)
+    with np.errstate(over="ignore"):
+        _SameBits(inv[~bad], np.linalg.inv(a[~bad][:, None, None]))
