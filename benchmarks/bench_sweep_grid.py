@@ -17,7 +17,6 @@ results (``u_d``, ``x_d`` at the samples).
 import argparse
 import functools
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import drake_stableinv as dsi  # noqa: E402
+from benchmarks.bench_fixed_cost import _Best as _BestOf  # noqa: E402
 from benchmarks.bench_fixed_cost import _Call, _Tolerance  # noqa: E402
 from benchmarks.run import MakeRobot  # noqa: E402
 from drake_stableinv.inversion import adaptive, collocation, sweep  # noqa: E402
@@ -66,12 +66,7 @@ def _OldGridOn(ref, times, seg, p):
 def _Best(f, repeats):
     """Best process CPU time [s] of ``repeats`` calls of ``f`` (after one warm-up)."""
     f()
-    best = np.inf
-    for _ in range(repeats):
-        t = time.process_time()
-        f()
-        best = min(best, time.process_time() - t)
-    return best
+    return _BestOf(f, repeats)
 
 
 class _Patched:

@@ -30,9 +30,9 @@ def test_sweep_matrix_band_storage_equals_dense_matrix():
 
 
 def test_sweep_band_equals_plain_loop_construction_bit_for_bit():
-    """The fancy-indexed band storage is, entry by entry, the band storage ``ab[kl + ku + i - j,
-    j] = A[i, j]`` of the dense matrix [C_s; dD/dz; C_u] filled by plain loops (exact equality,
-    the explicit zeros included)."""
+    """The band storage filled block by block (strided views) is, entry by entry, the band
+    storage ``ab[kl + ku + i - j, j] = A[i, j]`` of the dense matrix [C_s; dD/dz; C_u] filled by
+    plain loops (exact equality, the explicit zeros included)."""
     from drake_stableinv.inversion.sweep import _SweepBand
 
     rng = np.random.default_rng(5)
