@@ -186,6 +186,9 @@ class CasadiResult:
     x_d: PiecewisePolynomial
     max_output_residual: float
     info: dict = field(default_factory=dict)
+    #: ``solve()``: the same solve again on the built solver (the paired re-timing of
+    #: :mod:`benchmarks.run` repeats it next to our inverse); returns CasADi's solution dict.
+    solve: object = None
 
 
 def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_map,
@@ -301,11 +304,12 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
         info={"num_vars": int(nlp["x"].shape[0]), "time_step": h,
               "free_time": float(free_time) if first else 0.0,
               "cost": float(sol["f"]), "n": n, "transcription": "hermite-simpson",
-              "expressions": "SX", "hessian": "exact"})
+              "expressions": "SX", "hessian": "exact"},
+        solve=lambda: solver(x0=x0, lbg=zeros, ubg=zeros))
 
 
 def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, tolerance=1e-6,
-              progress=print):
+              progress=print, recalls=None):
     """CasADi + IPOPT at each of ``knots`` on ``robot`` (a :class:`benchmarks.run.Robot`), one
     row per solve appended to ``cases`` (``kind`` ``"casadi"``, method ``"casadi+ipopt"``).
 
@@ -329,6 +333,8 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
     tolerance : float
         IPOPT's ``tol`` and ``constr_viol_tol``.
     progress : callable(str)
+    recalls : dict, optional
+        Filled with ``id(row) -> solve()`` (:attr:`CasadiResult.solve`) for every row appended.
     """
     name = "casadi+ipopt"
     if not knots:
@@ -361,6 +367,8 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
             "time_step": sol.info["time_step"], "cost": sol.info["cost"],
             "output_residual": sol.max_output_residual, "dynamics_check": check,
             "replay_s": replay_s})
+        if recalls is not None:
+            recalls[id(cases[-1])] = sol.solve
         progress(f"[{robot.name}] {name:13s} N = {N:5d}  solve {sol.time_s:7.3f} s (set-up "
                  f"{sol.setup_s:.2f} s)  {sol.status}  iterations {sol.iterations}  replay "
                  f"{err:.2e}")

@@ -41,7 +41,10 @@ with an LQR around ``x_d``, ``runge_kutta3`` at 1e-6):
   that of a second ``solve()`` on the already built solver (best of 3 under 2 s), the building
   (``setup_s``) excluded.  ``ratios[robot].casadi_over_inverse_coarsest`` / ``_finest``: its
   least / most accurate solve within the budget over our cheapest ``auto`` inverse at least as
-  accurate (:func:`benchmarks.casadi_collocation.CasadiRatios`); the goal ``casadi_5x``.
+  accurate (:func:`benchmarks.casadi_collocation.CasadiRatios`).  Each such pair (CasADi's solve
+  and our up to three cheapest runs as accurate) is then timed again in turns in one loop
+  (``..._paired_coarsest`` / ``_finest``, :func:`PairedCasadiRatios`): minutes apart the
+  machine's speed can drift by 2x; the goal ``casadi_5x`` is judged on the paired ratios.
 - **Accuracy, measured the same way for all**: the input (our cubic-Hermite ``u_d``, or the
   collocation's first-order hold) replayed open loop through a fresh copy of the plant from the
   solution's own initial state ``x(t_a)`` with Drake's ``runge_kutta5`` at accuracy 1e-10 (1e-8
@@ -159,6 +162,12 @@ COLLOCATION_TOLERANCE = 1e-6
 #: Inverse calls shorter than this [s] are timed best of at least SHORT_REPEATS.
 SHORT_S = 0.2
 SHORT_REPEATS = 5
+#: The paired re-timing of the CasADi race (:func:`PairedCasadiRatios`): seconds per pair,
+#: rounds at least / at most, and our candidates per pair.
+PAIRED_TARGET_S = 8.0
+PAIRED_MIN_ROUNDS = 5
+PAIRED_MAX_ROUNDS = 25
+PAIRED_CANDIDATES = 3
 #: Collocation solves shorter than this [s] are timed best of COLLOCATION_REPEATS.
 COLLOCATION_SHORT_S = 2.0
 COLLOCATION_REPEATS = 3
@@ -345,6 +354,18 @@ def ClosedLoop(robot: Robot, solution, window, *, replay: bool, span=None):
     return err, log.runtime_s
 
 
+def _InverseCall(robot: Robot, method: str, window, time_step, tolerance=None):
+    """The call :func:`TimeInverse` times, as a callable without arguments (the paired re-timing,
+    :func:`PairedCasadiRatios`, repeats it); ``time_step`` None: the error-controlled mesh,
+    ``tolerance`` None: the engine's default."""
+    extra = {} if tolerance is None else {"tolerance": tolerance}
+    if time_step is not None:  # None: the default call's error-controlled mesh
+        extra["time_step"] = time_step
+    return functools.partial(dsi.ComputeStableInverse, robot.plant, robot.reference,
+                             context=robot.context, output_port_index="y", method=method,
+                             window=window, **METHODS[method], **extra)
+
+
 def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tolerance=None,
                 short_repeats=True):
     """Best-of-``repeats`` wall and process CPU times [s] of ``ComputeStableInverse``, and the
@@ -354,16 +375,12 @@ def TimeInverse(robot: Robot, method: str, window, time_step, repeats: int, tole
     :data:`SHORT_REPEATS` (a few ms of load would otherwise decide the comparison at the
     coarsest accuracy)."""
     best, best_cpu, result = np.inf, np.inf, None
-    extra = {} if tolerance is None else {"tolerance": tolerance}
+    call = _InverseCall(robot, method, window, time_step, tolerance)
     calls = 0
     while calls < repeats or (short_repeats and best < SHORT_S and calls < SHORT_REPEATS):
         calls += 1
         tic, cpu = time.perf_counter(), time.process_time()
-        if time_step is not None:  # None: the default call's error-controlled mesh
-            extra["time_step"] = time_step
-        new = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
-                                       output_port_index="y", method=method, window=window,
-                                       **METHODS[method], **extra)
+        new = call()
         best = min(best, time.perf_counter() - tic)
         best_cpu = min(best_cpu, time.process_time() - cpu)
         # replaced after the clock stops: freeing the previous result's trajectories (Drake
@@ -418,6 +435,8 @@ class Settings:
     tolerances : tuple of float
         The default call (error-controlled mesh, no ``time_step``) on the common window at each
         of these ``tolerance`` values, replayed: rows with ``mesh == "adaptive"``.
+    paired_target_s : float
+        Seconds per pair of the CasADi race's paired re-timing (:func:`PairedCasadiRatios`).
     """
 
     label: str
@@ -435,6 +454,7 @@ class Settings:
     budget_s: float = COLLOCATION_BUDGET_S
     casadi_knots: dict = dataclasses.field(default_factory=dict)
     tolerances: tuple = ()
+    paired_target_s: float = PAIRED_TARGET_S
 
 
 FULL = Settings(
@@ -464,17 +484,20 @@ TINY = Settings(
     {"flexible-joint": {("collocation", "snopt"): (100,), ("collocation", "ipopt"): (100,)},
      "two-link": {("collocation", "ipopt"): (120,)}},
     False, 1e-8, 0.05, False, "slice", 1,
-    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)}, tolerances=(1e-2,))
+    casadi_knots={"flexible-joint": (100,), "cart-pole": (100,)}, tolerances=(1e-2,),
+    paired_target_s=0.5)
 
 
 def _Progress(msg):
     print(msg, file=sys.stderr, flush=True)
 
 
-def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress) -> dict:
+def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress,
+               recalls=None) -> dict:
     """Our inverse at every size and method, and the closed-loop simulation, side by side.
 
     Appends one row per (method, size) to ``cases``; returns the timing record of the robot.
+    ``recalls`` (a dict) gets ``id(row) -> call`` (:func:`_InverseCall`) for every ``auto`` row.
     """
     probe_tic = time.perf_counter()
     # the uniform grid's default step: the base of the scaling study in N
@@ -553,12 +576,16 @@ def RunInverse(robot: Robot, settings: Settings, cases: list, progress=_Progress
                     else ClosedLoop(robot, res, window, replay=True)[0])
             cases.append(row)
             rows[(method, f)] = row
+            if recalls is not None and method == "auto":
+                recalls[id(row)] = _InverseCall(robot, method, window, h0 / f, tolerance)
             rep = "not replayed" if err is None else f"replay {err:.2e} ({replay_s:.2f} s)"
             progress(f"[{robot.name}] {method:10s} N = {row['N']:6d}  {t:7.3f} s  {rep}  "
                      f"u_L2 {row['u_l2']:.4f}")
     timing["base_rows"] = {m: rows[(m, base)] for m in METHODS}
     for tol in settings.tolerances:
         cases.append(_DefaultCallRow(robot, settings, window, tol, progress))
+        if recalls is not None and cases[-1]["success"]:
+            recalls[id(cases[-1])] = _InverseCall(robot, "auto", window, None, tol)
     return timing
 
 
@@ -704,16 +731,78 @@ def RunCollocation(robot: Robot, settings: Settings, window, cases: list, skippe
                      f"  u_L2 {row['u_l2']:.4f}")
 
 
-def _RunCasadi(robot: Robot, settings: Settings, window, cases: list, skipped: list, progress):
+def _RunCasadi(robot: Robot, settings: Settings, window, cases: list, skipped: list, progress,
+               recalls=None):
     """The CasADi + IPOPT peer (:func:`benchmarks.casadi_collocation.RunCasadi`) at the
-    settings' knots, replayed as every other input."""
+    settings' knots, replayed as every other input (``recalls`` as in :func:`RunInverse`)."""
     def measure(u_traj, x0, x_traj=None):
         err, replay_s = Replay(robot, u_traj, x0, window, settings.replay_accuracy,
                                settings.replay_period, x_traj=x_traj)
         return err, replay_s, _L2(u_traj, window)
 
     RunCasadi(robot, settings.casadi_knots.get(robot.name, ()), window, cases, skipped, measure,
-              budget_s=settings.budget_s, tolerance=COLLOCATION_TOLERANCE, progress=progress)
+              budget_s=settings.budget_s, tolerance=COLLOCATION_TOLERANCE, progress=progress,
+              recalls=recalls)
+
+
+def PairedCasadiRatios(robot_name, cases, recalls, ratios, *, target_s=None, progress=_Progress):
+    """CasADi's coarsest and finest solve and our cheapest runs as accurate timed again, in
+    turns, in one loop: ``ratios[..._reference_{which}]["paired"]`` and
+    ``ratios["casadi_over_inverse_paired_{which}"]`` (``_cpu_``: process CPU).
+
+    The unpaired ratios (:func:`benchmarks.casadi_collocation.CasadiRatios`) compare solves
+    timed minutes apart, and the machine's speed drifts by up to 2x over minutes (other
+    processes, frequency): here each round times CasADi's solve (``solve()`` on its built
+    solver) and then each of our candidates (the same calls as their rows: the
+    :data:`PAIRED_CANDIDATES` cheapest ``auto`` runs at least as accurate, within 2x of the
+    cheapest), best of :data:`PAIRED_MIN_ROUNDS` .. :data:`PAIRED_MAX_ROUNDS` rounds (as many as
+    fit in ``target_s`` [s], default :data:`PAIRED_TARGET_S`).  The accuracy of each is its
+    row's replay error (the calls are deterministic)."""
+    target_s = PAIRED_TARGET_S if target_s is None else target_s
+    for which in ("coarsest", "finest"):
+        ref = ratios.get(f"casadi_reference_{which}")
+        if not ref or ref.get("inverse") is None:
+            continue
+        theirs = [c for c in cases if c["robot"] == robot_name and c["kind"] == "casadi"
+                  and c["N"] == ref["casadi"]["N"] and id(c) in recalls]
+        bound = ref["casadi"]["replay_max_error"]
+        ours = sorted((c for c in cases if c["robot"] == robot_name and c["kind"] == "inverse"
+                       and c["method"] == "auto" and c.get("success") and id(c) in recalls
+                       and c.get("replay_max_error") is not None
+                       and math.isfinite(c["replay_max_error"])
+                       and c["replay_max_error"] <= bound), key=lambda c: c["time_s"])
+        if not theirs or not ours:
+            continue
+        ours = [c for c in ours[:PAIRED_CANDIDATES] if c["time_s"] <= 2.0 * ours[0]["time_s"]]
+        entries = [theirs[0]] + ours
+        per_round = sum(c["time_s"] for c in entries)
+        rounds = int(np.clip(target_s // max(per_round, 1e-9), PAIRED_MIN_ROUNDS,
+                             PAIRED_MAX_ROUNDS))
+        wall = [math.inf] * len(entries)
+        cpu = [math.inf] * len(entries)
+        kept = None
+        for _ in range(rounds):
+            for j, c in enumerate(entries):
+                call = recalls[id(c)]
+                tic, cpu0 = time.perf_counter(), time.process_time()
+                out = call()
+                wall[j] = min(wall[j], time.perf_counter() - tic)
+                cpu[j] = min(cpu[j], time.process_time() - cpu0)
+                kept = out  # freed after the clock stops, as in TimeInverse
+        del kept
+        best = 1 + int(np.argmin(wall[1:]))
+        r = entries[best]
+        ref["paired"] = {
+            "rounds": rounds, "candidates": len(ours),
+            "casadi": {"N": theirs[0]["N"], "time_s": wall[0], "cpu_s": cpu[0]},
+            "inverse": {"N": r["N"], "mesh": r.get("mesh") or "uniform",
+                        "tolerance": r.get("tolerance"), "time_s": wall[best],
+                        "cpu_s": cpu[best], "replay_max_error": r["replay_max_error"]}}
+        ratios[f"casadi_over_inverse_paired_{which}"] = wall[0] / wall[best]
+        ratios[f"casadi_over_inverse_paired_cpu_{which}"] = cpu[0] / cpu[best]
+        progress(f"[{robot_name}] paired ({which}): CasADi N = {theirs[0]['N']} "
+                 f"{wall[0]:.4f} s, ours N = {r['N']} ({ref['paired']['inverse']['mesh']}) "
+                 f"{wall[best]:.4f} s: {wall[0] / wall[best]:.2f}x ({rounds} rounds)")
 
 
 def RunPlanning(repeats: int, progress=_Progress) -> dict:
@@ -836,13 +925,14 @@ def Goals(ratios, exponents, casadi=False, collocation_robots=None):
     ``inverse_over_simulation <= 1``.
     ``scaling_exponent_at_most_1_2``: every method of ours.  ``casadi_5x``: CasADi's solve over
     ours at equal or better accuracy >= 5 at its coarsest and its finest accuracy, every robot
-    with CasADi cases (not met when none has; absent when the CasADi part did not run).
+    with CasADi cases (not met when none has; absent when the CasADi part did not run); the
+    paired ratio (:func:`PairedCasadiRatios`) where there is one, else the unpaired one.
     """
     coll = {name: r.get("collocation_over_inverse") for name, r in ratios.items()
             if collocation_robots is None or name in collocation_robots}
     sim = {name: r["inverse_over_simulation"] for name, r in ratios.items()}
     ours = {m: exponents.get(m) for m in METHODS if exponents.get(m) is not None}
-    cas = {name: [r.get("casadi_over_inverse_coarsest"), r.get("casadi_over_inverse_finest")]
+    cas = {name: [_Decisive(r, "coarsest"), _Decisive(r, "finest")]
            for name, r in ratios.items() if r.get("casadi_reference_coarsest") is not None}
     goals = {
         "collocation_10x": {"met": bool(coll) and all(v is not None and v >= 10
@@ -860,12 +950,26 @@ def Goals(ratios, exponents, casadi=False, collocation_robots=None):
     return goals
 
 
+def _Decisive(r, which):
+    """The CasADi ratio the goal is judged on: paired where measured, else unpaired."""
+    paired = r.get(f"casadi_over_inverse_paired_{which}")
+    return paired if paired is not None else r.get(f"casadi_over_inverse_{which}")
+
+
 def _F(v, fmt="{:.3g}"):
     if v is None:
         return "-"
     if isinstance(v, float) and not math.isfinite(v):
         return "-"
     return fmt.format(v)
+
+
+def _Paired(p):
+    if not p:
+        return "-"
+    i = p["inverse"]
+    return (f"{p['casadi']['time_s']:.4f} / {i['time_s']:.4f} ({i['N']}, {i['mesh']}; "
+            f"{p['rounds']} rounds)")
 
 
 def _CasadiMarkdown(ratios) -> list:
@@ -884,13 +988,15 @@ def _CasadiMarkdown(ratios) -> list:
             rows.append(f"| {name} | {which} | {c['N']} | {c['time_s']:.4f} | {c['setup_s']:.2f} | "
                         f"{c['iterations']} | {c['replay_max_error']:.1e} | {ours} | "
                         f"{_F(r.get(f'casadi_over_inverse_{which}'), '{:.2f}')} | "
-                        f"{_F(r.get(f'casadi_over_inverse_cpu_{which}'), '{:.2f}')} |")
+                        f"{_F(r.get(f'casadi_over_inverse_cpu_{which}'), '{:.2f}')} | "
+                        f"{_Paired(ref.get('paired'))} | "
+                        f"{_F(r.get(f'casadi_over_inverse_paired_{which}'), '{:.2f}')} |")
     if not rows:
         return []
     return ["", "| robot | CasADi accuracy | CasADi N | solve [s] | set-up [s] | iterations | "
             "replay error | ours (auto) samples | time [s] | iterations | replay error | "
-            "CasADi / ours | (CPU) |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + rows
+            "CasADi / ours | (CPU) | paired: CasADi / ours [s] | paired ratio |",
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"] + rows
 
 
 def Markdown(report) -> str:
@@ -985,10 +1091,12 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
     """Run the benchmarks; returns the report dict (see the module docstring)."""
     cases, skipped, ratios, per_robot, per_robot_cpu, replay_modes = [], [], {}, {}, {}, {}
     for name in robots:
+        recalls = {}  # id(row) -> its call, for the paired re-timing; freed with the robot
         robot = MakeRobot(name)
         replay_modes[name] = ("open loop" if robot.replay_gain is None else
                               "closed loop: LQR around the solution's own x_d (open-loop unstable)")
-        timing = RunInverse(robot, settings, cases, progress) if "inverse" in sections else None
+        timing = (RunInverse(robot, settings, cases, progress, recalls=recalls)
+                  if "inverse" in sections else None)
         window = timing["window"] if timing else None
         if window is None and {"collocation", "casadi"} & set(sections):
             window = dsi.ComputeStableInverse(robot.plant, robot.reference, context=robot.context,
@@ -996,10 +1104,12 @@ def Run(settings: Settings, robots=ROBOTS, sections=SECTIONS, progress=_Progress
         if "collocation" in sections:
             RunCollocation(robot, settings, window, cases, skipped, progress)
         if "casadi" in sections:
-            _RunCasadi(robot, settings, window, cases, skipped, progress)
+            _RunCasadi(robot, settings, window, cases, skipped, progress, recalls=recalls)
         if timing is not None:
             ratios[name] = Ratios(name, timing, cases, settings.budget_s)
             ratios[name].update(CasadiRatios(name, cases, settings.budget_s))
+            PairedCasadiRatios(name, cases, recalls, ratios[name],
+                               target_s=settings.paired_target_s, progress=progress)
             for key in ("window", "simulation_integrator", "simulation_span", "default_N"):
                 ratios[name][key] = timing[key]
         ex, ex_cpu = {}, {}

@@ -215,5 +215,14 @@ def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report, ro
         assert ref["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], ref
         assert r[f"casadi_over_inverse_{which}"] == pytest.approx(
             ref["casadi"]["time_s"] / ref["inverse"]["time_s"])
+        # timed again in turns: the same CasADi solve against a run of ours as accurate
+        paired = ref["paired"]
+        assert paired["casadi"]["N"] == ref["casadi"]["N"] and paired["rounds"] >= 5, paired
+        assert paired["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], paired
+        assert _Positive(paired["casadi"]["time_s"]) and _Positive(paired["inverse"]["time_s"])
+        assert r[f"casadi_over_inverse_paired_{which}"] == pytest.approx(
+            paired["casadi"]["time_s"] / paired["inverse"]["time_s"])
+        assert report["goals"]["casadi_5x"]["values"][robot][("coarsest", "finest").index(
+            which)] == r[f"casadi_over_inverse_paired_{which}"]
     assert f"| {robot} | coarsest |" in report["_markdown"]
     assert "| robot | CasADi accuracy |" in report["_markdown"]
