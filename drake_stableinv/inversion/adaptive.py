@@ -113,11 +113,25 @@ def _WindowError(tolerance, window, dev, needed):
         (new_a, new_b))
 
 
+def _Kept(problem, sol, name, make):
+    """``make()``, kept on ``sol`` under ``name`` for this ``problem`` and the solution's iterate,
+    grid and end equilibrium (the mesh loop, the tails, their pieces and the tolerance table ask
+    for the scales of one solution several times)."""
+    key = (problem, sol.it, sol.grid, sol.x_b, sol.u_b)
+    kept = sol.__dict__.setdefault("_kept", {}).get(name)
+    if kept is not None and all(a is b for a, b in zip(kept[0], key, strict=True)):
+        return kept[1]
+    value = make()
+    sol._kept[name] = (key, value)
+    return value
+
+
 def _ScalesOf(problem, sol):
     """The excursions ``(s_z, s_u, s_x)`` of a solution (:func:`mesh._Scales`)."""
     start = problem.start
-    return _Scales(sol.it, sol.grid, start.z, problem.end.z, start.ev.x[:, 0], sol.x_b,
-                   start.ev.u[:, 0], sol.u_b)
+    return _Kept(problem, sol, "scales", lambda: _Scales(
+        sol.it, sol.grid, start.z, problem.end.z, start.ev.x[:, 0], sol.x_b, start.ev.u[:, 0],
+        sol.u_b))
 
 
 def _TailScales(problem, sol):
@@ -134,8 +148,9 @@ def _TailScales(problem, sol):
         dev = np.maximum(dev, np.abs(b - a))
         return np.maximum(dev, max(_COMPONENT_FLOOR * float(dev.max()), 1e-300))
 
-    return (s_z, excursion(sol.it.nodes.u, start.ev.u[:, 0], sol.u_b),
-            excursion(sol.it.nodes.x, start.ev.x[:, 0], sol.x_b))
+    return _Kept(problem, sol, "tail_scales", lambda: (
+        s_z, excursion(sol.it.nodes.u, start.ev.u[:, 0], sol.u_b),
+        excursion(sol.it.nodes.x, start.ev.x[:, 0], sol.x_b)))
 
 
 def _SolveOn(problem, solve_win, ret_win, guess=None, keep=None, tails=None):

@@ -37,7 +37,7 @@ would need (:func:`_PredictedNodes`).
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
@@ -186,6 +186,8 @@ class _MeshError:
     #: ``(it, xdot, udot, xdot_left, udot_left)``: the rates at the nodes of the iterate ``it``
     #: the estimate was made on (:func:`_NodeRates`)
     rates: tuple | None = None
+    #: the parts of :func:`_Ratios` that do not depend on the tolerance (:func:`_RatioTerms`)
+    ratio_terms: tuple | None = field(default=None, repr=False)
 
     @property
     def value(self) -> float:
@@ -358,16 +360,29 @@ def _Ratios(err, tol, refine_only=False):
     where one node's error is not made would move the largest error elsewhere)."""
     # the dense-output error per h^4, its largest value over the neighbouring intervals: on an
     # oscillating solution an interval's estimate depends on the phase at its quarter points
-    h = err.h
-    density = maximum_filter1d(np.maximum(err.local, 1e-300) / h**4, size=_NEIGHBOURS)
-    ratio = (density * h**4 / (_THETA * tol)) ** 0.25
-    g = np.maximum(err.contribution, 0.0)
-    if g.size and not np.all(np.isfinite(g)):
+    dh4, g6, g6_sum, finite = _RatioTerms(err)
+    ratio = (dh4 / (_THETA * tol)) ** 0.25
+    if g6 is not None and not finite:
         ratio = np.maximum(ratio, _MAX_REFINE)
-    elif g.size:
-        g6 = g ** (1.0 / 6.0)
-        ratio = np.maximum(ratio, (g6 * (g6.sum(axis=0) / (_THETA * tol)) ** 0.2).max(axis=1))
+    elif g6 is not None:
+        ratio = np.maximum(ratio, (g6 * (g6_sum / (_THETA * tol)) ** 0.2).max(axis=1))
     return np.maximum(ratio, 1.0) if refine_only else ratio
+
+
+def _RatioTerms(err):
+    """``(density h^4, g^(1/6), its sums, finite)`` of :func:`_Ratios`: what does not depend on
+    the tolerance (``g^(1/6)`` None without contributions), kept on ``err`` (the tolerance table
+    asks for the ratios of one estimate at several tolerances; the same values)."""
+    terms = err.ratio_terms
+    if terms is None:
+        h = err.h
+        density = maximum_filter1d(np.maximum(err.local, 1e-300) / h**4, size=_NEIGHBOURS)
+        g = np.maximum(err.contribution, 0.0)
+        finite = not g.size or bool(np.all(np.isfinite(g)))
+        g6 = g ** (1.0 / 6.0) if g.size and finite else (g if g.size else None)
+        terms = err.ratio_terms = (density * h**4, g6,
+                                   g6.sum(axis=0) if g6 is not None and finite else None, finite)
+    return terms
 
 
 def _Densities(grid, ratio, clip):
@@ -397,11 +412,18 @@ def _Remesh(grid, err, tol):
     return _Assemble(pieces)
 
 
-def _PredictedNodes(grid, err, tol, lo=-np.inf, hi=np.inf):
+def _PredictedDensities(grid, err, tol):
+    """New nodes per second ``(N-1,)`` on the intervals of ``grid`` of an equidistributed grid
+    for the tolerance ``tol``, unclipped (:func:`_PredictedNodes`)."""
+    return _Densities(grid, _Ratios(err, tol), clip=False)
+
+
+def _PredictedNodes(grid, err, tol, lo=-np.inf, hi=np.inf, rho=None):
     """Nodes of an equidistributed grid for the tolerance ``tol`` on ``[lo, hi]`` (clipped to the
     grid), from the errors ``err`` on ``grid`` (errors ``~ h^4``; at least one interval per
-    segment)."""
-    rho = _Densities(grid, _Ratios(err, tol), clip=False)
+    segment); ``rho``: :func:`_PredictedDensities` for ``tol``, if computed."""
+    if rho is None:
+        rho = _PredictedDensities(grid, err, tol)
     a_t, b_t = grid.times[:-1], grid.times[1:]
     frac = np.clip((np.minimum(b_t, hi) - np.maximum(a_t, lo)) / grid.h, 0.0, 1.0)
     count = 1

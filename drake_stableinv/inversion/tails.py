@@ -323,9 +323,13 @@ def _ModalOffsets(side, s, g, lam, end=None):
         z = mu * D
         E = np.exp(z)
         small = np.abs(z) < 1e-4
-        zs = np.where(small, 1.0, z)
-        I0 = np.where(small, D * (1 + z / 2), D * np.expm1(zs) / zs)  # int_0^D e^(mu t) dt / 1
-        I1 = np.where(small, D * D * (0.5 + z / 3), D * D * (E * (zs - 1) + 1) / (zs * zs))
+        if small.any():
+            zs = np.where(small, 1.0, z)
+            I0 = np.where(small, D * (1 + z / 2), D * np.expm1(zs) / zs)  # int_0^D e^(mu t) dt
+            I1 = np.where(small, D * D * (0.5 + z / 3), D * D * (E * (zs - 1) + 1) / (zs * zs))
+        else:  # the same values without the series of the short steps
+            I0 = D * np.expm1(z) / z
+            I1 = D * D * (E * (z - 1) + 1) / (z * z)
         slope = (gp[:, 1:] - gp[:, :-1]) / D
         inc = gp[:, :-1] * I0 + slope * I1
         _BackwardRecurrence(cp, mu[:, 0], s, inc)

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from drake_stableinv.inversion.adaptive import _ScalesOf, _TimeStep
-from drake_stableinv.inversion.mesh import _Densities, _PredictedNodes, _Ratios
+from drake_stableinv.inversion.mesh import _PredictedDensities, _PredictedNodes
 from drake_stableinv.inversion.tails import (
     _JUNCTION_MARGIN,
     _ClosedForm,
@@ -143,8 +143,9 @@ def _ToleranceTable(problem, sol, tails):
         if err is None:  # exact tails on a uniform grid
             count = _UniformCount(lo, hi, ref.breaks(), _TimeStep(problem))
         else:
-            count = _PredictedNodes(grid, err, tol, lo, hi) + _Extension(grid, err, tol, lo, hi,
-                                                                         lam_u, mu_s)
+            rho = _PredictedDensities(grid, err, tol)  # one for both
+            count = _PredictedNodes(grid, err, tol, lo, hi, rho) + _Extension(
+                grid, err, tol, lo, hi, lam_u, mu_s, rho)
         rows.append({"tolerance": tol, "window": [float(win[0]), float(win[1])],
                      "collocated_window": [float(lo), float(hi)], "samples": int(count)})
     return rows
@@ -166,10 +167,12 @@ def _Needed(tail, lengths, scales, tols):
     return out
 
 
-def _Extension(grid, err, tol, lo, hi, lam_u, mu_s):
+def _Extension(grid, err, tol, lo, hi, lam_u, mu_s, rho=None):
     """Nodes predicted outside the span of ``grid``: the density of its end intervals, decaying
-    like the slowest mode's error ``exp(-rate d / 4)`` away from them."""
-    rho = _Densities(grid, _Ratios(err, tol), clip=False)
+    like the slowest mode's error ``exp(-rate d / 4)`` away from them (``rho``:
+    :func:`~drake_stableinv.inversion.mesh._PredictedDensities` for ``tol``, if computed)."""
+    if rho is None:
+        rho = _PredictedDensities(grid, err, tol)
     count = 0.0
     for length, r, rate in ((grid.times[0] - lo, rho[0], lam_u), (hi - grid.times[-1], rho[-1],
                                                                   mu_s)):
