@@ -123,15 +123,22 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
     # through the Drake system at the window end of each tail
     dyn = 0.0
     checker = DrakeEvaluator(system, context, u_port, y_port)
-    for pieces, end in ((before, 0), (after, -1)):
-        if pieces is None:
-            continue
+    sides = [(p, end) for p, end in ((before, 0), (after, -1)) if p is not None]
+    model = [None if checker.has_batch else _ModelDerivatives(problem.rd, p[4], p[5])
+             for p, _ in sides]
+    # the window ends of the batched sides through the system, both in one call (one sample at
+    # a time, each on its own: the same values as one call per side)
+    ends = [k for k, fx in enumerate(model) if fx is not None]
+    if ends:
+        at = checker.PerSampleDerivatives(
+            np.concatenate([sides[k][0][4][:, [sides[k][1]]] for k in ends], axis=1),
+            np.concatenate([sides[k][0][5][:, [sides[k][1]]] for k in ends], axis=1))
+    for k, ((pieces, end), fx) in enumerate(zip(sides, model, strict=True)):
         xs, us, xdot = pieces[4], pieces[5], pieces[6]
-        fx = None if checker.has_batch else _ModelDerivatives(problem.rd, xs, us)
         if fx is None:
             fx = checker.Derivatives(xs, us)
         else:
-            fx_end = checker.PerSampleDerivatives(xs[:, [end]], us[:, [end]])
+            fx_end = at[:, [ends.index(k)]]
             dyn = max(dyn, float(np.abs(fx_end - xdot[:, [end]]).max()) / xdot_scale)
         dyn = max(dyn, float(np.abs(fx - xdot).max()) / xdot_scale)
     # the tails are the linearization: their residual is that of the junction criterion

@@ -115,8 +115,17 @@ class _Tail:
         """``(lambda, V, c)`` with ``T = V diag(lambda) V^-1``, ``c = V^-1 w`` (None when ``V`` is
         ill conditioned: then ``Z`` uses matrix exponentials)."""
         if not hasattr(self, "_modes"):
-            lam, V = np.linalg.eig(self.T)
-            ok = np.linalg.cond(V) < 1e8
+            key = (self.T.shape, self.T.tobytes())
+            hit = _EIG.get(key)
+            if hit is None:
+                lam, V = np.linalg.eig(self.T)
+                lam.setflags(write=False)  # shared by the tails of equal T
+                V.setflags(write=False)
+                hit = (lam, V, np.linalg.cond(V) < 1e8)
+                if len(_EIG) >= _MODES_KEPT:
+                    _EIG.clear()
+                _EIG[key] = hit
+            lam, V, ok = hit
             self._modes = (lam, V, np.linalg.solve(V, self.w.astype(complex))) if ok else \
                 (None, None, None)
         return self._modes
@@ -197,6 +206,8 @@ def _Product(A, B) -> np.ndarray:
 
 #: Modal decompositions of the linearized zero dynamics (:func:`_ModesOf`), by value.
 _MODES = {}
+#: Eigendecompositions of the tails' ``T`` (:meth:`_Tail._Modes`), by value.
+_EIG = {}
 _MODES_KEPT = 32
 
 
@@ -261,8 +272,20 @@ def _SchurPart(A, side):
     d = A.shape[0]
     if d == 0:
         return np.zeros((0, 0)), np.zeros((0, 0))
-    Tfull, Q, k = scipy.linalg.schur(A, output="real", sort="rhp" if side == "pre" else "lhp")
-    return Q[:, :k].copy(), Tfull[:k, :k].copy()
+    key = (side, A.shape, A.tobytes())
+    hit = _SCHUR.get(key)
+    if hit is None:
+        Tfull, Q, k = scipy.linalg.schur(A, output="real", sort="rhp" if side == "pre" else "lhp")
+        hit = (Q[:, :k].copy(), Tfull[:k, :k].copy())
+        if len(_SCHUR) >= _MODES_KEPT:
+            _SCHUR.clear()
+        _SCHUR[key] = hit
+    return hit[0].copy(), hit[1].copy()
+
+
+#: Invariant subspaces (:func:`_SchurPart`) by the value of the matrix and the side: the same
+#: equilibria serve every lengthening of the collocated span and every call on them.
+_SCHUR = {}
 
 
 def _MakeTail(side, t_join, z_join, eq, rd, x_eq, u_eq, y_eq):
@@ -409,9 +432,14 @@ def _ProfileGrid(tail, length, max_points=8000):
         return np.linspace(0.0, max(length, 0.0), 401)
     amp = np.abs(tail.Q @ (V * c[None, :])).max(axis=0)
     s = np.linspace(0.0, length, 4001)
-    a = amp[:, None] * np.exp(np.outer(np.real(lam) * tail.sign, s))  # (k, K)
-    excited = a >= 1e-6 * a.max(axis=0)[None, :]
-    om = 2.0 * np.max(np.where(excited, np.abs(lam)[:, None], 0.0), axis=0)
+    mag, rate = np.abs(lam), np.real(lam) * tail.sign
+    if mag.min() == mag.max() and np.all(np.isfinite(amp)) and np.all(rate <= 0):
+        # one speed (a real mode, a conjugate pair): the largest amplitude is excited
+        om = np.full(s.size, 2.0 * mag[0])
+    else:
+        a = amp[:, None] * np.exp(np.outer(rate, s))  # (k, K)
+        excited = a >= 1e-6 * a.max(axis=0)[None, :]
+        om = 2.0 * np.max(np.where(excited, mag[:, None], 0.0), axis=0)
     rho = np.maximum(400.0 / length, 4.0 * om)  # points per unit distance
     C = np.concatenate([[0.0], np.cumsum(0.5 * (rho[1:] + rho[:-1]) * np.diff(s))])
     n = int(min(max_points - 1, max(400, np.ceil(C[-1]))))
