@@ -56,13 +56,14 @@ def _JunctionProfile(side, tail, problem, scales, inside):
         eq, edge, sign, rate = problem.end, ref.tf, 1.0, problem.end.mu_s
     if not tail.w.size:
         return None
-    length = math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0
+    # the distances from the move, increasing: the collocated nodes, then the closed form from
+    # the junction to the default window of the smallest tolerance
+    d_join = sign * (tail.t_join - edge)
+    length = (math.log(1.0 / min(TOLERANCES)) / rate if np.isfinite(rate) else 1.0) - d_join
     # the closed form as the solve's junction criterion profiled it, if it went as far
     prof = _ClosedForm(tail, _KeptLength(tail, max(length, 1e-3), eq), eq)
     s_out, dz_out, R_out = prof["s"], prof["dz"], prof["R"]
     t_in, dz_in = inside
-    # the distances from the move, increasing: the collocated nodes, then the closed form
-    d_join = sign * (tail.t_join - edge)
     d_in = sign * (t_in - edge)
     if "q" in prof and d_in.size and d_in.max() == d_join:  # the junction is a collocated node
         order = np.argsort(d_in, kind="stable")
