@@ -66,6 +66,11 @@ def test_table_continuing_the_solve_profile_equals_the_fresh_table(monkeypatch, 
     window = tuple(float(t) for t in probe.window)
     result, seen = _DefaultCall(monkeypatch, plant, ref, context, tolerance=tol, window=window)
     problem, sol, kept = seen["_ToleranceTable"][0]
+    # the table profiles from the junctions to the window of the smallest tolerance, the given
+    # one: the final tails keep only the solve's profile, after a lengthening too
+    assert [len(vars(t)["_profiles"]) for t in kept] == [1, 1]
+    if tol == 1e-6:
+        assert len(sol.mesh["collocated_spans"]) > 1  # lengthened
     fresh = adaptive._Tails(problem, sol)
     assert not any("_profiles" in vars(t) for t in fresh)
     _SameRows(tradeoff._ToleranceTable(problem, sol, fresh), result.info["tolerance_table"])
@@ -80,8 +85,7 @@ def test_table_continuing_the_solve_profile_equals_the_fresh_table(monkeypatch, 
         big = c_b > 1e-12 * c_b.max()
         np.testing.assert_allclose(c_a[big], c_b[big], rtol=1e-8)
         continued += any("q" in prof for _, prof in vars(kept[k]).get("_profiles", []))
-    if sol.mesh["collocated_spans"] == [[ref.t0, ref.tf]]:  # the junctions are the move's ends
-        assert continued == 2  # both sides reused the solve's profile
+    assert continued == 2  # both sides continued the solve's profile
 
 
 def test_table_without_a_window_is_profiled_as_before(monkeypatch, flexible_joint):
