@@ -4,7 +4,8 @@ and after the rework of the tails and the tolerance table, side by side.
 ::
 
     python benchmarks/bench_default_call.py [--robot flexible-joint|two-link|cart-pole ...]
-                                            [--tolerance 1e-2 ...] [--repeats K]
+                                            [--tolerance 1e-2 ...] [--window given ...]
+                                            [--repeats K]
                                             [--before REV | --no-before] [--json PATH]
 
 The call is ``ComputeStableInverse(plant, reference, context=..., output_port_index="y",
@@ -21,7 +22,7 @@ a ``mesh="uniform"`` probe call (as ``benchmarks/run.py`` does).  Per call, proc
   Drake system);
 - **table**: ``nonlinear._ToleranceTable`` (``info["tolerance_table"]``).
 
-``before`` is the package as of commit ``REV`` (default: the commit this rework started from),
+``before`` is the package as of commit ``REV`` (default: the commit the latest rework started from),
 extracted with ``git archive`` into a temporary directory; ``before`` and ``after`` run in two
 worker processes, each call alternated between them (the load of a shared machine drifts).  The
 workers also return the answer of each case: ``u_d`` and ``x_d`` on 2000 points of the window,
@@ -48,8 +49,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 __all__ = ["main"]
 
-#: The commit the rework of the tails and the tolerance table started from.
-BASE = "51285e76ac50e315ec21902ad1e627c17037a163"
+#: The commit the latest rework of the default call started from (what the mesh loop, the tails,
+#: their join and the tolerance table keep instead of computing again); the rework of the tails
+#: and the tolerance table before it started from 51285e76ac50e315ec21902ad1e627c17037a163.
+BASE = "edaf57d3d98e903f8fa0973688f5cc5ff6472140"
 ROBOTS = ("flexible-joint", "two-link", "cart-pole")
 TOLERANCES = (1e-2, 1e-3, 1e-6, None)
 PHASES = ("total", "solve", "tails", "join", "table")
@@ -225,6 +228,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--robot", action="append", choices=ROBOTS)
     parser.add_argument("--tolerance", action="append", type=float)
+    parser.add_argument("--window", action="append", choices=("default", "given"),
+                        help="the window cases (default: both)")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--before", default=BASE)
     parser.add_argument("--no-before", action="store_true")
@@ -245,7 +250,7 @@ def main(argv=None):
         try:
             for name in robots:
                 for tol in tols:
-                    for given in (False, True):
+                    for given in [w == "given" for w in args.window or ("default", "given")]:
                         case = {"op": "time", "robot": name, "tolerance": tol, "given": given}
                         row = {"robot": name, "tolerance": tol, "window_given": given}
                         answers = {v.label: v.Ask(**dict(case, op="answer")) for v in versions}
