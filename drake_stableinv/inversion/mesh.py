@@ -187,7 +187,7 @@ class _MeshError:
     #: the estimate was made on (:func:`_NodeRates`)
     rates: tuple | None = None
     #: the parts of :func:`_Ratios` that do not depend on the tolerance (:func:`_RatioTerms`)
-    ratio_terms: tuple | None = field(default=None, repr=False)
+    ratio_terms: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def value(self) -> float:
