@@ -56,6 +56,9 @@ TOLERANCES = ("1e-2", "1e-3", "1e-6", "default")
 #: always this checkout's.
 _NOT_MESH_LOOP = {"_SolveWithTails", "_WindowForTails", "_WindowError", "_Tails", "_Continued",
                   "_TailScales"}
+#: Functions of mesh.py that only the tolerance table calls (tradeoff.py, with this checkout's
+#: arguments): always this checkout's.
+_TABLE_ONLY = {"_PredictedNodes", "_PredictedDensities"}
 _ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -92,7 +95,8 @@ def OldMeshLoop(commit=BASE):
         for attr, fn in vars(new_mod).items():
             if not inspect.isfunction(fn) or fn.__module__ != new_mod.__name__:
                 continue
-            if name == "adaptive" and attr in _NOT_MESH_LOOP:
+            if (name == "adaptive" and attr in _NOT_MESH_LOOP) or (
+                    name == "mesh" and attr in _TABLE_ONLY):
                 continue
             old_fn = getattr(old[name], attr, None)
             if old_fn is None or inspect.getsource(old_fn) == inspect.getsource(fn):
