@@ -112,12 +112,14 @@ def _LinBlas(C, X):
     """:func:`_Lin` by BLAS (``C (a, b)`` times ``X (b, ...)``, in column blocks under
     :data:`_GEMM_LIMIT`): the same product in another order of summation (rounding differs)."""
     a, b = C.shape
-    rest = X.shape[1:]
     if b == 0 or a == 0:
-        return np.zeros((a,) + rest)
+        return np.zeros((a,) + X.shape[1:])
+    step = max(1, _GEMM_LIMIT // (a * b))
+    if X.ndim == 2 and X.shape[1] <= step:  # the common case: one product, no reshapes
+        return C @ X
+    rest = X.shape[1:]
     X2 = X.reshape(b, -1)
     n = X2.shape[1]
-    step = max(1, _GEMM_LIMIT // (a * b))
     if n <= step:
         return (C @ X2).reshape((a,) + rest)
     out = np.empty((a, n))
@@ -211,9 +213,13 @@ def _SafeInverse(S):
     if k == 1:  # one division per sample, as LAPACK's (the same bits), without its call per
         # sample; a zero sends np.linalg.inv down the path below, which flags |s| <= 1e-300
         s = S[:, 0, 0]
-        bad = ~np.isfinite(s) | (np.abs(s) <= 1e-300) if np.any(s == 0) else np.zeros(K, bool)
+        if np.any(s == 0):
+            bad = ~np.isfinite(s) | (np.abs(s) <= 1e-300)
+            s = np.where(bad, 1.0, s)
+        else:
+            bad = np.zeros(K, bool)
         with np.errstate(divide="ignore", over="ignore", under="ignore", invalid="ignore"):
-            return (1.0 / np.where(bad, 1.0, s))[:, None, None], bad
+            return (1.0 / s)[:, None, None], bad
     try:
         return np.linalg.inv(S), np.zeros(K, dtype=bool)
     except np.linalg.LinAlgError:

@@ -93,12 +93,49 @@ class _Iterate:
 
     z: np.ndarray
     nodes: ReferenceEvaluation  # right limits at the nodes
-    left: ReferenceEvaluation  # left limits at the nodes (== nodes except at grid.left)
+    left: ReferenceEvaluation  # left limits at the nodes (== nodes except at grid.left;
+    # a _LeftLimits with the same fields where they differ)
     left_only: ReferenceEvaluation | None
     mid: ReferenceEvaluation
     D: np.ndarray
     Dm: np.ndarray | None = None
     Dp: np.ndarray | None = None
+
+
+class _LeftLimits:
+    """``nodes.Replace(idx, left_only)`` (the evaluation at the left limits of the nodes), each
+    field copied and patched on its first use: the Newton iterations read only ``zdot``,
+    ``zdot_z`` and ``u`` of it (the same values as the eager copy, since no evaluation is changed
+    in place once made)."""
+
+    _COLUMNS = frozenset(("zdot", "u", "x"))  # samples last; the other fields: samples first
+
+    def __init__(self, nodes, idx, left_only):
+        self._parts = (nodes, idx, left_only)
+
+    def __getattr__(self, name):  # only for the fields not built yet
+        if name.startswith("_"):
+            raise AttributeError(name)
+        nodes, idx, left_only = self._parts
+        value = getattr(nodes, name)
+        if value is not None:
+            value = value.copy()
+            if name in self._COLUMNS:
+                value[..., idx] = getattr(left_only, name)
+            else:
+                value[idx] = getattr(left_only, name)
+        setattr(self, name, value)
+        return value
+
+
+def _NodeStack(grid, p):
+    """The reference stack ``(p+1, m, N + len(grid.left))`` of the nodes (right limits) and the
+    left limits at ``grid.left``, made once per grid."""
+    cached = grid.__dict__.get("_node_stack")
+    if cached is None or cached[0] != p:
+        Y = np.concatenate([grid.Yn[: p + 1], grid.YL[: p + 1][:, :, grid.left]], axis=2)
+        cached = grid._node_stack = (p, Y)
+    return cached[1]
 
 
 def _EvaluateNodes(rd, grid, z, jacobian, u_guess):
@@ -111,28 +148,44 @@ def _EvaluateNodes(rd, grid, z, jacobian, u_guess):
         nodes = rd.Evaluate(grid.Yn[: p + 1], z, jacobian=jacobian,
                             u_guess=None if u_guess is None else u_guess[0])
         return nodes, None, nodes
-    Y = np.concatenate([grid.Yn[: p + 1], grid.YL[: p + 1][:, :, idx]], axis=2)
+    Y = _NodeStack(grid, p)
     zz = np.concatenate([z, z[:, idx]], axis=1)
     ug = None if u_guess is None else np.concatenate([u_guess[0], u_guess[1][:, idx]], axis=1)
     both = rd.Evaluate(Y, zz, jacobian=jacobian, u_guess=ug)
     nodes = both.Take(slice(0, K))  # views
     left_only = both.Take(slice(K, None))
-    return nodes, left_only, nodes.Replace(idx, left_only)
+    return nodes, left_only, _LeftLimits(nodes, idx, left_only)
+
+
+def _UsesGuess(rd):
+    """Whether an evaluation of ``rd`` depends on ``u_guess`` at all (its values or Jacobians)."""
+    return getattr(rd, "values_use_u_guess", True) or getattr(rd, "jacobian_uses_u_guess", True)
+
+
+def _StepFractions(grid):
+    """``(h / 8, h / 6)`` as ``(1, N-1)`` rows, made once per grid."""
+    cached = grid.__dict__.get("_step_fractions")
+    if cached is None:
+        h = grid.h[None, :]
+        cached = grid._step_fractions = (h / 8.0, h / 6.0)
+    return cached
 
 
 def _Evaluate(rd, grid, z, jacobian, guess=None):
     """Evaluate the iterate ``z``: reference dynamics at the nodes (with Jacobians if
     ``jacobian``), at the left limits of the break nodes, at the midpoints (values only), and the
     defects."""
+    if guess is not None and not _UsesGuess(rd):
+        guess = None  # (the evaluation does not depend on it)
     nodes, left_only, left = _EvaluateNodes(
         rd, grid, z, jacobian, None if guess is None else (guess.nodes.u, guess.left.u))
-    h = grid.h[None, :]
+    h8, h6 = _StepFractions(grid)
     PhiR = nodes.zdot[:, :-1]
     PhiL = left.zdot[:, 1:]
-    zc = 0.5 * (z[:, :-1] + z[:, 1:]) + (h / 8.0) * (PhiR - PhiL)
+    zc = 0.5 * (z[:, :-1] + z[:, 1:]) + h8 * (PhiR - PhiL)
     mid = rd.Evaluate(grid.Yc, zc, jacobian=False,
                       u_guess=None if guess is None else guess.mid.u)
-    D = z[:, 1:] - z[:, :-1] - (h / 6.0) * (PhiR + 4.0 * mid.zdot + PhiL)
+    D = z[:, 1:] - z[:, :-1] - h6 * (PhiR + 4.0 * mid.zdot + PhiL)
     it = _Iterate(z, nodes, left, left_only, mid, D)
     if jacobian:
         _NewtonMatrices(it, grid)
@@ -142,23 +195,19 @@ def _Evaluate(rd, grid, z, jacobian, guess=None):
 def _NewtonMatrices(it, grid):
     """``Dm``, ``Dp`` of the iterate from the node Jacobians (set in place)."""
     d = it.z.shape[0]
-    I = np.eye(d)[None]
     K = grid.h.size
     it.Dm = np.empty((K, d, d))
     it.Dp = np.empty((K, d, d))
     # In blocks: temporaries of the full length (tens of MB at 10^4 - 10^5 samples) would be
     # mapped and page-faulted afresh by the allocator on every call.
-    for a in range(0, K, _BLOCK):
-        b = min(K, a + _BLOCK)
-        hh = grid.h[a:b, None, None]
+    for a, b, q, c in _MatrixBlocks(grid):
         JR = it.nodes.zdot_z[a:b]
         JL = it.left.zdot_z[a + 1 : b + 1]
         # Dm = -I - h/6 (JR + 4 Jc (I/2 + h/8 JR)), Dp = I - h/6 (JL + 4 Jc (I/2 - h/8 JL)),
         # Jc = (JR + JL) / 2
         Jc2 = JR + JL  # 2 Jc
         # the same operations in the same order as (hh / -6) * (JR + Jc2 + (hh / 4) (Jc2 JR))
-        # - I, in place (fewer temporaries of the block's size)
-        q, c = 0.25 * hh, hh / -6.0
+        # - I, in place (fewer temporaries of the block's size); q = hh / 4, c = hh / -6
         for out, J, sign in ((it.Dm, JR, -1.0), (it.Dp, JL, 1.0)):
             T = J + Jc2
             P = Jc2 @ J
@@ -168,7 +217,36 @@ def _NewtonMatrices(it, grid):
             else:
                 T -= P
             T *= c
-            np.add(T, sign * I, out=out[a:b])
+            np.add(T, _SignedIdentity(d, sign), out=out[a:b])
+
+
+def _MatrixBlocks(grid):
+    """``[(a, b, 0.25 h, h / -6), ...]`` (steps ``(b - a, 1, 1)``) of the blocks of
+    :func:`_NewtonMatrices`, made once per grid."""
+    cached = grid.__dict__.get("_matrix_blocks")
+    if cached is None:
+        K = grid.h.size
+        cached = []
+        for a in range(0, K, _BLOCK):
+            b = min(K, a + _BLOCK)
+            hh = grid.h[a:b, None, None]
+            cached.append((a, b, 0.25 * hh, hh / -6.0))
+        grid._matrix_blocks = cached
+    return cached
+
+
+_IDENTITIES = {}
+
+
+def _SignedIdentity(d, sign):
+    """``sign * I`` as a ``(1, d, d)`` array (read-only, made once per size)."""
+    key = (d, sign)
+    I = _IDENTITIES.get(key)
+    if I is None:
+        I = sign * np.eye(d)[None]
+        I.flags.writeable = False
+        I = _IDENTITIES.setdefault(key, I)
+    return I
 
 
 def _WithJacobians(rd, grid, it):
@@ -176,7 +254,8 @@ def _WithJacobians(rd, grid, it):
     matrices: only the nodes are evaluated again (the midpoints and the defects are values)."""
     if it.nodes.zdot_z is not None:
         return it
-    nodes, left_only, left = _EvaluateNodes(rd, grid, it.z, True, (it.nodes.u, it.left.u))
+    guess = (it.nodes.u, it.left.u) if _UsesGuess(rd) else None
+    nodes, left_only, left = _EvaluateNodes(rd, grid, it.z, True, guess)
     out = _Iterate(it.z, nodes, left, left_only, it.mid, it.D)
     _NewtonMatrices(out, grid)
     return out

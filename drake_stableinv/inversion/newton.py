@@ -43,6 +43,12 @@ def _Fmt(v):
     return "[" + ", ".join(f"{float(a):.6g}" for a in np.ravel(v)) + "]"
 
 
+def _AllFinite(a):
+    """Whether every entry of the float array ``a`` is finite (its largest and smallest are: a
+    NaN propagates through both; no temporary array, no floating-point warning)."""
+    return not a.size or (math.isfinite(a.max()) and math.isfinite(a.min()))
+
+
 class _Monitor:
     """Checks of an iterate: finite values and a regular decoupling matrix."""
 
@@ -55,6 +61,13 @@ class _Monitor:
         worst = None
         smallest = np.inf
         for times, ev in _Points(it, grid):
+            if ev.sigma.size and self.sigma0 > 0:  # quick: min(sigma / sigma0) is
+                # min(sigma) / sigma0 exactly (a monotone division); NaN fails the test
+                low = float(ev.sigma.min()) / self.sigma0
+                sign = ev.det_sign
+                if low >= self.tol and float(sign.min()) == float(sign.max()) == self.sign0:
+                    smallest = min(smallest, low)
+                    continue
             ratio = ev.sigma / self.sigma0
             smallest = min(smallest, float(np.min(ratio)) if ratio.size else np.inf)
             bad = ~(ratio >= self.tol) | (ev.det_sign != self.sign0)
@@ -93,9 +106,30 @@ class _Monitor:
                     first = (float(times[k]), ev.x[:, k].copy(), float(ev.chart[k]))
         return first
 
+    def _Clean(self, ev):
+        """A quick sufficient test that no point of ``ev`` is bad (True: every value finite,
+        every ``sigma / sigma0 >= tol`` with the start's determinant sign, the chart regular);
+        False only says "look closer" (:meth:`Bad` then runs the exact tests)."""
+        if not ev.sigma.size:
+            return True
+        if not (_AllFinite(ev.zdot) and _AllFinite(ev.u)):
+            return False
+        if ev.zdot_z is not None and not _AllFinite(ev.zdot_z):
+            return False
+        # min(sigma) / sigma0 is min(sigma / sigma0) exactly (division by sigma0 > 0 is
+        # monotone); a NaN fails the comparison
+        if not (self.sigma0 > 0 and float(ev.sigma.min()) / self.sigma0 >= self.tol):
+            return False
+        sign = ev.det_sign
+        if not sign.min() == sign.max() == self.sign0:
+            return False
+        return ev.chart is None or ev.chart.min() >= self.tol
+
     def Bad(self, it, grid):
         """Whether the iterate has a non-finite point, a singular decoupling matrix or a failed
         coordinate map."""
+        if all(self._Clean(ev) for _, ev in _Points(it, grid)):
+            return False
         return (self.Finite(it, grid) is not None or self.Decoupling(it, grid)[0] is not None
                 or self.Chart(it, grid) is not None)
 

@@ -51,7 +51,6 @@ from drake_stableinv.inversion._batch import (
     _BatchSigma,
     _BatchSigmaOfInverse,
     _InBlocks,
-    _KFirst,
     _Lin,
     _LinBlas,
     _MatConstBlas,
@@ -497,7 +496,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         ne = self._ne
         # Samples on the last axis; the small products by BLAS in blocks below its threading
         # threshold (_batch._GEMM_LIMIT) and as stacked products of the K small matrices.
-        q = _LinBlas(Cp, self._Y0(Y)) + _LinBlas(N, z[:ne])
+        q = _LinBlas(Cp, Y[0] if self._d is None else self._Y0(Y)) + _LinBlas(N, z[:ne])
         v = _LinBlas(Cp, Y[1]) + _LinBlas(N, z[ne:])
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
@@ -509,7 +508,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         # and B^+ of M x = B give a = H b, H = -S^-1 B_perp^T M C^+, and beta^-1 = B^+ M (C^+ +
         # N H), so beta = C M^-1 B = b needs no solve with the full M.
         ME = _MatConstBlas(M, E)  # M [N, C^+], (nq, nq, K)
-        Sinv, singular = _SafeInverse(_KFirst(_LinBlas(Bp.T, ME[:, :ne])))
+        Sinv, singular = _SafeInverse(_LinBlas(Bp.T, ME[:, :ne]).transpose(2, 0, 1))
         Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
         etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
         qdd = ay + _LinBlas(N, etadd)
@@ -534,7 +533,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         MN, MCp = ME[:, :ne], ME[:, ne:]
         H = -_MatMatStack(Sinv, _LinBlas(Bp.T, MCp))  # (ne, m, K)
         beta_inv = _LinBlas(Bplus, MCp + _MatMatStack(MN, H))  # (m, m, K)
-        sigma, sign = _BatchSigmaOfInverse(_KFirst(beta_inv))
+        sigma, sign = _BatchSigmaOfInverse(beta_inv.transpose(2, 0, 1))
         sigma[singular] = 0.0
         u = _LinBlas(Bplus, _MatVecStack(M, qdd) + c)
         zdot = np.concatenate([z[ne:], etadd])
@@ -551,23 +550,24 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         X = np.concatenate([_MatConstBlas(Tq, E), _MatConstBlas(cv, E)], axis=1)  # (nq, 2 nq, K)
         WX = -_MatMatStack(Sinv, _LinBlas(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
         UX = _LinBlas(Bplus, X + _MatMatStack(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
+        # The columns of WX and UX are [eta, y | etad, yd]: as (rows, 2, nq, K) the halves
+        # [eta | etad] and [y | yd] are two strided views, each copied by one assignment into
+        # the Jacobians, laid out (K, rows, 2 or 3, ne or m) and then viewed as (K, rows, cols).
         d = 2 * ne
-        zdot_z = np.zeros((K, d, d))
-        zdot_z[:, :ne, ne:] = np.eye(ne)
-        zdot_z[:, ne:, :ne] = _KFirst(WX[:, :ne])
-        zdot_z[:, ne:, ne:] = _KFirst(WX[:, nq : nq + ne])
-        zdot_Y = np.zeros((K, d, 3 * m))
-        zdot_Y[:, ne:, 0:m] = _KFirst(WX[:, ne:nq])
-        zdot_Y[:, ne:, m : 2 * m] = _KFirst(WX[:, nq + ne :])
-        zdot_Y[:, ne:, 2 * m : 3 * m] = _KFirst(H)
-        u_z = np.empty((K, m, d))
-        u_z[:, :, :ne] = _KFirst(UX[:, :ne])
-        u_z[:, :, ne:] = _KFirst(UX[:, nq : nq + ne])
-        u_Y = np.empty((K, m, 3 * m))
-        u_Y[:, :, :m] = _KFirst(UX[:, ne:nq])
-        u_Y[:, :, m : 2 * m] = _KFirst(UX[:, nq + ne :])
-        u_Y[:, :, 2 * m :] = _KFirst(beta_inv)
-        ev.zdot_z, ev.u_z, ev.zdot_Y, ev.u_Y = zdot_z, u_z, zdot_Y, u_Y
+        W4 = WX.reshape(ne, 2, nq, K).transpose(3, 0, 1, 2)  # (K, ne, 2, nq)
+        U4 = UX.reshape(m, 2, nq, K).transpose(3, 0, 1, 2)  # (K, m, 2, nq)
+        zdot_z = np.zeros((K, d, 2, ne))
+        zdot_z[:, :ne, 1] = np.eye(ne)
+        zdot_z[:, ne:] = W4[..., :ne]
+        zdot_Y = np.zeros((K, d, 3, m))
+        zdot_Y[:, ne:, :2] = W4[..., ne:]
+        zdot_Y[:, ne:, 2] = H.transpose(2, 0, 1)
+        u_z = U4[..., :ne].reshape(K, m, d)  # (a copy: U4 is a strided view)
+        u_Y = np.empty((K, m, 3, m))
+        u_Y[:, :, :2] = U4[..., ne:]
+        u_Y[:, :, 2] = beta_inv.transpose(2, 0, 1)
+        ev.zdot_z, ev.u_z = zdot_z.reshape(K, d, d), u_z
+        ev.zdot_Y, ev.u_Y = zdot_Y.reshape(K, d, 3 * m), u_Y.reshape(K, m, 3 * m)
         return ev
 
 
