@@ -26,7 +26,6 @@ import numpy as np
 
 from drake_stableinv.inversion._batch import _BLOCK
 from drake_stableinv.inversion.linear import _MakeTimeGrid
-from drake_stableinv.inversion.reference_dynamics import ReferenceEvaluation
 
 __all__ = []
 
@@ -87,19 +86,37 @@ def _Blend(times, ref, z_a, z_b):
     return z_a[:, None] + s[None, :] * (z_b - z_a)[:, None]
 
 
-@dataclass
 class _Iterate:
-    """An iterate ``z (d, N)``, the reference dynamics on it and its defects ``D (d, N-1)``."""
+    """An iterate ``z (d, N)``, the reference dynamics on it and its defects ``D (d, N-1)``;
+    with the node Jacobians, the Newton matrices ``Dm``, ``Dp`` (made on first use from them:
+    a converged iterate whose matrices nothing reads does not pay for them).
 
-    z: np.ndarray
-    nodes: ReferenceEvaluation  # right limits at the nodes
-    left: ReferenceEvaluation  # left limits at the nodes (== nodes except at grid.left;
-    # a _LeftLimits with the same fields where they differ)
-    left_only: ReferenceEvaluation | None
-    mid: ReferenceEvaluation
-    D: np.ndarray
-    Dm: np.ndarray | None = None
-    Dp: np.ndarray | None = None
+    ``nodes``: right limits at the nodes; ``left``: left limits (``nodes`` except at
+    ``grid.left``, a :class:`_LeftLimits` where they differ); ``left_only``: the left limits at
+    ``grid.left`` alone (None without breaks); ``mid``: the midpoints.
+    """
+
+    def __init__(self, z, nodes, left, left_only, mid, D, grid=None):
+        self.z, self.nodes, self.left, self.left_only, self.mid, self.D = (
+            z, nodes, left, left_only, mid, D)
+        self._grid = grid  # the grid of the Newton matrices still to be made
+        self._Dm = self._Dp = None
+
+    def _Matrices(self):
+        if self._grid is not None:
+            _NewtonMatrices(self, self._grid)
+            self._grid = None
+        return self._Dm, self._Dp
+
+    @property
+    def Dm(self):
+        """``(N-1, d, d)`` ndarray or None: ``dD_k / dz_k``."""
+        return self._Matrices()[0]
+
+    @property
+    def Dp(self):
+        """``(N-1, d, d)`` ndarray or None: ``dD_k / dz_(k+1)``."""
+        return self._Matrices()[1]
 
 
 class _LeftLimits:
@@ -186,18 +203,15 @@ def _Evaluate(rd, grid, z, jacobian, guess=None):
     mid = rd.Evaluate(grid.Yc, zc, jacobian=False,
                       u_guess=None if guess is None else guess.mid.u)
     D = z[:, 1:] - z[:, :-1] - h6 * (PhiR + 4.0 * mid.zdot + PhiL)
-    it = _Iterate(z, nodes, left, left_only, mid, D)
-    if jacobian:
-        _NewtonMatrices(it, grid)
-    return it
+    return _Iterate(z, nodes, left, left_only, mid, D, grid if jacobian else None)
 
 
 def _NewtonMatrices(it, grid):
     """``Dm``, ``Dp`` of the iterate from the node Jacobians (set in place)."""
     d = it.z.shape[0]
     K = grid.h.size
-    it.Dm = np.empty((K, d, d))
-    it.Dp = np.empty((K, d, d))
+    Dm = it._Dm = np.empty((K, d, d))
+    Dp = it._Dp = np.empty((K, d, d))
     # In blocks: temporaries of the full length (tens of MB at 10^4 - 10^5 samples) would be
     # mapped and page-faulted afresh by the allocator on every call.
     for a, b, q, c in _MatrixBlocks(grid):
@@ -208,7 +222,7 @@ def _NewtonMatrices(it, grid):
         Jc2 = JR + JL  # 2 Jc
         # the same operations in the same order as (hh / -6) * (JR + Jc2 + (hh / 4) (Jc2 JR))
         # - I, in place (fewer temporaries of the block's size); q = hh / 4, c = hh / -6
-        for out, J, sign in ((it.Dm, JR, -1.0), (it.Dp, JL, 1.0)):
+        for out, J, sign in ((Dm, JR, -1.0), (Dp, JL, 1.0)):
             T = J + Jc2
             P = Jc2 @ J
             P *= q
@@ -256,9 +270,7 @@ def _WithJacobians(rd, grid, it):
         return it
     guess = (it.nodes.u, it.left.u) if _UsesGuess(rd) else None
     nodes, left_only, left = _EvaluateNodes(rd, grid, it.z, True, guess)
-    out = _Iterate(it.z, nodes, left, left_only, it.mid, it.D)
-    _NewtonMatrices(out, grid)
-    return out
+    return _Iterate(it.z, nodes, left, left_only, it.mid, it.D, grid)
 
 
 def _Points(it, grid):
