@@ -26,6 +26,7 @@ import numpy as np
 
 from drake_stableinv.inversion._batch import _BLOCK
 from drake_stableinv.inversion.linear import _MakeTimeGrid
+from drake_stableinv.inversion.reference_dynamics import ReferenceEvaluation
 
 __all__ = []
 
@@ -119,6 +120,10 @@ class _Iterate:
         return self._Matrices()[1]
 
 
+#: The fields of a :class:`ReferenceEvaluation`.
+_FIELDS = frozenset(ReferenceEvaluation.__dataclass_fields__)
+
+
 class _LeftLimits:
     """``nodes.Replace(idx, left_only)`` (the evaluation at the left limits of the nodes), each
     field copied and patched on its first use: the Newton iterations read only ``zdot``,
@@ -131,8 +136,8 @@ class _LeftLimits:
         self._parts = (nodes, idx, left_only)
 
     def __getattr__(self, name):  # only for the fields not built yet
-        if name.startswith("_"):
-            raise AttributeError(name)
+        if name not in _FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         nodes, idx, left_only = self._parts
         value = getattr(nodes, name)
         if value is not None:

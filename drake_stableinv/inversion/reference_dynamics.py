@@ -488,10 +488,11 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         """
         return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
 
-    def _Accelerations(self, Y, z, jacobian):
+    def _Accelerations(self, Y, z, jacobian, qdd=True):
         """The part of :meth:`_EvaluateBlock` that both it and :meth:`_ValuesBlock` need (the
         same operations, so the values agree bit for bit): ``(q, v, M, c, dM, cq, cv, ME, Sinv,
-        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``)."""
+        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``, ``qdd`` None if not
+        asked for)."""
         N, Cp, Bp, E = self._N, self._Cp, self._Bperp, self._E
         ne = self._ne
         # Samples on the last axis; the small products by BLAS in blocks below its threading
@@ -511,14 +512,14 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         Sinv, singular = _SafeInverse(_LinBlas(Bp.T, ME[:, :ne]).transpose(2, 0, 1))
         Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
         etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
-        qdd = ay + _LinBlas(N, etadd)
+        qdd = ay + _LinBlas(N, etadd) if qdd else None
         return q, v, M, c, dM, cq, cv, ME, Sinv, singular, etadd, qdd
 
     def _ValuesBlock(self, Y, z, need, u_guess=None):
         """``_Values`` with ``zdot`` and/or ``u`` (the names in ``need``), equal bit for bit to
         :meth:`_EvaluateBlock`'s, without the decoupling matrix and its singular values."""
         del u_guess
-        q, v, M, c, _, _, _, _, _, _, etadd, qdd = self._Accelerations(Y, z, False)
+        q, v, M, c, _, _, _, _, _, _, etadd, qdd = self._Accelerations(Y, z, False, "u" in need)
         zdot = np.concatenate([z[self._ne:], etadd]) if "zdot" in need else None
         u = _LinBlas(self._Bplus, _MatVecStack(M, qdd) + c) if "u" in need else None
         return _Values(zdot=zdot, u=u)
