@@ -114,7 +114,7 @@ def _LinBlas(C, X):
     a, b = C.shape
     if b == 0 or a == 0:
         return np.zeros((a,) + X.shape[1:])
-    step = max(1, _GEMM_LIMIT // (a * b))
+    step = _GEMM_LIMIT // (a * b) or 1
     if X.ndim == 2 and X.shape[1] <= step:  # the common case: one product, no reshapes
         return C @ X
     rest = X.shape[1:]
@@ -147,12 +147,12 @@ def _MatConstBlas(A, C):
 def _MatMatStack(A, B):
     """:func:`_MatMat` as one stacked product of the ``K`` small matrices (a view ``(a, c, K)``
     of a ``(K, a, c)`` array)."""
-    return np.matmul(_KFirst(A), _KFirst(B)).transpose(1, 2, 0)
+    return np.matmul(A.transpose(2, 0, 1), B.transpose(2, 0, 1)).transpose(1, 2, 0)
 
 
 def _MatVecStack(A, x):
     """:func:`_MatVec` as one stacked product (a view ``(a, K)``)."""
-    return np.matmul(_KFirst(A), x.T[:, :, None])[:, :, 0].T
+    return np.matmul(A.transpose(2, 0, 1), x.T[:, :, None])[:, :, 0].T
 
 
 def _BatchSigmaOfInverse(G):

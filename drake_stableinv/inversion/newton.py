@@ -43,10 +43,13 @@ def _Fmt(v):
     return "[" + ", ".join(f"{float(a):.6g}" for a in np.ravel(v)) + "]"
 
 
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce
+
+
 def _AllFinite(a):
     """Whether every entry of the float array ``a`` is finite (its largest and smallest are: a
     NaN propagates through both; no temporary array, no floating-point warning)."""
-    return not a.size or (math.isfinite(a.max()) and math.isfinite(a.min()))
+    return not a.size or (math.isfinite(_MAX(a, axis=None)) and math.isfinite(_MIN(a, axis=None)))
 
 
 class _Monitor:
@@ -118,12 +121,12 @@ class _Monitor:
             return False
         # min(sigma) / sigma0 is min(sigma / sigma0) exactly (division by sigma0 > 0 is
         # monotone); a NaN fails the comparison
-        if not (self.sigma0 > 0 and float(ev.sigma.min()) / self.sigma0 >= self.tol):
+        if not (self.sigma0 > 0 and float(_MIN(ev.sigma)) / self.sigma0 >= self.tol):
             return False
         sign = ev.det_sign
-        if not sign.min() == sign.max() == self.sign0:
+        if not _MIN(sign) == _MAX(sign) == self.sign0:
             return False
-        return ev.chart is None or ev.chart.min() >= self.tol
+        return ev.chart is None or _MIN(ev.chart) >= self.tol
 
     def Bad(self, it, grid):
         """Whether the iterate has a non-finite point, a singular decoupling matrix or a failed
@@ -225,13 +228,13 @@ class _SweepMerit:
             dz = chord.Solve(-np.concatenate([r_s, D.T.ravel(), r_u])).reshape(-1, it.z.shape[0]).T
         else:
             dz, mat = _SolveSweepStep(it.Dm, it.Dp, D, self.bc[0], r_s, self.bc[2], r_u)
-        merit0 = 0.5 * (np.sum(D * D) + r_s @ r_s + r_u @ r_u)
+        merit0 = 0.5 * ((D * D).sum() + r_s @ r_s + r_u @ r_u)
         return dz, mat, merit0, -2.0 * merit0
 
     def Trial(self, trial, zt, merit0):
         """``(merit, floor)`` of a trial point ``zt``."""
         rs, ru = self._Boundary(zt)
-        merit = 0.5 * (np.sum(trial.D * trial.D) + rs @ rs + ru @ ru)
+        merit = 0.5 * ((trial.D * trial.D).sum() + rs @ rs + ru @ ru)
         return merit, (1e-13 * (1.0 + float(np.abs(zt).max()))) ** 2 * zt.size
 
 

@@ -377,6 +377,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         super().__init__(2 * (nq - m), m, 2 * nq, (2,) * m)
         self.model = model
         self._nq, self._ne = nq, nq - m
+        self._I_ne = np.eye(nq - m)
         self._Cp = np.linalg.pinv(C)
         self._N = scipy.linalg.null_space(C) if nq > m else np.zeros((nq, 0))
         self._Bperp = scipy.linalg.null_space(B.T) if nq > m else np.zeros((nq, 0))
@@ -558,7 +559,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         W4 = WX.reshape(ne, 2, nq, K).transpose(3, 0, 1, 2)  # (K, ne, 2, nq)
         U4 = UX.reshape(m, 2, nq, K).transpose(3, 0, 1, 2)  # (K, m, 2, nq)
         zdot_z = np.zeros((K, d, 2, ne))
-        zdot_z[:, :ne, 1] = np.eye(ne)
+        zdot_z[:, :ne, 1] = self._I_ne
         zdot_z[:, ne:] = W4[..., :ne]
         zdot_Y = np.zeros((K, d, 3, m))
         zdot_Y[:, ne:, :2] = W4[..., ne:]
