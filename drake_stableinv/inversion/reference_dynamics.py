@@ -492,8 +492,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
     def _Accelerations(self, Y, z, jacobian, qdd=True):
         """The part of :meth:`_EvaluateBlock` that both it and :meth:`_ValuesBlock` need (the
         same operations, so the values agree bit for bit): ``(q, v, M, c, dM, cq, cv, ME, Sinv,
-        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``, ``qdd`` None if not
-        asked for)."""
+        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``, ``qdd`` without it)."""
         N, Cp, Bp, E = self._N, self._Cp, self._Bperp, self._E
         ne = self._ne
         # Samples on the last axis; the small products by BLAS in blocks below its threading
@@ -552,9 +551,8 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         X = np.concatenate([_MatConstBlas(Tq, E), _MatConstBlas(cv, E)], axis=1)  # (nq, 2 nq, K)
         WX = -_MatMatStack(Sinv, _LinBlas(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
         UX = _LinBlas(Bplus, X + _MatMatStack(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
-        # The columns of WX and UX are [eta, y | etad, yd]: as (rows, 2, nq, K) the halves
-        # [eta | etad] and [y | yd] are two strided views, each copied by one assignment into
-        # the Jacobians, laid out (K, rows, 2 or 3, ne or m) and then viewed as (K, rows, cols).
+        # WX, UX have the columns [eta, y | etad, yd]: as (K, rows, 2, nq) [eta | etad] and [y |
+        # yd] are strided views, each one copy into Jacobians laid out (K, rows, 2 or 3, .)
         d = 2 * ne
         W4 = WX.reshape(ne, 2, nq, K).transpose(3, 0, 1, 2)  # (K, ne, 2, nq)
         U4 = UX.reshape(m, 2, nq, K).transpose(3, 0, 1, 2)  # (K, m, 2, nq)
