@@ -51,7 +51,6 @@ from drake_stableinv.inversion._batch import (
     _BatchSigma,
     _BatchSigmaOfInverse,
     _InBlocks,
-    _KFirst,
     _Lin,
     _LinBlas,
     _MatConstBlas,
@@ -378,6 +377,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         super().__init__(2 * (nq - m), m, 2 * nq, (2,) * m)
         self.model = model
         self._nq, self._ne = nq, nq - m
+        self._I_ne = np.eye(nq - m)
         self._Cp = np.linalg.pinv(C)
         self._N = scipy.linalg.null_space(C) if nq > m else np.zeros((nq, 0))
         self._Bperp = scipy.linalg.null_space(B.T) if nq > m else np.zeros((nq, 0))
@@ -489,15 +489,15 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         """
         return _InBlocks(self._EvaluateBlock, Y, z, jacobian, u_guess)
 
-    def _Accelerations(self, Y, z, jacobian):
+    def _Accelerations(self, Y, z, jacobian, qdd=True):
         """The part of :meth:`_EvaluateBlock` that both it and :meth:`_ValuesBlock` need (the
         same operations, so the values agree bit for bit): ``(q, v, M, c, dM, cq, cv, ME, Sinv,
-        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``)."""
+        singular, etadd, qdd)`` (``dM, cq, cv`` None without ``jacobian``, ``qdd`` without it)."""
         N, Cp, Bp, E = self._N, self._Cp, self._Bperp, self._E
         ne = self._ne
         # Samples on the last axis; the small products by BLAS in blocks below its threading
         # threshold (_batch._GEMM_LIMIT) and as stacked products of the K small matrices.
-        q = _LinBlas(Cp, self._Y0(Y)) + _LinBlas(N, z[:ne])
+        q = _LinBlas(Cp, Y[0] if self._d is None else self._Y0(Y)) + _LinBlas(N, z[:ne])
         v = _LinBlas(Cp, Y[1]) + _LinBlas(N, z[ne:])
         if jacobian:
             M, c, dM, cq, cv = self._terms.Terms(q, v, True)
@@ -509,17 +509,17 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         # and B^+ of M x = B give a = H b, H = -S^-1 B_perp^T M C^+, and beta^-1 = B^+ M (C^+ +
         # N H), so beta = C M^-1 B = b needs no solve with the full M.
         ME = _MatConstBlas(M, E)  # M [N, C^+], (nq, nq, K)
-        Sinv, singular = _SafeInverse(_KFirst(_LinBlas(Bp.T, ME[:, :ne])))
+        Sinv, singular = _SafeInverse(_LinBlas(Bp.T, ME[:, :ne]).transpose(2, 0, 1))
         Sinv = Sinv.transpose(1, 2, 0)  # (ne, ne, K)
         etadd = -_MatVecStack(Sinv, _LinBlas(Bp.T, _MatVecStack(M, ay) + c))  # (ne, K)
-        qdd = ay + _LinBlas(N, etadd)
+        qdd = ay + _LinBlas(N, etadd) if qdd else None
         return q, v, M, c, dM, cq, cv, ME, Sinv, singular, etadd, qdd
 
     def _ValuesBlock(self, Y, z, need, u_guess=None):
         """``_Values`` with ``zdot`` and/or ``u`` (the names in ``need``), equal bit for bit to
         :meth:`_EvaluateBlock`'s, without the decoupling matrix and its singular values."""
         del u_guess
-        q, v, M, c, _, _, _, _, _, _, etadd, qdd = self._Accelerations(Y, z, False)
+        q, v, M, c, _, _, _, _, _, _, etadd, qdd = self._Accelerations(Y, z, False, "u" in need)
         zdot = np.concatenate([z[self._ne:], etadd]) if "zdot" in need else None
         u = _LinBlas(self._Bplus, _MatVecStack(M, qdd) + c) if "u" in need else None
         return _Values(zdot=zdot, u=u)
@@ -534,7 +534,7 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         MN, MCp = ME[:, :ne], ME[:, ne:]
         H = -_MatMatStack(Sinv, _LinBlas(Bp.T, MCp))  # (ne, m, K)
         beta_inv = _LinBlas(Bplus, MCp + _MatMatStack(MN, H))  # (m, m, K)
-        sigma, sign = _BatchSigmaOfInverse(_KFirst(beta_inv))
+        sigma, sign = _BatchSigmaOfInverse(beta_inv.transpose(2, 0, 1))
         sigma[singular] = 0.0
         u = _LinBlas(Bplus, _MatVecStack(M, qdd) + c)
         zdot = np.concatenate([z[ne:], etadd])
@@ -551,23 +551,23 @@ class MechanicalReferenceDynamics(ReferenceDynamics):
         X = np.concatenate([_MatConstBlas(Tq, E), _MatConstBlas(cv, E)], axis=1)  # (nq, 2 nq, K)
         WX = -_MatMatStack(Sinv, _LinBlas(Bp.T, X))  # (ne, 2 nq, K): d etadd / d[eta, y, etad, yd]
         UX = _LinBlas(Bplus, X + _MatMatStack(MN, WX))  # (m, 2 nq, K): du / d[eta, y, etad, yd]
+        # WX, UX have the columns [eta, y | etad, yd]: as (K, rows, 2, nq) [eta | etad] and [y |
+        # yd] are strided views, each one copy into Jacobians laid out (K, rows, 2 or 3, .)
         d = 2 * ne
-        zdot_z = np.zeros((K, d, d))
-        zdot_z[:, :ne, ne:] = np.eye(ne)
-        zdot_z[:, ne:, :ne] = _KFirst(WX[:, :ne])
-        zdot_z[:, ne:, ne:] = _KFirst(WX[:, nq : nq + ne])
-        zdot_Y = np.zeros((K, d, 3 * m))
-        zdot_Y[:, ne:, 0:m] = _KFirst(WX[:, ne:nq])
-        zdot_Y[:, ne:, m : 2 * m] = _KFirst(WX[:, nq + ne :])
-        zdot_Y[:, ne:, 2 * m : 3 * m] = _KFirst(H)
-        u_z = np.empty((K, m, d))
-        u_z[:, :, :ne] = _KFirst(UX[:, :ne])
-        u_z[:, :, ne:] = _KFirst(UX[:, nq : nq + ne])
-        u_Y = np.empty((K, m, 3 * m))
-        u_Y[:, :, :m] = _KFirst(UX[:, ne:nq])
-        u_Y[:, :, m : 2 * m] = _KFirst(UX[:, nq + ne :])
-        u_Y[:, :, 2 * m :] = _KFirst(beta_inv)
-        ev.zdot_z, ev.u_z, ev.zdot_Y, ev.u_Y = zdot_z, u_z, zdot_Y, u_Y
+        W4 = WX.reshape(ne, 2, nq, K).transpose(3, 0, 1, 2)  # (K, ne, 2, nq)
+        U4 = UX.reshape(m, 2, nq, K).transpose(3, 0, 1, 2)  # (K, m, 2, nq)
+        zdot_z = np.zeros((K, d, 2, ne))
+        zdot_z[:, :ne, 1] = self._I_ne
+        zdot_z[:, ne:] = W4[..., :ne]
+        zdot_Y = np.zeros((K, d, 3, m))
+        zdot_Y[:, ne:, :2] = W4[..., ne:]
+        zdot_Y[:, ne:, 2] = H.transpose(2, 0, 1)
+        u_z = U4[..., :ne].reshape(K, m, d)  # (a copy: U4 is a strided view)
+        u_Y = np.empty((K, m, 3, m))
+        u_Y[:, :, :2] = U4[..., ne:]
+        u_Y[:, :, 2] = beta_inv.transpose(2, 0, 1)
+        ev.zdot_z, ev.u_z = zdot_z.reshape(K, d, d), u_z
+        ev.zdot_Y, ev.u_Y = zdot_Y.reshape(K, d, 3 * m), u_Y.reshape(K, m, 3 * m)
         return ev
 
 
