@@ -220,6 +220,7 @@ def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report, ro
         assert paired["casadi"]["N"] == ref["casadi"]["N"] and paired["rounds"] >= 5, paired
         assert paired["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], paired
         assert _Positive(paired["casadi"]["time_s"]) and _Positive(paired["inverse"]["time_s"])
+        assert paired["inverse"]["with_trajectories_s"] >= paired["inverse"]["time_s"], paired
         assert r[f"casadi_over_inverse_paired_{which}"] == pytest.approx(
             paired["casadi"]["time_s"] / paired["inverse"]["time_s"])
         assert report["goals"]["casadi_5x"]["values"][robot][("coarsest", "finest").index(
