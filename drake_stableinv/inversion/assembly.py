@@ -13,7 +13,7 @@ from drake_stableinv.inversion.adaptive import _TailScales
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
 from drake_stableinv.inversion.mesh import _NodeRates
-from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
+from drake_stableinv.inversion.result import StableInverseResult, _LazyHermite
 from drake_stableinv.inversion.tails import _ModelDerivatives, _TailPieces
 from drake_stableinv.inversion.verification import VerifySystemInverse
 
@@ -35,8 +35,12 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
     xdR, udR, xdL, udL = _NodeRates(rd, grid, it, sl, getattr(sol, "errors", None))
     segs = sorted({sol.ia, sol.ib} | {s for s in grid.seg if sol.ia <= s <= sol.ib})
     segs = [s - sol.ia for s in segs]
+    # x_d, u_d as their samples (built on first access: result.StableInverseResult) unless the
+    # tails are joined to them or the build could fail (then it fails here, as it always did)
     x_d = _Hermite(times, segs, x, x, xdR, xdL)
     u_d = _Hermite(times, segs, uR, uL, udR, udL)
+    if tails is not None or not x_d.Buildable():
+        x_d, u_d = x_d.Build(), u_d.Build()
     info = {"nu_d": None}
     gamma = problem.gamma
     if gamma is not None:
@@ -45,7 +49,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         nuR, nuL = uR - gR, uL - gR
         nudR = udR - np.einsum("kab,bk->ak", gx, xdR)
         nudL = udL - np.einsum("kab,bk->ak", gx, xdL)
-        info["nu_d"] = _Hermite(times, segs, nuR, nuL, nudR, nudL)
+        info["nu_d"] = _Hermite(times, segs, nuR, nuL, nudR, nudL).Build()
     dyn, y_res = _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl,
                                     x, uR, xdR)
     info["collocation_defect"] = float(np.abs(it.D).max()) if it.D.size else 0.0
@@ -151,13 +155,10 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
 
 def _Hermite(times, segs, values_r, values_l, dR, dL):
     """The cubic-Hermite trajectory of right / left values and derivatives, one piece per smooth
-    segment (``segs``: indices of its boundaries)."""
-    pieces = []
-    for a, b in zip(segs[:-1], segs[1:], strict=True):
-        v = values_r[:, a : b + 1].copy()
-        v[:, -1] = values_l[:, b]
-        pieces.append((times[a : b + 1], v, dL[:, a : b + 1], dR[:, a : b + 1]))
-    return _HermiteFromSamples(pieces)
+    segment (``segs``: indices of its boundaries), as its samples (a
+    :class:`~drake_stableinv.inversion.result._LazyHermite`: ``.Build()`` makes the
+    ``PiecewisePolynomial``)."""
+    return _LazyHermite(times, segs, values_r, values_l, dR, dL)
 
 
 #: Nodes checked one sample at a time, equally spaced in the arc length of the trajectory.

@@ -1,5 +1,6 @@
 """The result of a stable inversion: ``(x_d, u_d)`` as Drake trajectories, plus diagnostics."""
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,96 @@ def _HermiteFromSamples(segments) -> PiecewisePolynomial:
         else:
             pp.ConcatenateInTime(piece)
     return pp
+
+
+#: Drake's ``PiecewiseTrajectory::kEpsilonTime`` [s]: ``CubicHermite`` refuses closer breaks.
+_EPSILON_TIME = 1e-10
+
+
+class _LazyHermite:
+    """The cubic-Hermite trajectory of :func:`_HermiteFromSamples`, kept as its samples and built
+    into the ``PiecewisePolynomial`` on the first :meth:`Build` (then kept).
+
+    ``segs`` are the indices of the boundaries of the smooth segments in ``times (K,)``; the
+    values ``values_r``, ``values_l`` and derivatives ``d_r``, ``d_l`` ``(d, K)`` are seen from
+    the right / left (the left ones count only at the segment ends).  :meth:`StepValues`
+    evaluates the same polynomials from these arrays, bit for bit as Drake evaluates the built
+    trajectory, at points inside the steps."""
+
+    def __init__(self, times, segs, values_r, values_l, d_r, d_l):
+        self.times = np.array(times, dtype=float)
+        self.segs = [int(s) for s in segs]
+        self.values_r = np.array(values_r, dtype=float)
+        self.values_l = np.array(values_l, dtype=float)
+        self.d_r = np.array(d_r, dtype=float)
+        self.d_l = np.array(d_l, dtype=float)
+        self._built = None
+
+    def Pieces(self):
+        """The ``(times, values, left_derivs, right_derivs)`` of each smooth segment."""
+        pieces = []
+        for a, b in zip(self.segs[:-1], self.segs[1:], strict=True):
+            v = self.values_r[:, a : b + 1].copy()
+            v[:, -1] = self.values_l[:, b]
+            pieces.append((self.times[a : b + 1], v, self.d_l[:, a : b + 1],
+                           self.d_r[:, a : b + 1]))
+        return pieces
+
+    def Build(self) -> PiecewisePolynomial:
+        """The ``PiecewisePolynomial`` (built once)."""
+        if self._built is None:
+            self._built = _HermiteFromSamples(self.Pieces())
+        return self._built
+
+    def Buildable(self) -> bool:
+        """Whether the build cannot fail (more than one knot, breaks at least Drake's
+        ``kEpsilonTime`` apart): only then may it wait."""
+        return self.times.size >= 2 and bool(np.all(np.diff(self.times) >= _EPSILON_TIME))
+
+    def StepValues(self, tau, step):
+        """``(d, P)``: the trajectory at the points ``tau (P,)``, each strictly inside the step
+        ``step (P,)`` (``[times[k], times[k+1]]``), or None when one is not (then evaluate the
+        built trajectory).
+
+        The same numbers as ``Build().vector_values(tau)``: Drake's ``CubicHermite`` gives the
+        step the coefficients ``ComputeCubicSplineCoeffs(dt, y0, y1, yd0, yd1)`` (``dt = t1 -
+        t0``; below) and its ``Polynomial::EvaluateUnivariate`` sums ``c0 + c1 s + c2 pow(s, 2)
+        + c3 pow(s, 3)`` from zero in this order at ``s = t - t0`` (``pow`` the C library's, as
+        Python's ``math.pow``)."""
+        t = self.times
+        step = np.asarray(step)
+        if not (np.all(tau > t[step]) and np.all(tau < t[step + 1])):
+            return None
+        ends = np.zeros(t.size, dtype=bool)
+        ends[self.segs[1:]] = True  # the last knot of a segment: its left value and derivative
+        y1 = np.where(ends[None, 1:], self.values_l[:, 1:], self.values_r[:, 1:])
+        yd1 = np.where(ends[None, 1:], self.d_l[:, 1:], self.d_r[:, 1:])
+        y0, yd0 = self.values_r[:, :-1], self.d_r[:, :-1]
+        dt = np.diff(t)
+        dt2 = dt * dt
+        common = yd1 - yd0 - 2.0 / dt * (y1 - y0 - dt * yd0)
+        c3 = 1.0 / dt2 * common
+        c2 = 1.0 / dt2 * (y1 - y0 - dt * yd0 - dt * common)
+        s = tau - t[step]
+        s2 = np.array([math.pow(v, 2) for v in s.tolist()])
+        s3 = np.array([math.pow(v, 3) for v in s.tolist()])
+        out = np.zeros((y0.shape[0], s.size))
+        out += y0[:, step]
+        out += yd0[:, step] * s
+        out += c2[:, step] * s2
+        out += c3[:, step] * s3
+        return out
+
+
+def _StepValues(result, name, tau, step):
+    """``getattr(result, name).vector_values(tau)`` at points ``tau`` inside the steps ``step``
+    of ``result.times``, from the samples when the trajectory has not been built."""
+    lazy = None if name in result.__dict__ else result.__dict__.get("_lazy", {}).get(name)
+    if lazy is not None and np.array_equal(lazy.times, result.times):
+        values = lazy.StepValues(tau, step)
+        if values is not None:
+            return values
+    return getattr(result, name).vector_values(tau)
 
 
 @dataclass
@@ -73,7 +164,11 @@ class StableInverseResult:
     u_d : PiecewisePolynomial
         Nominal (feedforward) input, full input (not a deviation), on ``window``.
     x_d : PiecewisePolynomial
-        Desired state trajectory on ``window``.
+        Desired state trajectory on ``window``.  The nonlinear methods build ``u_d`` and ``x_d``
+        (Drake's ``PiecewisePolynomial`` of their cubic-Hermite samples) when they are first
+        read, not inside the call: the checks inside the call evaluate the same polynomials
+        from the samples, bit for bit; the object read is the same ``PiecewisePolynomial``
+        every time (and in a ``copy.copy``), with the same values as one built in the call.
     window : (float, float)
         ``(t_a, t_b)`` [s]: the time span on which the inverse is computed; outside it the
         sources hold the end values.
@@ -119,6 +214,23 @@ class StableInverseResult:
     runtime_s: float = 0.0
     info: dict = field(default_factory=dict)
     error_estimate: float | None = None
+
+    def __post_init__(self):
+        # a nonlinear inverse hands u_d, x_d over as their samples (_LazyHermite): Drake's
+        # PiecewisePolynomial is built on their first access (__getattr__), not in the call
+        for name in ("u_d", "x_d"):
+            value = self.__dict__.get(name)
+            if isinstance(value, _LazyHermite):
+                self.__dict__.setdefault("_lazy", {})[name] = self.__dict__.pop(name)
+
+    def __getattr__(self, name):
+        # only for what is not an attribute: u_d or x_d before their first access
+        lazy = self.__dict__.get("_lazy")
+        if lazy is None or name not in lazy:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = lazy[name].Build()  # kept by the _LazyHermite too: a copy gets the same object
+        self.__dict__[name] = value
+        return value
 
     @property
     def convergence_history(self):

@@ -51,6 +51,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drake_stableinv.exceptions import AccuracyError
+from drake_stableinv.inversion.result import _StepValues
 
 __all__ = ["InverseVerification", "ErrorBound", "VerifyLinearInverse", "VerifySystemInverse"]
 
@@ -320,8 +321,9 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
 
     tic = _time.perf_counter()
     tau, h = _CheckPoints(np.asarray(result.times, dtype=float))
-    x = result.x_d.vector_values(tau)
-    u = result.u_d.vector_values(tau)
+    step = np.repeat(np.arange(h.size), 2)  # the step of each check point
+    x = _StepValues(result, "x_d", tau, step)  # = x_d.vector_values(tau), bit for bit
+    u = _StepValues(result, "u_d", tau, step)
     evaluator = DrakeEvaluator(system, context, u_port, y_port)
     model = "system"
     xdot = None
