@@ -66,11 +66,12 @@ def IsDiscreteTimeSystem(system: System) -> bool:
     Returns
     -------
     bool
-        True when its default context has at least one discrete state group.
+        True when it (and so each of its contexts) has at least one discrete state group.
     """
     if not isinstance(system, System):
         return False
-    return system.CreateDefaultContext().num_discrete_state_groups() > 0
+    # the groups its declarations (a Diagram: its subsystems') give every context of it
+    return system.num_discrete_state_groups() > 0
 
 
 def GetDiscreteStateVector(context: Context) -> np.ndarray:

@@ -261,3 +261,30 @@ def test_bad_input_raises_value_errors():
         dsi.AnalyzeZeroDynamics(disc, ctx)
     with pytest.raises(ValueError, match="hyperbolicity_tolerance"):
         dsi.AnalyzeZeroDynamics(disc, hyperbolicity_tolerance=-1.0)
+
+
+def test_discrete_time_systems_are_told_by_their_declarations_as_by_their_contexts():
+    """``IsDiscreteTimeSystem`` reads the system's discrete state groups without making a
+    context: the same answer as a default context's groups for leaf systems, Diagrams of them
+    (one, two groups, none), a discrete and a continuous MultibodyPlant and the test plants."""
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from tests.inversion.discrete_systems import EulerPendulum_
+    from tests.systems import CartPole_, TwoMassParams, TwoMassPlant
+
+    systems = [LinearSystem(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1)), 0.1),
+               LinearSystem(-np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1))),
+               _Chain(2), EulerPendulum_[None](), CartPole_[None](), TwoMassPlant(TwoMassParams(), False)]
+    for dt in (0.0, 1e-3):
+        plant = MultibodyPlant(dt)
+        plant.Finalize()
+        systems.append(plant)
+    for n in (1, 2):
+        builder = DiagramBuilder()
+        for _ in range(n):
+            builder.AddSystem(LinearSystem(np.eye(1), np.ones((1, 1)), np.ones((1, 1)),
+                                           np.zeros((1, 1)), 0.2))
+        systems.append(builder.Build())
+    answers = [IsDiscreteTimeSystem(s) for s in systems]
+    assert answers == [s.CreateDefaultContext().num_discrete_state_groups() > 0 for s in systems]
+    assert answers == [True, False, False, True, False, False, False, True, True, True]
