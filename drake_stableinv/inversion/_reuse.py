@@ -26,8 +26,14 @@ stale value.  Values are handed out as deep copies unless the caller marks them 
 that a caller editing a result in place cannot change what the next call gets.  Exceptions are
 not cached (the next call raises again).  Each system keeps at most :data:`_MAX_ENTRIES` values
 (least recently used dropped first).
+
+Inside one call of :func:`~drake_stableinv.ComputeStableInverse` (:func:`_CallScope`) the
+fingerprint of its context is taken once: the call never changes the context it is given (every
+evaluation works on a clone of it), so every reuse within the call sees the same values.
 """
 
+import contextlib
+import contextvars
 import copy
 import dataclasses
 import functools
@@ -60,19 +66,45 @@ def _StoreOf(system, create=False):
     return store
 
 
+#: The fingerprints taken in the current call (:func:`_CallScope`), or None outside one.
+_CALL = contextvars.ContextVar("drake_stableinv_call_fingerprints", default=None)
+
+
+@contextlib.contextmanager
+def _CallScope():
+    """Within it, :func:`_Fingerprint` of a ``(system, context)`` pair is computed once (kept
+    with the two objects, so that their ids cannot be taken by others meanwhile) and forgotten
+    at its end; for one call of the library, which does not change the context it is given.
+    Nested scopes share the outermost one's; each thread has its own."""
+    token = _CALL.set({}) if _CALL.get() is None else None
+    try:
+        yield
+    finally:
+        if token is not None:
+            _CALL.reset(token)
+
+
 def _Fingerprint(system, context):
     """Bytes of every value in ``context`` a cached result may depend on, or None when the
     context holds values that cannot be compared (abstract state, an opaque abstract parameter
     other than an unconstrained MultibodyPlant's constraint maps, an abstract fixed input).
 
     ``context`` None (the system's default context, whose values the caller does not see) has
-    none either."""
+    none either.  Taken once per :func:`_CallScope`."""
     if context is None:
         return None
+    memo = _CALL.get()
+    if memo is not None:
+        kept = memo.get((id(system), id(context)))
+        if kept is not None and kept[0] is system and kept[1] is context:
+            return kept[2]
     try:
-        return _Values(system, context)
+        fingerprint = _Values(system, context)
     except (RuntimeError, ValueError, TypeError):  # e.g. a context of another system: the
-        return None  # caller's own checks name what is wrong
+        fingerprint = None  # caller's own checks name what is wrong
+    if memo is not None:
+        memo[(id(system), id(context))] = (system, context, fingerprint)
+    return fingerprint
 
 
 def _Values(system, context):

@@ -13,7 +13,7 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 from drake_stableinv._limits import CheckArguments, CheckLinearization
-from drake_stableinv.inversion._reuse import _ReusedAffinity, _ReusedLinearization
+from drake_stableinv.inversion._reuse import _CallScope, _ReusedAffinity, _ReusedLinearization
 from drake_stableinv.inversion.analysis import (
     SelectPorts,
     _ContextWithInputs,
@@ -227,6 +227,14 @@ def ComputeStableInverse(
         Bad ports, sizes, non-finite values, a reference not at rest at its ends, an unknown
         method or option.
     """
+    with _CallScope():  # the context's fingerprint (inversion._reuse) taken once in the call
+        return _ComputeStableInverse(system, y_d, context, input_port_index, output_port_index,
+                                     window, tolerance, method, time_step, sample_period, options)
+
+
+def _ComputeStableInverse(system, y_d, context, input_port_index, output_port_index, window,
+                          tolerance, method, time_step, sample_period, options):
+    """:func:`ComputeStableInverse` (its arguments, the keyword ``options`` as a dict)."""
     CheckMultibodyPlants(system)  # a discrete MultibodyPlant: use time_step=0 (issue 15)
     if sample_period is not None or IsDiscreteTimeSystem(system):
         return ComputeDiscreteStableInverse(

@@ -10,7 +10,7 @@ against the derivative of ``x_d`` and its output against ``y_d``.
 import numpy as np
 
 from drake_stableinv.inversion.adaptive import _TailScales
-from drake_stableinv.inversion.evaluation import DrakeEvaluator
+from drake_stableinv.inversion.evaluation import _SharedEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
 from drake_stableinv.inversion.mesh import _NodeRates
 from drake_stableinv.inversion.result import StableInverseResult, _LazyHermite
@@ -126,7 +126,7 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
     # (checked against the system on the collocated nodes, the junctions among them) and
     # through the Drake system at the window end of each tail
     dyn = 0.0
-    checker = DrakeEvaluator(system, context, u_port, y_port)
+    checker = _SharedEvaluator(system, context, u_port, y_port)
     for pieces, end in ((before, 0), (after, -1)):
         if pieces is None:
             continue
@@ -191,7 +191,7 @@ def _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl, x
     of ``x_d``, its output against ``y_d``; a ``ValueError`` where they disagree."""
     rd, ref, p = problem.rd, problem.ref, problem.rd.max_order
     K = x.shape[1]
-    checker = DrakeEvaluator(system, context, u_port, y_port)
+    checker = _SharedEvaluator(system, context, u_port, y_port)
     sub = _CheckNodes(x, uR)
     idx = np.arange(K) if checker.has_batch else sub
     fx = checker.Derivatives(x[:, idx], uR[:, idx])

@@ -50,6 +50,8 @@ system itself (batch hook, else through a context) for these checks and for the 
 checks of an inverse.
 """
 
+import contextlib
+import threading
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -58,7 +60,7 @@ from pydrake.symbolic import Jacobian, MakeVectorVariable
 from pydrake.systems.analysis import BatchEvalTimeDerivatives
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
-from drake_stableinv.inversion._reuse import _InnerValues, _PerObject
+from drake_stableinv.inversion._reuse import _InnerValues, _PerObject, _Reused
 from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
@@ -131,6 +133,8 @@ class DrakeEvaluator:
         self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
+        # a shared evaluator (_SharedEvaluator) lets one thread at a time in its scratch context
+        self._lock = contextlib.nullcontext()
 
     def _SetSample(self, x, u):
         """The evaluator's context at the state ``x (n,)`` and inversion input ``u (m,)``."""
@@ -161,8 +165,9 @@ class DrakeEvaluator:
         x = np.asarray(x, dtype=float)
         if not x.shape[1]:
             return np.empty_like(x)
-        return _BatchDerivatives(self.system, self.context, self._u_port.get_index(), x,
-                                 np.asarray(u, dtype=float))
+        with self._lock:
+            return _BatchDerivatives(self.system, self.context, self._u_port.get_index(), x,
+                                     np.asarray(u, dtype=float))
 
     def Derivatives(self, x, u):
         """``xdot (n, K)``: ``CalcTimeDerivativesBatch(x, u)`` if the system has it, else
@@ -198,9 +203,25 @@ class DrakeEvaluator:
             return np.asarray(self.system.CalcOutputBatch(x), dtype=float)
         y_port = self.system.get_output_port(self._y_index)
         out = np.empty((y_port.size(), x.shape[1]))
-        for k in range(x.shape[1]):
-            out[:, k] = y_port.Eval(self._SetSample(x[:, k], u[:, k]))
+        with self._lock:
+            for k in range(x.shape[1]):
+                out[:, k] = y_port.Eval(self._SetSample(x[:, k], u[:, k]))
         return out
+
+
+def _SharedEvaluator(system, context, u_port, y_port):
+    """The :class:`DrakeEvaluator` of ``system`` at ``context`` that the checks of a result share
+    with those of every call at the same context values (:func:`_reuse._Reused`; a context
+    without a fingerprint gets a new one).  Shared as it is: it keeps only its scratch context
+    (a clone of ``context`` with unset vector inputs at zero), whose state and inversion input
+    every evaluation sets afresh, one thread at a time."""
+    def build():
+        evaluator = DrakeEvaluator(system, context, u_port, y_port)
+        evaluator._lock = threading.Lock()
+        return evaluator
+
+    return _Reused(system, context, ("evaluator", u_port.get_index(), y_port.get_index()), build,
+                   immutable=True)
 
 
 # --------------------------------------------------------------------------------------------

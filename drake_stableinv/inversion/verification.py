@@ -316,7 +316,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
         The estimate exceeds the bound.
     """
     from drake_stableinv.inversion._reuse import _ReusedLinearizer
-    from drake_stableinv.inversion.evaluation import DrakeEvaluator, _SystemLinearizer
+    from drake_stableinv.inversion.evaluation import _SharedEvaluator, _SystemLinearizer
     from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
     tic = _time.perf_counter()
@@ -324,7 +324,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
     step = np.repeat(np.arange(h.size), 2)  # the step of each check point
     x = _StepValues(result, "x_d", tau, step)  # = x_d.vector_values(tau), bit for bit
     u = _StepValues(result, "u_d", tau, step)
-    evaluator = DrakeEvaluator(system, context, u_port, y_port)
+    evaluator = _SharedEvaluator(system, context, u_port, y_port)
     model = "system"
     xdot = None
     if not evaluator.has_batch:

@@ -160,3 +160,34 @@ def test_the_kept_set_up_is_shared_read_only():
             arr[...] = 0.0
     _Same(_Inverse(plant, 0.0, 0.3), first)
     _Same(first, _Inverse(TwoMassPlant(P, True), 0.0, 0.3))
+
+
+def test_one_fingerprint_per_call_and_the_checks_share_one_evaluator(monkeypatch):
+    """Inside a call the context's values are read once (every reuse of the call sees the same
+    fingerprint), a new call reads them again (a context changed between calls is seen: the
+    end of the move differs, and so does the inverse); the result's checks through the system
+    evaluate with one evaluator kept per system and context values, and a call with it gives
+    the same inverse and verification as a fresh plant."""
+    from drake_stableinv.inversion.evaluation import DrakeEvaluator
+
+    plant = TwoMassPlant(P, True)
+    _Inverse(plant, 0.0, 0.3)
+    reads = []
+    values = _reuse._Values
+    monkeypatch.setattr(_reuse, "_Values", lambda s, c: reads.append(id(c)) or values(s, c))
+    shared = [v for v in _reuse._StoreOf(plant).values() if isinstance(v, DrakeEvaluator)]
+    assert len(shared) == 1
+    again = _Inverse(plant, 0.0, 0.3)
+    assert len(reads) == 1
+    fresh = _Inverse(TwoMassPlant(P, True), 0.0, 0.3)
+    assert len(reads) == 2
+    _Same(again, fresh)
+    va, vf = dict(again.info["verification"]), dict(fresh.info["verification"])
+    va.pop("runtime_s"), vf.pop("runtime_s")
+    assert va == vf and again.info["output_residual"] == fresh.info["output_residual"]
+    assert [v for v in _reuse._StoreOf(plant).values() if isinstance(v, DrakeEvaluator)] == shared
+    moved = _Inverse(plant, 0.1, 0.3)
+    assert len(reads) == 3
+    _Same(moved, _Inverse(TwoMassPlant(P, True), 0.1, 0.3))
+    assert len([v for v in _reuse._StoreOf(plant).values() if isinstance(v, DrakeEvaluator)]) == 2
+    assert _reuse._CALL.get() is None  # the scope ends with the call
