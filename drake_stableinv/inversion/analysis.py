@@ -65,23 +65,27 @@ def SelectPorts(system: System, input_port_index=None, output_port_index=None):
     def pick(kind, count, get, by_name, has_name, index, default_name):
         if count == 0:
             raise ValueError(f"system {system.get_name()!r} has no {kind} port")
-        names = [get(i).get_name() for i in range(count)]
+
+        def names():  # for the messages only
+            return [get(i).get_name() for i in range(count)]
+
         if index is None:
             if count == 1:
                 return get(0)
             if has_name(default_name):
                 return by_name(default_name)
             raise ValueError(
-                f"system has {count} {kind} ports {names}; pass {kind}_port_index "
+                f"system has {count} {kind} ports {names()}; pass {kind}_port_index "
                 "(an index or a name)"
             )
         if isinstance(index, str):
             if not has_name(index):
-                raise ValueError(f"{kind}_port_index: no {kind} port named {index!r}; ports: {names}")
+                raise ValueError(
+                    f"{kind}_port_index: no {kind} port named {index!r}; ports: {names()}")
             return by_name(index)
         i = CheckPortIndex(index, f"{kind}_port_index")
         if not 0 <= i < count:
-            raise ValueError(f"{kind}_port_index {i} out of range; the system has ports {names}")
+            raise ValueError(f"{kind}_port_index {i} out of range; the system has ports {names()}")
         return get(i)
 
     u_port = pick(

@@ -71,10 +71,12 @@ class _LazyHermite:
         ``kEpsilonTime`` apart): only then may it wait."""
         return self.times.size >= 2 and bool(np.all(np.diff(self.times) >= _EPSILON_TIME))
 
-    def StepValues(self, tau, step):
-        """``(d, P)``: the trajectory at the points ``tau (P,)``, each strictly inside the step
-        ``step (P,)`` (``[times[k], times[k+1]]``), or None when one is not (then evaluate the
-        built trajectory).
+    def StepValues(self, tau, powers=None):
+        """``(d, 2 S)``: the trajectory at ``tau (2 S,)``, two points strictly inside each of the
+        ``S`` steps ``[times[k], times[k+1]]``, step by step (the check points of
+        :mod:`~drake_stableinv.inversion.verification`); None when they are not (then evaluate
+        the built trajectory).  ``powers``: :func:`_Powers` of ``tau`` (shared by the
+        trajectories of one result).
 
         The same numbers as ``Build().vector_values(tau)``: Drake's ``CubicHermite`` gives the
         step the coefficients ``ComputeCubicSplineCoeffs(dt, y0, y1, yd0, yd1)`` (``dt = t1 -
@@ -82,39 +84,61 @@ class _LazyHermite:
         + c3 pow(s, 3)`` from zero in this order at ``s = t - t0`` (``pow`` the C library's, as
         Python's ``math.pow``)."""
         t = self.times
-        step = np.asarray(step)
-        if not (np.all(tau > t[step]) and np.all(tau < t[step + 1])):
+        steps = t.size - 1
+        if np.shape(tau) != (2 * steps,):
             return None
-        ends = np.zeros(t.size, dtype=bool)
-        ends[self.segs[1:]] = True  # the last knot of a segment: its left value and derivative
-        y1 = np.where(ends[None, 1:], self.values_l[:, 1:], self.values_r[:, 1:])
-        yd1 = np.where(ends[None, 1:], self.d_l[:, 1:], self.d_r[:, 1:])
+        s2, s3, s = _Powers(t, tau) if powers is None else powers
+        if s is None:
+            return None
+        y1, yd1 = self.values_r[:, 1:].copy(), self.d_r[:, 1:].copy()
+        for b in self.segs[1:]:  # the last knot of a segment: its left value and derivative
+            y1[:, b - 1], yd1[:, b - 1] = self.values_l[:, b], self.d_l[:, b]
         y0, yd0 = self.values_r[:, :-1], self.d_r[:, :-1]
         dt = np.diff(t)
         dt2 = dt * dt
         common = yd1 - yd0 - 2.0 / dt * (y1 - y0 - dt * yd0)
         c3 = 1.0 / dt2 * common
         c2 = 1.0 / dt2 * (y1 - y0 - dt * yd0 - dt * common)
-        s = tau - t[step]
-        s2 = np.array([math.pow(v, 2) for v in s.tolist()])
-        s3 = np.array([math.pow(v, 3) for v in s.tolist()])
-        out = np.zeros((y0.shape[0], s.size))
-        out += y0[:, step]
-        out += yd0[:, step] * s
-        out += c2[:, step] * s2
-        out += c3[:, step] * s3
-        return out
+        out = np.zeros((y0.shape[0], 2, steps))  # (component, point in the step, step)
+        out += y0[:, None, :]
+        out += yd0[:, None, :] * s
+        out += c2[:, None, :] * s2
+        out += c3[:, None, :] * s3
+        return out.transpose(0, 2, 1).reshape(y0.shape[0], 2 * steps)
 
 
-def _StepValues(result, name, tau, step):
-    """``getattr(result, name).vector_values(tau)`` at points ``tau`` inside the steps ``step``
-    of ``result.times``, from the samples when the trajectory has not been built."""
-    lazy = None if name in result.__dict__ else result.__dict__.get("_lazy", {}).get(name)
-    if lazy is not None and np.array_equal(lazy.times, result.times):
-        values = lazy.StepValues(tau, step)
-        if values is not None:
-            return values
-    return getattr(result, name).vector_values(tau)
+def _Powers(times, tau):
+    """``(pow(s, 2), pow(s, 3), s)`` ``(2, S)`` of the offsets ``s = tau - times[k]`` of two
+    points ``tau (2 S,)`` inside each step ``k`` (C library ``pow``, once per distinct offset),
+    or ``(None, None, None)`` when a point is not strictly inside its step."""
+    if np.shape(tau) != (2 * (times.size - 1),):
+        return None, None, None
+    tt = np.reshape(tau, (-1, 2)).T  # (point in the step, step)
+    lo, hi = times[:-1], times[1:]
+    if not (np.all(tt > lo) and np.all(tt < hi)):
+        return None, None, None
+    s = tt - lo
+    distinct, inverse = np.unique(s, return_inverse=True)
+    values = distinct.tolist()
+    s2 = np.array([math.pow(v, 2) for v in values])[inverse].reshape(s.shape)
+    s3 = np.array([math.pow(v, 3) for v in values])[inverse].reshape(s.shape)
+    return s2, s3, s
+
+
+def _StepValues(result, names, tau):
+    """``[getattr(result, name).vector_values(tau) for name in names]`` at the check points
+    ``tau`` (two inside each step of ``result.times``, step by step), from the samples for a
+    trajectory not built yet (:meth:`_LazyHermite.StepValues`)."""
+    out, powers = [], None
+    for name in names:
+        lazy = None if name in result.__dict__ else result.__dict__.get("_lazy", {}).get(name)
+        values = None
+        if lazy is not None and np.array_equal(lazy.times, result.times):
+            if powers is None:
+                powers = _Powers(lazy.times, tau)
+            values = lazy.StepValues(tau, powers)
+        out.append(getattr(result, name).vector_values(tau) if values is None else values)
+    return out
 
 
 @dataclass

@@ -321,9 +321,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
 
     tic = _time.perf_counter()
     tau, h = _CheckPoints(np.asarray(result.times, dtype=float))
-    step = np.repeat(np.arange(h.size), 2)  # the step of each check point
-    x = _StepValues(result, "x_d", tau, step)  # = x_d.vector_values(tau), bit for bit
-    u = _StepValues(result, "u_d", tau, step)
+    x, u = _StepValues(result, ("x_d", "u_d"), tau)  # = x_d, u_d.vector_values(tau), exactly
     evaluator = _SharedEvaluator(system, context, u_port, y_port)
     model = "system"
     xdot = None

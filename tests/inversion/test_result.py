@@ -43,13 +43,13 @@ def test_the_values_from_the_samples_are_drakes_bit_for_bit():
         lazy = _LazyHermite(times, segs, vr, vl, dr, dl)
         h = np.diff(times)
         tau = (times[:-1, None] + h[:, None] * _GAUSS).ravel()
-        step = np.repeat(np.arange(K - 1), 2)
-        mine = lazy.StepValues(tau, step)
+        mine = lazy.StepValues(tau)
         drake = lazy.Build().vector_values(tau)
         assert np.array_equal(mine, drake)
         assert np.array_equal(np.signbit(mine), np.signbit(drake))
         total += mine.size
-        assert lazy.StepValues(times[1:], np.arange(K - 1)) is None  # at the step's end
+        ends = np.repeat(times[1:], 2)  # at the step's end: left to the built trajectory
+        assert lazy.StepValues(ends) is None and lazy.StepValues(tau[:-1]) is None
     assert total > 5000
 
 
