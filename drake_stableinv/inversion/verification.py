@@ -2,9 +2,10 @@
 
 Every :class:`~drake_stableinv.inversion.result.StableInverseResult` is checked here before it is
 returned.  The check does not use the method's own nodes or collocation points: it evaluates the
-returned trajectories ``x_d``, ``u_d`` (the cubic-Hermite ``PiecewisePolynomial``s a user replays)
-at the two Gauss-Legendre points ``t_k + (1/2 -+ sqrt(3)/6) h_k`` of every step
-``[t_k, t_k+1]`` and measures there
+returned trajectories ``x_d``, ``u_d`` (the cubic-Hermite ``PiecewisePolynomial``s a user replays;
+those a nonlinear inverse has not built yet from their samples, to the same bits:
+``result._LazyHermite``) at the two Gauss-Legendre points ``t_k + (1/2 -+ sqrt(3)/6) h_k`` of
+every step ``[t_k, t_k+1]`` and measures there
 
 - the **dynamics defect** of each step, ``rho_k = x_d(t_k+1) - x_d(t_k) - h_k/2 (f(tau_1) +
   f(tau_2))`` with ``f = xdot`` of the model at ``(x_d(tau), u_d(tau))``: the Gauss rule
