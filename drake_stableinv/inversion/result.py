@@ -78,11 +78,11 @@ class _LazyHermite:
         the built trajectory).  ``powers``: :func:`_Powers` of ``tau`` (shared by the
         trajectories of one result).
 
-        The same numbers as ``Build().vector_values(tau)``: Drake's ``CubicHermite`` gives the
-        step the coefficients ``ComputeCubicSplineCoeffs(dt, y0, y1, yd0, yd1)`` (``dt = t1 -
-        t0``; below) and its ``Polynomial::EvaluateUnivariate`` sums ``c0 + c1 s + c2 pow(s, 2)
-        + c3 pow(s, 3)`` from zero in this order at ``s = t - t0`` (``pow`` the C library's, as
-        Python's ``math.pow``)."""
+        The same numbers, in the same (column-major) layout, as ``Build().vector_values(tau)``:
+        Drake's ``CubicHermite`` gives the step the coefficients ``ComputeCubicSplineCoeffs(dt,
+        y0, y1, yd0, yd1)`` (``dt = t1 - t0``; below) and its ``Polynomial::EvaluateUnivariate``
+        sums ``c0 + c1 s + c2 pow(s, 2) + c3 pow(s, 3)`` from zero in this order at ``s = t -
+        t0`` (``pow`` the C library's, as Python's ``math.pow``)."""
         t = self.times
         steps = t.size - 1
         if np.shape(tau) != (2 * steps,):
@@ -104,7 +104,9 @@ class _LazyHermite:
         out += yd0[:, None, :] * s
         out += c2[:, None, :] * s2
         out += c3[:, None, :] * s3
-        return out.transpose(0, 2, 1).reshape(y0.shape[0], 2 * steps)
+        # in Drake's memory order too (column-major): what a batch hook computes from the
+        # values can depend on the layout (numpy's reductions, matrix products)
+        return np.asfortranarray(out.transpose(0, 2, 1).reshape(y0.shape[0], 2 * steps))
 
 
 def _Powers(times, tau):

@@ -24,7 +24,9 @@ def test_the_values_from_the_samples_are_drakes_bit_for_bit():
     """Random knots (start times from -12 to 1000, steps 1e-4 .. 0.3 s), values from 1e-8 to
     1e5, smooth segments with jumps of value and derivative at their ends, rows of zeros and
     constants: every Gauss point of every step, sign of zero included, as
-    ``Build().vector_values``; a point outside its step is left to the built trajectory."""
+    ``Build().vector_values``, in its memory layout (a batch hook's numpy reductions and products
+    can round differently for another one); a point outside its step is left to the built
+    trajectory."""
     rng = np.random.default_rng(7)
     total = 0
     for trial in range(120):
@@ -47,6 +49,7 @@ def test_the_values_from_the_samples_are_drakes_bit_for_bit():
         drake = lazy.Build().vector_values(tau)
         assert np.array_equal(mine, drake)
         assert np.array_equal(np.signbit(mine), np.signbit(drake))
+        assert mine.strides == drake.strides and mine.flags.f_contiguous  # and its layout
         total += mine.size
         ends = np.repeat(times[1:], 2)  # at the step's end: left to the built trajectory
         assert lazy.StepValues(ends) is None and lazy.StepValues(tau[:-1]) is None
