@@ -10,10 +10,10 @@ against the derivative of ``x_d`` and its output against ``y_d``.
 import numpy as np
 
 from drake_stableinv.inversion.adaptive import _TailScales
-from drake_stableinv.inversion.evaluation import DrakeEvaluator
+from drake_stableinv.inversion.evaluation import _SharedEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
 from drake_stableinv.inversion.mesh import _NodeRates
-from drake_stableinv.inversion.result import StableInverseResult, _HermiteFromSamples
+from drake_stableinv.inversion.result import StableInverseResult, _LazyHermite
 from drake_stableinv.inversion.tails import _ModelDerivatives, _TailPieces
 from drake_stableinv.inversion.verification import VerifySystemInverse
 
@@ -35,8 +35,12 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
     xdR, udR, xdL, udL = _NodeRates(rd, grid, it, sl, getattr(sol, "errors", None))
     segs = sorted({sol.ia, sol.ib} | {s for s in grid.seg if sol.ia <= s <= sol.ib})
     segs = [s - sol.ia for s in segs]
+    # x_d, u_d as their samples (built on first access: result.StableInverseResult) unless the
+    # tails are joined to them or the build could fail (then it fails here, as it always did)
     x_d = _Hermite(times, segs, x, x, xdR, xdL)
     u_d = _Hermite(times, segs, uR, uL, udR, udL)
+    if tails is not None or not x_d.Buildable():
+        x_d, u_d = x_d.Build(), u_d.Build()
     info = {"nu_d": None}
     gamma = problem.gamma
     if gamma is not None:
@@ -45,7 +49,7 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         nuR, nuL = uR - gR, uL - gR
         nudR = udR - np.einsum("kab,bk->ak", gx, xdR)
         nudL = udL - np.einsum("kab,bk->ak", gx, xdL)
-        info["nu_d"] = _Hermite(times, segs, nuR, nuL, nudR, nudL)
+        info["nu_d"] = _Hermite(times, segs, nuR, nuL, nudR, nudL).Build()
     dyn, y_res = _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl,
                                     x, uR, xdR)
     info["collocation_defect"] = float(np.abs(it.D).max()) if it.D.size else 0.0
@@ -122,7 +126,7 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
     # (checked against the system on the collocated nodes, the junctions among them) and
     # through the Drake system at the window end of each tail
     dyn = 0.0
-    checker = DrakeEvaluator(system, context, u_port, y_port)
+    checker = _SharedEvaluator(system, context, u_port, y_port)
     sides = [(p, end) for p, end in ((before, 0), (after, -1)) if p is not None]
     model = [None if checker.has_batch else _ModelDerivatives(problem.rd, p[4], p[5])
              for p, _ in sides]
@@ -158,13 +162,10 @@ def _JoinTails(system, context, u_port, y_port, problem, sol, tails, window, tra
 
 def _Hermite(times, segs, values_r, values_l, dR, dL):
     """The cubic-Hermite trajectory of right / left values and derivatives, one piece per smooth
-    segment (``segs``: indices of its boundaries)."""
-    pieces = []
-    for a, b in zip(segs[:-1], segs[1:], strict=True):
-        v = values_r[:, a : b + 1].copy()
-        v[:, -1] = values_l[:, b]
-        pieces.append((times[a : b + 1], v, dL[:, a : b + 1], dR[:, a : b + 1]))
-    return _HermiteFromSamples(pieces)
+    segment (``segs``: indices of its boundaries), as its samples (a
+    :class:`~drake_stableinv.inversion.result._LazyHermite`: ``.Build()`` makes the
+    ``PiecewisePolynomial``)."""
+    return _LazyHermite(times, segs, values_r, values_l, dR, dL)
 
 
 #: Nodes checked one sample at a time, equally spaced in the arc length of the trajectory.
@@ -197,7 +198,7 @@ def _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl, x
     of ``x_d``, its output against ``y_d``; a ``ValueError`` where they disagree."""
     rd, ref, p = problem.rd, problem.ref, problem.rd.max_order
     K = x.shape[1]
-    checker = DrakeEvaluator(system, context, u_port, y_port)
+    checker = _SharedEvaluator(system, context, u_port, y_port)
     sub = _CheckNodes(x, uR)
     idx = np.arange(K) if checker.has_batch else sub
     fx = checker.Derivatives(x[:, idx], uR[:, idx])

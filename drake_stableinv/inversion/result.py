@@ -1,5 +1,6 @@
 """The result of a stable inversion: ``(x_d, u_d)`` as Drake trajectories, plus diagnostics."""
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,122 @@ def _HermiteFromSamples(segments) -> PiecewisePolynomial:
         else:
             pp.ConcatenateInTime(piece)
     return pp
+
+
+#: Drake's ``PiecewiseTrajectory::kEpsilonTime`` [s]: ``CubicHermite`` refuses closer breaks.
+_EPSILON_TIME = 1e-10
+
+
+class _LazyHermite:
+    """The cubic-Hermite trajectory of :func:`_HermiteFromSamples`, kept as its samples and built
+    into the ``PiecewisePolynomial`` on the first :meth:`Build` (then kept).
+
+    ``segs`` are the indices of the boundaries of the smooth segments in ``times (K,)``; the
+    values ``values_r``, ``values_l`` and derivatives ``d_r``, ``d_l`` ``(d, K)`` are seen from
+    the right / left (the left ones count only at the segment ends).  :meth:`StepValues`
+    evaluates the same polynomials from these arrays, bit for bit as Drake evaluates the built
+    trajectory, at points inside the steps."""
+
+    def __init__(self, times, segs, values_r, values_l, d_r, d_l):
+        self.times = np.array(times, dtype=float)
+        self.segs = [int(s) for s in segs]
+        self.values_r = np.array(values_r, dtype=float)
+        self.values_l = np.array(values_l, dtype=float)
+        self.d_r = np.array(d_r, dtype=float)
+        self.d_l = np.array(d_l, dtype=float)
+        self._built = None
+
+    def Pieces(self):
+        """The ``(times, values, left_derivs, right_derivs)`` of each smooth segment."""
+        pieces = []
+        for a, b in zip(self.segs[:-1], self.segs[1:], strict=True):
+            v = self.values_r[:, a : b + 1].copy()
+            v[:, -1] = self.values_l[:, b]
+            pieces.append((self.times[a : b + 1], v, self.d_l[:, a : b + 1],
+                           self.d_r[:, a : b + 1]))
+        return pieces
+
+    def Build(self) -> PiecewisePolynomial:
+        """The ``PiecewisePolynomial`` (built once)."""
+        if self._built is None:
+            self._built = _HermiteFromSamples(self.Pieces())
+        return self._built
+
+    def Buildable(self) -> bool:
+        """Whether the build cannot fail (more than one knot, breaks at least Drake's
+        ``kEpsilonTime`` apart): only then may it wait."""
+        return self.times.size >= 2 and bool(np.all(np.diff(self.times) >= _EPSILON_TIME))
+
+    def StepValues(self, tau, powers=None):
+        """``(d, 2 S)``: the trajectory at ``tau (2 S,)``, two points strictly inside each of the
+        ``S`` steps ``[times[k], times[k+1]]``, step by step (the check points of
+        :mod:`~drake_stableinv.inversion.verification`); None when they are not (then evaluate
+        the built trajectory).  ``powers``: :func:`_Powers` of ``tau`` (shared by the
+        trajectories of one result).
+
+        The same numbers, in the same (column-major) layout, as ``Build().vector_values(tau)``:
+        Drake's ``CubicHermite`` gives the step the coefficients ``ComputeCubicSplineCoeffs(dt,
+        y0, y1, yd0, yd1)`` (``dt = t1 - t0``; below) and its ``Polynomial::EvaluateUnivariate``
+        sums ``c0 + c1 s + c2 pow(s, 2) + c3 pow(s, 3)`` from zero in this order at ``s = t -
+        t0`` (``pow`` the C library's, as Python's ``math.pow``)."""
+        t = self.times
+        steps = t.size - 1
+        if np.shape(tau) != (2 * steps,):
+            return None
+        s2, s3, s = _Powers(t, tau) if powers is None else powers
+        if s is None:
+            return None
+        y1, yd1 = self.values_r[:, 1:].copy(), self.d_r[:, 1:].copy()
+        for b in self.segs[1:]:  # the last knot of a segment: its left value and derivative
+            y1[:, b - 1], yd1[:, b - 1] = self.values_l[:, b], self.d_l[:, b]
+        y0, yd0 = self.values_r[:, :-1], self.d_r[:, :-1]
+        dt = np.diff(t)
+        dt2 = dt * dt
+        common = yd1 - yd0 - 2.0 / dt * (y1 - y0 - dt * yd0)
+        c3 = 1.0 / dt2 * common
+        c2 = 1.0 / dt2 * (y1 - y0 - dt * yd0 - dt * common)
+        out = np.zeros((y0.shape[0], 2, steps))  # (component, point in the step, step)
+        out += y0[:, None, :]
+        out += yd0[:, None, :] * s
+        out += c2[:, None, :] * s2
+        out += c3[:, None, :] * s3
+        # in Drake's memory order too (column-major): what a batch hook computes from the
+        # values can depend on the layout (numpy's reductions, matrix products)
+        return np.asfortranarray(out.transpose(0, 2, 1).reshape(y0.shape[0], 2 * steps))
+
+
+def _Powers(times, tau):
+    """``(pow(s, 2), pow(s, 3), s)`` ``(2, S)`` of the offsets ``s = tau - times[k]`` of two
+    points ``tau (2 S,)`` inside each step ``k`` (C library ``pow``, once per distinct offset),
+    or ``(None, None, None)`` when a point is not strictly inside its step."""
+    if np.shape(tau) != (2 * (times.size - 1),):
+        return None, None, None
+    tt = np.reshape(tau, (-1, 2)).T  # (point in the step, step)
+    lo, hi = times[:-1], times[1:]
+    if not (np.all(tt > lo) and np.all(tt < hi)):
+        return None, None, None
+    s = tt - lo
+    distinct, inverse = np.unique(s, return_inverse=True)
+    values = distinct.tolist()
+    s2 = np.array([math.pow(v, 2) for v in values])[inverse].reshape(s.shape)
+    s3 = np.array([math.pow(v, 3) for v in values])[inverse].reshape(s.shape)
+    return s2, s3, s
+
+
+def _StepValues(result, names, tau):
+    """``[getattr(result, name).vector_values(tau) for name in names]`` at the check points
+    ``tau`` (two inside each step of ``result.times``, step by step), from the samples for a
+    trajectory not built yet (:meth:`_LazyHermite.StepValues`)."""
+    out, powers = [], None
+    for name in names:
+        lazy = None if name in result.__dict__ else result.__dict__.get("_lazy", {}).get(name)
+        values = None
+        if lazy is not None and np.array_equal(lazy.times, result.times):
+            if powers is None:
+                powers = _Powers(lazy.times, tau)
+            values = lazy.StepValues(tau, powers)
+        out.append(getattr(result, name).vector_values(tau) if values is None else values)
+    return out
 
 
 @dataclass
@@ -73,7 +190,11 @@ class StableInverseResult:
     u_d : PiecewisePolynomial
         Nominal (feedforward) input, full input (not a deviation), on ``window``.
     x_d : PiecewisePolynomial
-        Desired state trajectory on ``window``.
+        Desired state trajectory on ``window``.  The nonlinear methods build ``u_d`` and ``x_d``
+        (Drake's ``PiecewisePolynomial`` of their cubic-Hermite samples) when they are first
+        read, not inside the call: the checks inside the call evaluate the same polynomials
+        from the samples, bit for bit; the object read is the same ``PiecewisePolynomial``
+        every time (and in a ``copy.copy``), with the same values as one built in the call.
     window : (float, float)
         ``(t_a, t_b)`` [s]: the time span on which the inverse is computed; outside it the
         sources hold the end values.
@@ -119,6 +240,23 @@ class StableInverseResult:
     runtime_s: float = 0.0
     info: dict = field(default_factory=dict)
     error_estimate: float | None = None
+
+    def __post_init__(self):
+        # a nonlinear inverse hands u_d, x_d over as their samples (_LazyHermite): Drake's
+        # PiecewisePolynomial is built on their first access (__getattr__), not in the call
+        for name in ("u_d", "x_d"):
+            value = self.__dict__.get(name)
+            if isinstance(value, _LazyHermite):
+                self.__dict__.setdefault("_lazy", {})[name] = self.__dict__.pop(name)
+
+    def __getattr__(self, name):
+        # only for what is not an attribute: u_d or x_d before their first access
+        lazy = self.__dict__.get("_lazy")
+        if lazy is None or name not in lazy:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = lazy[name].Build()  # kept by the _LazyHermite too: a copy gets the same object
+        self.__dict__[name] = value
+        return value
 
     @property
     def convergence_history(self):

@@ -2,9 +2,10 @@
 
 Every :class:`~drake_stableinv.inversion.result.StableInverseResult` is checked here before it is
 returned.  The check does not use the method's own nodes or collocation points: it evaluates the
-returned trajectories ``x_d``, ``u_d`` (the cubic-Hermite ``PiecewisePolynomial``s a user replays)
-at the two Gauss-Legendre points ``t_k + (1/2 -+ sqrt(3)/6) h_k`` of every step
-``[t_k, t_k+1]`` and measures there
+returned trajectories ``x_d``, ``u_d`` (the cubic-Hermite ``PiecewisePolynomial``s a user replays;
+those a nonlinear inverse has not built yet from their samples, to the same bits:
+``result._LazyHermite``) at the two Gauss-Legendre points ``t_k + (1/2 -+ sqrt(3)/6) h_k`` of
+every step ``[t_k, t_k+1]`` and measures there
 
 - the **dynamics defect** of each step, ``rho_k = x_d(t_k+1) - x_d(t_k) - h_k/2 (f(tau_1) +
   f(tau_2))`` with ``f = xdot`` of the model at ``(x_d(tau), u_d(tau))``: the Gauss rule
@@ -51,6 +52,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drake_stableinv.exceptions import AccuracyError
+from drake_stableinv.inversion.result import _StepValues
 
 __all__ = ["InverseVerification", "ErrorBound", "VerifyLinearInverse", "VerifySystemInverse"]
 
@@ -315,14 +317,13 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
         The estimate exceeds the bound.
     """
     from drake_stableinv.inversion._reuse import _ReusedLinearizer
-    from drake_stableinv.inversion.evaluation import DrakeEvaluator, _SystemLinearizer
+    from drake_stableinv.inversion.evaluation import _SharedEvaluator, _SystemLinearizer
     from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
     tic = _time.perf_counter()
     tau, h = _CheckPoints(np.asarray(result.times, dtype=float))
-    x = result.x_d.vector_values(tau)
-    u = result.u_d.vector_values(tau)
-    evaluator = DrakeEvaluator(system, context, u_port, y_port)
+    x, u = _StepValues(result, ("x_d", "u_d"), tau)  # = x_d, u_d.vector_values(tau), exactly
+    evaluator = _SharedEvaluator(system, context, u_port, y_port)
     model = "system"
     xdot = None
     if not evaluator.has_batch:
