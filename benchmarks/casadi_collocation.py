@@ -189,6 +189,9 @@ class CasadiResult:
     #: ``solve()``: the same solve again on the built solver (the paired re-timing of
     #: :mod:`benchmarks.run` repeats it next to our inverse); returns CasADi's solution dict.
     solve: object = None
+    #: ``trajectories(solution dict) -> (u_d, x_d)``: the Drake trajectories of a solve, as
+    #: ``u_d`` / ``x_d`` above are made.
+    trajectories: object = None
 
 
 def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_map,
@@ -288,10 +291,19 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
         elapsed = min(elapsed, time.perf_counter() - tic)
         cpu = min(cpu, time.process_time() - cpu0)
     stats = solver.stats()
-    z = np.asarray(sol["x"]).ravel()
-    x = z[: n * N].reshape(N, n).T
-    u = z[n * N:].reshape(N, m).T
-    xdot = np.asarray(f.map(N)(x, u))
+
+    def arrays(solution):
+        z = np.asarray(solution["x"]).ravel()
+        x = z[: n * N].reshape(N, n).T
+        u = z[n * N:].reshape(N, m).T
+        return x, u, np.asarray(f.map(N)(x, u))
+
+    def trajectories(solution):
+        x, u, xdot = arrays(solution)
+        return (PiecewisePolynomial.FirstOrderHold(times, u),
+                PiecewisePolynomial.CubicHermite(times, x, xdot))
+
+    x, u, xdot = arrays(sol)
     residual = float(np.abs(C @ x[:nq, first:] - Y[0][:, first:]).max())
     status = str(stats.get("return_status"))
     return CasadiResult(
@@ -305,7 +317,7 @@ def SolveMinEnergyCasadi(plant, context, reference, window, num_knots, *, rest_m
               "free_time": float(free_time) if first else 0.0,
               "cost": float(sol["f"]), "n": n, "transcription": "hermite-simpson",
               "expressions": "SX", "hessian": "exact"},
-        solve=lambda: solver(x0=x0, lbg=zeros, ubg=zeros))
+        solve=lambda: solver(x0=x0, lbg=zeros, ubg=zeros), trajectories=trajectories)
 
 
 def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, tolerance=1e-6,
@@ -334,7 +346,8 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
         IPOPT's ``tol`` and ``constr_viol_tol``.
     progress : callable(str)
     recalls : dict, optional
-        Filled with ``id(row) -> solve()`` (:attr:`CasadiResult.solve`) for every row appended.
+        Filled with ``id(row) -> (solve, trajectories)`` (:attr:`CasadiResult.solve`,
+        :attr:`CasadiResult.trajectories`) for every row appended.
     """
     name = "casadi+ipopt"
     if not knots:
@@ -368,7 +381,7 @@ def RunCasadi(robot, knots, window, cases, skipped, replay, *, budget_s=60.0, to
             "output_residual": sol.max_output_residual, "dynamics_check": check,
             "replay_s": replay_s})
         if recalls is not None:
-            recalls[id(cases[-1])] = sol.solve
+            recalls[id(cases[-1])] = (sol.solve, sol.trajectories)
         progress(f"[{robot.name}] {name:13s} N = {N:5d}  solve {sol.time_s:7.3f} s (set-up "
                  f"{sol.setup_s:.2f} s)  {sol.status}  iterations {sol.iterations}  replay "
                  f"{err:.2e}")

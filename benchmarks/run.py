@@ -757,10 +757,11 @@ def PairedCasadiRatios(robot_name, cases, recalls, ratios, *, target_s=None, pro
     :data:`PAIRED_CANDIDATES` cheapest ``auto`` runs at least as accurate, within 2x of the
     cheapest), best of :data:`PAIRED_MIN_ROUNDS` .. :data:`PAIRED_MAX_ROUNDS` rounds (as many as
     fit in ``target_s`` [s], default :data:`PAIRED_TARGET_S`).  The accuracy of each is its
-    row's replay error (the calls are deterministic).  ``with_trajectories_s``: our call and
-    the first read of ``u_d`` and ``x_d`` (a result may build its Drake ``PiecewisePolynomial``
-    then; CasADi's time has no trajectories in it either, the benchmark builds them from its
-    arrays afterwards)."""
+    row's replay error (the calls are deterministic).  ``with_trajectories_s``: each with the
+    Drake trajectories of its answer (ours: the first read of ``u_d`` and ``x_d``, which a
+    result may build only then; CasADi's: its arrays made into ``PiecewisePolynomial``, as
+    :func:`~benchmarks.casadi_collocation.SolveMinEnergyCasadi` makes them); their ratio is
+    ``..._paired_with_trajectories_{which}``."""
     target_s = PAIRED_TARGET_S if target_s is None else target_s
     for which in ("coarsest", "finest"):
         ref = ratios.get(f"casadi_reference_{which}")
@@ -783,33 +784,36 @@ def PairedCasadiRatios(robot_name, cases, recalls, ratios, *, target_s=None, pro
                              PAIRED_MAX_ROUNDS))
         wall = [math.inf] * len(entries)
         cpu = [math.inf] * len(entries)
-        whole = [math.inf] * len(entries)  # ours with the first read of u_d and x_d
+        whole = [math.inf] * len(entries)  # with the Drake trajectories of the answer
         kept = None
         for _ in range(rounds):
             for j, c in enumerate(entries):
-                call = recalls[id(c)]
+                call, trajectories = recalls[id(c)] if j == 0 else (recalls[id(c)], None)
                 tic, cpu0 = time.perf_counter(), time.process_time()
                 out = call()
                 done = time.perf_counter()
                 wall[j] = min(wall[j], done - tic)
                 cpu[j] = min(cpu[j], time.process_time() - cpu0)
-                if j:  # a result may build its Drake trajectories on first read
+                if j:  # a result of ours may build its trajectories on first read
                     out.u_d, out.x_d  # noqa: B018
-                    whole[j] = min(whole[j], time.perf_counter() - tic)
+                else:  # CasADi's, built from its arrays as the benchmark does
+                    out = (out, trajectories(out))
+                whole[j] = min(whole[j], time.perf_counter() - tic)
                 kept = out  # freed after the clock stops, as in TimeInverse
         del kept
         best = 1 + int(np.argmin(wall[1:]))
         r = entries[best]
         ref["paired"] = {
             "rounds": rounds, "candidates": len(ours),
-            "casadi": {"N": theirs[0]["N"], "time_s": wall[0], "cpu_s": cpu[0]},
+            "casadi": {"N": theirs[0]["N"], "time_s": wall[0], "cpu_s": cpu[0],
+                       "with_trajectories_s": whole[0]},
             "inverse": {"N": r["N"], "mesh": r.get("mesh") or "uniform",
                         "tolerance": r.get("tolerance"), "time_s": wall[best],
                         "cpu_s": cpu[best], "with_trajectories_s": whole[best],
                         "replay_max_error": r["replay_max_error"]}}
         ratios[f"casadi_over_inverse_paired_{which}"] = wall[0] / wall[best]
         ratios[f"casadi_over_inverse_paired_cpu_{which}"] = cpu[0] / cpu[best]
-        ratios[f"casadi_over_inverse_paired_with_trajectories_{which}"] = wall[0] / whole[best]
+        ratios[f"casadi_over_inverse_paired_with_trajectories_{which}"] = whole[0] / whole[best]
         progress(f"[{robot_name}] paired ({which}): CasADi N = {theirs[0]['N']} "
                  f"{wall[0]:.4f} s, ours N = {r['N']} ({ref['paired']['inverse']['mesh']}) "
                  f"{wall[best]:.4f} s: {wall[0] / wall[best]:.2f}x ({rounds} rounds)")
@@ -978,8 +982,10 @@ def _Paired(p):
     if not p:
         return "-"
     i = p["inverse"]
-    return (f"{p['casadi']['time_s']:.4f} / {i['time_s']:.4f} ({i['N']}, {i['mesh']}; "
-            f"{i['with_trajectories_s']:.4f} with u_d, x_d read; {p['rounds']} rounds)")
+    c = p["casadi"]
+    return (f"{c['time_s']:.4f} / {i['time_s']:.4f} ({i['N']}, {i['mesh']}; with the "
+            f"trajectories {c['with_trajectories_s']:.4f} / {i['with_trajectories_s']:.4f}; "
+            f"{p['rounds']} rounds)")
 
 
 def _CasadiMarkdown(ratios) -> list:

@@ -220,7 +220,10 @@ def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report, ro
         assert paired["casadi"]["N"] == ref["casadi"]["N"] and paired["rounds"] >= 5, paired
         assert paired["inverse"]["replay_max_error"] <= ref["casadi"]["replay_max_error"], paired
         assert _Positive(paired["casadi"]["time_s"]) and _Positive(paired["inverse"]["time_s"])
-        assert paired["inverse"]["with_trajectories_s"] >= paired["inverse"]["time_s"], paired
+        for side in ("casadi", "inverse"):
+            assert paired[side]["with_trajectories_s"] >= paired[side]["time_s"], paired
+        assert r[f"casadi_over_inverse_paired_with_trajectories_{which}"] == pytest.approx(
+            paired["casadi"]["with_trajectories_s"] / paired["inverse"]["with_trajectories_s"])
         assert r[f"casadi_over_inverse_paired_{which}"] == pytest.approx(
             paired["casadi"]["time_s"] / paired["inverse"]["time_s"])
         assert report["goals"]["casadi_5x"]["values"][robot][("coarsest", "finest").index(
