@@ -55,7 +55,7 @@ from drake_stableinv.inversion import (  # noqa: E402
     verification,
 )
 
-__all__ = ["Floor", "Phases", "main"]
+__all__ = ["Floor", "CallFloor", "Phases", "CallPhases", "main"]
 
 FACTORS = (1 / 16, 1 / 4, 1)
 
@@ -124,6 +124,12 @@ def Floor(robot, window, time_step, tolerance, repeats):
     """``(evaluation_s, factorization_s)`` (process CPU time): one evaluation of an iterate with
     its Jacobians and one banded factorization + solve of the sweep step, on the converged problem
     of a call."""
+    return CallFloor(lambda: _Call(robot, window, time_step, tolerance), repeats)
+
+
+def CallFloor(call, repeats):
+    """:func:`Floor` of any call of the collocation engine (``call()`` without arguments, e.g.
+    :func:`benchmarks.run._InverseCall`), on the problem of its last Newton solve."""
     seen = {}
 
     def spy(orig):
@@ -135,7 +141,7 @@ def Floor(robot, window, time_step, tolerance, repeats):
 
     undo = _Patch(continuation, "_Newton", spy)
     try:
-        _Call(robot, window, time_step, tolerance)
+        call()
     finally:
         undo()
     rd, grid, z, bc = seen["rd"], seen["grid"], seen["z"], seen["bc"]
@@ -150,9 +156,15 @@ def Floor(robot, window, time_step, tolerance, repeats):
 
 def Phases(robot, window, time_step, tolerance, repeats):
     """Process CPU time [s] per phase of one call (best of ``repeats``)."""
+    return CallPhases(lambda: _Call(robot, window, time_step, tolerance), repeats)
+
+
+def CallPhases(call, repeats, phases=PHASES):
+    """:func:`Phases` of any call (``call()`` without arguments) for the ``(module, function)``
+    pairs ``phases``: ``{"module.function": s, ..., "total": s}``, each the best of ``repeats``."""
     acc = collections.defaultdict(float)
     undo = []
-    for module, name in PHASES:
+    for module, name in phases:
         label = f"{module.__name__.rsplit('.', 1)[-1]}.{name}"
 
         def timer(orig, key=label):
@@ -169,7 +181,7 @@ def Phases(robot, window, time_step, tolerance, repeats):
         for _ in range(repeats):
             acc.clear()
             tic = time.process_time()
-            _Call(robot, window, time_step, tolerance)
+            call()
             acc["total"] = time.process_time() - tic
             for k, v in acc.items():
                 best[k] = min(best.get(k, math.inf), v)

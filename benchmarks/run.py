@@ -168,6 +168,10 @@ PAIRED_TARGET_S = 8.0
 PAIRED_MIN_ROUNDS = 5
 PAIRED_MAX_ROUNDS = 25
 PAIRED_CANDIDATES = 3
+#: Best of this many calls for each part of :func:`PairedBudget` (process CPU time).
+BUDGET_REPEATS = 9
+#: The goal's factor: CasADi's solve over ours.
+CASADI_FACTOR = 5.0
 #: Collocation solves shorter than this [s] are timed best of COLLOCATION_REPEATS.
 COLLOCATION_SHORT_S = 2.0
 COLLOCATION_REPEATS = 3
@@ -811,12 +815,46 @@ def PairedCasadiRatios(robot_name, cases, recalls, ratios, *, target_s=None, pro
                         "tolerance": r.get("tolerance"), "time_s": wall[best],
                         "cpu_s": cpu[best], "with_trajectories_s": whole[best],
                         "replay_max_error": r["replay_max_error"]}}
+        ref["paired"]["budget"] = PairedBudget(recalls[id(r)], r["iterations"], cpu[0])
         ratios[f"casadi_over_inverse_paired_{which}"] = wall[0] / wall[best]
         ratios[f"casadi_over_inverse_paired_cpu_{which}"] = cpu[0] / cpu[best]
         ratios[f"casadi_over_inverse_paired_with_trajectories_{which}"] = whole[0] / whole[best]
         progress(f"[{robot_name}] paired ({which}): CasADi N = {theirs[0]['N']} "
                  f"{wall[0]:.4f} s, ours N = {r['N']} ({ref['paired']['inverse']['mesh']}) "
                  f"{wall[best]:.4f} s: {wall[0] / wall[best]:.2f}x ({rounds} rounds)")
+
+
+def PairedBudget(call, iterations, casadi_cpu_s, repeats=BUDGET_REPEATS) -> dict:
+    """What the goal ``casadi_5x`` leaves one of our calls, against what that call cannot do
+    without (process CPU times [s], each the best of ``repeats`` calls).
+
+    - ``target_cpu_s``: CasADi's paired solve over :data:`CASADI_FACTOR`;
+    - ``checks_cpu_s``: the result's checks through the Drake system in the call (its dynamics
+      and output at the nodes, ``assembly._IndependentChecks``, and the a-posteriori verification
+      between them, ``verification.VerifySystemInverse``), which every call makes and the
+      project does not trade for speed (CasADi's solve checks nothing against the plant);
+    - ``newton_floor_cpu_s``: ``iterations x (evaluation + factorization)``, the floor of its
+      Newton iterations (:func:`benchmarks.bench_fixed_cost.CallFloor`: one evaluation of the
+      reference dynamics with its Jacobians and one banded LU solve, on its last Newton problem);
+    - ``call_cpu_s``: the whole call (timed with the checks' timers in place);
+    - ``floor_over_target``: ``(checks + newton floor) / target``: above 1, no call of this
+      engine that makes these iterations and these checks meets the goal here.
+    """
+    from benchmarks.bench_fixed_cost import CallFloor, CallPhases
+    from drake_stableinv.inversion import assembly, verification
+
+    phases = CallPhases(call, repeats, ((assembly, "_IndependentChecks"),
+                                        (verification, "VerifySystemInverse")))
+    t_eval, t_fact = CallFloor(call, repeats)
+    checks = phases.get("assembly._IndependentChecks", 0.0) + phases.get(
+        "verification.VerifySystemInverse", 0.0)
+    floor = int(iterations) * (t_eval + t_fact)
+    target = casadi_cpu_s / CASADI_FACTOR
+    return {"target_cpu_s": target, "call_cpu_s": phases["total"], "checks_cpu_s": checks,
+            "newton_floor_cpu_s": floor, "iterations": int(iterations),
+            "evaluation_cpu_s": t_eval, "factorization_cpu_s": t_fact,
+            "checks_over_target": checks / target,
+            "floor_over_target": (checks + floor) / target}
 
 
 def RunPlanning(repeats: int, progress=_Progress) -> dict:
@@ -958,10 +996,21 @@ def Goals(ratios, exponents, casadi=False, collocation_robots=None):
                                          "values": ours},
     }
     if casadi:
-        goals["casadi_5x"] = {"met": bool(cas) and all(v is not None and v >= 5
+        goals["casadi_5x"] = {"met": bool(cas) and all(v is not None and v >= CASADI_FACTOR
                                                        for pair in cas.values() for v in pair),
-                              "values": cas}
+                              "values": cas,
+                              "floor_over_target": {
+                                  name: [_FloorOverTarget(r, "coarsest"),
+                                         _FloorOverTarget(r, "finest")]
+                                  for name, r in ratios.items()
+                                  if r.get("casadi_reference_coarsest") is not None}}
     return goals
+
+
+def _FloorOverTarget(r, which):
+    """``(checks + Newton floor) / (CasADi / 5)`` of the paired call (:func:`PairedBudget`)."""
+    budget = ((r.get(f"casadi_reference_{which}") or {}).get("paired") or {}).get("budget")
+    return None if budget is None else budget["floor_over_target"]
 
 
 def _Decisive(r, which):
@@ -985,7 +1034,16 @@ def _Paired(p):
     c = p["casadi"]
     return (f"{c['time_s']:.4f} / {i['time_s']:.4f} ({i['N']}, {i['mesh']}; with the "
             f"trajectories {c['with_trajectories_s']:.4f} / {i['with_trajectories_s']:.4f}; "
-            f"{p['rounds']} rounds)")
+            f"{p['rounds']} rounds{_Budget(p.get('budget'))})")
+
+
+def _Budget(b):
+    if not b:
+        return ""
+    return (f"; CPU: a fifth of CasADi {b['target_cpu_s'] * 1e3:.2f} ms, our call "
+            f"{b['call_cpu_s'] * 1e3:.2f} ms, its checks {b['checks_cpu_s'] * 1e3:.2f} ms + "
+            f"Newton floor {b['newton_floor_cpu_s'] * 1e3:.2f} ms = "
+            f"{b['floor_over_target']:.2f} x the fifth")
 
 
 def _CasadiMarkdown(ratios) -> list:

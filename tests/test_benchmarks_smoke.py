@@ -228,5 +228,17 @@ def test_casadi_peer_tracks_and_is_paired_at_equal_or_better_accuracy(report, ro
             paired["casadi"]["time_s"] / paired["inverse"]["time_s"])
         assert report["goals"]["casadi_5x"]["values"][robot][("coarsest", "finest").index(
             which)] == r[f"casadi_over_inverse_paired_{which}"]
+        # the fifth of CasADi's solve against what that call of ours cannot do without
+        b = paired["budget"]
+        assert b["target_cpu_s"] == pytest.approx(paired["casadi"]["cpu_s"] / 5.0), b
+        assert 0 < b["checks_cpu_s"] < b["call_cpu_s"], b
+        assert b["iterations"] >= 1, b
+        assert b["newton_floor_cpu_s"] == pytest.approx(
+            b["iterations"] * (b["evaluation_cpu_s"] + b["factorization_cpu_s"])), b
+        assert b["checks_cpu_s"] + b["newton_floor_cpu_s"] < 2.0 * b["call_cpu_s"], b
+        assert b["floor_over_target"] == pytest.approx(
+            (b["checks_cpu_s"] + b["newton_floor_cpu_s"]) / b["target_cpu_s"]), b
+        assert report["goals"]["casadi_5x"]["floor_over_target"][robot][(
+            "coarsest", "finest").index(which)] == b["floor_over_target"]
     assert f"| {robot} | coarsest |" in report["_markdown"]
     assert "| robot | CasADi accuracy |" in report["_markdown"]
