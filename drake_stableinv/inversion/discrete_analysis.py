@@ -32,6 +32,7 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem
 
 from drake_stableinv.exceptions import RelativeDegreeError
+from drake_stableinv.inversion._inputs import FixInnerInputsFrom
 from drake_stableinv.inversion.analysis import (
     Linearization,
     LinearizeAt,
@@ -284,6 +285,7 @@ def _LinearizeDiscreteSystem(system, context, u_port, y_port):
         for i in range(system.num_input_ports()):
             if i != u_port.get_index():
                 ad.get_input_port(i).FixValue(ad_context, system.get_input_port(i).Eval(context))
+        FixInnerInputsFrom(system, context, ad, ad_context)
         xu = InitializeAutoDiff(np.concatenate([x0, u0]))[:, 0]
         _SetDiscreteStateAutoDiff(ad_context, xu[:n])
         ad.get_input_port(u_port.get_index()).FixValue(ad_context, xu[n:])

@@ -31,6 +31,7 @@ from drake_stableinv.exceptions import (
     PreviewWindowError,
     RelativeDegreeError,
 )
+from drake_stableinv.inversion._inputs import FixInnerInputsFrom
 from drake_stableinv.inversion.analysis import _ContextWithInputs
 from drake_stableinv.inversion.discrete import (
     _CheckEquilibrium,
@@ -64,6 +65,7 @@ class _DiscreteModel:
             if i != u_port.get_index():
                 self.ad.get_input_port(i).FixValue(self.context,
                                                    system.get_input_port(i).Eval(context))
+        FixInnerInputsFrom(system, context, self.ad, self.context)
         self.u_port = self.ad.get_input_port(u_port.get_index())
         self.y_port = self.ad.get_output_port(y_port.get_index())
         self.sizes = [context.get_discrete_state(i).size()

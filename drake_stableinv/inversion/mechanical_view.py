@@ -29,6 +29,7 @@ from pydrake.multibody.tree import BodyIndex, MultibodyForces_, SpatialInertia_,
 from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.framework import Diagram_
 
+from drake_stableinv.inversion._inputs import FixInnerInputsFrom
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
 __all__ = [
@@ -465,6 +466,7 @@ def _SymbolicOutput(system, evaluator, lin, nq):
         sym = system.ToSymbolic()
         ctx = sym.CreateDefaultContext()
         sym.FixInputPortsFrom(system, evaluator.context, ctx)
+        FixInnerInputsFrom(system, evaluator.context, sym, ctx)
         ctx.SetTimeStateAndParametersFrom(evaluator.context)
         q = MakeVectorVariable(nq, "q")
         v = MakeVectorVariable(nq, "v")
