@@ -40,6 +40,7 @@ __all__ = [
     "AddMultibodyOutput",
     "MakeMultibodyInversionDiagram",
     "MultibodyStartContext",
+    "CheckMultibodyOutputs",
 ]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -70,6 +71,11 @@ class PointOutput:
         The world-frame component.
     point : (3,) tuple of float
         The point's coordinates in ``frame`` [m] (default its origin).
+
+    Notes
+    -----
+    The point is computed from the plant's default parameters; an inverse refuses a context
+    whose plant parameters move it (:func:`CheckMultibodyOutputs`).
     """
 
     frame: str
@@ -348,3 +354,81 @@ def MultibodyStartContext(diagram, plant, positions=None, *, hold=True):
             else diagram.get_input_port(0))
     port.FixValue(context, u)
     return context
+
+
+def CheckMultibodyOutputs(system, context):
+    """Refuse a context whose plant parameters move a :class:`PointOutput`'s point.
+
+    A :class:`MultibodyOutput` computes its points from the *default* parameters of its plant (it
+    sees only the plant's state), while the plant's dynamics use the parameters in the context.
+    Where the context changes parameters that move a point (e.g. a ``FixedOffsetFrame``'s pose,
+    ``frame.SetPoseInParentFrame(plant_context, X)``), the output port would not be that plant's
+    point, and an inverse would track the wrong one, exactly and silently.  Parameters that do
+    not move a point (masses, inertias, damping) are fine.
+
+    Parameters
+    ----------
+    system : System
+        Checked when it is a Diagram containing a :class:`MultibodyOutput` with point outputs
+        and that output's plant (at any depth).
+    context : Context
+        A context of ``system``.
+
+    Raises
+    ------
+    ValueError
+        A point moves by more than ``1e-12 (1 + |p|)`` [m] at the context's configuration or at two
+        others near it; the message names the output and says what to do.
+    """
+    from pydrake.systems.framework import Diagram
+
+    if not isinstance(system, Diagram) or context is None:
+        return
+    stack = [system]
+    while stack:
+        diagram = stack.pop()
+        for sub in diagram.GetSystems():
+            if isinstance(sub, Diagram):
+                stack.append(sub)
+            elif isinstance(sub, MultibodyOutput_[float]):
+                _CheckPoints(sub, context)
+
+
+def _CheckPoints(output, root_context):
+    """:func:`CheckMultibodyOutputs` for one output system."""
+    points = [(k, s) for k, s in enumerate(output._spec) if s[0] == "point"]
+    if not points:
+        return
+    plant = output._plant
+    try:
+        plant_context = plant.GetMyContextFromRoot(root_context)
+    except RuntimeError:  # the plant is not in this Diagram: nothing to compare with
+        return
+    default = plant.CreateDefaultContext()
+    same = all(
+        np.array_equal(plant_context.get_numeric_parameter(i).get_value(),
+                       default.get_numeric_parameter(i).get_value())
+        for i in range(plant_context.num_numeric_parameter_groups()))
+    if same:
+        return
+    actual = plant.CreateDefaultContext()
+    actual.SetTimeStateAndParametersFrom(plant_context)
+    q0 = plant.GetPositions(plant_context)
+    rng = np.random.default_rng(0)
+    for q in (q0, q0 + 0.1 * rng.standard_normal(q0.size), q0 - 0.1 * rng.standard_normal(q0.size)):
+        plant.SetPositions(actual, q)
+        plant.SetPositions(default, q)
+        for k, (_, index, point, axis) in points:
+            frame = plant.get_frame(index)
+            p = plant.CalcPointsPositions(actual, frame, point.reshape(3, 1), plant.world_frame())
+            p_default = plant.CalcPointsPositions(default, frame, point.reshape(3, 1),
+                                                  plant.world_frame())
+            moved = float(abs(p[axis, 0] - p_default[axis, 0]))
+            if moved > 1e-12 * (1.0 + float(np.abs(p).max())):
+                raise ValueError(
+                    f"output {k} ({output._outputs[k]!r}) of {output.get_name()!r} is computed "
+                    "from the plant's default parameters, but the context's plant parameters "
+                    f"move that point by {moved:.3g} m (at q = {np.round(q, 6).tolist()}): the "
+                    "output port would not be this plant's point. Give the plant these "
+                    "parameters before it is finalized (e.g. in its model file), or use a "
+                    "JointOutput")

@@ -212,8 +212,18 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
     Returns
     -------
     Linearization
+
+    Raises
+    ------
+    ValueError
+        A context the system cannot be linearized at (non-finite values, discrete state), or
+        whose plant parameters move a point output
+        (:func:`~drake_stableinv.multibody.CheckMultibodyOutputs`).
     """
+    from drake_stableinv.multibody import CheckMultibodyOutputs  # (imports this package)
+
     context = _PrepareContext(system, context, u_port)
+    CheckMultibodyOutputs(system, context)
     x0 = context.get_continuous_state_vector().CopyToVector()
     u0 = np.asarray(u_port.Eval(context), dtype=float).copy()
     y0 = np.asarray(y_port.Eval(context), dtype=float).copy()
