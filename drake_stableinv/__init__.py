@@ -30,12 +30,14 @@ _EXPORTS = {
     "AccuracyError": "drake_stableinv.exceptions",
     "ConvergenceError": "drake_stableinv.exceptions",
     "CoordinateChartError": "drake_stableinv.exceptions",
+    "EffortLimitError": "drake_stableinv.exceptions",
     "NotHyperbolicError": "drake_stableinv.exceptions",
     "PreviewWindowError": "drake_stableinv.exceptions",
     "ReferenceSmoothnessError": "drake_stableinv.exceptions",
     "RelativeDegreeError": "drake_stableinv.exceptions",
     "SolverUnavailableError": "drake_stableinv.exceptions",
     "StableInversionError": "drake_stableinv.exceptions",
+    "TimeVaryingSystemError": "drake_stableinv.exceptions",
 }
 
 __all__ = [*_EXPORTS, "multibody", "trajectories", "__version__"]

@@ -30,6 +30,7 @@ from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, DiagramBuilder, LeafSystem_
 from pydrake.systems.scalar_conversion import TemplateSystem
 
+from drake_stableinv.exceptions import EffortLimitError
 from drake_stableinv.inversion.mechanical_view import FixMasslessBodies
 
 __all__ = [
@@ -317,6 +318,8 @@ def MultibodyStartContext(diagram, plant, positions=None, *, hold=True):
     ValueError
         Positions of the wrong size or an unknown joint; with ``hold``, a configuration the
         actuators cannot hold (the residual on the unactuated coordinates is named).
+    EffortLimitError
+        With ``hold``, an actuator would need more than its effort limit.
     """
     _CheckPlant(plant)
     context = diagram.CreateDefaultContext()
@@ -350,6 +353,15 @@ def MultibodyStartContext(diagram, plant, positions=None, *, hold=True):
                 f"the configuration q = {q.tolist()} cannot be held at rest by the actuators: the "
                 f"unactuated coordinates need the generalized forces {(-res).tolist()} (choose an "
                 "equilibrium, e.g. upright or hanging)")
+        limits = np.array([plant.get_joint_actuator(i).effort_limit()
+                           for i in plant.GetJointActuatorIndices()])
+        if limits.size == u.size and np.any(np.abs(u) > limits):
+            j = int(np.argmax(np.abs(u) - limits))
+            name = plant.get_joint_actuator(plant.GetJointActuatorIndices()[j]).name()
+            raise EffortLimitError(
+                f"holding q = {q.tolist()} at rest needs actuator {name!r} at {u[j]:.6g}, beyond "
+                f"its effort limit {limits[j]:.6g} (the plant clamps it there): choose another "
+                "configuration or raise the limit")
     port = (diagram.GetInputPort("actuation") if diagram.HasInputPort("actuation")
             else diagram.get_input_port(0))
     port.FixValue(context, u)

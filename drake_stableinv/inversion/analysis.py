@@ -27,6 +27,7 @@ from pydrake.systems.framework import Context, PortDataType, System
 from drake_stableinv._limits import CheckContext, CheckPortIndex
 from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
 from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._invariance import CheckTimeInvariant
 from drake_stableinv.inversion.windows import TOLERANCES, _PreviewTable
 
 __all__ = [
@@ -219,6 +220,8 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
         A context the system cannot be linearized at (non-finite values, discrete state), or
         whose plant parameters move a point output
         (:func:`~drake_stableinv.multibody.CheckMultibodyOutputs`).
+    TimeVaryingSystemError
+        The system reads the time (:func:`~drake_stableinv.inversion._invariance.CheckTimeInvariant`).
     """
     from drake_stableinv.multibody import CheckMultibodyOutputs  # (imports this package)
 
@@ -237,6 +240,7 @@ def LinearizeAt(system: System, context: Context | None, u_port, y_port) -> Line
             f"cannot linearize system {system.get_name()!r}: {err}. The system must convert to "
             "AutoDiffXd (e.g. a TemplateSystem plant) and be continuous-time"
         ) from err
+    CheckTimeInvariant(system, context, u_port, y_port)
     n, m = x0.size, u0.size
     AB = _Gradient(xdot, n + m)
     CD = _Gradient(y, n + m)

@@ -9,6 +9,7 @@ against the derivative of ``x_d`` and its output against ``y_d``.
 
 import numpy as np
 
+from drake_stableinv.inversion._effort import CheckEffortLimits
 from drake_stableinv.inversion.adaptive import _TailScales
 from drake_stableinv.inversion.evaluation import _SharedEvaluator
 from drake_stableinv.inversion.mechanical_view import MechanicalView
@@ -50,6 +51,9 @@ def _Assemble(system, context, u_port, y_port, problem, sol, report, tails=None,
         nudR = udR - np.einsum("kab,bk->ak", gx, xdR)
         nudL = udL - np.einsum("kab,bk->ak", gx, xdL)
         info["nu_d"] = _Hermite(times, segs, nuR, nuL, nudR, nudL).Build()
+    # a MultibodyPlant clamps its actuation at the effort limits: refused by name, before the
+    # checks would find the saturated plant disagreeing with the model
+    CheckEffortLimits(system, u_port, times, np.maximum(np.abs(uR), np.abs(uL)))
     dyn, y_res = _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl,
                                     x, uR, xdR)
     info["collocation_defect"] = float(np.abs(it.D).max()) if it.D.size else 0.0

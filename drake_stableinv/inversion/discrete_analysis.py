@@ -33,6 +33,7 @@ from pydrake.systems.primitives import AffineSystem
 
 from drake_stableinv.exceptions import RelativeDegreeError
 from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._invariance import CheckTimeInvariant
 from drake_stableinv.inversion.analysis import (
     Linearization,
     LinearizeAt,
@@ -302,6 +303,7 @@ def _LinearizeDiscreteSystem(system, context, u_port, y_port):
         Jy = _Gradient(y, n + m)
         C, D = Jy[:, :n], Jy[:, n:]
         x_next = np.asarray(ExtractValue(nxt), dtype=float).reshape(n)
+    CheckTimeInvariant(system, context, u_port, y_port, discrete=True)
     return DiscreteLinearization(A, B, C, D, x0, u0, y0, x_next - x0, sample_period=period,
                                  sample_offset=offset)
 

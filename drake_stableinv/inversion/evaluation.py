@@ -60,6 +60,7 @@ from pydrake.symbolic import Jacobian, MakeVectorVariable
 from pydrake.systems.analysis import BatchEvalTimeDerivatives
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
+from drake_stableinv.inversion._effort import ProbeScales
 from drake_stableinv.inversion._inputs import FixInnerInputsFrom
 from drake_stableinv.inversion._reuse import _InnerValues, _PerObject, _Reused
 from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
@@ -702,7 +703,9 @@ class _SystemLinearizer:
         n, m = self.state_size, self.num_inputs
         rng = np.random.default_rng(1)
         x = self._x0[:, None] + 0.01 * rng.standard_normal((n, 2)) * (1.0 + np.abs(self._x0))[:, None]
-        u = self._u0[:, None] + rng.standard_normal((m, 2))
+        # inside the effort limits of a MultibodyPlant's actuators (saturation is not affinity)
+        s = ProbeScales(self.system, self.system.get_input_port(self._u_index), self._u0)
+        u = self._u0[:, None] + s[:, None] * rng.standard_normal((m, 2))
         return x, u
 
     def _CheckFastPath(self):

@@ -29,6 +29,7 @@ from pydrake.multibody.tree import BodyIndex, MultibodyForces_, SpatialInertia_,
 from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.framework import Diagram_
 
+from drake_stableinv.inversion._effort import ProbeScales
 from drake_stableinv.inversion._inputs import FixInnerInputsFrom
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
@@ -416,7 +417,8 @@ def _AgreesWithSystem(model, B, evaluator, lin):
     nq = n // 2
     rng = np.random.default_rng(7)
     x = lin.x0[:, None] + 0.1 * rng.standard_normal((n, 3)) * (1.0 + np.abs(lin.x0))[:, None]
-    u = lin.u0[:, None] + rng.standard_normal((m, 3))
+    s = ProbeScales(evaluator.system, evaluator._u_port, lin.u0)  # inside the effort limits
+    u = lin.u0[:, None] + s[:, None] * rng.standard_normal((m, 3))
     try:
         ref = evaluator.PerSampleDerivatives(x, u)
         for k in range(3):

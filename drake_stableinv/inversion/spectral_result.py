@@ -22,6 +22,7 @@ from numpy.polynomial import legendre as _leg
 from pydrake.polynomial import Polynomial
 from pydrake.trajectories import PiecewisePolynomial
 
+from drake_stableinv.inversion._effort import CheckEffortLimits
 from drake_stableinv.inversion.assembly import _JoinTails, _ViewOf
 from drake_stableinv.inversion.evaluation import DrakeEvaluator
 from drake_stableinv.inversion.result import StableInverseResult
@@ -163,6 +164,7 @@ def _AssembleHP(system, context, u_port, y_port, problem, sol, report, tails, wi
         coef_nu = _SegmentCoefficients(grid, ev.u - gamma(ev.x))
         info["nu_d"] = _Trajectory(grid, coef_nu, times, owner,
                                    _DROP * tol * _Ranges(ev.u - gamma(ev.x)))
+    CheckEffortLimits(system, u_port, times, u)  # a MultibodyPlant clamps beyond them
     # the Drake system at the nodes: its xdot against the derivative of x_d, its output
     checker = DrakeEvaluator(system, context, u_port, y_port)
     xdot = _EvalSeries(grid, coef_x, grid.eval_times, _EvalOwner(grid), deriv=1)
