@@ -219,24 +219,16 @@ class TimeVaryingSystemError(StableInversionError, ValueError):
     """The system reads the time: at the same state and input its dynamics or output change with
     the context's time (a ``Sine`` or ``TrajectorySource`` inside a Diagram, a ``LeafSystem``
     using ``context.get_time()``).  Stable inversion is for time-invariant systems; the inverse
-    of the system frozen at the start time would track exactly, and wrongly.
-
-    Parameters
-    ----------
-    message : str
-        What changed, between which times, and what to do.
+    of the system frozen at the start time would track exactly, and wrongly.  The message says
+    what changed between which times, and what to do.
     """
 
 
 class EffortLimitError(StableInversionError, ValueError):
     """The inverse needs more input than an actuator of the ``MultibodyPlant`` can give (its
     effort limit, e.g. a URDF's ``<limit effort="...">``): the continuous plant clamps its input
-    there, so no input tracks ``y_d`` exactly.
-
-    Parameters
-    ----------
-    message : str
-        The actuator, the input it needs and when, its limit, and what to do.
+    there, so no input tracks ``y_d`` exactly.  The message names the actuator, the input it
+    needs and when, its limit, and what to do.
     """
 
 

@@ -82,6 +82,8 @@ def CheckTimeInvariant(system, context, u_port, y_port, *, discrete=False):
         for dt in _OFFSETS:
             f, y = values(t0 + dt, x, u)
             for what, a, b in (("dynamics", f0, f), ("output", y0, y)):
+                if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+                    continue  # non-finite values are named by the checks of the linearization
                 change = float(np.max(np.abs(a - b))) if a.size else 0.0
                 if not change <= _TOLERANCE * (1.0 + float(np.max(np.abs(a), initial=0.0))):
                     raise TimeVaryingSystemError(
