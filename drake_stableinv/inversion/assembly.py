@@ -201,11 +201,16 @@ def _IndependentChecks(system, context, u_port, y_port, problem, grid, it, sl, x
     checker = _SharedEvaluator(system, context, u_port, y_port)
     sub = _CheckNodes(x, uR)
     idx = np.arange(K) if checker.has_batch else sub
-    fx = checker.Derivatives(x[:, idx], uR[:, idx])
+    idy = np.arange(K) if checker.has_output_batch else sub
+    # what goes through the system one sample at a time, both at the same nodes in one loop
+    fx, y = checker.Samples(x[:, sub], uR[:, sub], not checker.has_batch,
+                            not checker.has_output_batch)
+    if fx is None:
+        fx = checker.Derivatives(x, uR)
+    if y is None:
+        y = checker.Output(x, uR)
     xdot_scale = max(float(np.abs(xdR).max()), 1e-300)
     dyn = float(np.abs(fx - xdR[:, idx]).max()) / xdot_scale
-    idy = np.arange(K) if checker.has_output_batch else sub
-    y = checker.Output(x[:, idy], uR[:, idy])
     y_res = float(np.abs(y - grid.Yn[0][:, sl][:, idy]).max())
     y_scale = 1.0 + float(np.abs(ref.yf - ref.y0).max()) + float(np.abs(ref.y0).max())
     if y_res > 1e-6 * y_scale:

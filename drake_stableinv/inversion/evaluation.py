@@ -131,8 +131,16 @@ class DrakeEvaluator:
         self.context = _ContextWithInputs(system, context)
         self._u_port = system.get_input_port(self._u_index)
         self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
+        self._y_port = system.get_output_port(self._y_index)
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
+        # Whether y may depend on u (Drake's declared dependencies: a MultibodyPlant's state
+        # output, or an output port declared on the state only, does not): only then does an
+        # output-only evaluation fix the input at each sample.
+        try:
+            self._y_reads_u = bool(system.HasDirectFeedthrough(self._u_index, self._y_index))
+        except RuntimeError:
+            self._y_reads_u = True
         # a shared evaluator (_SharedEvaluator) lets one thread at a time in its scratch context
         self._lock = contextlib.nullcontext()
 
@@ -201,12 +209,53 @@ class DrakeEvaluator:
         """
         if self.has_output_batch:
             return np.asarray(self.system.CalcOutputBatch(x), dtype=float)
-        y_port = self.system.get_output_port(self._y_index)
-        out = np.empty((y_port.size(), x.shape[1]))
+        return self.Samples(x, u, False, True)[1]
+
+    def Samples(self, x, u, derivatives, output):
+        """``(xdot (n, K) or None, y (size of the output port, K) or None)``, each sample once
+        through the evaluator's own context, ignoring the batch hooks.
+
+        One loop over the samples: the state set, the inversion input fixed afresh (where
+        ``xdot``, or ``y`` through Drake's declared dependencies, reads it), then
+        ``EvalTimeDerivatives`` and the output port's ``Eval`` (the values
+        :meth:`PerSampleDerivatives` and the port give at the same ``(x, u)``, without the
+        copy of the context ``BatchEvalTimeDerivatives`` makes: for the few samples of the
+        checks, the copy of a MultibodyPlant's context costs more than the loop in Python).
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port.
+        derivatives, output : bool
+            Which of the two to evaluate.
+
+        Returns
+        -------
+        tuple of (n, K) ndarray or None, (size of the output port, K) ndarray or None
+        """
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        K = x.shape[1]
+        xdot = np.empty((x.shape[0], K)) if derivatives else None
+        y = np.empty((self._y_port.size(), K)) if output else None
+        ctx, port, system, y_port = self.context, self._u_port, self.system, self._y_port
+        fix = derivatives or self._y_reads_u
+        # rows of the transposed copies: contiguous (n,) and (m,) arrays for pybind
+        xs, us = np.ascontiguousarray(x.T), np.ascontiguousarray(u.T)
         with self._lock:
-            for k in range(x.shape[1]):
-                out[:, k] = y_port.Eval(self._SetSample(x[:, k], u[:, k]))
-        return out
+            for k in range(K):
+                ctx.SetContinuousState(xs[k])  # invalidates the state-dependent caches
+                if fix:
+                    # a fresh fixed value per sample: an edit of the held value in place is
+                    # not seen by systems that cache what depends on their input
+                    port.FixValue(ctx, us[k])
+                if derivatives:
+                    xdot[:, k] = system.EvalTimeDerivatives(ctx).CopyToVector()
+                if output:
+                    y[:, k] = y_port.Eval(ctx)
+        return xdot, y
 
 
 def _SharedEvaluator(system, context, u_port, y_port):

@@ -182,3 +182,80 @@ def test_multibody_fallback_derivatives_by_differences_match_autodiff():
         for a, b in zip(terms.Terms(q[:, :3], v[:, :3], True),
                         terms._AutoDiffTerms(q[:, :3], v[:, :3], True), strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+# --- the checks' evaluations one sample at a time through the context -------------------------
+
+
+def _FeedthroughPlant():
+    """``xdot = -x + u``, ``y = x + u`` (2 states): an output that reads the input."""
+    from pydrake.systems.framework import LeafSystem
+
+    class Feedthrough(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareContinuousState(2)
+            self.DeclareVectorInputPort("u", 2)
+            self.DeclareVectorOutputPort("y", 2, self._CalcY)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):
+            x = context.get_continuous_state_vector().CopyToVector()
+            derivatives.get_mutable_vector().SetFromVector(-x + self.get_input_port(0).Eval(context))
+
+        def _CalcY(self, context, output):
+            x = context.get_continuous_state_vector().CopyToVector()
+            output.SetFromVector(x + self.get_input_port(0).Eval(context))
+
+    return Feedthrough()
+
+
+def _FreshAnswers(system, context, u_port, y_port, x, u):
+    """``xdot``, ``y`` at each sample from a fresh copy of ``context`` (Drake alone)."""
+    xdot, y = np.empty(x.shape), np.empty((y_port.size(), x.shape[1]))
+    for k in range(x.shape[1]):
+        c = context.Clone()
+        c.SetContinuousState(x[:, k])
+        u_port.FixValue(c, u[:, k])
+        xdot[:, k] = system.EvalTimeDerivatives(c).CopyToVector()
+        y[:, k] = y_port.Eval(c)
+    return xdot, y
+
+
+def test_check_samples_equal_drakes_fresh_evaluations_bitwise():
+    """The one-loop evaluation of the checks (``DrakeEvaluator.Samples``: state set and input
+    fixed afresh per sample on the evaluator's own context, the input left alone for an output
+    that does not read it) gives exactly what a fresh context per sample gives, and exactly
+    ``BatchEvalTimeDerivatives`` on a copy: on a Diagram of Drake's cart-pole SDF (a
+    MultibodyPlant, which caches what depends on its state and input; a PointOutput, nonlinear in
+    the state) and on a Python system whose output reads the input.  Samples repeat the state
+    with another input and the input with another state, so a stale cache would show."""
+    from drake_stableinv.inversion.analysis import SelectPorts
+    from drake_stableinv.inversion.evaluation import DrakeEvaluator
+    from drake_stableinv.multibody import PointOutput
+    from tests.inversion.multibody_systems import CART_POLE_URL, LoadPlant, Problem
+
+    rng = np.random.default_rng(3)
+    d, _, ctx = Problem(lambda: LoadPlant(CART_POLE_URL),
+                        [PointOutput("Pole", "x", (0.0, 0.0, -0.5))], {"PolePin": np.pi})
+    ft = _FeedthroughPlant()
+    for system, context, feedthrough in ((d, ctx, False), (ft, ft.CreateDefaultContext(), True)):
+        u_port, y_port = SelectPorts(system)
+        n, m = context.num_continuous_states(), u_port.size()
+        x = rng.standard_normal((n, 9))
+        u = rng.standard_normal((m, 9))
+        x[:, 3], u[:, 5] = x[:, 2], u[:, 4]  # same state, other input; same input, other state
+        ev = DrakeEvaluator(system, context, u_port, y_port)
+        assert ev._y_reads_u is feedthrough
+        xdot, y = _FreshAnswers(system, ev.context, u_port, y_port, x, u)
+        got_xdot, got_y = ev.Samples(x, u, True, True)
+        np.testing.assert_array_equal(got_xdot, xdot)
+        np.testing.assert_array_equal(got_y, y)
+        np.testing.assert_array_equal(ev.PerSampleDerivatives(x, u), xdot)
+        # the output alone, the context left at another input by the last evaluation
+        ev.Samples(x[:, :1], -u[:, :1], True, False)
+        assert ev.Samples(x, u, False, True)[0] is None
+        np.testing.assert_array_equal(ev.Samples(x, u, False, True)[1], y)
+        np.testing.assert_array_equal(ev.Output(x, u), y)
+        assert ev.Samples(x, u, True, False)[1] is None
+        np.testing.assert_array_equal(ev.Samples(x, u, True, False)[0], xdot)
+        assert np.ptp(y) > 0.1 and np.ptp(xdot) > 0.1
