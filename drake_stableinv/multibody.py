@@ -175,6 +175,10 @@ def MultibodyOutput_(T):
             self._outputs = list(outputs) if not isinstance(outputs, str) else [outputs]
             self._spec = _Resolve(plant, self._outputs)
             self._nq = plant.num_positions()
+            # joint outputs only: y is q at these positions, no kinematics
+            joints = [s[1] for s in self._spec if s[0] == "joint"]
+            self._joint_rows = (np.array(joints, dtype=int) if len(joints) == len(self._spec)
+                                else None)
             if T is float:
                 self._plant_T = plant
             elif T is AutoDiffXd:
@@ -197,12 +201,14 @@ def MultibodyOutput_(T):
             Impl._construct(self, plant, other._outputs, converter=converter)
 
         def _CalcY(self, context, output):
+            if self._joint_rows is not None:  # the entries of q themselves
+                output.SetFromVector(
+                    self.get_input_port(0).EvalBasicVector(context).get_value()[self._joint_rows])
+                return
             x = self.get_input_port(0).Eval(context)
             q = x[: self._nq]
             plant, ctx = self._plant_T, self._ctx_T
-            needs_kinematics = any(s[0] == "point" for s in self._spec)
-            if needs_kinematics:
-                plant.SetPositions(ctx, q)
+            plant.SetPositions(ctx, q)  # a point output among them: the kinematics
             values = []
             for s in self._spec:
                 if s[0] == "joint":

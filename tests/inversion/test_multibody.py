@@ -204,6 +204,34 @@ def test_output_helper_ports_values_and_scalar_types():
         MakeMultibodyInversionDiagram(LoadPlant(ACROBOT_URL), [PointOutput("lower_link", "w")])
 
 
+def test_joint_outputs_are_the_positions_in_every_scalar_type():
+    """Joint outputs only (in the order given, not the plant's) are the entries of ``q`` bit for
+    bit, with unit gradients in AutoDiffXd and the state variables themselves in Expression."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+    from pydrake.symbolic import Expression, MakeVectorVariable
+
+    plant = LoadPlant(ACROBOT_URL)
+    d = MakeMultibodyInversionDiagram(plant, ["elbow", JointOutput("shoulder")])
+    elbow = plant.GetJointByName("elbow").position_start()
+    shoulder = plant.GetJointByName("shoulder").position_start()
+    ctx = d.CreateDefaultContext()
+    x = np.array([0.4, -0.7, 1.3, -2.1])
+    ctx.SetContinuousState(x)
+    np.testing.assert_array_equal(d.GetOutputPort("y").Eval(ctx), x[[elbow, shoulder]])
+    ad = d.ToAutoDiffXd()
+    actx = ad.CreateDefaultContext()
+    actx.SetContinuousState(InitializeAutoDiff(x).ravel())
+    y = ad.GetOutputPort("y").Eval(actx)
+    np.testing.assert_array_equal(ExtractValue(y).ravel(), x[[elbow, shoulder]])
+    np.testing.assert_array_equal(ExtractGradient(y), np.eye(4)[[elbow, shoulder]])
+    sym = d.ToSymbolic()
+    sctx = sym.CreateDefaultContext()
+    xs = MakeVectorVariable(4, "x")
+    sctx.SetContinuousState(np.array([Expression(v) for v in xs]))
+    y = sym.GetOutputPort("y").Eval(sctx)
+    assert [str(e) for e in y] == [str(xs[elbow]), str(xs[shoulder])]
+
+
 def test_start_context_holds_the_configuration():
     plant = LoadChain(actuated=(0, 1, 2))
     d = MakeMultibodyInversionDiagram(plant, ["joint0", "joint1", "joint2"])
