@@ -235,15 +235,15 @@ class DrakeEvaluator:
         -------
         tuple of (n, K) ndarray or None, (size of the output port, K) ndarray or None
         """
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        K = x.shape[1]
-        xdot = np.empty((x.shape[0], K)) if derivatives else None
-        y = np.empty((self._y_port.size(), K)) if output else None
-        ctx, port, system, y_port = self.context, self._u_port, self.system, self._y_port
-        fix = derivatives or self._y_reads_u
         # rows of the transposed copies: contiguous (n,) and (m,) arrays for pybind
-        xs, us = np.ascontiguousarray(x.T), np.ascontiguousarray(u.T)
+        xs = np.ascontiguousarray(np.asarray(x, dtype=float).T)
+        us = np.ascontiguousarray(np.asarray(u, dtype=float).T)
+        K = xs.shape[0]
+        xdot = np.empty((K, xs.shape[1])) if derivatives else None
+        y = np.empty((K, self._y_port.size())) if output else None
+        ctx, port = self.context, self._u_port
+        fix = derivatives or self._y_reads_u
+        eval_xdot, eval_y = self.system.EvalTimeDerivatives, self._y_port.EvalBasicVector
         with self._lock:
             for k in range(K):
                 ctx.SetContinuousState(xs[k])  # invalidates the state-dependent caches
@@ -252,10 +252,10 @@ class DrakeEvaluator:
                     # not seen by systems that cache what depends on their input
                     port.FixValue(ctx, us[k])
                 if derivatives:
-                    xdot[:, k] = system.EvalTimeDerivatives(ctx).CopyToVector()
+                    xdot[k] = eval_xdot(ctx).CopyToVector()
                 if output:
-                    y[:, k] = y_port.Eval(ctx)
-        return xdot, y
+                    y[k] = eval_y(ctx).get_value()  # copied out of the cache at once
+        return tuple(None if a is None else np.ascontiguousarray(a.T) for a in (xdot, y))
 
 
 def _SharedEvaluator(system, context, u_port, y_port):

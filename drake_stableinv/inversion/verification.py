@@ -162,10 +162,11 @@ def _OutputScale(ref, y_d):
     return max(spread, move, floor)
 
 
-def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic):
-    """Assemble the :class:`InverseVerification`, store it on ``result``, raise if too large."""
-    rho = _Defects(result, tau, h, xdot)
-    S = _StateScale(result)
+def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rho=None, S=None):
+    """Assemble the :class:`InverseVerification`, store it on ``result``, raise if too large
+    (``rho``, ``S``: :func:`_Defects` and :func:`_StateScale` when the caller has them)."""
+    rho = _Defects(result, tau, h, xdot) if rho is None else rho
+    S = _StateScale(result) if S is None else S
     rel = np.abs(rho) / S[:, None]
     drift = rel.sum(axis=1)
     dyn = float(drift.max()) if drift.size else 0.0
@@ -343,6 +344,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
     y_d = np.asarray(result.reference.value(tau), dtype=float)
     scale = _OutputScale(result.reference, y_d)
     y_err = 0.0
+    rho = S = None
     if tau.size:
         if evaluator.has_output_batch:
             y_err = float(np.max(np.abs(evaluator.Output(x, u) - y_d)))
@@ -357,12 +359,13 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
             if C is not None and C.shape[0] == y_d.shape[0] and C.shape[1] <= x.shape[0]:
                 y_err = float(np.max(np.abs(C @ x[: C.shape[1]] + d[:, None] - y_d)))
                 limit = _PORT_SAMPLES_MECHANICAL
-            idx = _PortSamples(_Defects(result, tau, h, xdot), _StateScale(result), tau.size,
-                               limit, x if limit == _PORT_SAMPLES_MECHANICAL else None)
+            rho, S = _Defects(result, tau, h, xdot), _StateScale(result)
+            idx = _PortSamples(rho, S, tau.size, limit,
+                               x if limit == _PORT_SAMPLES_MECHANICAL else None)
             y = evaluator.Output(x[:, idx], u[:, idx])
             y_err = max(y_err, float(np.max(np.abs(y - y_d[:, idx]))))
         y_err /= scale
-    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic)
+    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rho, S)
 
 
 def _PortSamples(rho, S, num_points, limit=_PORT_SAMPLES, x=None):

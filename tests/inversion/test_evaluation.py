@@ -259,3 +259,5 @@ def test_check_samples_equal_drakes_fresh_evaluations_bitwise():
         assert ev.Samples(x, u, True, False)[1] is None
         np.testing.assert_array_equal(ev.Samples(x, u, True, False)[0], xdot)
         assert np.ptp(y) > 0.1 and np.ptp(xdot) > 0.1
+        for a in ev.Samples(x, u, True, True):
+            assert a.flags.c_contiguous and a.shape[1] == 9
