@@ -8,7 +8,8 @@ configuration held by some input.  This module builds both:
   :func:`AddMultibodyOutput` adds a scalar-generic system computing them from the plant's state to
   a ``DiagramBuilder`` (so nonlinear outputs convert to AutoDiffXd and Expression);
   :func:`MakeMultibodyInversionDiagram` builds the Diagram with the ports Drake users expect:
-  input ``actuation`` (the plant's), outputs ``y`` and ``state``;
+  input ``actuation`` (the plant's), outputs ``y`` and ``state`` (joint outputs only: Drake's own
+  ``Selector`` of the positions);
 - :func:`MultibodyStartContext` gives a context of that Diagram at a configuration, at rest, with
   the actuation that holds it (gravity compensation where the actuators can provide it).
 
@@ -28,6 +29,7 @@ from pydrake.multibody.plant import MultibodyPlant_
 from pydrake.multibody.tree import MultibodyForces_
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import Selector, SelectorParams
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_stableinv.inversion.mechanical_view import FixMasslessBodies
@@ -256,6 +258,26 @@ def AddMultibodyOutput(builder, plant, outputs, name="outputs"):
     return out
 
 
+def _JointSelector(plant, positions):
+    """Drake's ``Selector`` (C++, every scalar type) with input ``state`` ``(2 n_q,)`` and output
+    ``y``: the entries ``positions`` of ``q``, copied (the values of :class:`MultibodyOutput` for
+    joint outputs, without a Python call per evaluation)."""
+    params = SelectorParams()
+    state = SelectorParams.InputPortParams()
+    state.name, state.size = "state", 2 * plant.num_positions()
+    params.inputs = [state]
+    y = SelectorParams.OutputPortParams()
+    y.name = "y"
+    selections = []
+    for j in positions:
+        sel = SelectorParams.OutputSelection()
+        sel.input_port_index, sel.input_offset = 0, int(j)
+        selections.append(sel)
+    y.selections = selections
+    params.outputs = [y]
+    return Selector(params)
+
+
 def MakeMultibodyInversionDiagram(plant, outputs):
     """A Diagram of ``plant`` with the outputs ``outputs``, ready for the inverses.
 
@@ -271,7 +293,9 @@ def MakeMultibodyInversionDiagram(plant, outputs):
     -------
     Diagram
         Input ``actuation`` ``(n_u,)`` [N m, N] (the plant's), outputs ``y`` (the outputs) and
-        ``state`` ``(2 n_q,)``.
+        ``state`` ``(2 n_q,)``.  The subsystem ``outputs`` computing ``y`` is a
+        :class:`MultibodyOutput`, or Drake's ``Selector`` of the positions when every output is
+        a joint's (the same values, each evaluation without a call into Python).
 
     Raises
     ------
@@ -280,9 +304,15 @@ def MakeMultibodyInversionDiagram(plant, outputs):
         joint or frame.
     """
     _CheckPlant(plant)
+    spec = _Resolve(plant, outputs)
     builder = DiagramBuilder()
     builder.AddSystem(plant)
-    out = AddMultibodyOutput(builder, plant, outputs)
+    if all(s[0] == "joint" for s in spec):
+        out = builder.AddSystem(_JointSelector(plant, [s[1] for s in spec]))
+        out.set_name("outputs")
+        builder.Connect(plant.get_state_output_port(), out.get_input_port(0))
+    else:
+        out = AddMultibodyOutput(builder, plant, outputs)
     builder.ExportInput(plant.get_actuation_input_port(), "actuation")
     builder.ExportOutput(out.get_output_port(0), "y")
     builder.ExportOutput(plant.get_state_output_port(), "state")

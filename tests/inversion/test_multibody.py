@@ -206,30 +206,50 @@ def test_output_helper_ports_values_and_scalar_types():
 
 def test_joint_outputs_are_the_positions_in_every_scalar_type():
     """Joint outputs only (in the order given, not the plant's) are the entries of ``q`` bit for
-    bit, with unit gradients in AutoDiffXd and the state variables themselves in Expression."""
+    bit, with unit gradients in AutoDiffXd and the state variables themselves in Expression:
+    through the Diagram's Selector and through an added MultibodyOutput alike; neither reads
+    the actuation."""
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
     from pydrake.symbolic import Expression, MakeVectorVariable
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Selector
 
+    from drake_stableinv.multibody import AddMultibodyOutput, MultibodyOutput
+
+    outputs = ["elbow", JointOutput("shoulder")]
     plant = LoadPlant(ACROBOT_URL)
-    d = MakeMultibodyInversionDiagram(plant, ["elbow", JointOutput("shoulder")])
-    elbow = plant.GetJointByName("elbow").position_start()
-    shoulder = plant.GetJointByName("shoulder").position_start()
-    ctx = d.CreateDefaultContext()
+    made = MakeMultibodyInversionDiagram(plant, outputs)
+    assert isinstance(made.GetSubsystemByName("outputs"), Selector)
+    other = LoadPlant(ACROBOT_URL)
+    builder = DiagramBuilder()
+    builder.AddSystem(other)
+    out = AddMultibodyOutput(builder, other, outputs)
+    builder.ExportOutput(out.get_output_port(0), "y")
+    builder.ExportInput(other.get_actuation_input_port(), "actuation")
+    added = builder.Build()
+    assert isinstance(out, MultibodyOutput)
+    rows = [plant.GetJointByName("elbow").position_start(),
+            plant.GetJointByName("shoulder").position_start()]
     x = np.array([0.4, -0.7, 1.3, -2.1])
-    ctx.SetContinuousState(x)
-    np.testing.assert_array_equal(d.GetOutputPort("y").Eval(ctx), x[[elbow, shoulder]])
-    ad = d.ToAutoDiffXd()
-    actx = ad.CreateDefaultContext()
-    actx.SetContinuousState(InitializeAutoDiff(x).ravel())
-    y = ad.GetOutputPort("y").Eval(actx)
-    np.testing.assert_array_equal(ExtractValue(y).ravel(), x[[elbow, shoulder]])
-    np.testing.assert_array_equal(ExtractGradient(y), np.eye(4)[[elbow, shoulder]])
-    sym = d.ToSymbolic()
-    sctx = sym.CreateDefaultContext()
     xs = MakeVectorVariable(4, "x")
-    sctx.SetContinuousState(np.array([Expression(v) for v in xs]))
-    y = sym.GetOutputPort("y").Eval(sctx)
-    assert [str(e) for e in y] == [str(xs[elbow]), str(xs[shoulder])]
+    for d in (made, added):
+        assert d.GetOutputPort("y").size() == 2
+        assert not d.HasDirectFeedthrough(d.GetInputPort("actuation").get_index(),
+                                          d.GetOutputPort("y").get_index())
+        ctx = d.CreateDefaultContext()
+        ctx.SetContinuousState(x)
+        np.testing.assert_array_equal(d.GetOutputPort("y").Eval(ctx), x[rows])
+        ad = d.ToAutoDiffXd()
+        actx = ad.CreateDefaultContext()
+        actx.SetContinuousState(InitializeAutoDiff(x).ravel())
+        y = ad.GetOutputPort("y").Eval(actx)
+        np.testing.assert_array_equal(ExtractValue(y).ravel(), x[rows])
+        np.testing.assert_array_equal(ExtractGradient(y), np.eye(4)[rows])
+        sym = d.ToSymbolic()
+        sctx = sym.CreateDefaultContext()
+        sctx.SetContinuousState(np.array([Expression(v) for v in xs]))
+        y = sym.GetOutputPort("y").Eval(sctx)
+        assert [str(e) for e in y] == [str(xs[j]) for j in rows]
 
 
 def test_start_context_holds_the_configuration():
