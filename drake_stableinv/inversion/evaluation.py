@@ -641,6 +641,13 @@ class _SystemLinearizer:
             return self._HookLinearize(x, u, with_x)
         return self._ADLinearize(x, u, with_x)
 
+    def Rates(self, x, u):
+        """``F(x, u) (n, K)`` alone: the values of :meth:`Linearize` without ``A`` and ``G``
+        (the batched solve with ``M`` of a mechanical model the same, ``M^-1 B`` not stored)."""
+        if self.fast_path == "symbolic" and self._mech is not None:
+            return self._MechanicalLinearize(x, u, False, with_g=False)[0]
+        return self.Linearize(x, u, False)[0]
+
     def _HookLinearize(self, x, u, with_x):
         """:meth:`Linearize` by central differences of ``CalcTimeDerivativesBatch``."""
         n, m = self.state_size, self.num_inputs
@@ -664,10 +671,12 @@ class _SystemLinearizer:
                                - self._eval.Derivatives(x - dx, u)) / (2.0 * hx[j])).T
         return F, A, G
 
-    def _MechanicalLinearize(self, x, u, with_x):
+    def _MechanicalLinearize(self, x, u, with_x, with_g=True):
         """``F``, ``A``, ``G`` of ``x = [q, v]``, ``M(q) vdot + c(q, v) = B u`` from the compiled
-        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]``, ``A = [[0, I], [-M^-1 (dM/dq .
-        a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per sample."""
+        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]`` (None unless ``with_g``), ``A
+        = [[0, I], [-M^-1 (dM/dq . a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per
+        sample (for ``[a, M^-1 B]`` together: LAPACK rounds ``a`` differently when solved
+        alone)."""
         mech = self._mech
         nq, m = mech.num_positions, self.num_inputs
         n = 2 * nq
@@ -682,8 +691,10 @@ class _SystemLinearizer:
         sol = np.linalg.solve(M, rhs)  # (K, nq, 1 + m): [a, M^-1 B]
         a = sol[:, :, 0].T
         F = np.concatenate([v, a])
-        G = np.zeros((K, n, m))
-        G[:, nq:, :] = sol[:, :, 1:]
+        G = None
+        if with_g:
+            G = np.zeros((K, n, m))
+            G[:, nq:, :] = sol[:, :, 1:]
         A = None
         if with_x:
             Tq = np.matmul(a.T[:, None, None, :], dM)[:, :, 0, :] + cq  # d(M a + c)/dq at a

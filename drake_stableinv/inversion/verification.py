@@ -162,12 +162,16 @@ def _OutputScale(ref, y_d):
     return max(spread, move, floor)
 
 
-def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rho=None, S=None):
+def _RelativeDefects(result, tau, h, xdot):
+    """``|rho| / S (n, N-1)``: the defects of :func:`_Defects` relative to :func:`_StateScale`."""
+    return np.abs(_Defects(result, tau, h, xdot)) / _StateScale(result)[:, None]
+
+
+def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rel=None):
     """Assemble the :class:`InverseVerification`, store it on ``result``, raise if too large
-    (``rho``, ``S``: :func:`_Defects` and :func:`_StateScale` when the caller has them)."""
-    rho = _Defects(result, tau, h, xdot) if rho is None else rho
-    S = _StateScale(result) if S is None else S
-    rel = np.abs(rho) / S[:, None]
+    (``rel``: :func:`_RelativeDefects` when the caller has them)."""
+    if rel is None:
+        rel = _RelativeDefects(result, tau, h, xdot)
     drift = rel.sum(axis=1)
     dyn = float(drift.max()) if drift.size else 0.0
     if rel.size:
@@ -336,7 +340,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
         except (ValueError, RuntimeError, TypeError):
             fast = None
         if fast is not None and fast.fast_path != "none":
-            xdot = fast.Linearize(x, u, False)[0]
+            xdot = fast.Rates(x, u)
             model = f"system ({fast.fast_path})"
     if xdot is None:
         xdot = evaluator.Derivatives(x, u)
@@ -344,7 +348,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
     y_d = np.asarray(result.reference.value(tau), dtype=float)
     scale = _OutputScale(result.reference, y_d)
     y_err = 0.0
-    rho = S = None
+    rel = None
     if tau.size:
         if evaluator.has_output_batch:
             y_err = float(np.max(np.abs(evaluator.Output(x, u) - y_d)))
@@ -359,25 +363,25 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
             if C is not None and C.shape[0] == y_d.shape[0] and C.shape[1] <= x.shape[0]:
                 y_err = float(np.max(np.abs(C @ x[: C.shape[1]] + d[:, None] - y_d)))
                 limit = _PORT_SAMPLES_MECHANICAL
-            rho, S = _Defects(result, tau, h, xdot), _StateScale(result)
-            idx = _PortSamples(rho, S, tau.size, limit,
+            rel = _RelativeDefects(result, tau, h, xdot)
+            idx = _PortSamples(rel, tau.size, limit,
                                x if limit == _PORT_SAMPLES_MECHANICAL else None)
             y = evaluator.Output(x[:, idx], u[:, idx])
             y_err = max(y_err, float(np.max(np.abs(y - y_d[:, idx]))))
         y_err /= scale
-    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rho, S)
+    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rel)
 
 
-def _PortSamples(rho, S, num_points, limit=_PORT_SAMPLES, x=None):
+def _PortSamples(rel, num_points, limit=_PORT_SAMPLES, x=None):
     """Indices of the check points evaluated through the output port one at a time: both Gauss
-    points of the steps with the largest relative defects and of a uniform spread of steps, at
-    most ``limit`` points, and with the states ``x (n, num_points)`` the points where each state
-    component is largest and smallest (where a smooth function of the state that the output
-    matrix misses peaks)."""
-    steps = rho.shape[1]
+    points of the steps with the largest relative defects (``rel``: :func:`_RelativeDefects`)
+    and of a uniform spread of steps, at most ``limit`` points, and with the states ``x (n,
+    num_points)`` the points where each state component is largest and smallest (where a smooth
+    function of the state that the output matrix misses peaks)."""
+    steps = rel.shape[1]
     if 2 * steps <= limit:
         return np.arange(num_points)
-    per_step = (np.abs(rho) / S[:, None]).max(axis=0)
+    per_step = rel.max(axis=0)
     worst = np.argsort(per_step)[-limit // 4 :]
     spread = np.linspace(0, steps - 1, limit // 4).astype(int)
     chosen = np.unique(np.concatenate([worst, spread]))
