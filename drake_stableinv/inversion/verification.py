@@ -45,9 +45,10 @@ The estimate must not exceed :func:`ErrorBound` of the tolerance; otherwise
 the bound and a time step that would meet it.
 """
 
+import functools
 import math
 import time as _time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -129,7 +130,11 @@ class InverseVerification:
 
     def to_dict(self) -> dict:
         """The fields as a JSON-ready dict."""
-        return asdict(self)
+        return {name: getattr(self, name) for name in _FIELDS}
+
+
+#: The field names of :class:`InverseVerification`, in order (its flat ``asdict``).
+_FIELDS = tuple(f.name for f in fields(InverseVerification))
 
 
 def _CheckPoints(times):
@@ -381,11 +386,21 @@ def _PortSamples(rel, num_points, limit=_PORT_SAMPLES, x=None):
     steps = rel.shape[1]
     if 2 * steps <= limit:
         return np.arange(num_points)
-    per_step = rel.max(axis=0)
-    worst = np.argsort(per_step)[-limit // 4 :]
-    spread = np.linspace(0, steps - 1, limit // 4).astype(int)
-    chosen = np.unique(np.concatenate([worst, spread]))
-    points = [2 * chosen, 2 * chosen + 1]
+    chosen = np.zeros(steps, dtype=bool)
+    chosen[np.argsort(rel.max(axis=0))[-limit // 4 :]] = True  # the worst steps
+    chosen[_Spread(steps, limit // 4)] = True
+    points = np.zeros(num_points, dtype=bool)
+    points[0::2] = chosen  # both Gauss points of each chosen step
+    points[1::2] = chosen
     if x is not None and x.size:
-        points += [np.argmax(x, axis=1), np.argmin(x, axis=1)]
-    return np.unique(np.concatenate(points))
+        points[np.argmax(x, axis=1)] = True
+        points[np.argmin(x, axis=1)] = True
+    return np.flatnonzero(points)  # increasing, each once
+
+
+@functools.lru_cache(maxsize=64)
+def _Spread(steps, count):
+    """``count`` step indices spread uniformly over ``steps`` (read-only)."""
+    out = np.linspace(0, steps - 1, count).astype(int)
+    out.flags.writeable = False
+    return out

@@ -183,3 +183,28 @@ def test_a_multibody_inverse_is_checked_with_its_mechanical_view():
     for kwargs in ({}, {"view": view}):
         with pytest.raises(dsi.AccuracyError, match="not accurate"):
             VerifySystemInverse(bad, diagram, ctx, u_port, y_port, 1e-8, **kwargs)
+
+
+def test_the_port_samples_are_the_worst_and_spread_steps_and_the_extremes():
+    """``_PortSamples``: both Gauss points of the ``limit / 4`` steps with the largest relative
+    defect and of ``limit / 4`` equally spaced steps (from the first to the last), and the points
+    where each state component is largest and smallest, in increasing order, each once (here
+    written out with Python sets); every point when there are few steps."""
+    from drake_stableinv.inversion.verification import _PortSamples
+
+    rng = np.random.default_rng(8)
+    for steps, n, limit in ((500, 4, 32), (77, 3, 32), (300, 2, 256), (16, 2, 32)):
+        rel = rng.random((n, steps))
+        x = rng.standard_normal((n, 2 * steps))
+        got = _PortSamples(rel, 2 * steps, limit, x)
+        if 2 * steps <= limit:
+            np.testing.assert_array_equal(got, np.arange(2 * steps))
+            continue
+        per_step = rel.max(axis=0)
+        worst = sorted(range(steps), key=lambda k: per_step[k])[-limit // 4 :]
+        spread = [int(k) for k in np.linspace(0, steps - 1, limit // 4)]
+        expected = {p for k in set(worst) | set(spread) for p in (2 * k, 2 * k + 1)}
+        expected |= {int(np.argmax(x[i])) for i in range(n)} | {int(np.argmin(x[i])) for i in range(n)}
+        assert got.tolist() == sorted(expected)
+        assert got.size <= limit + 2 * n
+        assert got.tolist() == _PortSamples(rel, 2 * steps, limit, x).tolist()  # cached spread
