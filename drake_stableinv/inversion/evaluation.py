@@ -64,7 +64,11 @@ from drake_stableinv.inversion._reuse import _InnerValues, _PerObject, _Reused
 from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
-from drake_stableinv.inversion.mechanical_view import MechanicalView, MultibodyMechanics
+from drake_stableinv.inversion.mechanical_view import (
+    FindMultibodyPlants,
+    MechanicalView,
+    MultibodyMechanics,
+)
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
 
@@ -141,6 +145,9 @@ class DrakeEvaluator:
             self._y_reads_u = bool(system.HasDirectFeedthrough(self._u_index, self._y_index))
         except RuntimeError:
             self._y_reads_u = True
+        # A MultibodyPlant's context is costly to copy (its cache entries): a few samples'
+        # xdot in a loop here, else on the copy BatchEvalTimeDerivatives makes (the loop in C++)
+        self._copy_is_costly = bool(FindMultibodyPlants(system))
         # a shared evaluator (_SharedEvaluator) lets one thread at a time in its scratch context
         self._lock = contextlib.nullcontext()
 
@@ -218,9 +225,10 @@ class DrakeEvaluator:
         One loop over the samples: the state set, the inversion input fixed afresh (where
         ``xdot``, or ``y`` through Drake's declared dependencies, reads it), then
         ``EvalTimeDerivatives`` and the output port's ``Eval`` (the values
-        :meth:`PerSampleDerivatives` and the port give at the same ``(x, u)``, without the
-        copy of the context ``BatchEvalTimeDerivatives`` makes: for the few samples of the
-        checks, the copy of a MultibodyPlant's context costs more than the loop in Python).
+        :meth:`PerSampleDerivatives` and the port give at the same ``(x, u)``).  ``xdot`` is
+        evaluated in this loop only for a system with a MultibodyPlant, whose context costs
+        more to copy than the loop in Python does for the few samples of the checks; else by
+        :meth:`PerSampleDerivatives` (the loop in C++, on the copy).
 
         Parameters
         ----------
@@ -235,6 +243,12 @@ class DrakeEvaluator:
         -------
         tuple of (n, K) ndarray or None, (size of the output port, K) ndarray or None
         """
+        batched = None
+        if derivatives and not self._copy_is_costly:
+            batched = self.PerSampleDerivatives(x, u)
+            derivatives = False
+            if not output:
+                return batched, None
         # rows of the transposed copies: contiguous (n,) and (m,) arrays for pybind
         xs = np.ascontiguousarray(np.asarray(x, dtype=float).T)
         us = np.ascontiguousarray(np.asarray(u, dtype=float).T)
@@ -255,7 +269,8 @@ class DrakeEvaluator:
                     xdot[k] = eval_xdot(ctx).CopyToVector()
                 if output:
                     y[k] = eval_y(ctx).get_value()  # copied out of the cache at once
-        return tuple(None if a is None else np.ascontiguousarray(a.T) for a in (xdot, y))
+        xdot, y = (None if a is None else np.ascontiguousarray(a.T) for a in (xdot, y))
+        return (batched if batched is not None else xdot), y
 
 
 def _SharedEvaluator(system, context, u_port, y_port):

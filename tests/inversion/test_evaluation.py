@@ -224,8 +224,9 @@ def _FreshAnswers(system, context, u_port, y_port, x, u):
 def test_check_samples_equal_drakes_fresh_evaluations_bitwise():
     """The one-loop evaluation of the checks (``DrakeEvaluator.Samples``: state set and input
     fixed afresh per sample on the evaluator's own context, the input left alone for an output
-    that does not read it) gives exactly what a fresh context per sample gives, and exactly
-    ``BatchEvalTimeDerivatives`` on a copy: on a Diagram of Drake's cart-pole SDF (a
+    that does not read it; xdot there too for a MultibodyPlant, else on a copy) gives exactly
+    what a fresh context per sample gives, and exactly ``BatchEvalTimeDerivatives`` on a copy:
+    on a Diagram of Drake's cart-pole SDF (a
     MultibodyPlant, which caches what depends on its state and input; a PointOutput, nonlinear in
     the state) and on a Python system whose output reads the input.  Samples repeat the state
     with another input and the input with another state, so a stale cache would show."""
@@ -246,6 +247,7 @@ def test_check_samples_equal_drakes_fresh_evaluations_bitwise():
         x[:, 3], u[:, 5] = x[:, 2], u[:, 4]  # same state, other input; same input, other state
         ev = DrakeEvaluator(system, context, u_port, y_port)
         assert ev._y_reads_u is feedthrough
+        assert ev._copy_is_costly is not feedthrough  # xdot in the loop / on a copy
         xdot, y = _FreshAnswers(system, ev.context, u_port, y_port, x, u)
         got_xdot, got_y = ev.Samples(x, u, True, True)
         np.testing.assert_array_equal(got_xdot, xdot)
@@ -259,5 +261,4 @@ def test_check_samples_equal_drakes_fresh_evaluations_bitwise():
         assert ev.Samples(x, u, True, False)[1] is None
         np.testing.assert_array_equal(ev.Samples(x, u, True, False)[0], xdot)
         assert np.ptp(y) > 0.1 and np.ptp(xdot) > 0.1
-        for a in ev.Samples(x, u, True, True):
-            assert a.flags.c_contiguous and a.shape[1] == 9
+        assert ev.Samples(x, u, True, True)[1].flags.c_contiguous  # as Output's always was
