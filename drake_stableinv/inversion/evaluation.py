@@ -138,13 +138,8 @@ class DrakeEvaluator:
         self._y_port = system.get_output_port(self._y_index)
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
-        # Whether y may depend on u (Drake's declared dependencies: a MultibodyPlant's state
-        # output, or an output port declared on the state only, does not): only then does an
-        # output-only evaluation fix the input at each sample.
-        try:
-            self._y_reads_u = bool(system.HasDirectFeedthrough(self._u_index, self._y_index))
-        except RuntimeError:
-            self._y_reads_u = True
+        # whether y may read u: only then does an output-only evaluation fix the input
+        self._y_reads_u = _ReadsInput(system, self._u_index, self._y_index)
         # A MultibodyPlant's context is costly to copy (its cache entries): a few samples'
         # xdot in a loop here, else on the copy BatchEvalTimeDerivatives makes (the loop in C++)
         self._copy_is_costly = bool(FindMultibodyPlants(system))
@@ -271,6 +266,21 @@ class DrakeEvaluator:
                     y[k] = eval_y(ctx).get_value()  # copied out of the cache at once
         xdot, y = (None if a is None else np.ascontiguousarray(a.T) for a in (xdot, y))
         return (batched if batched is not None else xdot), y
+
+
+def _ReadsInput(system, u_index, y_index):
+    """Whether the output ``y_index`` of ``system`` may depend on its input ``u_index``: Drake's
+    ``HasDirectFeedthrough`` (from the declared dependencies of the output, else from a symbolic
+    evaluation of the system), True when that cannot tell.  A property of the system's
+    structure, kept per system object (:func:`_reuse._PerObject`)."""
+    def build():
+        try:
+            with np.errstate(all="ignore"):  # a symbolic evaluation sets spurious flags
+                return bool(system.HasDirectFeedthrough(u_index, y_index))
+        except (*_FALLBACK_ERRORS, ArithmeticError):
+            return True
+
+    return _PerObject(system, ("reads input", int(u_index), int(y_index)), build)
 
 
 def _SharedEvaluator(system, context, u_port, y_port):
