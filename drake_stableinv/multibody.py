@@ -8,7 +8,8 @@ configuration held by some input.  This module builds both:
   :func:`AddMultibodyOutput` adds a scalar-generic system computing them from the plant's state to
   a ``DiagramBuilder`` (so nonlinear outputs convert to AutoDiffXd and Expression);
   :func:`MakeMultibodyInversionDiagram` builds the Diagram with the ports Drake users expect:
-  input ``actuation`` (the plant's), outputs ``y`` and ``state``;
+  input ``actuation`` (the plant's), outputs ``y`` and ``state`` (joint outputs only: Drake's own
+  ``Selector`` of the positions);
 - :func:`MultibodyStartContext` gives a context of that Diagram at a configuration, at rest, with
   the actuation that holds it (gravity compensation where the actuators can provide it).
 
@@ -28,6 +29,7 @@ from pydrake.multibody.plant import MultibodyPlant_
 from pydrake.multibody.tree import MultibodyForces_
 from pydrake.symbolic import Expression
 from pydrake.systems.framework import BasicVector_, DiagramBuilder, LeafSystem_
+from pydrake.systems.primitives import Selector, SelectorParams
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_stableinv.exceptions import EffortLimitError
@@ -182,6 +184,10 @@ def MultibodyOutput_(T):
             self._outputs = list(outputs) if not isinstance(outputs, str) else [outputs]
             self._spec = _Resolve(plant, self._outputs)
             self._nq = plant.num_positions()
+            # joint outputs only: y is q at these positions, no kinematics
+            joints = [s[1] for s in self._spec if s[0] == "joint"]
+            self._joint_rows = (np.array(joints, dtype=int) if len(joints) == len(self._spec)
+                                else None)
             if T is float:
                 self._plant_T = plant
             elif T is AutoDiffXd:
@@ -204,12 +210,14 @@ def MultibodyOutput_(T):
             Impl._construct(self, plant, other._outputs, converter=converter)
 
         def _CalcY(self, context, output):
+            if self._joint_rows is not None:  # the entries of q themselves
+                output.SetFromVector(
+                    self.get_input_port(0).EvalBasicVector(context).get_value()[self._joint_rows])
+                return
             x = self.get_input_port(0).Eval(context)
             q = x[: self._nq]
             plant, ctx = self._plant_T, self._ctx_T
-            needs_kinematics = any(s[0] == "point" for s in self._spec)
-            if needs_kinematics:
-                plant.SetPositions(ctx, q)
+            plant.SetPositions(ctx, q)  # a point output among them: the kinematics
             values = []
             for s in self._spec:
                 if s[0] == "joint":
@@ -257,6 +265,26 @@ def AddMultibodyOutput(builder, plant, outputs, name="outputs"):
     return out
 
 
+def _JointSelector(plant, positions):
+    """Drake's ``Selector`` (C++, every scalar type) with input ``state`` ``(2 n_q,)`` and output
+    ``y``: the entries ``positions`` of ``q``, copied (the values of :class:`MultibodyOutput` for
+    joint outputs, without a Python call per evaluation)."""
+    params = SelectorParams()
+    state = SelectorParams.InputPortParams()
+    state.name, state.size = "state", 2 * plant.num_positions()
+    params.inputs = [state]
+    y = SelectorParams.OutputPortParams()
+    y.name = "y"
+    selections = []
+    for j in positions:
+        sel = SelectorParams.OutputSelection()
+        sel.input_port_index, sel.input_offset = 0, int(j)
+        selections.append(sel)
+    y.selections = selections
+    params.outputs = [y]
+    return Selector(params)
+
+
 def MakeMultibodyInversionDiagram(plant, outputs):
     """A Diagram of ``plant`` with the outputs ``outputs``, ready for the inverses.
 
@@ -272,7 +300,9 @@ def MakeMultibodyInversionDiagram(plant, outputs):
     -------
     Diagram
         Input ``actuation`` ``(n_u,)`` [N m, N] (the plant's), outputs ``y`` (the outputs) and
-        ``state`` ``(2 n_q,)``.
+        ``state`` ``(2 n_q,)``.  The subsystem ``outputs`` computing ``y`` is a
+        :class:`MultibodyOutput`, or Drake's ``Selector`` of the positions when every output is
+        a joint's (the same values, each evaluation without a call into Python).
 
     Raises
     ------
@@ -281,9 +311,15 @@ def MakeMultibodyInversionDiagram(plant, outputs):
         joint or frame.
     """
     _CheckPlant(plant)
+    spec = _Resolve(plant, outputs)
     builder = DiagramBuilder()
     builder.AddSystem(plant)
-    out = AddMultibodyOutput(builder, plant, outputs)
+    if all(s[0] == "joint" for s in spec):
+        out = builder.AddSystem(_JointSelector(plant, [s[1] for s in spec]))
+        out.set_name("outputs")
+        builder.Connect(plant.get_state_output_port(), out.get_input_port(0))
+    else:
+        out = AddMultibodyOutput(builder, plant, outputs)
     builder.ExportInput(plant.get_actuation_input_port(), "actuation")
     builder.ExportOutput(out.get_output_port(0), "y")
     builder.ExportOutput(plant.get_state_output_port(), "state")

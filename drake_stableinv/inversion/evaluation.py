@@ -66,7 +66,11 @@ from drake_stableinv.inversion._reuse import _InnerValues, _PerObject, _Reused
 from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
-from drake_stableinv.inversion.mechanical_view import MechanicalView, MultibodyMechanics
+from drake_stableinv.inversion.mechanical_view import (
+    FindMultibodyPlants,
+    MechanicalView,
+    MultibodyMechanics,
+)
 
 __all__ = ["DrakeEvaluator", "FAST_PATHS"]
 
@@ -133,8 +137,14 @@ class DrakeEvaluator:
         self.context = _ContextWithInputs(system, context)
         self._u_port = system.get_input_port(self._u_index)
         self._u_port.FixValue(self.context, self._u_port.Eval(self.context))
+        self._y_port = system.get_output_port(self._y_index)
         self.has_batch = callable(getattr(system, "CalcTimeDerivativesBatch", None))
         self.has_output_batch = callable(getattr(system, "CalcOutputBatch", None))
+        # whether y may read u: only then does an output-only evaluation fix the input
+        self._y_reads_u = _ReadsInput(system, self._u_index, self._y_index)
+        # A MultibodyPlant's context is costly to copy (its cache entries): a few samples'
+        # xdot in a loop here, else on the copy BatchEvalTimeDerivatives makes (the loop in C++)
+        self._copy_is_costly = bool(FindMultibodyPlants(system))
         # a shared evaluator (_SharedEvaluator) lets one thread at a time in its scratch context
         self._lock = contextlib.nullcontext()
 
@@ -203,12 +213,76 @@ class DrakeEvaluator:
         """
         if self.has_output_batch:
             return np.asarray(self.system.CalcOutputBatch(x), dtype=float)
-        y_port = self.system.get_output_port(self._y_index)
-        out = np.empty((y_port.size(), x.shape[1]))
+        return self.Samples(x, u, False, True)[1]
+
+    def Samples(self, x, u, derivatives, output):
+        """``(xdot (n, K) or None, y (size of the output port, K) or None)``, each sample once
+        through the evaluator's own context, ignoring the batch hooks.
+
+        One loop over the samples: the state set, the inversion input fixed afresh (where
+        ``xdot``, or ``y`` through Drake's declared dependencies, reads it), then
+        ``EvalTimeDerivatives`` and the output port's ``Eval`` (the values
+        :meth:`PerSampleDerivatives` and the port give at the same ``(x, u)``).  ``xdot`` is
+        evaluated in this loop only for a system with a MultibodyPlant, whose context costs
+        more to copy than the loop in Python does for the few samples of the checks; else by
+        :meth:`PerSampleDerivatives` (the loop in C++, on the copy).
+
+        Parameters
+        ----------
+        x : (n, K) ndarray
+            Continuous states.
+        u : (m, K) ndarray
+            Values of the inversion input port.
+        derivatives, output : bool
+            Which of the two to evaluate.
+
+        Returns
+        -------
+        tuple of (n, K) ndarray or None, (size of the output port, K) ndarray or None
+        """
+        batched = None
+        if derivatives and not self._copy_is_costly:
+            batched = self.PerSampleDerivatives(x, u)
+            derivatives = False
+            if not output:
+                return batched, None
+        # rows of the transposed copies: contiguous (n,) and (m,) arrays for pybind
+        xs = np.ascontiguousarray(np.asarray(x, dtype=float).T)
+        us = np.ascontiguousarray(np.asarray(u, dtype=float).T)
+        K = xs.shape[0]
+        xdot = np.empty((K, xs.shape[1])) if derivatives else None
+        y = np.empty((K, self._y_port.size())) if output else None
+        ctx, port = self.context, self._u_port
+        fix = derivatives or self._y_reads_u
+        eval_xdot, eval_y = self.system.EvalTimeDerivatives, self._y_port.EvalBasicVector
         with self._lock:
-            for k in range(x.shape[1]):
-                out[:, k] = y_port.Eval(self._SetSample(x[:, k], u[:, k]))
-        return out
+            for k in range(K):
+                ctx.SetContinuousState(xs[k])  # invalidates the state-dependent caches
+                if fix:
+                    # a fresh fixed value per sample: an edit of the held value in place is
+                    # not seen by systems that cache what depends on their input
+                    port.FixValue(ctx, us[k])
+                if derivatives:
+                    xdot[k] = eval_xdot(ctx).CopyToVector()
+                if output:
+                    y[k] = eval_y(ctx).get_value()  # copied out of the cache at once
+        xdot, y = (None if a is None else np.ascontiguousarray(a.T) for a in (xdot, y))
+        return (batched if batched is not None else xdot), y
+
+
+def _ReadsInput(system, u_index, y_index):
+    """Whether the output ``y_index`` of ``system`` may depend on its input ``u_index``: Drake's
+    ``HasDirectFeedthrough`` (from the declared dependencies of the output, else from a symbolic
+    evaluation of the system), True when that cannot tell.  A property of the system's
+    structure, kept per system object (:func:`_reuse._PerObject`)."""
+    def build():
+        try:
+            with np.errstate(all="ignore"):  # a symbolic evaluation sets spurious flags
+                return bool(system.HasDirectFeedthrough(u_index, y_index))
+        except (*_FALLBACK_ERRORS, ArithmeticError):
+            return True
+
+    return _PerObject(system, ("reads input", int(u_index), int(y_index)), build)
 
 
 def _SharedEvaluator(system, context, u_port, y_port):
@@ -596,6 +670,13 @@ class _SystemLinearizer:
             return self._HookLinearize(x, u, with_x)
         return self._ADLinearize(x, u, with_x)
 
+    def Rates(self, x, u):
+        """``F(x, u) (n, K)`` alone: the values of :meth:`Linearize` without ``A`` and ``G``
+        (the batched solve with ``M`` of a mechanical model the same, ``M^-1 B`` not stored)."""
+        if self.fast_path == "symbolic" and self._mech is not None:
+            return self._MechanicalLinearize(x, u, False, with_g=False)[0]
+        return self.Linearize(x, u, False)[0]
+
     def _HookLinearize(self, x, u, with_x):
         """:meth:`Linearize` by central differences of ``CalcTimeDerivativesBatch``."""
         n, m = self.state_size, self.num_inputs
@@ -619,10 +700,12 @@ class _SystemLinearizer:
                                - self._eval.Derivatives(x - dx, u)) / (2.0 * hx[j])).T
         return F, A, G
 
-    def _MechanicalLinearize(self, x, u, with_x):
+    def _MechanicalLinearize(self, x, u, with_x, with_g=True):
         """``F``, ``A``, ``G`` of ``x = [q, v]``, ``M(q) vdot + c(q, v) = B u`` from the compiled
-        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]``, ``A = [[0, I], [-M^-1 (dM/dq .
-        a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per sample."""
+        model: ``vdot = a = M^-1 (B u - c)``, ``G = [0; M^-1 B]`` (None unless ``with_g``), ``A
+        = [[0, I], [-M^-1 (dM/dq . a + c_q), -M^-1 c_v]]``, with one batched solve with ``M`` per
+        sample (for ``[a, M^-1 B]`` together: LAPACK rounds ``a`` differently when solved
+        alone)."""
         mech = self._mech
         nq, m = mech.num_positions, self.num_inputs
         n = 2 * nq
@@ -637,8 +720,10 @@ class _SystemLinearizer:
         sol = np.linalg.solve(M, rhs)  # (K, nq, 1 + m): [a, M^-1 B]
         a = sol[:, :, 0].T
         F = np.concatenate([v, a])
-        G = np.zeros((K, n, m))
-        G[:, nq:, :] = sol[:, :, 1:]
+        G = None
+        if with_g:
+            G = np.zeros((K, n, m))
+            G[:, nq:, :] = sol[:, :, 1:]
         A = None
         if with_x:
             Tq = np.matmul(a.T[:, None, None, :], dM)[:, :, 0, :] + cq  # d(M a + c)/dq at a

@@ -45,9 +45,10 @@ The estimate must not exceed :func:`ErrorBound` of the tolerance; otherwise
 the bound and a time step that would meet it.
 """
 
+import functools
 import math
 import time as _time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -129,7 +130,11 @@ class InverseVerification:
 
     def to_dict(self) -> dict:
         """The fields as a JSON-ready dict."""
-        return asdict(self)
+        return {name: getattr(self, name) for name in _FIELDS}
+
+
+#: The field names of :class:`InverseVerification`, in order (its flat ``asdict``).
+_FIELDS = tuple(f.name for f in fields(InverseVerification))
 
 
 def _CheckPoints(times):
@@ -162,11 +167,16 @@ def _OutputScale(ref, y_d):
     return max(spread, move, floor)
 
 
-def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic):
-    """Assemble the :class:`InverseVerification`, store it on ``result``, raise if too large."""
-    rho = _Defects(result, tau, h, xdot)
-    S = _StateScale(result)
-    rel = np.abs(rho) / S[:, None]
+def _RelativeDefects(result, tau, h, xdot):
+    """``|rho| / S (n, N-1)``: the defects of :func:`_Defects` relative to :func:`_StateScale`."""
+    return np.abs(_Defects(result, tau, h, xdot)) / _StateScale(result)[:, None]
+
+
+def _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rel=None):
+    """Assemble the :class:`InverseVerification`, store it on ``result``, raise if too large
+    (``rel``: :func:`_RelativeDefects` when the caller has them)."""
+    if rel is None:
+        rel = _RelativeDefects(result, tau, h, xdot)
     drift = rel.sum(axis=1)
     dyn = float(drift.max()) if drift.size else 0.0
     if rel.size:
@@ -335,7 +345,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
         except (ValueError, RuntimeError, TypeError):
             fast = None
         if fast is not None and fast.fast_path != "none":
-            xdot = fast.Linearize(x, u, False)[0]
+            xdot = fast.Rates(x, u)
             model = f"system ({fast.fast_path})"
     if xdot is None:
         xdot = evaluator.Derivatives(x, u)
@@ -343,6 +353,7 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
     y_d = np.asarray(result.reference.value(tau), dtype=float)
     scale = _OutputScale(result.reference, y_d)
     y_err = 0.0
+    rel = None
     if tau.size:
         if evaluator.has_output_batch:
             y_err = float(np.max(np.abs(evaluator.Output(x, u) - y_d)))
@@ -357,28 +368,39 @@ def VerifySystemInverse(result, system, context, u_port, y_port, tolerance, view
             if C is not None and C.shape[0] == y_d.shape[0] and C.shape[1] <= x.shape[0]:
                 y_err = float(np.max(np.abs(C @ x[: C.shape[1]] + d[:, None] - y_d)))
                 limit = _PORT_SAMPLES_MECHANICAL
-            idx = _PortSamples(_Defects(result, tau, h, xdot), _StateScale(result), tau.size,
-                               limit, x if limit == _PORT_SAMPLES_MECHANICAL else None)
+            rel = _RelativeDefects(result, tau, h, xdot)
+            idx = _PortSamples(rel, tau.size, limit,
+                               x if limit == _PORT_SAMPLES_MECHANICAL else None)
             y = evaluator.Output(x[:, idx], u[:, idx])
             y_err = max(y_err, float(np.max(np.abs(y - y_d[:, idx]))))
         y_err /= scale
-    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic)
+    return _Finish(result, tau, h, xdot, y_err, model, tolerance, tic, rel)
 
 
-def _PortSamples(rho, S, num_points, limit=_PORT_SAMPLES, x=None):
+def _PortSamples(rel, num_points, limit=_PORT_SAMPLES, x=None):
     """Indices of the check points evaluated through the output port one at a time: both Gauss
-    points of the steps with the largest relative defects and of a uniform spread of steps, at
-    most ``limit`` points, and with the states ``x (n, num_points)`` the points where each state
-    component is largest and smallest (where a smooth function of the state that the output
-    matrix misses peaks)."""
-    steps = rho.shape[1]
+    points of the steps with the largest relative defects (``rel``: :func:`_RelativeDefects`)
+    and of a uniform spread of steps, at most ``limit`` points, and with the states ``x (n,
+    num_points)`` the points where each state component is largest and smallest (where a smooth
+    function of the state that the output matrix misses peaks)."""
+    steps = rel.shape[1]
     if 2 * steps <= limit:
         return np.arange(num_points)
-    per_step = (np.abs(rho) / S[:, None]).max(axis=0)
-    worst = np.argsort(per_step)[-limit // 4 :]
-    spread = np.linspace(0, steps - 1, limit // 4).astype(int)
-    chosen = np.unique(np.concatenate([worst, spread]))
-    points = [2 * chosen, 2 * chosen + 1]
+    chosen = np.zeros(steps, dtype=bool)
+    chosen[np.argsort(rel.max(axis=0))[-limit // 4 :]] = True  # the worst steps
+    chosen[_Spread(steps, limit // 4)] = True
+    points = np.zeros(num_points, dtype=bool)
+    points[0::2] = chosen  # both Gauss points of each chosen step
+    points[1::2] = chosen
     if x is not None and x.size:
-        points += [np.argmax(x, axis=1), np.argmin(x, axis=1)]
-    return np.unique(np.concatenate(points))
+        points[np.argmax(x, axis=1)] = True
+        points[np.argmin(x, axis=1)] = True
+    return np.flatnonzero(points)  # increasing, each once
+
+
+@functools.lru_cache(maxsize=64)
+def _Spread(steps, count):
+    """``count`` step indices spread uniformly over ``steps`` (read-only)."""
+    out = np.linspace(0, steps - 1, count).astype(int)
+    out.flags.writeable = False
+    return out
