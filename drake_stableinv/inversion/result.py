@@ -120,10 +120,14 @@ def _Powers(times, tau):
     if not (np.all(tt > lo) and np.all(tt < hi)):
         return None, None, None
     s = tt - lo
-    distinct, inverse = np.unique(s, return_inverse=True)
+    # the distinct offsets (a few on a uniform grid) and where each offset is among them: every
+    # offset is one of them exactly, so the sorted search finds its own value (a third of the
+    # cost of np.unique's return_inverse, which sorts all offsets with their indices)
+    distinct = np.unique(s)
+    inverse = np.searchsorted(distinct, s)
     values = distinct.tolist()
-    s2 = np.array([math.pow(v, 2) for v in values])[inverse].reshape(s.shape)
-    s3 = np.array([math.pow(v, 3) for v in values])[inverse].reshape(s.shape)
+    s2 = np.array([math.pow(v, 2) for v in values])[inverse]
+    s3 = np.array([math.pow(v, 3) for v in values])[inverse]
     return s2, s3, s
 
 

@@ -12,7 +12,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 import drake_stableinv as dsi
 from drake_stableinv.inversion.api import SelectPorts
-from drake_stableinv.inversion.result import _LazyHermite
+from drake_stableinv.inversion.result import _LazyHermite, _Powers
 from drake_stableinv.inversion.verification import VerifySystemInverse
 from tests.inversion.nonlinear_systems import MASS_REF
 from tests.systems import TwoMassParams, TwoMassPlant
@@ -54,6 +54,31 @@ def test_the_values_from_the_samples_are_drakes_bit_for_bit():
         ends = np.repeat(times[1:], 2)  # at the step's end: left to the built trajectory
         assert lazy.StepValues(ends) is None and lazy.StepValues(tau[:-1]) is None
     assert total > 5000
+
+
+def test_the_powers_of_the_offsets_are_the_c_librarys_of_each_offset():
+    """``_Powers`` computes ``pow`` once per distinct offset and hands it to every offset equal
+    to it: on uniform grids (a few distinct offsets, each repeated hundreds of times, neighbours
+    an ulp apart) and on random steps, every entry is ``math.pow`` of its own offset, bit for bit
+    (a wrong lookup would give a neighbouring offset's power)."""
+    rng = np.random.default_rng(11)
+    grids = {"uniform": np.linspace(-3.0, 5.0, 917), "short": np.linspace(0.1, 7.3, 61),
+             "random": np.cumsum(rng.uniform(1e-4, 0.3, 300)) - 12.25,
+             "two steps": np.concatenate([np.linspace(-1.0, 0.0, 40),
+                                          np.linspace(0.0, 2.0, 900)[1:]])}
+    for kind, times in grids.items():
+        h = np.diff(times)
+        tau = (times[:-1, None] + h[:, None] * _GAUSS).ravel()
+        s2, s3, s = _Powers(times, tau)
+        offsets = tau.reshape(-1, 2).T - times[:-1]
+        assert np.array_equal(s, offsets)
+        if kind != "random":  # offsets repeated: the lookup is exercised
+            assert np.unique(s).size < s.size / 10
+        flat = s.ravel().tolist()
+        assert s2.ravel().tolist() == [math.pow(v, 2) for v in flat]
+        assert s3.ravel().tolist() == [math.pow(v, 3) for v in flat]
+        assert s2.shape == s3.shape == s.shape == (2, times.size - 1)
+    assert _Powers(times, tau[:-1]) == (None, None, None)
 
 
 def test_a_result_builds_its_trajectories_once_on_first_read_and_copies_share_them():
