@@ -8,7 +8,7 @@ from the ``continuation`` option; :func:`_SolveStep` is one such Newton solve, a
 refinement of an error-controlled grid (:mod:`drake_stableinv.inversion.adaptive`).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -71,6 +71,10 @@ class _Equilibrium:
     eig: np.ndarray  # eigenvalues of the zero dynamics
     lam_u: float  # slowest unstable rate (inf: none)
     mu_s: float  # slowest stable rate |Re| (inf: none)
+    #: ``(ev, C_u)``: the boundary rows (A.9) of ``ev`` (:func:`_StableRows`), kept with the
+    #: equilibrium, which the calls from the same context to the same output share
+    #: (``_reuse._ReusedSetup``); valid only while ``ev`` is still this equilibrium's evaluation
+    stable_rows: tuple | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -244,12 +248,20 @@ def _SolveStep(problem, grid, z, ev_b, z_b, x_b, u_b, j, steps):
 def _StableRows(problem, ev_b):
     """``C_u`` of (A.9) at the end equilibrium with the evaluation ``ev_b`` (:func:`sweep.
     SplitBoundaryRows` of its zero dynamics), kept on the problem for the next solve at the same
-    equilibrium (every solve of the full move and its refinements)."""
+    equilibrium (every solve of the full move and its refinements), and for the full move's end
+    equilibrium also on it (``problem.end``), for the next call that reuses it."""
     cached = problem.stable_rows
     if cached is not None and cached[0] is ev_b:
         return cached[1]
-    C_u = SplitBoundaryRows(ev_b.zdot_z[0], "stable")
-    C_u.setflags(write=False)  # shared by the solves
+    end = problem.end
+    kept = end.stable_rows if ev_b is end.ev else None
+    if kept is not None and kept[0] is ev_b:  # a previous call's solve at the same equilibrium
+        C_u = kept[1]
+    else:
+        C_u = SplitBoundaryRows(ev_b.zdot_z[0], "stable")
+        C_u.setflags(write=False)  # shared by the solves
+        if ev_b is end.ev:
+            end.stable_rows = (ev_b, C_u)
     problem.stable_rows = (ev_b, C_u)
     return C_u
 

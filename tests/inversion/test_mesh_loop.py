@@ -159,8 +159,9 @@ def test_stable_rows_are_computed_once_per_end_equilibrium(solved):
     again = continuation._StableRows(problem, other)
     assert again is not first
     assert np.array_equal(again, SplitBoundaryRows(other.zdot_z[0], "stable"))
-    assert continuation._StableRows(problem, ev) is not first  # recomputed, the same rows
-    assert np.array_equal(continuation._StableRows(problem, ev), first)
+    # back at the end equilibrium: its rows, kept with it (problem.end), not recomputed
+    assert continuation._StableRows(problem, ev) is first
+    assert problem.end.stable_rows[0] is ev and problem.end.stable_rows[1] is first
 
 
 def test_node_rates_of_the_error_estimate_serve_the_result_of_the_same_iterate(solved):

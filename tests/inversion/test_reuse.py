@@ -191,3 +191,45 @@ def test_one_fingerprint_per_call_and_the_checks_share_one_evaluator(monkeypatch
     _Same(moved, _Inverse(TwoMassPlant(P, True), 0.1, 0.3))
     assert len([v for v in _reuse._StoreOf(plant).values() if isinstance(v, DrakeEvaluator)]) == 2
     assert _reuse._CALL.get() is None  # the scope ends with the call
+
+
+def test_the_end_equilibriums_boundary_rows_go_with_it(monkeypatch):
+    """The rows (A.9) of the end equilibrium are computed once for the calls that share it (the
+    same context and ends of the move): a second call computes no stable split and gives the
+    fresh plant's inverse; another end of the move is another equilibrium with its own rows
+    (those of its own zero dynamics, not the kept ones), and a copy of the equilibrium with
+    another evaluation is not served the rows of the first."""
+    import copy
+
+    from drake_stableinv.inversion import continuation
+    from drake_stableinv.inversion.sweep import SplitBoundaryRows
+
+    splits = []
+    split = continuation.SplitBoundaryRows
+    monkeypatch.setattr(continuation, "SplitBoundaryRows",
+                        lambda A, side: splits.append(side) or split(A, side))
+    plant = TwoMassPlant(P, True)
+    first = _Inverse(plant, 0.0, 0.3)
+    assert splits.count("stable") == 1
+    again = _Inverse(plant, 0.0, 0.3)
+    assert splits.count("stable") == 1  # kept with the shared end equilibrium
+    _Same(again, first)
+    _Same(again, _Inverse(TwoMassPlant(P, True), 0.0, 0.3))
+    assert splits.count("stable") == 2  # the fresh plant computes its own
+    other = _Inverse(plant, 0.0, 0.2)
+    assert splits.count("stable") == 3
+    _Same(other, _Inverse(TwoMassPlant(P, True), 0.0, 0.2))
+    ends = {k[1][-1]: v[4] for k, v in _reuse._StoreOf(plant).items() if k[1][0] == "setup"}
+    assert len(ends) == 2
+    for end in ends.values():
+        ev, C_u = end.stable_rows
+        assert ev is end.ev and not C_u.flags.writeable
+        assert np.array_equal(C_u, SplitBoundaryRows(end.ev.zdot_z[0], "stable"))
+    a, b = ends.values()
+    assert not np.array_equal(a.stable_rows[1], b.stable_rows[1])
+    # a copy of the equilibrium with another evaluation: its own rows
+    problem = continuation._Problem(*([None] * 9), copy.copy(a), "test")
+    problem.end.ev = copy.copy(b.ev)
+    C_u = continuation._StableRows(problem, problem.end.ev)
+    assert C_u is not a.stable_rows[1]
+    assert np.array_equal(C_u, b.stable_rows[1])
