@@ -30,6 +30,7 @@ from drake_stableinv.inversion.tails import (
 from drake_stableinv.inversion.windows import (
     TOLERANCES,
     _DefaultWindow,
+    _DistinctBreaks,
     _PreviewZerosOf,
     _UniformCount,
     _UniformTable,
@@ -126,6 +127,7 @@ def _ToleranceTable(problem, sol, tails):
                                      _Inside(problem, sol, tails[1], "post"))]
     rows = []
     windows = [_DefaultWindow(ref, lam_u, mu_s, tol) for tol in TOLERANCES]
+    breaks, step = (_DistinctBreaks(ref), _TimeStep(problem)) if err is None else (None, None)
     if tails is not None:
         pre, post = tails
         need_pre = _Needed(pre, [pre.t_join - w[0] for w in windows], scales, TOLERANCES)
@@ -142,7 +144,7 @@ def _ToleranceTable(problem, sol, tails):
                 lo -= grid.times[sol.ia] - grid.times[0]
                 hi += grid.times[-1] - grid.times[sol.ib]
         if err is None:  # exact tails on a uniform grid
-            count = _UniformCount(lo, hi, ref.breaks(), _TimeStep(problem))
+            count = _UniformCount(lo, hi, breaks, step)
         else:
             rho = _PredictedDensities(grid, err, tol)  # one for both
             count = _PredictedNodes(grid, err, tol, lo, hi, rho) + _Extension(

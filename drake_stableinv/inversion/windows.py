@@ -40,13 +40,20 @@ def _PreviewZerosOf(eig_a, eig_b):
 def _DefaultWindow(ref, lam_u, mu_s, tol):
     """The default window for ``tol``."""
     L = math.log(1.0 / tol)
-    return (ref.t0 - (L / lam_u if np.isfinite(lam_u) else 0.0),
-            ref.tf + (L / mu_s if np.isfinite(mu_s) else 0.0))
+    return (ref.t0 - (L / lam_u if math.isfinite(lam_u) else 0.0),
+            ref.tf + (L / mu_s if math.isfinite(mu_s) else 0.0))
+
+
+def _DistinctBreaks(ref):
+    """The breaks of ``ref``, sorted and distinct (``np.unique``), as floats: what
+    :func:`_UniformCount` takes, made once for all the tolerances of a table."""
+    return np.unique(ref.breaks()).tolist()
 
 
 def _UniformCount(lo, hi, breaks, step):
-    """Nodes of the uniform grid of ``[lo, hi]`` (``_MakeTimeGrid``)."""
-    pts = [lo] + [b for b in np.unique(breaks) if lo < b < hi] + [hi]
+    """Nodes of the uniform grid of ``[lo, hi]`` (``_MakeTimeGrid``); ``breaks`` sorted and
+    distinct (:func:`_DistinctBreaks`)."""
+    pts = [lo] + [b for b in breaks if lo < b < hi] + [hi]
     return 1 + sum(max(1, math.ceil((b - a) / step - 1e-9)) for a, b in zip(pts[:-1], pts[1:],
                                                                              strict=True))
 
@@ -56,12 +63,13 @@ def _UniformTable(ref, lam_u, mu_s, step, extend=(0.0, 0.0)):
     ``step`` on the default window of each tolerance (lengthened by ``extend`` on each side, a
     solve window)."""
     rows = []
+    breaks = _DistinctBreaks(ref)
     for tol in TOLERANCES:
         win = _DefaultWindow(ref, lam_u, mu_s, tol)
         lo, hi = win[0] - extend[0], win[1] + extend[1]
         rows.append({"tolerance": tol, "window": [float(win[0]), float(win[1])],
                      "collocated_window": [float(lo), float(hi)],
-                     "samples": int(_UniformCount(lo, hi, ref.breaks(), step))})
+                     "samples": int(_UniformCount(lo, hi, breaks, step))})
     return rows
 
 

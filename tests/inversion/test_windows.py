@@ -63,3 +63,27 @@ def test_metrics_and_report_give_the_trade_off():
         rep = r.ReportDict()
         assert rep["preview_zeros"]["preactuation"][0] == pytest.approx(1.0)
         assert rep["preview_zeros"]["postactuation"][0] == pytest.approx(-0.05)
+
+
+def test_uniform_table_counts_the_nodes_of_the_uniform_grid():
+    """Each row's samples are the nodes ``_MakeTimeGrid`` makes on its collocated window, for a
+    reference whose breaks come repeated and unsorted (they are made distinct once per table,
+    not per row) and fall inside some windows and outside others."""
+    from drake_stableinv.inversion.linear import _MakeTimeGrid
+    from drake_stableinv.inversion.windows import _UniformTable
+
+    class Ref:
+        t0, tf = 0.5, 2.0
+
+        def breaks(self):
+            return np.array([2.0, 1.25, 0.5, 1.25, 2.0, 0.875])
+
+    ref = Ref()
+    for step, extend in ((0.05, (0.0, 0.0)), (0.0313, (0.7, 1.9)), (0.4, (0.0, 0.3))):
+        rows = _UniformTable(ref, 3.0, 1.5, step, extend)
+        assert [row["tolerance"] for row in rows] == [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
+        for row in rows:
+            lo, hi = row["collocated_window"]
+            times, _ = _MakeTimeGrid((lo, hi), ref.breaks(), step)
+            assert row["samples"] == times.size
+            assert np.isin([0.875, 1.25], times).all()
