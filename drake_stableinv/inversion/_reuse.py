@@ -35,6 +35,7 @@ evaluation works on a clone of it), so every reuse within the call sees the same
 import contextlib
 import contextvars
 import copy
+import copyreg
 import dataclasses
 import functools
 from collections import OrderedDict
@@ -354,7 +355,65 @@ def _Reused(system, context, key, build, *, immutable=False):
         store[full] = value
         while len(store) > _MAX_ENTRIES:
             store.popitem(last=False)
-    return value if immutable else copy.deepcopy(value)
+    return value if immutable else _Copy(value, {})
+
+
+#: Types whose values are their own copies.
+_ATOMS = frozenset((type(None), bool, int, float, complex, str, bytes))
+
+#: Per class: whether :func:`_Copy` may copy its instances field by field (:func:`_Plain`).
+_PLAIN = {}
+
+
+def _Plain(cls):
+    """Whether ``copy.deepcopy`` copies instances of ``cls`` as a new object of the class with a
+    deep copy of its ``__dict__``: a dataclass without ``__slots__`` and without copy or pickle
+    hooks of its own (``__deepcopy__``, ``__reduce__``, ``__reduce_ex__``, ``__getstate__``,
+    ``__setstate__``, a ``copyreg`` entry)."""
+    plain = _PLAIN.get(cls)
+    if plain is None:
+        plain = (dataclasses.is_dataclass(cls) and "__slots__" not in dir(cls)
+                 and not hasattr(cls, "__deepcopy__") and not hasattr(cls, "__setstate__")
+                 and cls.__reduce_ex__ is object.__reduce_ex__
+                 and cls.__reduce__ is object.__reduce__
+                 and getattr(cls, "__getstate__", object.__getstate__) is object.__getstate__
+                 and cls not in copyreg.dispatch_table)
+        _PLAIN[cls] = plain
+    return plain
+
+
+def _Copy(value, memo):
+    """``copy.deepcopy(value, memo)``, the same copy made faster for what the reused values are
+    built of (the linearization and its report: dataclasses of small arrays): numeric arrays
+    (copied in their own memory order, as ``ndarray.__deepcopy__`` does), tuples, lists and
+    plain dataclass instances (:func:`_Plain`) are copied here, recursively, an object
+    reached twice copied once; anything else by ``copy.deepcopy`` with the same ``memo``."""
+    kind = type(value)
+    if kind in _ATOMS:
+        return value
+    key = id(value)
+    if key in memo:
+        return memo[key]
+    if kind is np.ndarray and value.dtype.kind in "biufc":
+        out = value.copy(order="K")
+    elif kind is tuple:
+        items = tuple(_Copy(v, memo) for v in value)
+        if key in memo:  # made while copying its items (reached again through a list)
+            return memo[key]
+        # as deepcopy: a tuple whose items are their own copies is itself
+        out = value if all(a is b for a, b in zip(items, value, strict=True)) else items
+    elif kind is list:
+        out = []
+        memo[key] = out
+        out.extend(_Copy(v, memo) for v in value)
+    elif _Plain(kind):
+        out = kind.__new__(kind)
+        memo[key] = out
+        out.__dict__.update({name: _Copy(v, memo) for name, v in value.__dict__.items()})
+    else:
+        return copy.deepcopy(value, memo)
+    memo[key] = out
+    return out
 
 
 # --------------------------------------------------------------------------------------------

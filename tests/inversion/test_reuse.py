@@ -233,3 +233,72 @@ def test_the_end_equilibriums_boundary_rows_go_with_it(monkeypatch):
     C_u = continuation._StableRows(problem, problem.end.ev)
     assert C_u is not a.stable_rows[1]
     assert np.array_equal(C_u, b.stable_rows[1])
+
+
+def test_the_copy_handed_out_is_deepcopys():
+    """A reused value not marked immutable is handed out as ``_reuse._Copy`` makes it: the same
+    copy as ``copy.deepcopy`` (values, dtypes, memory order, writeable arrays, an object reached
+    twice copied once, cycles through lists), sharing no mutable object with the kept value, and
+    classes with copy hooks of their own (or slots, or object arrays) left to deepcopy; the
+    linearization of a call is such a copy (editing it does not reach the kept one)."""
+    import copy
+    import dataclasses
+
+    @dataclasses.dataclass
+    class Plain:
+        a: np.ndarray
+        b: object = None
+
+    @dataclasses.dataclass(frozen=True)
+    class Frozen:
+        a: np.ndarray
+
+    @dataclasses.dataclass(slots=True)
+    class Slotted:
+        a: np.ndarray
+
+    class Hooked(Plain):
+        def __deepcopy__(self, memo):
+            return "hooked"
+
+    shared = np.asfortranarray(np.arange(12.0).reshape(3, 4))
+    ring = [1.0]
+    ring.append((ring, shared))
+    value = (Plain(shared, [shared, Frozen(shared[::2])]), Plain(np.array([1 + 2j]), ring),
+             Slotted(np.ones(2)), Hooked(np.zeros(1)), np.array([None, 1.0], dtype=object),
+             {"k": shared}, (1, "a", None, 2.5))
+    read_only = np.ones(3)
+    read_only.flags.writeable = False
+    value = (*value, read_only)
+    mine, theirs = _reuse._Copy(value, {}), copy.deepcopy(value)
+
+    def flat(v, seen):  # every object reached, in order, with the ids of repeats
+        if id(v) in seen:
+            return [("again", seen[id(v)])]
+        seen[id(v)] = len(seen)
+        if isinstance(v, np.ndarray):
+            return [(type(v), v.dtype, v.shape, v.strides, v.flags.writeable, v.tolist())]
+        if isinstance(v, (list, tuple)):
+            return [type(v)] + sum((flat(x, seen) for x in v), [])
+        if isinstance(v, dict):
+            return [dict] + sum((flat(x, seen) for x in v.values()), [])
+        if dataclasses.is_dataclass(v):
+            return [type(v)] + sum((flat(getattr(v, f.name), seen) for f in
+                                    dataclasses.fields(v)), [])
+        return [v]
+
+    assert flat(mine, {}) == flat(theirs, {})
+    assert mine[3] == "hooked" and mine[-2] is value[-2]  # a hook is deepcopy's; atoms shared
+    assert mine[0].a is mine[0].b[0] is mine[5]["k"] and mine[0].a is not shared
+    assert mine[1].b[1][0] is mine[1].b  # the cycle through the list
+    originals = {id(v) for v in (shared, ring, value[0], value[1], value[2], value[4])}
+    assert not originals & {id(mine[0].a), id(mine[1].b), id(mine[0]), id(mine[1]), id(mine[2]),
+                            id(mine[4])}
+    # the call's linearization and report: a copy of the kept one, the same structure
+    plant = TwoMassPlant(P, True)
+    first = _Inverse(plant, 0.0, 0.3)
+    kept = [v for k, v in _reuse._StoreOf(plant).items() if k[1][0] == "linearization"][0]
+    report = first.zero_dynamics
+    assert report is not kept[1] and report.linearization is not kept[0]
+    assert flat(report, {}) == flat(copy.deepcopy(kept[1]), {})
+    assert report.normal_form.Xi is not kept[1].normal_form.Xi
