@@ -71,12 +71,12 @@ class _LazyHermite:
         ``kEpsilonTime`` apart): only then may it wait."""
         return self.times.size >= 2 and bool(np.all(np.diff(self.times) >= _EPSILON_TIME))
 
-    def StepValues(self, tau, powers=None):
+    def StepValues(self, tau, powers=None, terms=None):
         """``(d, 2 S)``: the trajectory at ``tau (2 S,)``, two points strictly inside each of the
         ``S`` steps ``[times[k], times[k+1]]``, step by step (the check points of
         :mod:`~drake_stableinv.inversion.verification`); None when they are not (then evaluate
-        the built trajectory).  ``powers``: :func:`_Powers` of ``tau`` (shared by the
-        trajectories of one result).
+        the built trajectory).  ``powers``: :func:`_Powers` of ``tau``, ``terms``:
+        :func:`_StepTerms` of the knots (each shared by the trajectories of one result).
 
         The same numbers, in the same (column-major) layout, as ``Build().vector_values(tau)``:
         Drake's ``CubicHermite`` gives the step the coefficients ``ComputeCubicSplineCoeffs(dt,
@@ -94,11 +94,12 @@ class _LazyHermite:
         for b in self.segs[1:]:  # the last knot of a segment: its left value and derivative
             y1[:, b - 1], yd1[:, b - 1] = self.values_l[:, b], self.d_l[:, b]
         y0, yd0 = self.values_r[:, :-1], self.d_r[:, :-1]
-        dt = np.diff(t)
-        dt2 = dt * dt
-        common = yd1 - yd0 - 2.0 / dt * (y1 - y0 - dt * yd0)
-        c3 = 1.0 / dt2 * common
-        c2 = 1.0 / dt2 * (y1 - y0 - dt * yd0 - dt * common)
+        dt, two_over_dt, over_dt2 = _StepTerms(t) if terms is None else terms
+        # Drake's coefficients, each operation as it does them (y1 - y0 - dt yd0 made once)
+        rest = y1 - y0 - dt * yd0
+        common = yd1 - yd0 - two_over_dt * rest
+        c3 = over_dt2 * common
+        c2 = over_dt2 * (rest - dt * common)
         out = np.zeros((y0.shape[0], 2, steps))  # (component, point in the step, step)
         out += y0[:, None, :]
         out += yd0[:, None, :] * s
@@ -131,18 +132,25 @@ def _Powers(times, tau):
     return s2, s3, s
 
 
+def _StepTerms(times):
+    """``(dt, 2 / dt, 1 / dt^2)`` ``(S,)`` of the steps of the knots ``times`` (the factors of
+    Drake's cubic-Hermite coefficients, :meth:`_LazyHermite.StepValues`)."""
+    dt = np.diff(times)
+    return dt, 2.0 / dt, 1.0 / (dt * dt)
+
+
 def _StepValues(result, names, tau):
     """``[getattr(result, name).vector_values(tau) for name in names]`` at the check points
     ``tau`` (two inside each step of ``result.times``, step by step), from the samples for a
     trajectory not built yet (:meth:`_LazyHermite.StepValues`)."""
-    out, powers = [], None
+    out, powers, terms = [], None, None
     for name in names:
         lazy = None if name in result.__dict__ else result.__dict__.get("_lazy", {}).get(name)
         values = None
         if lazy is not None and np.array_equal(lazy.times, result.times):
-            if powers is None:
-                powers = _Powers(lazy.times, tau)
-            values = lazy.StepValues(tau, powers)
+            if powers is None:  # the knots are result.times for each: the same for all
+                powers, terms = _Powers(lazy.times, tau), _StepTerms(lazy.times)
+            values = lazy.StepValues(tau, powers, terms)
         out.append(getattr(result, name).vector_values(tau) if values is None else values)
     return out
 

@@ -12,7 +12,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 import drake_stableinv as dsi
 from drake_stableinv.inversion.api import SelectPorts
-from drake_stableinv.inversion.result import _LazyHermite, _Powers
+from drake_stableinv.inversion.result import _LazyHermite, _Powers, _StepTerms
 from drake_stableinv.inversion.verification import VerifySystemInverse
 from tests.inversion.nonlinear_systems import MASS_REF
 from tests.systems import TwoMassParams, TwoMassPlant
@@ -48,6 +48,9 @@ def test_the_values_from_the_samples_are_drakes_bit_for_bit():
         mine = lazy.StepValues(tau)
         drake = lazy.Build().vector_values(tau)
         assert np.array_equal(mine, drake)
+        # with the powers and step terms shared by a result's trajectories: the same arrays
+        shared = lazy.StepValues(tau, _Powers(times, tau), _StepTerms(times))
+        assert shared.tobytes() == mine.tobytes() and shared.strides == mine.strides
         assert np.array_equal(np.signbit(mine), np.signbit(drake))
         assert mine.strides == drake.strides and mine.flags.f_contiguous  # and its layout
         total += mine.size
