@@ -117,8 +117,9 @@ def _Values(system, context):
              context.get_continuous_state_vector().CopyToVector().tobytes()]
     for i in range(context.num_discrete_state_groups()):
         parts.append(context.get_discrete_state(i).value().tobytes())
-    for i in range(context.num_numeric_parameter_groups()):
-        parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
+    numeric = context.get_numeric_parameter
+    for i in range(context.num_numeric_parameter_groups()):  # (the values' bytes, no copy first)
+        parts.append(numeric(i).value().tobytes())
     for i in range(system.num_input_ports()):
         value = _InputValue(system.get_input_port(i), context)
         if value is None:
