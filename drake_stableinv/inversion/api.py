@@ -13,7 +13,13 @@ from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
 from drake_stableinv._limits import CheckArguments, CheckLinearization
-from drake_stableinv.inversion._reuse import _CallScope, _ReusedAffinity, _ReusedLinearization
+from drake_stableinv.inversion._reuse import (
+    _PER_OBJECT,
+    _CallScope,
+    _PerObject,
+    _ReusedAffinity,
+    _ReusedLinearization,
+)
 from drake_stableinv.inversion.analysis import (
     SelectPorts,
     _ContextWithInputs,
@@ -22,7 +28,11 @@ from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 from drake_stableinv.inversion.discrete import ComputeDiscreteStableInverse
 from drake_stableinv.inversion.discrete_analysis import IsDiscreteTimeSystem
 from drake_stableinv.inversion.linear import ComputeLinearStableInverse
-from drake_stableinv.inversion.mechanical_view import CheckMultibodyPlants, MechanicalViewOf
+from drake_stableinv.inversion.mechanical_view import (
+    CheckMultibodyPlants,
+    FindMultibodyPlants,
+    MechanicalViewOf,
+)
 from drake_stableinv.inversion.nonlinear import ComputeNonlinearStableInverse
 from drake_stableinv.inversion.options import NONLINEAR_METHODS, NonlinearOptions
 from drake_stableinv.inversion.symbolic_model import SymbolicModelOf
@@ -34,6 +44,23 @@ __all__ = ["ComputeStableInverse", "METHODS"]
 METHODS = ("auto", "linear", *NONLINEAR_METHODS)
 
 _LINEAR_OPTIONS = {"taylor_degree", "extend_window"}
+
+
+#: The key under which a system keeps that it passed :func:`CheckMultibodyPlants`.
+_MULTIBODY_CHECKED = ("multibody plants checked",)
+
+
+def _CheckMultibody(system):
+    """:func:`CheckMultibodyPlants`, run once per system object whose structure is final (every
+    ``MultibodyPlant`` in it finalized: its ``time_step``, positions, velocities and states, and
+    a Diagram's subsystems, can no longer change), its pass then kept on the object; a system
+    with a plant still being built is checked on every call, and so is one that fails."""
+    store = getattr(system, _PER_OBJECT, None)
+    if store is not None and store.get(_MULTIBODY_CHECKED) is True:
+        return
+    CheckMultibodyPlants(system)
+    if all(plant.is_finalized() for plant in FindMultibodyPlants(system)):
+        _PerObject(system, _MULTIBODY_CHECKED, lambda: True)
 
 
 def _IsLinear(system):
@@ -235,7 +262,7 @@ def ComputeStableInverse(
 def _ComputeStableInverse(system, y_d, context, input_port_index, output_port_index, window,
                           tolerance, method, time_step, sample_period, options):
     """:func:`ComputeStableInverse` (its arguments, the keyword ``options`` as a dict)."""
-    CheckMultibodyPlants(system)  # a discrete MultibodyPlant: use time_step=0 (issue 15)
+    _CheckMultibody(system)  # a discrete MultibodyPlant: use time_step=0 (issue 15)
     if sample_period is not None or IsDiscreteTimeSystem(system):
         return ComputeDiscreteStableInverse(
             system, y_d, context=context, input_port_index=input_port_index,

@@ -245,6 +245,43 @@ def test_discrete_plant_and_quaternions_are_refused():
         dsi.AnalyzeZeroDynamics(free, None, "actuation", "state")
 
 
+def test_the_multibody_check_is_kept_only_for_a_final_structure(monkeypatch):
+    """``ComputeStableInverse`` refuses a discrete plant on every call (the refusal is not kept);
+    a system that passed, once its plants are finalized, is not checked again; a plant still
+    being built is checked on every call (and fails there until it is finalized)."""
+    from drake_stableinv.inversion import api
+
+    plant = MultibodyPlant(1e-3)
+    Parser(plant).AddModelsFromUrl(CART_POLE_URL)
+    plant.Finalize()
+    b = DiagramBuilder()
+    p = b.AddSystem(plant)
+    b.ExportInput(p.get_actuation_input_port(), "u")
+    b.ExportOutput(MatrixGainOutput(b, p), "y")
+    d = b.Build()
+    ref = Cycloidal(0.0, 1.0, [0.0], [0.1])
+    for _ in range(2):
+        with pytest.raises(ValueError, match="time_step=0"):
+            dsi.ComputeStableInverse(d, ref)
+    calls = []
+    check = api.CheckMultibodyPlants
+    monkeypatch.setattr(api, "CheckMultibodyPlants", lambda s: calls.append(s) or check(s))
+    good = LoadPlant(CART_POLE_URL)
+    for _ in range(3):
+        api._CheckMultibody(good)
+    assert calls == [good]
+    building = MultibodyPlant(0.0)
+    Parser(building).AddModelsFromUrl(CART_POLE_URL)
+    for _ in range(2):  # (Drake refuses to count its positions yet)
+        with pytest.raises(RuntimeError, match="Finalize"):
+            api._CheckMultibody(building)
+    assert calls == [good, building, building]
+    building.Finalize()
+    for _ in range(2):
+        api._CheckMultibody(building)
+    assert calls == [good, building, building, building]
+
+
 def test_unconnected_abstract_ports_are_left_alone_or_named():
     # a bare plant: its geometry_query (abstract) input is not needed for its dynamics
     plant = LoadPlant(CART_POLE_URL)
