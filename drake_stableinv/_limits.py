@@ -153,13 +153,28 @@ def _ParseBytes(text):
     return value if value > 0 else None
 
 
+def _MemAvailable(meminfo):
+    """Bytes of the ``MemAvailable:`` line (in kB) of the contents ``meminfo`` (bytes) of
+    ``/proc/meminfo``, or None without one."""
+    for line in meminfo.split(b"\n"):
+        if line.startswith(b"MemAvailable:"):
+            return float(line.split()[1]) * 1024
+    return None
+
+
 def _AvailableMemory():
     """Bytes of memory available to the process (``MemAvailable``), or None if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
+    try:  # read whole by the OS calls (no text file object: half the cost of a call)
+        fd = os.open("/proc/meminfo", os.O_RDONLY)
+        try:
+            chunks = []
+            while chunk := os.read(fd, 8192):
+                chunks.append(chunk)
+        finally:
+            os.close(fd)
+        available = _MemAvailable(b"".join(chunks))
+        if available is not None:
+            return available
     except OSError:
         pass
     try:

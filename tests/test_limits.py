@@ -145,3 +145,21 @@ def test_the_flexible_joint_keeps_its_decoupling_at_any_joint_stiffness():
         values.append(float(np.asarray(zd.decoupling_matrix)[0, 0]))
     np.testing.assert_allclose(values, values[0], rtol=1e-9)
     assert values[0] == pytest.approx(0.2, rel=1e-3)
+
+
+def test_available_memory_is_the_meminfo_line():
+    """``MemAvailable`` of ``/proc/meminfo`` (kB -> bytes), found on any line, None without it;
+    on this machine the read agrees with a plain text parse of the file (taken just before: the
+    number moves a little)."""
+    sample = b"MemTotal:       32000000 kB\nMemFree:         1000 kB\nMemAvailable:    2500 kB\n"
+    assert _limits._MemAvailable(sample) == 2500 * 1024
+    assert _limits._MemAvailable(b"MemTotal: 1 kB\nMemFree: 2 kB\n") is None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            text = [line for line in f if line.startswith("MemAvailable:")]
+    except OSError:
+        pytest.skip("no /proc/meminfo")
+    if not text:
+        pytest.skip("no MemAvailable line")
+    expected = float(text[0].split()[1]) * 1024
+    assert abs(_limits._AvailableMemory() - expected) <= 0.1 * expected
