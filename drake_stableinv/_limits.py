@@ -206,7 +206,9 @@ def CountSamples(window, breaks, time_step):
     """Samples of a grid on ``window`` with every break inside it a node and steps of at most
     ``time_step`` (as the methods make it), as a float (it may be astronomically large)."""
     t_a, t_b = float(window[0]), float(window[1])
-    pts = [t_a] + sorted(float(b) for b in np.unique(breaks) if t_a < b < t_b) + [t_b]
+    # the distinct breaks inside (a set of floats: np.unique's values, at a tenth of its cost)
+    inside = {b for b in np.asarray(breaks, dtype=float).ravel().tolist() if t_a < b < t_b}
+    pts = [t_a] + sorted(inside) + [t_b]
     total = 1.0
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         total += max(1.0, math.ceil((hi - lo) / time_step - 1e-9))

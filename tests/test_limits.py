@@ -86,6 +86,10 @@ def test_inverses_too_large_for_memory_are_refused_before_allocating(make, needl
 def test_the_budget_counts_like_the_grid_and_parses_sizes(monkeypatch):
     # every break a node, each segment in steps of at most time_step
     assert _limits.CountSamples((0.0, 1.0), [0.25], 0.1) == 1 + 3 + 8
+    # repeated, unsorted, outside the window, NaN: the distinct breaks inside count
+    assert _limits.CountSamples((0.0, 1.0), [0.75, 0.25, np.nan, 0.25, 1.0, -2.0, 0.75],
+                                0.1) == 1 + 3 + 5 + 3
+    assert _limits.CountSamples((0.0, 1.0), np.array([[0.25], [0.25]]), 0.1) == 1 + 3 + 8
     assert _limits._ParseBytes("512M") == 512 * 2**20 and _limits._ParseBytes("2GiB") == 2 * 2**30
     assert _limits._ParseBytes("lots") is None
     monkeypatch.setenv("STABLEINV_MAX_MEMORY", "lots")

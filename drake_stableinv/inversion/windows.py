@@ -45,9 +45,10 @@ def _DefaultWindow(ref, lam_u, mu_s, tol):
 
 
 def _DistinctBreaks(ref):
-    """The breaks of ``ref``, sorted and distinct (``np.unique``), as floats: what
-    :func:`_UniformCount` takes, made once for all the tolerances of a table."""
-    return np.unique(ref.breaks()).tolist()
+    """The breaks of ``ref``, sorted and distinct (``np.unique``'s values, NaN dropped: no
+    window contains it), as floats: what :func:`_UniformCount` takes, made once for all the
+    tolerances of a table."""
+    return sorted({b for b in np.asarray(ref.breaks(), dtype=float).ravel().tolist() if b == b})
 
 
 def _UniformCount(lo, hi, breaks, step):

@@ -67,8 +67,8 @@ def test_metrics_and_report_give_the_trade_off():
 
 def test_uniform_table_counts_the_nodes_of_the_uniform_grid():
     """Each row's samples are the nodes ``_MakeTimeGrid`` makes on its collocated window, for a
-    reference whose breaks come repeated and unsorted (they are made distinct once per table,
-    not per row) and fall inside some windows and outside others."""
+    reference whose breaks come repeated, unsorted and with a NaN (they are made distinct once
+    per table, not per row) and fall inside some windows and outside others."""
     from drake_stableinv.inversion.linear import _MakeTimeGrid
     from drake_stableinv.inversion.windows import _UniformTable
 
@@ -76,7 +76,7 @@ def test_uniform_table_counts_the_nodes_of_the_uniform_grid():
         t0, tf = 0.5, 2.0
 
         def breaks(self):
-            return np.array([2.0, 1.25, 0.5, 1.25, 2.0, 0.875])
+            return np.array([2.0, 1.25, 0.5, np.nan, 1.25, 2.0, 0.875])
 
     ref = Ref()
     for step, extend in ((0.05, (0.0, 0.0)), (0.0313, (0.7, 1.9)), (0.4, (0.0, 0.3))):
@@ -84,6 +84,6 @@ def test_uniform_table_counts_the_nodes_of_the_uniform_grid():
         assert [row["tolerance"] for row in rows] == [1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8]
         for row in rows:
             lo, hi = row["collocated_window"]
-            times, _ = _MakeTimeGrid((lo, hi), ref.breaks(), step)
+            times, _ = _MakeTimeGrid((lo, hi), [2.0, 1.25, 0.5, 0.875], step)
             assert row["samples"] == times.size
             assert np.isin([0.875, 1.25], times).all()
