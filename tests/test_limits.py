@@ -63,6 +63,12 @@ def test_non_finite_matrices_are_named():
         dsi.ComputeStableInverse(_Plant(A=A_nan), MOVE)
     with pytest.raises(ValueError, match="infinite values in C"):
         dsi.ComputeStableInverse(_Plant(C=C_inf), MOVE)
+    # with a context (whose linearization would be kept): refused on every call, never kept
+    plant = _Plant(A=A_nan)
+    context = plant.CreateDefaultContext()
+    for _ in range(2):
+        with pytest.raises(ValueError, match="NaN in A"):
+            dsi.ComputeStableInverse(plant, MOVE, context=context)
 
 
 @pytest.mark.parametrize(("make", "needle"), [

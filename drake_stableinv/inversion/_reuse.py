@@ -425,7 +425,8 @@ def _Copy(value, memo):
 def _ReusedLinearization(system, context, u_port, y_port):
     """``(lin, report)``: :func:`~drake_stableinv.inversion.analysis.LinearizeAt` and
     :func:`~drake_stableinv.inversion.analysis.ReportFromLinearization` at ``context`` (checked by
-    ``CheckLinearization`` in between, as :func:`~drake_stableinv.ComputeStableInverse` does)."""
+    ``CheckLinearization`` in between: every linearization handed out, made now or a copy of
+    a kept one, has passed it)."""
     from drake_stableinv._limits import CheckLinearization
     from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization
 

@@ -12,7 +12,7 @@ from pydrake.symbolic import MakeVectorVariable, Polynomial, Variables
 from pydrake.systems.framework import Context, System
 from pydrake.systems.primitives import AffineSystem, LinearSystem
 
-from drake_stableinv._limits import CheckArguments, CheckLinearization
+from drake_stableinv._limits import CheckArguments
 from drake_stableinv.inversion._reuse import (
     _PER_OBJECT,
     _CallScope,
@@ -277,8 +277,8 @@ def _ComputeStableInverse(system, y_d, context, input_port_index, output_port_in
             f"y_d has {ref.num_outputs} components but output port {y_port.get_name()!r} has "
             f"size {y_port.size()}"
         )
+    # (checked by CheckLinearization where it is made: a reused one is a copy of a checked one)
     lin, report = _ReusedLinearization(system, context, u_port, y_port)
-    CheckLinearization(lin)
     requested = method
     method = _ResolveMethod(system, method, context, u_port, y_port, lin)
     if method == "linear":
