@@ -103,9 +103,14 @@ class Reference:
         before = t < self.t0
         after = t >= self.tf
         inner = ~(before | after)
-        out[0][:, before] = self.y0[:, None]
-        out[0][:, after] = self.yf[:, None]
-        if np.any(inner):
+        # (the same values as masked assignments everywhere, without the empty ones)
+        if before.any():
+            out[0][:, before] = self.y0[:, None]
+        if after.any():
+            out[0][:, after] = self.yf[:, None]
+        if inner.all():  # (a copy, as t[inner] is: the subclass may not keep the caller's)
+            out[...] = self._inner_derivatives(t.copy(), order)
+        elif inner.any():
             out[:, :, inner] = self._inner_derivatives(t[inner], order)
         return out
 
@@ -225,12 +230,13 @@ class Cycloidal(_Move):
     def _Shape(tau, T, order):
         w = 2.0 * np.pi
         s = np.empty((order + 1, tau.size))
-        s[0] = tau - np.sin(w * tau) / w
+        wt = w * tau  # (made once: the same product in every order)
+        s[0] = tau - np.sin(wt) / w
         if order >= 1:
-            s[1] = (1.0 - np.cos(w * tau)) / T
+            s[1] = (1.0 - np.cos(wt)) / T
         for k in range(2, order + 1):
             # d^k/dtau^k (tau - sin(w tau)/w) = -w^(k-1) sin(w tau + k pi / 2)
-            s[k] = -(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
+            s[k] = -(w ** (k - 1)) * np.sin(wt + k * np.pi / 2.0) / T**k
         return s
 
 

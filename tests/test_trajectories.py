@@ -150,3 +150,45 @@ def test_smooth_reference_from_samples():
     # a smooth reference of the samples is inverted exactly by the linear and nonlinear methods
     smooth = SmoothReference(TS, YS, order=2)
     assert LinearReplay(dsi.ComputeStableInverse(Plant(), smooth)) < 1e-9
+
+
+def test_derivatives_are_the_rests_and_the_move_at_every_time():
+    """``Reference.Derivatives``: the rest values before ``t0`` and from ``tf`` on, the move's
+    derivatives inside, for times all inside, all outside, mixed and unsorted, none; the move
+    gets a copy of the times (what it does with them never reaches the caller); and the
+    cycloid's shape is its closed form at every order."""
+    from drake_stableinv.trajectories import Cycloidal
+
+    seen = []
+
+    class Probe(Cycloidal):
+        def _inner_derivatives(self, t, order):
+            seen.append(t)
+            out = super()._inner_derivatives(t, order)
+            t[...] = np.nan  # a move that scribbles on its argument
+            return out
+
+    ref = Probe(0.5, 2.0, [0.1, -1.0], [0.6, 2.0])
+    plain = Cycloidal(0.5, 2.0, [0.1, -1.0], [0.6, 2.0])
+    T, w = 1.5, 2.0 * np.pi
+    for times in (np.linspace(0.5, 1.99, 7), np.array([-1.0, 0.0]), np.array([2.0, 3.0]),
+                  np.array([3.0, 0.7, -1.0, 2.0, 1.2, 0.5]), np.zeros(0), np.float64(1.1)):
+        t = np.atleast_1d(np.array(times, dtype=float))
+        kept = t.copy()
+        got = ref.Derivatives(t, 4)
+        assert np.array_equal(t, kept)  # the caller's times untouched
+        assert got.shape == (5, 2, t.size)
+        for j, tj in enumerate(kept):
+            if tj < 0.5 or tj >= 2.0:
+                want = np.zeros((5, 2))
+                want[0] = [0.1, -1.0] if tj < 0.5 else [0.6, 2.0]
+            else:
+                tau = (tj - 0.5) / T
+                s = [tau - np.sin(w * tau) / w, (1.0 - np.cos(w * tau)) / T]
+                s += [-(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
+                      for k in range(2, 5)]
+                want = np.outer(s, [0.5, 3.0])
+                want[0] += [0.1, -1.0]
+            np.testing.assert_allclose(got[:, :, j], want, rtol=1e-13, atol=1e-13)
+        assert np.array_equal(plain.Derivatives(kept, 4), got)
+    assert seen and all(s.flags.writeable for s in seen)
