@@ -468,9 +468,11 @@ def CheckReferenceSmoothness(ref: Reference, order: int, rtol: float = 1e-6) -> 
     values = ref.Derivatives(grid, order)
     if not np.all(np.isfinite(values)):
         raise ValueError("y_d has non-finite values or derivatives")
-    inner = [float(b) for b in np.unique(ref.breaks()) if ref.t0 < b < ref.tf]
-    if not inner:
-        return
+    breaks = ref.breaks()
+    flat = np.asarray(breaks).ravel()
+    if not np.any((flat > ref.t0) & (flat < ref.tf)):
+        return  # no break inside the move (the usual case: no np.unique to make)
+    inner = [float(b) for b in np.unique(breaks) if ref.t0 < b < ref.tf]
     scale = [max(float(np.max(np.abs(values[k]))), amp / T**k) for k in range(order)]
     scale[0] = amp
     times = np.array(inner)

@@ -192,3 +192,29 @@ def test_derivatives_are_the_rests_and_the_move_at_every_time():
             np.testing.assert_allclose(got[:, :, j], want, rtol=1e-13, atol=1e-13)
         assert np.array_equal(plain.Derivatives(kept, 4), got)
     assert seen and all(s.flags.writeable for s in seen)
+
+
+def test_smoothness_check_finds_inner_breaks_in_any_form():
+    """A break inside the move is checked however ``breaks()`` gives it (a nested list, with
+    NaN, repeats and times outside the move among them); without one the check passes."""
+    from drake_stableinv.exceptions import ReferenceSmoothnessError
+    from drake_stableinv.trajectories import CheckReferenceSmoothness, Cycloidal
+
+    class Kinked(Cycloidal):  # the cycloid with its slope doubled after t = 1.2
+        listed = [[0.0], [1.2], [2.0], [float("nan")], [-5.0], [1.2]]
+
+        def breaks(self):
+            return self.listed
+
+        def _inner_derivatives(self, t, order):
+            out = super()._inner_derivatives(t, order)
+            late = t >= 1.2
+            out[1:, :, late] *= 2.0
+            return out
+
+    ref = Kinked(0.0, 2.0, [0.0], [1.0])
+    with pytest.raises(ReferenceSmoothnessError, match="jumps by") as err:
+        CheckReferenceSmoothness(ref, 2)
+    assert err.value.time == pytest.approx(1.2) and err.value.order == 1
+    Kinked.listed = [[0.0], [2.0], [float("nan")], [-5.0], [7.0]]  # none inside: not looked at
+    CheckReferenceSmoothness(ref, 2)
