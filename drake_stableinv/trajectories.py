@@ -108,7 +108,7 @@ class Reference:
             out[0][:, before] = self.y0[:, None]
         if after.any():
             out[0][:, after] = self.yf[:, None]
-        if inner.all():  # (a copy, as t[inner] is: the subclass may not keep the caller's)
+        if t.size and inner.all():  # (a copy, as t[inner] is: the move may not keep the caller's)
             out[...] = self._inner_derivatives(t.copy(), order)
         elif inner.any():
             out[:, :, inner] = self._inner_derivatives(t[inner], order)

@@ -192,6 +192,7 @@ def test_derivatives_are_the_rests_and_the_move_at_every_time():
             np.testing.assert_allclose(got[:, :, j], want, rtol=1e-13, atol=1e-13)
         assert np.array_equal(plain.Derivatives(kept, 4), got)
     assert seen and all(s.flags.writeable for s in seen)
+    assert all(s.size for s in seen)  # no times inside: the move is not asked (as before)
 
 
 def test_smoothness_check_finds_inner_breaks_in_any_form():
