@@ -153,13 +153,28 @@ def _ParseBytes(text):
     return value if value > 0 else None
 
 
+def _MemAvailable(meminfo):
+    """Bytes of the ``MemAvailable:`` line (in kB) of the contents ``meminfo`` (bytes) of
+    ``/proc/meminfo``, or None without one."""
+    for line in meminfo.split(b"\n"):
+        if line.startswith(b"MemAvailable:"):
+            return float(line.split()[1]) * 1024
+    return None
+
+
 def _AvailableMemory():
     """Bytes of memory available to the process (``MemAvailable``), or None if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return float(line.split()[1]) * 1024
+    try:  # read whole by the OS calls (no text file object: half the cost of a call)
+        fd = os.open("/proc/meminfo", os.O_RDONLY)
+        try:
+            chunks = []
+            while chunk := os.read(fd, 8192):
+                chunks.append(chunk)
+        finally:
+            os.close(fd)
+        available = _MemAvailable(b"".join(chunks))
+        if available is not None:
+            return available
     except OSError:
         pass
     try:
@@ -191,7 +206,9 @@ def CountSamples(window, breaks, time_step):
     """Samples of a grid on ``window`` with every break inside it a node and steps of at most
     ``time_step`` (as the methods make it), as a float (it may be astronomically large)."""
     t_a, t_b = float(window[0]), float(window[1])
-    pts = [t_a] + sorted(float(b) for b in np.unique(breaks) if t_a < b < t_b) + [t_b]
+    # the distinct breaks inside (a set of floats: np.unique's values, at a tenth of its cost)
+    inside = {b for b in np.asarray(breaks, dtype=float).ravel().tolist() if t_a < b < t_b}
+    pts = [t_a] + sorted(inside) + [t_b]
     total = 1.0
     for lo, hi in zip(pts[:-1], pts[1:], strict=True):
         total += max(1.0, math.ceil((hi - lo) / time_step - 1e-9))

@@ -103,9 +103,14 @@ class Reference:
         before = t < self.t0
         after = t >= self.tf
         inner = ~(before | after)
-        out[0][:, before] = self.y0[:, None]
-        out[0][:, after] = self.yf[:, None]
-        if np.any(inner):
+        # (the same values as masked assignments everywhere, without the empty ones)
+        if before.any():
+            out[0][:, before] = self.y0[:, None]
+        if after.any():
+            out[0][:, after] = self.yf[:, None]
+        if t.size and inner.all():  # (a copy, as t[inner] is: the move may not keep the caller's)
+            out[...] = self._inner_derivatives(t.copy(), order)
+        elif inner.any():
             out[:, :, inner] = self._inner_derivatives(t[inner], order)
         return out
 
@@ -225,12 +230,13 @@ class Cycloidal(_Move):
     def _Shape(tau, T, order):
         w = 2.0 * np.pi
         s = np.empty((order + 1, tau.size))
-        s[0] = tau - np.sin(w * tau) / w
+        wt = w * tau  # (made once: the same product in every order)
+        s[0] = tau - np.sin(wt) / w
         if order >= 1:
-            s[1] = (1.0 - np.cos(w * tau)) / T
+            s[1] = (1.0 - np.cos(wt)) / T
         for k in range(2, order + 1):
             # d^k/dtau^k (tau - sin(w tau)/w) = -w^(k-1) sin(w tau + k pi / 2)
-            s[k] = -(w ** (k - 1)) * np.sin(w * tau + k * np.pi / 2.0) / T**k
+            s[k] = -(w ** (k - 1)) * np.sin(wt + k * np.pi / 2.0) / T**k
         return s
 
 
@@ -462,9 +468,11 @@ def CheckReferenceSmoothness(ref: Reference, order: int, rtol: float = 1e-6) -> 
     values = ref.Derivatives(grid, order)
     if not np.all(np.isfinite(values)):
         raise ValueError("y_d has non-finite values or derivatives")
-    inner = [float(b) for b in np.unique(ref.breaks()) if ref.t0 < b < ref.tf]
-    if not inner:
-        return
+    breaks = ref.breaks()
+    flat = np.asarray(breaks).ravel()
+    if not np.any((flat > ref.t0) & (flat < ref.tf)):
+        return  # no break inside the move (the usual case: no np.unique to make)
+    inner = [float(b) for b in np.unique(breaks) if ref.t0 < b < ref.tf]
     scale = [max(float(np.max(np.abs(values[k]))), amp / T**k) for k in range(order)]
     scale[0] = amp
     times = np.array(inner)

@@ -63,6 +63,12 @@ def test_non_finite_matrices_are_named():
         dsi.ComputeStableInverse(_Plant(A=A_nan), MOVE)
     with pytest.raises(ValueError, match="infinite values in C"):
         dsi.ComputeStableInverse(_Plant(C=C_inf), MOVE)
+    # with a context (whose linearization would be kept): refused on every call, never kept
+    plant = _Plant(A=A_nan)
+    context = plant.CreateDefaultContext()
+    for _ in range(2):
+        with pytest.raises(ValueError, match="NaN in A"):
+            dsi.ComputeStableInverse(plant, MOVE, context=context)
 
 
 @pytest.mark.parametrize(("make", "needle"), [
@@ -86,6 +92,10 @@ def test_inverses_too_large_for_memory_are_refused_before_allocating(make, needl
 def test_the_budget_counts_like_the_grid_and_parses_sizes(monkeypatch):
     # every break a node, each segment in steps of at most time_step
     assert _limits.CountSamples((0.0, 1.0), [0.25], 0.1) == 1 + 3 + 8
+    # repeated, unsorted, outside the window, NaN: the distinct breaks inside count
+    assert _limits.CountSamples((0.0, 1.0), [0.75, 0.25, np.nan, 0.25, 1.0, -2.0, 0.75],
+                                0.1) == 1 + 3 + 5 + 3
+    assert _limits.CountSamples((0.0, 1.0), np.array([[0.25], [0.25]]), 0.1) == 1 + 3 + 8
     assert _limits._ParseBytes("512M") == 512 * 2**20 and _limits._ParseBytes("2GiB") == 2 * 2**30
     assert _limits._ParseBytes("lots") is None
     monkeypatch.setenv("STABLEINV_MAX_MEMORY", "lots")
@@ -145,3 +155,21 @@ def test_the_flexible_joint_keeps_its_decoupling_at_any_joint_stiffness():
         values.append(float(np.asarray(zd.decoupling_matrix)[0, 0]))
     np.testing.assert_allclose(values, values[0], rtol=1e-9)
     assert values[0] == pytest.approx(0.2, rel=1e-3)
+
+
+def test_available_memory_is_the_meminfo_line():
+    """``MemAvailable`` of ``/proc/meminfo`` (kB -> bytes), found on any line, None without it;
+    on this machine the read agrees with a plain text parse of the file (taken just before: the
+    number moves a little)."""
+    sample = b"MemTotal:       32000000 kB\nMemFree:         1000 kB\nMemAvailable:    2500 kB\n"
+    assert _limits._MemAvailable(sample) == 2500 * 1024
+    assert _limits._MemAvailable(b"MemTotal: 1 kB\nMemFree: 2 kB\n") is None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            text = [line for line in f if line.startswith("MemAvailable:")]
+    except OSError:
+        pytest.skip("no /proc/meminfo")
+    if not text:
+        pytest.skip("no MemAvailable line")
+    expected = float(text[0].split()[1]) * 1024
+    assert abs(_limits._AvailableMemory() - expected) <= 0.1 * expected

@@ -35,6 +35,7 @@ evaluation works on a clone of it), so every reuse within the call sees the same
 import contextlib
 import contextvars
 import copy
+import copyreg
 import dataclasses
 import functools
 from collections import OrderedDict
@@ -116,8 +117,9 @@ def _Values(system, context):
              context.get_continuous_state_vector().CopyToVector().tobytes()]
     for i in range(context.num_discrete_state_groups()):
         parts.append(context.get_discrete_state(i).value().tobytes())
-    for i in range(context.num_numeric_parameter_groups()):
-        parts.append(context.get_numeric_parameter(i).CopyToVector().tobytes())
+    numeric = context.get_numeric_parameter
+    for i in range(context.num_numeric_parameter_groups()):  # (the values' bytes, no copy first)
+        parts.append(numeric(i).value().tobytes())
     for i in range(system.num_input_ports()):
         value = _InputValue(system.get_input_port(i), context)
         if value is None:
@@ -354,7 +356,65 @@ def _Reused(system, context, key, build, *, immutable=False):
         store[full] = value
         while len(store) > _MAX_ENTRIES:
             store.popitem(last=False)
-    return value if immutable else copy.deepcopy(value)
+    return value if immutable else _Copy(value, {})
+
+
+#: Types whose values are their own copies.
+_ATOMS = frozenset((type(None), bool, int, float, complex, str, bytes))
+
+#: Per class: whether :func:`_Copy` may copy its instances field by field (:func:`_Plain`).
+_PLAIN = {}
+
+
+def _Plain(cls):
+    """Whether ``copy.deepcopy`` copies instances of ``cls`` as a new object of the class with a
+    deep copy of its ``__dict__``: a dataclass without ``__slots__`` and without copy or pickle
+    hooks of its own (``__deepcopy__``, ``__reduce__``, ``__reduce_ex__``, ``__getstate__``,
+    ``__setstate__``, a ``copyreg`` entry)."""
+    plain = _PLAIN.get(cls)
+    if plain is None:
+        plain = (dataclasses.is_dataclass(cls) and "__slots__" not in dir(cls)
+                 and not hasattr(cls, "__deepcopy__") and not hasattr(cls, "__setstate__")
+                 and cls.__reduce_ex__ is object.__reduce_ex__
+                 and cls.__reduce__ is object.__reduce__
+                 and getattr(cls, "__getstate__", object.__getstate__) is object.__getstate__
+                 and cls not in copyreg.dispatch_table)
+        _PLAIN[cls] = plain
+    return plain
+
+
+def _Copy(value, memo):
+    """``copy.deepcopy(value, memo)``, the same copy made faster for what the reused values are
+    built of (the linearization and its report: dataclasses of small arrays): numeric arrays
+    (copied in their own memory order, as ``ndarray.__deepcopy__`` does), tuples, lists and
+    plain dataclass instances (:func:`_Plain`) are copied here, recursively, an object
+    reached twice copied once; anything else by ``copy.deepcopy`` with the same ``memo``."""
+    kind = type(value)
+    if kind in _ATOMS:
+        return value
+    key = id(value)
+    if key in memo:
+        return memo[key]
+    if kind is np.ndarray and value.dtype.kind in "biufc":
+        out = value.copy(order="K")
+    elif kind is tuple:
+        items = tuple(_Copy(v, memo) for v in value)
+        if key in memo:  # made while copying its items (reached again through a list)
+            return memo[key]
+        # as deepcopy: a tuple whose items are their own copies is itself
+        out = value if all(a is b for a, b in zip(items, value, strict=True)) else items
+    elif kind is list:
+        out = []
+        memo[key] = out
+        out.extend(_Copy(v, memo) for v in value)
+    elif _Plain(kind):
+        out = kind.__new__(kind)
+        memo[key] = out
+        out.__dict__.update({name: _Copy(v, memo) for name, v in value.__dict__.items()})
+    else:
+        return copy.deepcopy(value, memo)
+    memo[key] = out
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -365,7 +425,8 @@ def _Reused(system, context, key, build, *, immutable=False):
 def _ReusedLinearization(system, context, u_port, y_port):
     """``(lin, report)``: :func:`~drake_stableinv.inversion.analysis.LinearizeAt` and
     :func:`~drake_stableinv.inversion.analysis.ReportFromLinearization` at ``context`` (checked by
-    ``CheckLinearization`` in between, as :func:`~drake_stableinv.ComputeStableInverse` does)."""
+    ``CheckLinearization`` in between: every linearization handed out, made now or a copy of
+    a kept one, has passed it)."""
     from drake_stableinv._limits import CheckLinearization
     from drake_stableinv.inversion.analysis import LinearizeAt, ReportFromLinearization
 
