@@ -33,6 +33,7 @@ from pydrake.systems.primitives import Selector, SelectorParams
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_stableinv.exceptions import EffortLimitError
+from drake_stableinv.inversion._effort import ActuatorLimits
 from drake_stableinv.inversion.mechanical_view import FixMasslessBodies
 
 __all__ = [
@@ -389,13 +390,11 @@ def MultibodyStartContext(diagram, plant, positions=None, *, hold=True):
                 f"the configuration q = {q.tolist()} cannot be held at rest by the actuators: the "
                 f"unactuated coordinates need the generalized forces {(-res).tolist()} (choose an "
                 "equilibrium, e.g. upright or hanging)")
-        limits = np.array([plant.get_joint_actuator(i).effort_limit()
-                           for i in plant.GetJointActuatorIndices()])
+        limits, names = ActuatorLimits(plant)
         if limits.size == u.size and np.any(np.abs(u) > limits):
             j = int(np.argmax(np.abs(u) - limits))
-            name = plant.get_joint_actuator(plant.GetJointActuatorIndices()[j]).name()
             raise EffortLimitError(
-                f"holding q = {q.tolist()} at rest needs actuator {name!r} at {u[j]:.6g}, beyond "
+                f"holding q = {q.tolist()} at rest needs actuator {names[j]!r} at {u[j]:.6g}, beyond "
                 f"its effort limit {limits[j]:.6g} (the plant clamps it there): choose another "
                 "configuration or raise the limit")
     port = (diagram.GetInputPort("actuation") if diagram.HasInputPort("actuation")

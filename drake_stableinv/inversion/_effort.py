@@ -18,7 +18,7 @@ from pydrake.systems.framework import Diagram_, InputPortIndex
 from drake_stableinv.exceptions import EffortLimitError
 from drake_stableinv.inversion._reuse import _PerObject
 
-__all__ = ["EffortLimits", "ProbeScales", "CheckEffortLimits"]
+__all__ = ["ActuatorLimits", "EffortLimits", "ProbeScales", "CheckEffortLimits"]
 
 #: Test inputs of the structure checks stay within this fraction of the room to the limits
 #: (standard-normal deviations: 3 sigma is 0.3 of the room, and the affinity test doubles them).
@@ -56,11 +56,17 @@ def _Find(system, index):
         return None
     if index != int(system.get_actuation_input_port().get_index()):
         return None
-    actuators = [system.get_joint_actuator(i) for i in system.GetJointActuatorIndices()]
-    limits = np.array([float(a.effort_limit()) for a in actuators])
+    limits, names = ActuatorLimits(system)
     if not np.any(np.isfinite(limits)):
         return None
-    return limits, [a.name() for a in actuators]
+    return limits, names
+
+
+def ActuatorLimits(plant):
+    """``(limits (n_u,), names)``: the effort limits [N m or N] of ``plant``'s actuators in the
+    order of its actuation input (``inf`` where there is none) and the actuators' names."""
+    actuators = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices()]
+    return np.array([float(a.effort_limit()) for a in actuators]), [a.name() for a in actuators]
 
 
 def ProbeScales(system, u_port, u0):

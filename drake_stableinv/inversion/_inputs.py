@@ -7,7 +7,7 @@ Diagram neither connects nor exports (``port.FixValue(subsystem_context, value)`
 constant generalized force on a ``MultibodyPlant`` inside the Diagram): the copy would read
 nothing there (zero, or an error), and the system would look different to the linearization and
 the compiled dynamics than to its own ``CalcTimeDerivatives``.  :func:`FixInnerInputsFrom` copies
-them.
+them; :func:`FixAllInputsFrom` copies the root's and theirs.
 """
 
 import functools
@@ -17,7 +17,20 @@ from pydrake.systems.framework import Diagram, PortDataType
 
 from drake_stableinv.inversion._reuse import _Layout, _PerObject
 
-__all__ = ["FixInnerInputsFrom"]
+__all__ = ["FixAllInputsFrom", "FixInnerInputsFrom"]
+
+
+def FixAllInputsFrom(system, context, other, other_context):
+    """``other.FixInputPortsFrom(system, context, other_context)`` (the root's input ports) and
+    :func:`FixInnerInputsFrom` (those fixed on a subsystem's own context).
+
+    Parameters
+    ----------
+    system, context, other, other_context
+        As for :func:`FixInnerInputsFrom`.
+    """
+    other.FixInputPortsFrom(system, context, other_context)
+    FixInnerInputsFrom(system, context, other, other_context)
 
 
 def FixInnerInputsFrom(system, context, other, other_context):

@@ -26,7 +26,7 @@ from pydrake.systems.framework import Context, PortDataType, System
 
 from drake_stableinv._limits import CheckContext, CheckPortIndex
 from drake_stableinv.exceptions import NotHyperbolicError, RelativeDegreeError
-from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._inputs import FixAllInputsFrom
 from drake_stableinv.inversion._invariance import CheckTimeInvariant
 from drake_stableinv.inversion.windows import TOLERANCES, _PreviewTable
 
@@ -284,8 +284,7 @@ def _AutoDiffAt(system, context, u_port, y_port, x0, u0):
     ad = _AutoDiffSystem(system)
     ad_context = ad.CreateDefaultContext()
     ad_context.SetTimeStateAndParametersFrom(context)
-    ad.FixInputPortsFrom(system, context, ad_context)
-    FixInnerInputsFrom(system, context, ad, ad_context)
+    FixAllInputsFrom(system, context, ad, ad_context)
     x_ad, u_ad = InitializeAutoDiffTuple(x0, u0)
     ad.get_input_port(u_port.get_index()).FixValue(ad_context, u_ad.reshape(-1))
     ad_context.get_mutable_continuous_state_vector().SetFromVector(x_ad.reshape(-1))

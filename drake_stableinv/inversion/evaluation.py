@@ -61,7 +61,7 @@ from pydrake.systems.analysis import BatchEvalTimeDerivatives
 
 from drake_stableinv.inversion._batch import _KFirst, _Lin
 from drake_stableinv.inversion._effort import ProbeScales
-from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._inputs import FixAllInputsFrom
 from drake_stableinv.inversion._reuse import _InnerValues, _PerObject, _Reused
 from drake_stableinv.inversion.analysis import _AutoDiffSystem, _ContextWithInputs
 from drake_stableinv.inversion.codegen import CompileExpressions, _AsExpressions, _CheckTreeSize
@@ -626,8 +626,7 @@ class _SystemLinearizer:
                 "implement CalcTimeDerivativesBatch or use a TemplateSystem plant"
             ) from err
         self._ctx_ad = self._ad.CreateDefaultContext()
-        self._ad.FixInputPortsFrom(system, self._eval.context, self._ctx_ad)
-        FixInnerInputsFrom(system, self._eval.context, self._ad, self._ctx_ad)
+        FixAllInputsFrom(system, self._eval.context, self._ad, self._ctx_ad)
         self._ctx_ad.SetTimeStateAndParametersFrom(self._eval.context)
 
     def _Compile(self):
@@ -636,8 +635,7 @@ class _SystemLinearizer:
         n, m = self.state_size, self.num_inputs
         sym = self.system.ToSymbolic()
         ctx = sym.CreateDefaultContext()
-        sym.FixInputPortsFrom(self.system, self._eval.context, ctx)
-        FixInnerInputsFrom(self.system, self._eval.context, sym, ctx)
+        FixAllInputsFrom(self.system, self._eval.context, sym, ctx)
         ctx.SetTimeStateAndParametersFrom(self._eval.context)
         x = MakeVectorVariable(n, "x")
         u = MakeVectorVariable(m, "u")

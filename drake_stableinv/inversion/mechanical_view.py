@@ -30,7 +30,7 @@ from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.framework import Diagram_
 
 from drake_stableinv.inversion._effort import ProbeScales
-from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._inputs import FixAllInputsFrom
 from drake_stableinv.inversion.mechanical import IsMechanicalModel
 
 __all__ = [
@@ -467,8 +467,7 @@ def _SymbolicOutput(system, evaluator, lin, nq):
     try:
         sym = system.ToSymbolic()
         ctx = sym.CreateDefaultContext()
-        sym.FixInputPortsFrom(system, evaluator.context, ctx)
-        FixInnerInputsFrom(system, evaluator.context, sym, ctx)
+        FixAllInputsFrom(system, evaluator.context, sym, ctx)
         ctx.SetTimeStateAndParametersFrom(evaluator.context)
         q = MakeVectorVariable(nq, "q")
         v = MakeVectorVariable(nq, "v")

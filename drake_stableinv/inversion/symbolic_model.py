@@ -17,7 +17,7 @@ the context) and evaluates its dynamics and output with symbolic state and input
 import numpy as np
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable, Polynomial, Variables
 
-from drake_stableinv.inversion._inputs import FixInnerInputsFrom
+from drake_stableinv.inversion._inputs import FixAllInputsFrom
 from drake_stableinv.inversion.codegen import _AsExpressions, _CheckTreeSize
 
 __all__ = ["SymbolicModel", "SymbolicModelOf"]
@@ -165,8 +165,7 @@ def _Build(system, context, u_port, y_port):
     try:
         sym = system.ToSymbolic()
         ctx = sym.CreateDefaultContext()
-        sym.FixInputPortsFrom(system, context, ctx)
-        FixInnerInputsFrom(system, context, sym, ctx)
+        FixAllInputsFrom(system, context, sym, ctx)
         ctx.SetTimeStateAndParametersFrom(context)
         x = MakeVectorVariable(n, "x")
         u = MakeVectorVariable(m, "u")
